@@ -29,11 +29,25 @@ def test_drive_slip_is_longitudinal_steady_state_and_in_range(drive_dir):
     assert not run.labelled[~steady].any()
 
 
-def test_drive_inputs_name_their_stand_ins(drive_dir):
-    inp = build_inputs(load_drive(drive_dir), "filtered", SlipClasses())
+def test_drive_inputs_name_their_stand_ins_and_never_use_the_icp(drive_dir):
+    ds = load_drive(drive_dir)
+    inp = build_inputs(ds, "filtered")
     assert "cmd_speed - wheel_speed" in inp.signals["torque"]
-    assert inp.signals["gyro_y"].startswith("d(pitch)/dt")
-    assert np.isfinite(inp.X).all() and len(np.unique(inp.y)) == 3
+    assert "accelerometer" in inp.signals["gyro_y"]  # IMU-derived: the ICP pitch is ground truth
+    assert np.isfinite(inp.X).all() and len(np.unique(SlipClasses().classify(inp.slip))) == 3
+    assert "icp_vel_x" in ds.label_sources and "icp_pitch" in ds.label_sources
+    for kind in ("filtered", "raw", "window", "proprio"):
+        used = build_inputs(ds, kind).sources
+        assert used and not set(used) & ds.label_sources, kind
+        assert not any(c.startswith("icp") for c in used), kind
+
+
+def test_drive_proprio_has_every_channel_and_the_derived_ones(drive_dir):
+    inp = build_inputs(load_drive(drive_dir), "proprio", width=16)
+    for name in ("wheel_speed_left", "cmd_speed_right", "gyro_z", "odom_speed", "odom_yaw_rate", "accel_y",
+                 "tracking_error_left", "yaw_rate_ratio", "centripetal_speed_ratio", "dv_gap"):
+        assert name in inp.channels, name
+    assert inp.X.shape[1:] == (16, len(inp.channels)) and np.isfinite(inp.X).all()
 
 
 def test_drive_current_takes_motor_current_and_pitch_gyro_from_the_raw_logs(drive_dir):
@@ -42,7 +56,7 @@ def test_drive_current_takes_motor_current_and_pitch_gyro_from_the_raw_logs(driv
     ds = load_drive(drive_dir, with_current=True)
     assert ds.name == "drive-current" and {"current", "gyro_y"} <= ds.roles
     assert all((drive_dir / f"{r.session}{RAW_SUFFIX}").exists() for r in ds.runs)
-    inp = build_inputs(ds, "raw", SlipClasses())
+    inp = build_inputs(ds, "raw")
     assert inp.signals["torque"] == "current" and inp.signals["gyro_y"] == "gyro_y"
     # a labelled sample's current is one of the raw log's current values at the same accelerometer reading
     run = next(r for r in ds.runs if r.labelled.any())

@@ -42,6 +42,7 @@ def test_stand_ins_are_chosen_and_named():
     chosen = choose_signals({"current", "accel_x", "accel_z", "pitch"})
     assert chosen["torque"] == "current"
     assert chosen["gyro_y"].startswith("d(pitch)/dt")
+    assert "accelerometer" in choose_signals({"torque", "accel_x", "accel_z"})["gyro_y"]
     with pytest.raises(DeepterraError, match="accel_z"):
         choose_signals({"torque", "accel_x", "gyro_y"})
 
@@ -56,10 +57,10 @@ def _dataset():
 
 
 def test_filtered_inputs_use_history_of_unlabelled_samples():
-    inp = build_inputs(_dataset(), "filtered", SlipClasses(), n_w=4)
+    inp = build_inputs(_dataset(), "filtered", n_w=4)
     assert inp.X.shape == (30, 4)
     assert (inp.X[:, 0] == 1).all()  # |torque|
     np.testing.assert_allclose(inp.X[:, 1], np.var([0, 1, 2, 3]))  # full window already at sample 20
-    assert set(inp.y) == {1}
-    windows = build_inputs(_dataset(), "window", SlipClasses(), width=5)
+    assert (inp.slip == 0.5).all()  # only labelled samples, and no label in the input
+    windows = build_inputs(_dataset(), "window", width=5)
     assert windows.X.shape == (30, 5, 4)

@@ -6,7 +6,7 @@ import pytest
 
 from cli_helpers import run_cli
 from conftest import make_log
-from deepterra.data.signals import Run, SignalDataset, SlipClasses
+from deepterra.data.signals import Run, SignalDataset
 from deepterra.features.signals import build_inputs, choose_signals
 from deepterra.features.streaming import StreamingInputs
 from deepterra.online import OnlineSlipEstimator
@@ -21,7 +21,7 @@ def test_streaming_equals_batch(kind, roles):
     t = np.cumsum(rng.uniform(0.009, 0.011, n))
     ch = {r: rng.standard_normal(n) + 5 for r in roles}
     ds = SignalDataset("t", [Run("r", t, ch, np.full(n, 0.5))])
-    batch = build_inputs(ds, kind, SlipClasses(), n_w=7, width=9)
+    batch = build_inputs(ds, kind, n_w=7, width=9)
     stream = StreamingInputs(kind, choose_signals(set(roles)), n_w=7, width=9)
     online = np.stack([stream.push(t[i], {r: ch[r][i] for r in roles}) for i in range(n)])
     np.testing.assert_allclose(online, batch.X, rtol=1e-4, atol=1e-5)

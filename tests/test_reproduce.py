@@ -37,7 +37,7 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2)  # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits
     victim = stored[0]
     record = json.loads(victim.read_text())
-    record["accuracy"] = 0.123456
+    record["metrics"]["accuracy"] = 0.123456
     victim.write_text(json.dumps(record))
     stored[1].unlink()
     code, _, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)

@@ -63,20 +63,27 @@ _opt_config = typer.Option(None, "--config", help="TOML file mapping log columns
 _opt_map = typer.Option([], "--map", help=MAP_HELP)
 _opt_thr = typer.Option("0.3,0.6", "--thresholds", help="slip class boundaries as fractions")
 _opt_nw = typer.Option(10, "--n-w", help="samples in the sliding-variance window N_w (filtered input)")
-_opt_win = typer.Option(32, "--window", help="samples W of history in the 'window' input (1-D CNN over time)")
+_opt_win = typer.Option(32, "--window", help="samples W of history in the 'window' and 'proprio' inputs")
+_opt_target = typer.Option("class", "--target", help="class (slip classes) or slip (regression of the slip fraction)")
+SLIP_MODELS_HELP = "svm, mlp, dnn, cnn1d (the paper's), gbm, tcn (the project's)"
+SLIP_INPUTS_HELP = ("filtered (paper's 4 features), raw (4 raw signals), window (last W samples of them), "
+                    "proprio (last W samples of every proprioceptive channel and derived ones)")
 
 
 @slip_app.command("evaluate")
 def slip_evaluate(
     data: str = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="folder for results.json and figures"),
-    models: str = typer.Option("svm,mlp,dnn,cnn1d", "--models", help="comma-separated: svm, mlp, dnn, cnn1d"),
-    inputs: str = typer.Option("filtered,raw", "--inputs",
-                               help="comma-separated: filtered (paper's 4 features), raw (4 raw signals), "
-                                    "window (last W samples)"),
+    models: str = typer.Option("svm,mlp,dnn,cnn1d", "--models", help="comma-separated: " + SLIP_MODELS_HELP),
+    inputs: str = typer.Option("filtered,raw", "--inputs", help="comma-separated: " + SLIP_INPUTS_HELP),
     runs: int = typer.Option(10, "--runs", help="independent hold-out runs (test fractions cycle 0.3, 0.4, 0.5)"),
-    split: str = typer.Option("grouped", "--split", help="grouped (leak-free, default) or random (the paper's)"),
-    group: str = typer.Option("run", "--group", help="grouping unit of the grouped split: run or session"),
+    split: str = typer.Option("grouped", "--split",
+                              help="grouped (leak-free, default), random (the paper's), or leave-one-out "
+                                   "(each group held out in turn, e.g. with --group terrain)"),
+    group: str = typer.Option("run", "--group",
+                              help="grouping unit of the grouped split: run, session (headline for field logs) "
+                                   "or terrain"),
+    target: str = _opt_target,
     seed: int = typer.Option(0, "--seed"),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNN (default: the paper's 35)"),
     max_samples: int = typer.Option(15000, "--max-samples",
@@ -89,7 +96,7 @@ def slip_evaluate(
     from .studies import slip
 
     study = slip.evaluate(data, out, models=_csv(models), inputs=_csv(inputs), runs=runs, split=split, group=group,
-                          seed=seed, epochs=epochs, max_samples=max_samples or None,
+                          seed=seed, epochs=epochs, max_samples=max_samples or None, target=target,
                           settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
                           show_progress=not quiet)
     _print_table(study)
@@ -101,12 +108,19 @@ def _print_table(study: dict) -> None:
     from rich.table import Table
 
     ds = study["dataset"]
-    t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split")
-    for col in ("model", "input", "accuracy (mean ± std)", "train s/run", "test s/run"):
+    regress = study.get("target") == "slip"
+    t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
+                    + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else ""))
+    cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
+    cols += ["MAE", "R²"] if regress else ["ECE"]
+    for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
     for r in study["results"]:
-        t.add_row(r["model"], r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
-                  f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
+        row = [r["model"], r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
+               f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
+               f"{100 * r['baseline']['accuracy']:.1f} %"]
+        row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [f"{r.get('ece_mean', float('nan')):.3f}"]
+        t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
                   f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
     Console(file=sys.stderr).print(t)
 
@@ -114,12 +128,13 @@ def _print_table(study: dict) -> None:
 @slip_app.command("fit")
 def slip_fit(
     data: str = typer.Option(..., "--data", help=DATA_HELP),
-    model: str = typer.Option("svm", "--model", help="svm, mlp, dnn or cnn1d"),
-    input: str = typer.Option("filtered", "--input", help="filtered, raw or window"),
+    model: str = typer.Option("svm", "--model", help=SLIP_MODELS_HELP),
+    input: str = typer.Option("filtered", "--input", help="filtered, raw, window or proprio"),
     out: Path = typer.Option(..., "--out", help="model folder to write (model.json + weights; no pickle)"),
     seed: int = typer.Option(0, "--seed"),
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of labelled samples; 0 = all"),
+    target: str = _opt_target,
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
     quiet: bool = typer.Option(False, "--quiet"),
@@ -128,7 +143,7 @@ def slip_fit(
     from .studies import slip
 
     path = slip.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, max_samples=max_samples or None,
-                    settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
+                    target=target, settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
                     show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 

@@ -4,6 +4,10 @@
     for t, sample in telemetry:                   # sample: {"torque": …, "accel_x": …, "gyro_y": …, "accel_z": …}
         label, proba = est.update(t, sample)      # O(1) per sample; same answer as 'deepterra slip predict'
 
+Any input works, ``proprio`` included (then a sample holds the roles the model was trained with:
+``wheel_speed_left``, ``gyro_z``, ``odom_speed``, …; ``est.roles`` lists them). A regression model
+(``--target slip``) answers the class its slip falls in and ``[slip]`` in place of the probabilities.
+
 Call :meth:`reset` at the start of each new recording (the causal features restart there).
 """
 
@@ -13,25 +17,27 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DeepterraError
 from .features.streaming import StreamingInputs
-from .models.persist import load_model
+from .studies.slip import load_slip_model
 
 
 class OnlineSlipEstimator:
     def __init__(self, model_dir: Path):
-        self.model, self.meta = load_model(Path(model_dir))
-        if self.meta.get("study") != "slip":
-            raise DeepterraError(f"{model_dir}: not a slip model")
-        self.classes = list(self.meta["classes"]["names"])
+        self.model, self.meta, self.slip_classes = load_slip_model(Path(model_dir))
+        self.classes = list(self.slip_classes.names)
+        self.regressor = self.meta.get("target", "class") == "slip"
         self.reset()
 
     def reset(self) -> None:
+        """Start a new recording: the causal features restart here."""
         m = self.meta
-        self.inputs = StreamingInputs(m["input"], m["signals"], m["n_w"], m["window"])
+        self.inputs = StreamingInputs(m["input"], m["signals"], m["n_w"], m["window"], channels=m.get("channels"))
 
     def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
-        """The slip class and class probabilities after this sample."""
-        x = self.inputs.push(t, sample)
-        proba = self.model.predict_proba(x[None])[0]
+        """The slip class and class probabilities (a regressor: ``[slip]``) after this sample."""
+        x = self.inputs.push(t, sample)[None]
+        if self.regressor:
+            value = self.model.predict(x)
+            return self.classes[int(self.slip_classes.classify(np.clip(value, 0, 1))[0])], value
+        proba = self.model.predict_proba(x)[0]
         return self.classes[int(proba.argmax())], proba

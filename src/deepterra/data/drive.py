@@ -10,13 +10,16 @@ Longitudinal slip per sample: ``s = 1 - icp_vel_x / idd_vel_x`` where ``|idd_vel
 Samples with ``s`` outside [0, 1] are dropped, as the paper drops slip outside [0, 100] %.
 
 The slip windows carry no motor current or torque and no pitch-rate gyro: the loader provides
-what is there (accelerations, yaw-rate gyro, ICP pitch, wheel and commanded speeds) and the
-feature layer's stand-ins say what replaces what (see ``deepterra.features.signals``).
+what is there — accelerations, the IMU yaw-rate gyro (``imu_yaw``, rad/s: DRIVE's own ``icp_vel_yaw`` is
+this gyro), measured and commanded wheel speeds per side, and the body velocity and yaw rate of ideal
+differential drive from the measured wheel speeds (``idd_vel_x``/``idd_vel_yaw``, wheel odometry) — and
+the feature layer's stand-ins say what replaces what (see ``deepterra.features.signals``). Nothing from the
+ICP (lidar) localisation becomes a channel: it defines the label (``SignalDataset.label_sources``).
 
 Where a session also has its 20 Hz ``*__raw_dataframe.csv.gz`` (grass, two asphalt sessions), each
-window is located in it by its exact accelerometer samples, and the runs gain the motor ``current``
-(mean of the two sides) and the pitch-rate gyro ``gyro_y`` (``imu_y``). ``with_current=True`` keeps
-only those sessions, so every run has the paper's own signals.
+window is located in it by its exact accelerometer samples, and the runs gain the motor current and
+voltage per side (``current`` = their mean), and the roll- and pitch-rate gyros ``gyro_x``/``gyro_y``
+(``imu_x``/``imu_y``). ``with_current=True`` keeps only those sessions, so every run has the paper's own signals.
 """
 
 from __future__ import annotations
@@ -36,8 +39,26 @@ SLIP_SUFFIX = "__slip_dataset_all.csv.gz"
 RAW_SUFFIX = "__raw_dataframe.csv.gz"
 
 _REQUIRED = ("calib_step", "steady_state_mask", "idd_vel_x", "icp_vel_x", "imu_acceleration_x",
-             "imu_acceleration_y", "imu_acceleration_z", "imu_yaw", "icp_pitch",
+             "imu_acceleration_y", "imu_acceleration_z", "imu_yaw", "idd_vel_yaw",
              "left_wheel_vel", "right_wheel_vel", "cmd_left", "cmd_right")
+
+#: File columns behind each role (per-window blocks ``<column>_0 … _39``; raw-log columns for the extra ones).
+SOURCES = {
+    "accel_x": ["imu_acceleration_x"], "accel_y": ["imu_acceleration_y"], "accel_z": ["imu_acceleration_z"],
+    "gyro_z": ["imu_yaw"], "wheel_speed": ["left_wheel_vel", "right_wheel_vel"],
+    "cmd_speed": ["cmd_left", "cmd_right"], "wheel_speed_left": ["left_wheel_vel"],
+    "wheel_speed_right": ["right_wheel_vel"], "cmd_speed_left": ["cmd_left"], "cmd_speed_right": ["cmd_right"],
+    "odom_speed": ["idd_vel_x"], "odom_yaw_rate": ["idd_vel_yaw"],
+}
+RAW_SOURCES = {
+    "current": ["left_wheel_current", "right_wheel_current"], "current_left": ["left_wheel_current"],
+    "current_right": ["right_wheel_current"], "voltage_left": ["left_wheel_voltage"],
+    "voltage_right": ["right_wheel_voltage"], "gyro_x": ["imu_x"], "gyro_y": ["imu_y"],
+}
+#: The ICP (lidar) localisation: ground truth, it defines the slip label.
+LABEL_SOURCES = frozenset({"icp_vel_x", "icp_vel_y", "icp_vel_yaw", "icp_x", "icp_y", "icp_z", "icp_roll",
+                           "icp_pitch", "icp_yaw", "icp_vx", "icp_vy", "icp_omega", "icp_pos_x", "icp_pos_y",
+                           "icp_pos_z", "icp_quat_x", "icp_quat_y", "icp_quat_z", "icp_quat_w"})
 
 
 def is_drive_folder(path: Path) -> bool:
@@ -84,7 +105,8 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
     if not runs:
         raise DataError(folder, f"no session matches terrains {terrains}" if terrains else "no session with raw logs")
     ds = SignalDataset(name="drive-current" if with_current else "drive", runs=runs, source=str(folder),
-                       dropped=dropped)
+                       dropped=dropped, sources={**SOURCES, **(RAW_SOURCES if with_current else {})},
+                       label_sources=LABEL_SOURCES)
     if ds.n_labelled == 0:
         raise DataError(folder, "no sample with valid slip (steady state, |idd_vel_x| > 0.3 m/s, 0 <= s <= 1)")
     ds.notes.append(
@@ -101,7 +123,7 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
         raw = pd.read_csv(raw_path).iloc[1:]  # row 0 is an all-zero initialisation row
     except (pd.errors.ParserError, OSError, EOFError) as exc:
         raise DataError(raw_path, f"cannot read as gzip CSV ({type(exc).__name__})") from None
-    for col in ("imu_acceleration_x", "imu_y", "left_wheel_current", "right_wheel_current"):
+    for col in ("imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}):
         if col not in raw.columns:
             raise DataError(raw_path, f"missing column {col!r}")
     ax = raw["imu_acceleration_x"].to_numpy(float)
@@ -109,16 +131,15 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
     index = {}
     for i in range(len(ax) - 2):
         index.setdefault((key[i], key[i + 1], key[i + 2]), i)
-    current = (raw["left_wheel_current"].to_numpy(float) + raw["right_wheel_current"].to_numpy(float)) / 2
-    gyro = raw["imu_y"].to_numpy(float)
-    out = {"current": np.full(accel_x.shape, np.nan), "gyro_y": np.full(accel_x.shape, np.nan)}
+    series = {role: raw[cols].to_numpy(float).mean(axis=1) for role, cols in RAW_SOURCES.items()}
+    out = {role: np.full(accel_x.shape, np.nan) for role in series}
     for row, w in enumerate(accel_x):
         k = np.round(w[:3], 9)
         start = index.get((k[0], k[1], k[2]))
         if start is None or start + len(w) > len(ax) or not np.allclose(ax[start:start + len(w)], w, atol=1e-9):
             continue
-        out["current"][row] = current[start:start + len(w)]
-        out["gyro_y"][row] = gyro[start:start + len(w)]
+        for role, values in series.items():
+            out[role][row] = values[start:start + len(w)]
     return out
 
 
@@ -131,8 +152,6 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
         if col not in df.columns:
             raise DataError(path, f"missing column {col!r}")
     b = {base: _block(df, base, path) for base in _REQUIRED[2:]}
-    # ICP pitch restarts at 0 in every window: chain the windows so a step's pitch is continuous.
-    pitch = b["icp_pitch"]
     idd, icp = b["idd_vel_x"], b["icp_vel_x"]
     moving = np.abs(idd) > MIN_SPEED
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -158,24 +177,9 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
         rows = np.flatnonzero(steps == step)
         cat = lambda a: a[rows].reshape(-1)  # noqa: E731 - windows of one step, in order
         n = len(rows) * SAMPLES_PER_WINDOW
-        channels = {
-            "accel_x": cat(b["imu_acceleration_x"]),
-            "accel_y": cat(b["imu_acceleration_y"]),
-            "accel_z": cat(b["imu_acceleration_z"]),
-            "gyro_z": cat(b["imu_yaw"]),
-            "pitch": _chain(pitch[rows]),
-            "wheel_speed": cat((b["left_wheel_vel"] + b["right_wheel_vel"]) / 2),
-            "cmd_speed": cat((b["cmd_left"] + b["cmd_right"]) / 2),
-        }
+        channels = {role: cat(sum(b[c] for c in cols) / len(cols)) for role, cols in SOURCES.items()}
         channels.update({role: cat(v) for role, v in extra.items()})
         runs.append(Run(run_id=f"{session}/step{int(step)}", session=session, time=np.arange(n) * DT,
                         channels=channels, slip=cat(slip), meta={"terrain": terrain}))
     return runs
 
-
-def _chain(windows: np.ndarray) -> np.ndarray:
-    """Concatenate per-window relative angles, offsetting each window to start where the last ended."""
-    out = windows.copy()
-    for i in range(1, len(out)):
-        out[i] += out[i - 1, -1] - out[i, 0]
-    return out.reshape(-1)

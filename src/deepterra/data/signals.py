@@ -6,15 +6,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: Channel roles a log may declare. ``gyro_x/y/z`` are roll, pitch and yaw rate [rad/s];
-#: accelerations in m/s^2; ``wheel_speed``/``cmd_speed`` the measured/commanded wheel rate.
+#: Channel roles a log may declare. ``gyro_x/y/z`` are roll, pitch and yaw rate [rad/s]; ``pitch``/``yaw``
+#: angles from the IMU's own attitude filter [rad]; accelerations in m/s^2; ``wheel_speed``/``cmd_speed``
+#: the measured/commanded wheel rate, ``*_left``/``*_right`` per side of a skid-steer robot;
+#: ``odom_speed`` [m/s] and ``odom_yaw_rate`` [rad/s] the body motion wheel odometry implies;
+#: ``ground_speed`` the true speed over ground (a label source, never an input).
 ROLES = (
-    "torque", "current",
+    "torque", "current", "current_left", "current_right", "voltage_left", "voltage_right",
     "accel_x", "accel_y", "accel_z",
     "gyro_x", "gyro_y", "gyro_z",
-    "pitch",
-    "wheel_speed", "cmd_speed", "ground_speed",
+    "pitch", "yaw",
+    "wheel_speed", "cmd_speed",
+    "wheel_speed_left", "wheel_speed_right", "cmd_speed_left", "cmd_speed_right",
+    "odom_speed", "odom_yaw_rate",
+    "ground_speed",
 )
+
+#: Roles that measure the robot's true motion: they define the slip label and never enter an input.
+LABEL_ROLES = frozenset({"ground_speed"})
 
 
 @dataclass
@@ -54,13 +63,19 @@ class Run:
 
 @dataclass
 class SignalDataset:
-    """Runs plus provenance: where they came from and what the loader dropped, for the report."""
+    """Runs plus provenance: where they came from and what the loader dropped, for the report.
+
+    ``sources`` names the file columns behind each role; ``label_sources`` the columns that define the label
+    (ground truth: lidar/ICP localisation, GPS, motion capture, a rig's carriage encoder). No input may use a
+    role whose sources meet ``label_sources`` (checked in ``deepterra.features.signals``)."""
 
     name: str
     runs: list[Run]
     source: str = ""
     notes: list[str] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=dict)
+    sources: dict[str, list[str]] = field(default_factory=dict)
+    label_sources: frozenset[str] = frozenset()
 
     @property
     def roles(self) -> set[str]:

@@ -11,6 +11,7 @@ from ``role=column`` pairs on the command line; columns already named like roles
     slip_unit = "percent"  # fraction | percent
     delimiter = ","
     wheel_radius = 0.25    # m; with ground_speed + wheel_speed [rad/s] gives slip = 1 - v / (omega r)
+    track_width = 0.55     # m; with wheel_radius and wheel_speed_left/right gives the wheel odometry
 
     [channels]
     torque = "tau_Nm"
@@ -27,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataError, DeepterraError
-from .signals import ROLES, Run, SignalDataset
+from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
 
 CONFIG_NAME = "deepterra.toml"
 LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
@@ -47,6 +48,7 @@ class LogMapping:
     slip_unit: str = "fraction"
     delimiter: str = ","
     wheel_radius: float | None = None
+    track_width: float | None = None
 
     def __post_init__(self):
         for role in self.channels:
@@ -56,8 +58,10 @@ class LogMapping:
             raise DeepterraError(f"log mapping: time_unit {self.time_unit!r}; expected one of {', '.join(_TIME_SCALE)}")
         if self.slip_unit not in _SLIP_SCALE:
             raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
-        if self.wheel_radius is not None and not self.wheel_radius > 0:
-            raise DeepterraError(f"log mapping: wheel_radius must be > 0 m, got {self.wheel_radius}")
+        for name in ("wheel_radius", "track_width"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise DeepterraError(f"log mapping: {name} must be > 0 m, got {value}")
 
     @classmethod
     def from_toml(cls, path: Path) -> "LogMapping":
@@ -66,7 +70,7 @@ class LogMapping:
         except (OSError, tomllib.TOMLDecodeError) as exc:
             raise DataError(path, f"cannot read log mapping ({exc})") from None
         log = cfg.get("log", {})
-        known = {"time", "time_unit", "run", "slip", "slip_unit", "delimiter", "wheel_radius"}
+        known = {"time", "time_unit", "run", "slip", "slip_unit", "delimiter", "wheel_radius", "track_width"}
         unknown = set(log) - known
         if unknown:
             raise DataError(path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(known))}")
@@ -109,9 +113,13 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     runs: list[Run] = []
     dropped = {"slip_outside_0_1": 0}
     files = find_logs(path)
+    sources: dict[str, list[str]] = {}
     for file in files:
-        runs += _load_file(file, mapping, dropped, require_slip)
-    ds = SignalDataset(name=name or path.stem.split(".")[0], runs=runs, source=str(path), dropped=dropped)
+        runs += _load_file(file, mapping, dropped, require_slip, sources)
+    label_sources = {c for role, cols in sources.items() if role in LABEL_ROLES for c in cols}
+    label_sources |= {mapping.slip or "slip"}
+    ds = SignalDataset(name=name or path.stem.split(".")[0], runs=runs, source=str(path), dropped=dropped,
+                       sources=sources, label_sources=frozenset(label_sources))
     if require_slip and ds.n_labelled == 0:
         where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
         raise DataError(where, f"no sample with valid slip (column {mapping.slip or 'slip'!r}, "
@@ -159,7 +167,21 @@ def _numeric(df: pd.DataFrame, column: str, file: Path, row_base: int) -> np.nda
     return values
 
 
-def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = True) -> list[Run]:
+def _odometry(data: dict[str, np.ndarray], m: LogMapping, sources: dict[str, list[str]]) -> None:
+    """Body speed and yaw rate of ideal differential drive from the wheel rates per side [rad/s]."""
+    if m.wheel_radius is None or m.track_width is None:
+        return
+    if not {"wheel_speed_left", "wheel_speed_right"} <= set(data) or "odom_speed" in data:
+        return
+    left, right = data["wheel_speed_left"] * m.wheel_radius, data["wheel_speed_right"] * m.wheel_radius
+    data["odom_speed"] = (left + right) / 2
+    data["odom_yaw_rate"] = (right - left) / m.track_width
+    both = sources["wheel_speed_left"] + sources["wheel_speed_right"]
+    sources["odom_speed"] = sources["odom_yaw_rate"] = both
+
+
+def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = True,
+               sources: dict[str, list[str]] | None = None) -> list[Run]:
     df = _read_table(file, m.delimiter)
     row_base = 1 if file.name.lower().endswith((".parquet", ".pq")) else 2  # CSV: line 1 is the header
     channels = dict(m.channels) or {c: c for c in df.columns if c in ROLES}
@@ -177,6 +199,9 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
 
     t = _numeric(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
     data = {role: _numeric(df, col, file, row_base) for role, col in channels.items()}
+    sources = {} if sources is None else sources
+    sources.update({role: [col] for role, col in channels.items()})
+    _odometry(data, m, sources)
     if slip_col:
         slip = _numeric(df, slip_col, file, row_base) * _SLIP_SCALE[m.slip_unit]
     elif {"ground_speed", "wheel_speed"} <= set(data):

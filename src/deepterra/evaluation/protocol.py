@@ -3,7 +3,13 @@
 Ten independent runs cycle the test fraction through 0.3, 0.4, 0.5 (70/30, 60/40, 50/50);
 each run draws a fresh stratified split, fits a fresh model and scores it on the held-out part.
 ``random`` splits samples (the paper's); ``grouped`` keeps every group (a run, session or
-source image) on one side, so neighbouring, strongly correlated samples never straddle it.
+source image) on one side, so neighbouring, strongly correlated samples never straddle it;
+``leave-one-out`` holds out each group in turn (e.g. each terrain), one run per group.
+
+Every run records accuracy, balanced accuracy and macro-F1 with the majority-class baseline (the training
+side's most frequent class, answered always) beside them; classifiers also the expected calibration error
+and a reliability histogram of their probabilities; regressors (a continuous target) MAE, RMSE and R², and
+the class metrics of the classes their predictions fall in.
 """
 
 from __future__ import annotations
@@ -13,13 +19,14 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from sklearn.metrics import confusion_matrix
+from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score
 from sklearn.model_selection import StratifiedShuffleSplit
 
 from ..errors import DeepterraError
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
-SPLITS = ("grouped", "random")
+SPLITS = ("grouped", "random", "leave-one-out")
+RELIABILITY_BINS = 10
 
 
 @dataclass(frozen=True)
@@ -43,8 +50,19 @@ class Protocol:
     def to_dict(self) -> dict:
         return {"runs": self.runs, "test_fractions": list(self.test_fractions), "split": self.split, "seed": self.seed}
 
+    def n_runs(self, groups: np.ndarray | None) -> int:
+        return len(np.unique(groups)) if self.split == "leave-one-out" else self.runs
+
+    def held_out(self, groups: np.ndarray | None) -> list[str] | None:
+        """The group each leave-one-out run holds out, in run order."""
+        return [str(g) for g in np.unique(groups)] if self.split == "leave-one-out" else None
+
     def splits(self, y: np.ndarray, groups: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
         """(train, test) indices of every run; the same for every model and input."""
+        if self.split == "leave-one-out":
+            if groups is None or len(np.unique(groups)) < 2:
+                raise DeepterraError("leave-one-out needs at least 2 groups (e.g. terrains) in the data")
+            return [(np.flatnonzero(groups != g), np.flatnonzero(groups == g)) for g in np.unique(groups)]
         out = []
         for i in range(self.runs):
             seed = self.seed + i
@@ -88,21 +106,77 @@ def stratified_group_split(y: np.ndarray, groups: np.ndarray, test_fraction: flo
     return np.flatnonzero(~test_mask), np.flatnonzero(test_mask)
 
 
+def class_metrics(y: np.ndarray, pred: np.ndarray, n_classes: int) -> dict:
+    """Accuracy, balanced accuracy (mean recall over the classes present) and macro-F1 (over the classes
+    present in truth or prediction)."""
+    labels = np.union1d(np.unique(y), np.unique(pred))
+    return {"accuracy": float((pred == y).mean()),
+            "balanced_accuracy": float(balanced_accuracy_score(y, pred)) if len(np.unique(y)) > 1
+            else float((pred == y).mean()),
+            "macro_f1": float(f1_score(y, pred, labels=labels, average="macro", zero_division=0))}
+
+
+def baseline_metrics(y_train: np.ndarray, y_test: np.ndarray, n_classes: int) -> dict:
+    """The always-answer-the-training-majority baseline's class metrics on the test side."""
+    majority = np.bincount(y_train, minlength=n_classes).argmax()
+    return class_metrics(y_test, np.full(len(y_test), majority), n_classes)
+
+
+def reliability(proba: np.ndarray, y: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
+    """Counts, correct answers and summed confidence per equal-width bin of the top-class probability."""
+    conf = proba.max(axis=1)
+    correct = proba.argmax(axis=1) == y
+    b = np.minimum((conf * bins).astype(int), bins - 1)
+    return {"count": np.bincount(b, minlength=bins).tolist(),
+            "correct": np.bincount(b, weights=correct, minlength=bins).tolist(),
+            "confidence": np.bincount(b, weights=conf, minlength=bins).tolist()}
+
+
+def expected_calibration_error(rel: dict) -> float:
+    """Sum over bins of (share of samples) x |accuracy - mean confidence|."""
+    n = np.asarray(rel["count"], float)
+    gap = np.abs(np.asarray(rel["correct"]) - np.asarray(rel["confidence"]))  # n_b * |acc_b - conf_b|
+    return float(gap.sum() / max(n.sum(), 1))
+
+
+def regression_metrics(truth: np.ndarray, pred: np.ndarray) -> dict:
+    err = pred - truth
+    ss = float(((truth - truth.mean()) ** 2).sum())
+    return {"mae": float(np.abs(err).mean()), "rmse": float(np.sqrt((err ** 2).mean())),
+            "r2": float(1 - (err ** 2).sum() / ss) if ss > 0 else float("nan")}
+
+
 @dataclass
 class RunRecord:
-    accuracy: float
+    """One run: its confusion matrix, metrics (see :func:`class_metrics` and :func:`regression_metrics`),
+    the baseline's metrics, a reliability histogram (classifiers) and timings."""
+
     confusion: np.ndarray
+    metrics: dict
+    baseline: dict
     train_seconds: float
     test_seconds: float
     history: dict | None = None
+    reliability: dict | None = None
+
+    @property
+    def accuracy(self) -> float:
+        return self.metrics["accuracy"]
 
     def to_dict(self) -> dict:
-        return {"accuracy": self.accuracy, "confusion": np.asarray(self.confusion).tolist(),
+        return {"accuracy": self.accuracy, "metrics": self.metrics, "baseline": self.baseline,
+                "confusion": np.asarray(self.confusion).tolist(), "reliability": self.reliability,
                 "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunRecord":
-        return cls(d["accuracy"], np.asarray(d["confusion"]), d["train_seconds"], d["test_seconds"], d["history"])
+        return cls(np.asarray(d["confusion"]), d["metrics"], d["baseline"], d["train_seconds"], d["test_seconds"],
+                   d["history"], d.get("reliability"))
+
+
+def _mean_std(values) -> tuple[float, float]:
+    a = np.asarray(values, dtype=float)
+    return float(np.nanmean(a)), float(np.nanstd(a))
 
 
 @dataclass
@@ -118,16 +192,24 @@ class Evaluation:
     def to_dict(self) -> dict:
         acc = np.array([r.accuracy for r in self.records])
         hist = [r.history for r in self.records if r.history]
-        return {
-            "model": self.model, "input": self.input,
-            "accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std()),
-            "accuracies": acc.tolist(),
+        out = {"model": self.model, "input": self.input,
+               "accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std()), "accuracies": acc.tolist()}
+        for key in self.records[0].metrics:
+            if key != "accuracy":
+                out[f"{key}_mean"], out[f"{key}_std"] = _mean_std([r.metrics[key] for r in self.records])
+        out["baseline"] = {k: _mean_std([r.baseline[k] for r in self.records])[0] for k in self.records[0].baseline}
+        rel = [r.reliability for r in self.records if r.reliability]
+        if rel:
+            out["reliability"] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
+        out.update({
+            "runs": [r.metrics for r in self.records],
             "confusion": np.sum([r.confusion for r in self.records], axis=0).astype(int).tolist(),
             "train_seconds": [r.train_seconds for r in self.records],
             "test_seconds": [r.test_seconds for r in self.records],
             "history": _mean_history(hist) if hist else None,
             **self.extra,
-        }
+        })
+        return out
 
 
 def _mean_history(hist: list[dict]) -> dict:
@@ -154,8 +236,12 @@ class RunStore:
 
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, model: str, input: str,
-             on_run: Callable[[int], None] | None = None, store: RunStore | None = None) -> Evaluation:
-    """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused."""
+             on_run: Callable[[int], None] | None = None, store: RunStore | None = None,
+             target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None) -> Evaluation:
+    """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused.
+
+    With ``target`` (a continuous value per sample) the models are regressors fitted on it; ``classify`` turns
+    their predictions into the classes ``y`` counts, so both framings are scored alike."""
     ev = Evaluation(model=model, input=input, n_classes=n_classes)
     store = store or RunStore()
     for i, (tr, te) in enumerate(splits):
@@ -166,14 +252,26 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
                 on_run(i)
             continue
         est = make_model(i)
+        fit_on = y if target is None else target
         t0 = time.perf_counter()
-        est.fit(X[tr], y[tr], eval_set=(X[te], y[te]))
+        est.fit(X[tr], fit_on[tr], eval_set=(X[te], fit_on[te]))
         t1 = time.perf_counter()
-        pred = est.predict(X[te])
-        t2 = time.perf_counter()
-        record = RunRecord(accuracy=float((pred == y[te]).mean()),
-                           confusion=confusion_matrix(y[te], pred, labels=np.arange(n_classes)),
-                           train_seconds=t1 - t0, test_seconds=t2 - t1, history=getattr(est, "history_", None))
+        values = est.predict(X[te])
+        t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
+        rel = None
+        if target is None:
+            pred = values
+            rel = reliability(est.predict_proba(X[te]), y[te])
+        else:
+            pred = classify(np.clip(values, 0.0, 1.0))
+        metrics = class_metrics(y[te], pred, n_classes)
+        if target is None:
+            metrics["ece"] = expected_calibration_error(rel)
+        else:
+            metrics.update(regression_metrics(target[te], values))
+        record = RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(n_classes)), metrics=metrics,
+                           baseline=baseline_metrics(y[tr], y[te], n_classes), train_seconds=t1 - t0,
+                           test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel)
         store.put(model, input, i, record)
         ev.records.append(record)
         if on_run:

@@ -5,22 +5,38 @@
 * ``raw`` - the same four signals unfiltered, one vector per sample (the paper's input size 4).
 * ``window`` - the last ``W`` samples of the four raw signals, shape (W, 4): what a 1-D CNN
   over time should see. Samples with less history repeat the run's first sample.
+* ``proprio`` - the last ``W`` samples of every proprioceptive channel the log has plus channels derived
+  from the physics of wheel slip and skid-steer kinematics (:data:`PROPRIO_DERIVED`), shape (W, C).
+
+Inputs never carry the label: the study's labeller turns ``slip`` into classes or targets. No input uses a
+role that measures the true motion (``LABEL_ROLES``) or a column the loader marks as a label source.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
-from ..data.signals import Run, SignalDataset, SlipClasses
+from ..data.signals import LABEL_ROLES, ROLES, Run, SignalDataset
 from ..errors import DeepterraError
 
-INPUTS = ("filtered", "raw", "window")
+INPUTS = ("filtered", "raw", "window", "proprio")
 
-#: The paper's four signals and, in order of preference, what may stand in for each.
-#: A stand-in is a role, or a (label, function of the run's channels) derivation.
+#: The paper's four signals.
 SIGNALS = ("torque", "accel_x", "gyro_y", "accel_z")
+
+
+@dataclass(frozen=True)
+class Derived:
+    """A channel computed from others: ``value`` works on arrays and on scalars alike (batch and streaming);
+    ``rate`` takes its backward time derivative (0 at a run's first sample: causal)."""
+
+    label: str
+    needs: tuple[str, ...]
+    value: Callable[[dict], np.ndarray]
+    rate: bool = False
 
 
 def _diff(x: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -30,42 +46,174 @@ def _diff(x: np.ndarray, t: np.ndarray) -> np.ndarray:
     return d
 
 
+def derive(option: Derived, channels: dict[str, np.ndarray], t: np.ndarray) -> np.ndarray:
+    """A derived channel over a whole run."""
+    v = np.asarray(option.value(channels), dtype=float)
+    return _diff(v, t) if option.rate else v
+
+
+#: For each paper signal, in order of preference, a role or a derivation that may stand in for it.
 STAND_INS = {
     "torque": ["torque", "current",
-               ("cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
-                lambda ch, t: ch["cmd_speed"] - ch["wheel_speed"], ("cmd_speed", "wheel_speed"))],
+               Derived("cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
+                       ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"])],
     "accel_x": ["accel_x"],
-    "gyro_y": ["gyro_y", ("d(pitch)/dt (backward difference of the pitch angle)",
-                          lambda ch, t: _diff(ch["pitch"], t), ("pitch",)), "gyro_x"],
+    "gyro_y": ["gyro_y",
+               Derived("d(pitch)/dt (backward difference of the IMU pitch angle)", ("pitch",),
+                       lambda c: c["pitch"], rate=True),
+               "gyro_x",
+               Derived("d/dt atan2(accel_x, accel_z) (pitch rate of the accelerometer's tilt)",
+                       ("accel_x", "accel_z"), lambda c: np.arctan2(c["accel_x"], c["accel_z"]), rate=True)],
     "accel_z": ["accel_z"],
 }
+
+
+def _label(option) -> str:
+    return option if isinstance(option, str) else option.label
+
+
+def _needs(option) -> tuple[str, ...]:
+    return (option,) if isinstance(option, str) else option.needs
 
 
 def choose_signals(roles: set[str]) -> dict[str, str]:
     """For each paper signal, the description of the channel used; raises if none is available."""
     chosen = {}
     for sig in SIGNALS:
-        for option in STAND_INS[sig]:
-            if isinstance(option, str) and option in roles:
-                chosen[sig] = option
-                break
-            if isinstance(option, tuple) and set(option[2]) <= roles:
-                chosen[sig] = option[0]
-                break
-        else:
-            wanted = " or ".join(o if isinstance(o, str) else "+".join(o[2]) for o in STAND_INS[sig])
+        option = next((o for o in STAND_INS[sig] if set(_needs(o)) <= roles), None)
+        if option is None:
+            wanted = " or ".join("+".join(_needs(o)) for o in STAND_INS[sig])
             raise DeepterraError(f"no channel for {sig}: the data needs {wanted}; it has {', '.join(sorted(roles))}")
+        chosen[sig] = _label(option)
     return chosen
 
 
-def _signal(run: Run, sig: str, choice: str) -> np.ndarray:
-    for option in STAND_INS[sig]:
-        if option == choice:
-            return run.channels[option]
-        if isinstance(option, tuple) and option[0] == choice:
-            return option[1](run.channels, run.time)
-    raise KeyError(choice)
+def stand_in(sig: str, choice: str):
+    """The role or derivation behind a chosen description."""
+    return next(o for o in STAND_INS[sig] if _label(o) == choice)
 
+
+def _signal(run: Run, sig: str, choice: str) -> np.ndarray:
+    option = stand_in(sig, choice)
+    return run.channels[option] if isinstance(option, str) else derive(option, run.channels, run.time)
+
+
+# -- the proprio input --------------------------------------------------------------------------------------
+
+#: Measured roles the proprio input takes as they are, in this order, wherever a log has them: everything
+#: proprioceptive. Absolute angles are left out (a heading says where the robot points, not how it slips);
+#: the yaw rate derived from the yaw angle stands in where no yaw gyro is logged.
+PROPRIO_MEASURED = tuple(r for r in ROLES if r not in LABEL_ROLES and r != "yaw")
+
+
+def _ratio(num, den, floor: float, limit: float = 3.0):
+    """num/den where |den| > floor, else 1 (no evidence either way); clipped to ±limit (noise, not physics)."""
+    den = np.asarray(den, dtype=float)
+    safe = np.where(np.abs(den) > floor, den, 1.0)
+    return np.clip(np.where(np.abs(den) > floor, np.asarray(num) / safe, 1.0), -limit, limit)
+
+
+#: Channels derived from the physics of wheel slip and skid-steer kinematics (see the README for the why).
+#: Each is computed only where the log has what it needs.
+PROPRIO_DERIVED = (
+    Derived("tracking_error", ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"]),
+    Derived("tracking_error_left", ("cmd_speed_left", "wheel_speed_left"),
+            lambda c: c["cmd_speed_left"] - c["wheel_speed_left"]),
+    Derived("tracking_error_right", ("cmd_speed_right", "wheel_speed_right"),
+            lambda c: c["cmd_speed_right"] - c["wheel_speed_right"]),
+    Derived("wheel_speed_difference", ("wheel_speed_left", "wheel_speed_right"),
+            lambda c: c["wheel_speed_right"] - c["wheel_speed_left"]),
+    Derived("yaw_rate_ratio", ("gyro_z", "odom_yaw_rate"),
+            lambda c: _ratio(c["gyro_z"], c["odom_yaw_rate"], 0.1)),
+    Derived("yaw_rate_deficit", ("gyro_z", "odom_yaw_rate"), lambda c: c["odom_yaw_rate"] - c["gyro_z"]),
+    Derived("centripetal_speed_ratio", ("accel_y", "gyro_z", "odom_speed"),
+            lambda c: _ratio(c["accel_y"], np.asarray(c["gyro_z"]) * c["odom_speed"], 0.05)),
+    Derived("electrical_power", ("current_left", "current_right", "voltage_left", "voltage_right"),
+            lambda c: c["current_left"] * c["voltage_left"] + c["current_right"] * c["voltage_right"]),
+    Derived("current_difference", ("current_left", "current_right"),
+            lambda c: c["current_right"] - c["current_left"]),
+)
+
+#: Window integrals: the velocity change the accelerometer measures over the last W samples, against the one
+#: wheel odometry claims; a wheel that spins up without the body following is slipping.
+WINDOW_DERIVED = ("dv_accel", "dv_odom", "dv_gap")
+
+
+#: Where a log has the IMU's yaw angle but no yaw gyro, the angle's rate (unwrapped) plays the gyro.
+YAW_RATE_FROM_YAW = "yaw_rate_from_yaw"
+
+
+def proprio_channels(roles: set[str]) -> list[str]:
+    """Names of the proprio input's channels for a log with these roles, in input order."""
+    names = [r for r in PROPRIO_MEASURED if r in roles]
+    if "yaw" in roles and "gyro_z" not in roles:
+        names.append(YAW_RATE_FROM_YAW)
+        roles = roles | {"gyro_z"}
+    names += [d.label for d in PROPRIO_DERIVED if set(d.needs) <= roles]
+    if {"accel_x", "odom_speed"} <= roles:
+        names += list(WINDOW_DERIVED)
+    if not names:
+        raise DeepterraError(f"input proprio: no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
+                             f", expected any of {', '.join(PROPRIO_MEASURED)}")
+    return names
+
+
+def _yaw_view(channels: dict, t) -> dict:
+    """Channels with ``gyro_z`` filled from the yaw angle's rate where the log has only the angle."""
+    if "gyro_z" in channels or "yaw" not in channels:
+        return channels
+    return {**channels, "gyro_z": _diff(np.unwrap(channels["yaw"]), t)}
+
+
+def window_sum(x: np.ndarray, width: int) -> np.ndarray:
+    """Sum of the last ``width`` values (fewer at the start), O(n)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    hi = np.arange(1, len(x) + 1)
+    return c[hi] - c[np.maximum(hi - width, 0)]
+
+
+def proprio_series(run: Run, names: list[str], width: int) -> np.ndarray:
+    """(n, C) per-sample proprio channels of one run."""
+    ch = _yaw_view(run.channels, run.time)
+    derived = {d.label: d for d in PROPRIO_DERIVED}
+    cols = []
+    for name in names:
+        if name in run.channels and name in PROPRIO_MEASURED:
+            cols.append(run.channels[name])
+        elif name == YAW_RATE_FROM_YAW:
+            cols.append(ch["gyro_z"])
+        elif name in derived:
+            cols.append(derive(derived[name], ch, run.time))
+        elif name in WINDOW_DERIVED:
+            dt = np.diff(run.time, prepend=run.time[0])
+            dv_accel = window_sum(ch["accel_x"] * dt, width)
+            v = ch["odom_speed"]
+            dv_odom = v - v[np.maximum(np.arange(len(v)) - width, 0)]
+            cols.append({"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}[name])
+        else:
+            raise DeepterraError(f"run {run.run_id}: lacks channel {name!r} of the proprio input")
+    return np.column_stack(cols).astype(float)
+
+
+def proprio_roles(names: list[str], roles: set[str]) -> set[str]:
+    """The measured roles behind a list of proprio channels."""
+    derived = {d.label: d for d in PROPRIO_DERIVED}
+    used = set()
+    for name in names:
+        if name in derived:
+            used |= set(derived[name].needs)
+        elif name in WINDOW_DERIVED:
+            used |= {"accel_x", "odom_speed"}
+        elif name == YAW_RATE_FROM_YAW:
+            used.add("yaw")
+        else:
+            used.add(name)
+    if "gyro_z" in used and "gyro_z" not in roles:
+        used = (used - {"gyro_z"}) | {"yaw"}
+    return used
+
+
+# -- windows and sliding statistics -------------------------------------------------------------------------
 
 def sliding_variance(x: np.ndarray, window: int) -> np.ndarray:
     """Population variance of the last ``window`` samples (fewer at the start), O(n) by running sums."""
@@ -89,8 +237,11 @@ def trailing_windows(x: np.ndarray, width: int) -> np.ndarray:
     return padded[idx]
 
 
-def run_inputs(run: Run, choice: dict[str, str], kind: str, n_w: int, width: int) -> np.ndarray:
+def run_inputs(run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int,
+               width: int) -> np.ndarray:
     """Per-sample inputs of one run (all samples; label selection happens later)."""
+    if kind == "proprio":
+        return trailing_windows(proprio_series(run, channels, width), width)
     raw = np.stack([_signal(run, s, choice[s]) for s in SIGNALS], axis=1).astype(float)
     if kind == "raw":
         return raw
@@ -103,44 +254,77 @@ def run_inputs(run: Run, choice: dict[str, str], kind: str, n_w: int, width: int
 
 @dataclass
 class SignalInputs:
-    """Labelled samples ready for a learner, with the groups a leak-free split needs."""
+    """Samples ready for a learner, with what a labeller and a leak-free split need; no label.
+
+    ``signals`` (paper inputs: which channel plays each paper signal) or ``channels`` (proprio: the channel
+    names) say what the input holds; ``sources`` the file columns it was computed from."""
 
     X: np.ndarray
-    y: np.ndarray
-    slip: np.ndarray  # NaN where unlabelled (then y is -1)
+    slip: np.ndarray  # the ground truth the labeller uses; NaN where there is none
     time: np.ndarray
     runs: np.ndarray
     sessions: np.ndarray
+    terrains: np.ndarray
     kind: str
     signals: dict[str, str]
+    channels: list[str]
+    sources: list[str]
     params: dict = field(default_factory=dict)
 
+    def describe(self) -> dict:
+        """What results.json records about this input."""
+        d = {"channels": self.channels, "sources": self.sources, **self.params}
+        if self.signals:
+            d["signals"] = self.signals
+        return d
 
-def build_inputs(ds: SignalDataset, kind: str, classes: SlipClasses, n_w: int = 10, width: int = 32,
+
+def _used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
+    if kind == "proprio":
+        return proprio_roles(channels, roles)
+    return {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
+
+
+def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
                  labelled_only: bool = True) -> SignalInputs:
     """Compute inputs on whole runs, then keep the samples with valid slip (or all, for prediction)."""
     if kind not in INPUTS:
         raise DeepterraError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
     if n_w < 1 or width < 1:
         raise DeepterraError(f"window lengths must be >= 1 sample, got N_w={n_w}, W={width}")
+    pick = (lambda roles: proprio_channels(roles)) if kind == "proprio" else choose_signals
     for run in ds.runs:  # name the first file that lacks a channel
         try:
-            choose_signals(set(run.channels))
+            pick(set(run.channels))
         except DeepterraError as exc:
-            raise DeepterraError(f"{run.meta.get('file', ds.source)}: {exc}") from None
-    choice = choose_signals(ds.roles)
-    xs, slips, runs, sessions, times = [], [], [], [], []
+            raise DeepterraError(f"{run.meta.get('file', ds.source)}: input {kind}: {exc}") from None
+    roles = ds.roles
+    choice = {} if kind == "proprio" else choose_signals(roles)
+    channels = proprio_channels(roles) if kind == "proprio" else list(SIGNALS)
+    used = _used_roles(kind, choice, channels, roles)
+    sources = sorted({c for r in used for c in ds.sources.get(r, [r])})
+    leaked = (used & LABEL_ROLES) | (set(sources) & ds.label_sources)
+    if leaked:  # a loader or stand-in bug, never the user's: say exactly what
+        raise DeepterraError(f"{ds.source}: input {kind} would use ground truth {sorted(leaked)}; refused")
+    if kind in ("window", "proprio"):
+        short = [r for r in ds.runs if len(r) < width and r.labelled.any()]
+        if short and len(short) == sum(r.labelled.any() for r in ds.runs):
+            raise DeepterraError(f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
+                                 f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)")
+    xs, slips, runs, sessions, times, terrains = [], [], [], [], [], []
     for run in ds.runs:
         keep = run.labelled if labelled_only else np.ones(len(run), bool)
         if not keep.any():
             continue
-        xs.append(run_inputs(run, choice, kind, n_w, width)[keep])
+        xs.append(run_inputs(run, kind, choice, channels, n_w, width)[keep])
         slips.append(run.slip[keep])
         times.append(run.time[keep])
-        runs.append(np.full(keep.sum(), run.run_id, dtype=object))
-        sessions.append(np.full(keep.sum(), run.session, dtype=object))
-    slip = np.concatenate(slips)
-    y = np.where(np.isfinite(slip), classes.classify(np.nan_to_num(slip, nan=0.0)), -1)
-    return SignalInputs(X=np.concatenate(xs).astype(np.float32), y=y, slip=slip,
-                        time=np.concatenate(times), runs=np.concatenate(runs), sessions=np.concatenate(sessions), kind=kind, signals=choice,
-                        params={"n_w": n_w, "window": width} if kind != "raw" else {})
+        for lst, value in ((runs, run.run_id), (sessions, run.session), (terrains, run.meta.get("terrain", ""))):
+            lst.append(np.full(keep.sum(), value, dtype=object))
+    if not xs:
+        raise DeepterraError(f"{ds.source}: no sample with valid slip")
+    params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in ("window", "proprio") else {}
+    return SignalInputs(X=np.concatenate(xs).astype(np.float32), slip=np.concatenate(slips),
+                        time=np.concatenate(times), runs=np.concatenate(runs), sessions=np.concatenate(sessions),
+                        terrains=np.concatenate(terrains), kind=kind, signals=choice, channels=channels,
+                        sources=sources, params=params)

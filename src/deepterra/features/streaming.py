@@ -3,11 +3,12 @@ and the same numbers as the batch computation in :mod:`deepterra.features.signal
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
 
-from .signals import SIGNALS, STAND_INS
+from .signals import PROPRIO_DERIVED, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, YAW_RATE_FROM_YAW, Derived, stand_in
 
 
 class _RunningVariance:
@@ -31,40 +32,98 @@ class _RunningVariance:
         return max(self.s2 / k - (self.s1 / k) ** 2, 0.0)
 
 
+class _RunningSum:
+    """Sum of the last ``n`` values."""
+
+    def __init__(self, n: int):
+        self.buf, self.total = deque(maxlen=n), 0.0
+
+    def push(self, x: float) -> float:
+        if len(self.buf) == self.buf.maxlen:
+            self.total -= self.buf[0]
+        self.buf.append(x)
+        self.total += x
+        return self.total
+
+
+class _Rate:
+    """Backward difference of a value over time; 0 at the first sample, as the batch path."""
+
+    def __init__(self, unwrap: bool = False):
+        self.prev, self.unwrap = None, unwrap
+
+    def push(self, t: float, v: float) -> float:
+        prev, self.prev = self.prev, (t, v)
+        if prev is None:
+            return 0.0
+        d = v - prev[1]
+        if self.unwrap and abs(d) > math.pi:  # as numpy.unwrap: the step modulo 2 pi
+            d = (d + math.pi) % (2 * math.pi) - math.pi
+        return d / (t - prev[0])
+
+
 class StreamingInputs:
     """Feed samples (time and channels by role) of one run; get the model's input for each.
 
-    ``signals`` is the channel choice a model was trained with (its ``meta["signals"]``)."""
+    ``signals`` is the paper-signal choice a model was trained with (its ``meta["signals"]``);
+    ``channels`` the proprio channel names (its ``meta["channels"]``) for ``kind="proprio"``."""
 
-    def __init__(self, kind: str, signals: dict[str, str], n_w: int = 10, width: int = 32):
-        self.kind, self.signals, self.width = kind, signals, width
+    def __init__(self, kind: str, signals: dict[str, str] | None = None, n_w: int = 10, width: int = 32,
+                 channels: list[str] | None = None):
+        self.kind, self.signals, self.width, self.channels = kind, signals or {}, width, channels or []
         self.var = [_RunningVariance(n_w) for _ in range(3)]
         self.window: deque = deque(maxlen=width)
-        self.prev: tuple[float, dict] | None = None
+        self.rates = {sig: _Rate() for sig in SIGNALS}
+        self.derived = {d.label: (d, _Rate()) for d in PROPRIO_DERIVED}
+        self.yaw_rate = _Rate(unwrap=True)
+        self.dv_accel, self.odom_history = _RunningSum(width), deque(maxlen=width + 1)
+        self.t_prev: float | None = None
 
-    def _signal(self, sig: str, t: float, ch: dict) -> float:
-        choice = self.signals[sig]
-        if choice in ch:
-            return float(ch[choice])
-        for option in STAND_INS[sig]:
-            if isinstance(option, tuple) and option[0] == choice:
-                if option[2] == ("pitch",):  # causal derivative: needs the previous sample
-                    if self.prev is None:
-                        return 0.0
-                    t0, ch0 = self.prev
-                    return (float(ch["pitch"]) - float(ch0["pitch"])) / (t - t0)
-                return float(option[1]({k: np.asarray(ch[k]) for k in option[2]}, None))
-        raise KeyError(f"sample lacks channel {choice!r} for {sig}")
+    def _derived(self, d: Derived, rate: _Rate, t: float, ch: dict) -> float:
+        v = float(d.value({k: float(ch[k]) for k in d.needs}))
+        return rate.push(t, v) if d.rate else v
+
+    def _paper(self, t: float, ch: dict) -> np.ndarray:
+        out = []
+        for sig in SIGNALS:
+            option = stand_in(sig, self.signals[sig])
+            out.append(float(ch[option]) if isinstance(option, str) else self._derived(option, self.rates[sig], t, ch))
+        return np.array(out, dtype=np.float32)
+
+    def _proprio(self, t: float, ch: dict) -> np.ndarray:
+        ch = dict(ch)
+        if "gyro_z" not in ch and "yaw" in ch:
+            ch["gyro_z"] = self.yaw_rate.push(t, float(ch["yaw"]))
+        dt = 0.0 if self.t_prev is None else t - self.t_prev
+        out = []
+        for name in self.channels:
+            if name in PROPRIO_MEASURED and name in ch:
+                out.append(float(ch[name]))
+            elif name == YAW_RATE_FROM_YAW:
+                out.append(ch["gyro_z"])
+            elif name in self.derived:
+                out.append(self._derived(*self.derived[name], t, ch))
+            elif name in WINDOW_DERIVED:
+                out.append(name)  # filled below, once per sample
+            else:
+                raise KeyError(f"sample lacks channel {name!r} of the proprio input")
+        if any(name in WINDOW_DERIVED for name in self.channels):
+            dv_accel = self.dv_accel.push(float(ch["accel_x"]) * dt)
+            self.odom_history.append(float(ch["odom_speed"]))
+            dv_odom = self.odom_history[-1] - self.odom_history[0]
+            values = {"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}
+            out = [values[v] if isinstance(v, str) else v for v in out]
+        return np.array(out, dtype=np.float32)
 
     def push(self, t: float, channels: dict[str, float]) -> np.ndarray:
-        raw = np.array([self._signal(s, t, channels) for s in SIGNALS], dtype=np.float32)
-        self.prev = (t, dict(channels))
-        self.window.append(raw)
+        vec = self._proprio(t, channels) if self.kind == "proprio" else self._paper(t, channels)
+        self.t_prev = t
+        self.window.append(vec)
         if self.kind == "raw":
-            return raw
-        if self.kind == "window":
+            return vec
+        if self.kind in ("window", "proprio"):
             hist = list(self.window)
             pad = [hist[0]] * (self.width - len(hist))
             return np.stack(pad + hist)
-        v = [self.var[j].push(float(raw[j + 1])) for j in range(3)]
-        return np.array([abs(raw[0]), *v], dtype=np.float32)
+        v = [self.var[j].push(float(vec[j + 1])) for j in range(3)]
+        return np.array([abs(vec[0]), *v], dtype=np.float32)

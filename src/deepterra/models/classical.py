@@ -1,4 +1,5 @@
-"""Classical learners (scikit-learn): RBF SVM and MLPs, on flattened, standardised inputs."""
+"""Classical learners (scikit-learn): RBF SVM and MLPs on flattened, standardised inputs; histogram gradient
+boosting on window statistics. Each is a classifier or, with ``task="regress"``, a regressor of the same kind."""
 
 from __future__ import annotations
 
@@ -9,11 +10,12 @@ import numpy as np
 import skops.io as sio
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.calibration import CalibratedClassifierCV
+from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 from sklearn.exceptions import ConvergenceWarning
-from sklearn.neural_network import MLPClassifier
+from sklearn.neural_network import MLPClassifier, MLPRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
-from sklearn.svm import SVC
+from sklearn.svm import SVC, SVR
 
 from ..errors import DeepterraError
 from .registry import register
@@ -21,34 +23,58 @@ from .registry import register
 #: Types skops may rebuild beyond its own default trust list (plain optimiser state, no code).
 _TRUSTED = {"sklearn.neural_network._stochastic_optimizers.AdamOptimizer",
             "sklearn.neural_network._stochastic_optimizers.SGDOptimizer",
-            "sklearn.calibration._CalibratedClassifier", "sklearn.calibration._SigmoidCalibration"}
+            "sklearn.calibration._CalibratedClassifier", "sklearn.calibration._SigmoidCalibration",
+            # histogram gradient boosting: its bin edges, trees as arrays, and loss objects
+            "sklearn.ensemble._hist_gradient_boosting.binning._BinMapper",
+            "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
+            "sklearn._loss.link.Interval", "sklearn._loss.link.IdentityLink", "sklearn._loss.link.MultinomialLogit",
+            "sklearn._loss.link.LogitLink",
+            "sklearn._loss.loss.HalfMultinomialLoss", "sklearn._loss.loss.HalfSquaredError",
+            "sklearn._loss.loss.HalfBinomialLoss", "sklearn._loss._loss.CyHalfMultinomialLoss",
+            "sklearn._loss._loss.CyHalfSquaredError", "sklearn._loss._loss.CyHalfBinomialLoss"}
 ESTIMATOR_FILE = "estimator.skops"
+TASKS = ("classify", "regress")
+
+
+def check_task(task: str) -> None:
+    if task not in TASKS:
+        raise DeepterraError(f"task {task!r}: expected one of {', '.join(TASKS)}")
 
 
 class SklearnModel(ClassifierMixin, BaseEstimator):
-    """Flatten -> standardise -> a scikit-learn classifier. Classes are always 0..n_classes-1,
-    so a class missing from one training split still gets a (zero) probability column."""
+    """Features -> (standardise) -> a scikit-learn classifier or regressor. Classes are always
+    0..n_classes-1, so a class missing from one training split still gets a (zero) probability column."""
 
     history_ = None
+    scale = True  # standardise before the estimator (trees need not)
 
     def _estimator(self):
         raise NotImplementedError
 
+    def _features(self, X) -> np.ndarray:
+        return _flat(X)
+
     def fit(self, X, y, eval_set=None):
+        check_task(self.task)
         self.classes_ = np.arange(self.n_classes)
-        self.pipeline_ = make_pipeline(StandardScaler(), self._estimator())
+        steps = [StandardScaler()] if self.scale else []
+        self.pipeline_ = make_pipeline(*steps, self._estimator())
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", (ConvergenceWarning, FutureWarning))
-            self.pipeline_.fit(_flat(X), y)
+            self.pipeline_.fit(self._features(X), y)
         return self
 
     def predict_proba(self, X):
+        if self.task == "regress":
+            raise DeepterraError(f"{self.registry_name}: a regressor has no class probabilities")
         seen = self.pipeline_.classes_
         proba = np.zeros((len(X), self.n_classes))
-        proba[:, seen] = self.pipeline_.predict_proba(_flat(X))
+        proba[:, seen] = self.pipeline_.predict_proba(self._features(X))
         return proba
 
     def predict(self, X):
+        if self.task == "regress":
+            return self.pipeline_.predict(self._features(X))
         return self.predict_proba(X).argmax(axis=1)
 
     def save_files(self, folder: Path) -> None:
@@ -77,17 +103,19 @@ class SVMClassifier(SklearnModel):
     one-vs-one vote, and ``predict_proba`` gives a softmax of the one-vs-rest decision values, uncalibrated."""
 
     def __init__(self, n_classes: int = 3, C: float = 1.0, gamma: str | float = "scale", probability: bool = True,
-                 random_state: int = 0):
+                 random_state: int = 0, task: str = "classify"):
         self.n_classes, self.C, self.gamma, self.random_state = n_classes, C, gamma, random_state
-        self.probability = probability
+        self.probability, self.task = probability, task
 
     def _estimator(self):
+        if self.task == "regress":
+            return SVR(kernel="rbf", C=self.C, gamma=self.gamma)
         svc = SVC(kernel="rbf", C=self.C, gamma=self.gamma, random_state=self.random_state,
                   decision_function_shape="ovr")
         return CalibratedClassifierCV(svc, ensemble=False, cv=3) if self.probability else svc
 
     def predict_proba(self, X):
-        if self.probability:
+        if self.probability or self.task == "regress":
             return super().predict_proba(X)
         seen = self.pipeline_.classes_
         d = np.atleast_2d(self.pipeline_.decision_function(_flat(X)))
@@ -99,7 +127,7 @@ class SVMClassifier(SklearnModel):
         return proba
 
     def predict(self, X):
-        if self.probability:
+        if self.probability or self.task == "regress":
             return super().predict(X)
         return self.pipeline_.predict(_flat(X))
 
@@ -110,13 +138,14 @@ class MLPModel(SklearnModel):
     Registered also as ``mlp``, the slip study's name for it."""
 
     def __init__(self, n_classes: int = 3, hidden: tuple[int, ...] = (30,), learning_rate: float = 0.01,
-                 max_iter: int = 200, random_state: int = 0):
+                 max_iter: int = 200, random_state: int = 0, task: str = "classify"):
         self.n_classes, self.hidden, self.learning_rate = n_classes, tuple(hidden), learning_rate
-        self.max_iter, self.random_state = max_iter, random_state
+        self.max_iter, self.random_state, self.task = max_iter, random_state, task
 
     def _estimator(self):
-        return MLPClassifier(hidden_layer_sizes=self.hidden, learning_rate_init=self.learning_rate,
-                             max_iter=self.max_iter, random_state=self.random_state)
+        kind = MLPRegressor if self.task == "regress" else MLPClassifier
+        return kind(hidden_layer_sizes=self.hidden, learning_rate_init=self.learning_rate,
+                    max_iter=self.max_iter, random_state=self.random_state)
 
 
 @register("mlp15x15")
@@ -124,5 +153,38 @@ class MLP15x15Model(MLPModel):
     """The paper's second image MLP: two hidden layers of 15, learning rate 0.01."""
 
     def __init__(self, n_classes: int = 3, hidden: tuple[int, ...] = (15, 15), learning_rate: float = 0.01,
-                 max_iter: int = 200, random_state: int = 0):
-        super().__init__(n_classes, hidden, learning_rate, max_iter, random_state)
+                 max_iter: int = 200, random_state: int = 0, task: str = "classify"):
+        super().__init__(n_classes, hidden, learning_rate, max_iter, random_state, task)
+
+
+def window_statistics(X) -> np.ndarray:
+    """Per channel of (n, W, C) windows: mean, std, min, max, last value and last - first (the trend);
+    feature vectors (n, F) pass as they are."""
+    X = np.asarray(X, dtype=np.float32)
+    if X.ndim == 2:
+        return X
+    if X.ndim != 3:
+        raise DeepterraError(f"window statistics: expected (n, W, C) windows or (n, F) vectors, got shape {X.shape}")
+    return np.concatenate([X.mean(1), X.std(1), X.min(1), X.max(1), X[:, -1], X[:, -1] - X[:, 0]], axis=1)
+
+
+@register("gbm")
+class GBMModel(SklearnModel):
+    """Histogram gradient boosting (scikit-learn) on window statistics: the project's tree model for signal
+    windows. A fixed number of boosting rounds (no early stopping), so a seed gives the same model."""
+
+    scale = False
+
+    def __init__(self, n_classes: int = 3, max_iter: int = 300, learning_rate: float = 0.1, max_leaf_nodes: int = 31,
+                 l2_regularization: float = 1.0, random_state: int = 0, task: str = "classify"):
+        self.n_classes, self.max_iter, self.learning_rate = n_classes, max_iter, learning_rate
+        self.max_leaf_nodes, self.l2_regularization = max_leaf_nodes, l2_regularization
+        self.random_state, self.task = random_state, task
+
+    def _features(self, X):
+        return window_statistics(X)
+
+    def _estimator(self):
+        kind = HistGradientBoostingRegressor if self.task == "regress" else HistGradientBoostingClassifier
+        return kind(max_iter=self.max_iter, learning_rate=self.learning_rate, max_leaf_nodes=self.max_leaf_nodes,
+                    l2_regularization=self.l2_regularization, early_stopping=False, random_state=self.random_state)

@@ -1,8 +1,10 @@
 """Neural networks (PyTorch) behind the scikit-learn contract, with the paper's Keras settings.
 
-Training follows Keras 2.x as the paper used it: Glorot-uniform weights and zero biases,
-Adadelta with learning rate 1.0, rho 0.95, eps 1e-7, batch 100, 35 epochs, softmax
-cross-entropy. ``history_`` holds accuracy per epoch (train, and test when an eval set is given).
+The paper's nets train as Keras 2.x did when the paper used it: Glorot-uniform weights and zero biases,
+Adadelta with learning rate 1.0, rho 0.95, eps 1e-7, batch 100, 35 epochs, softmax cross-entropy.
+The project's own nets (``tcn``) override the optimiser and schedule. With ``task="regress"`` a net has
+one output trained on squared error. ``history_`` holds accuracy (classes) or mean absolute error
+(regression) per epoch, for train, and test when an eval set is given.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from safetensors.torch import load_file, save_file
 from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
+from .classical import check_task
 from .registry import register
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -39,8 +42,27 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         X = (np.asarray(X, dtype=np.float32) - self.mean_) / self.scale_
         return torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
 
+    @property
+    def n_outputs(self) -> int:
+        return 1 if self.task == "regress" else self.n_classes
+
+    def _optimizer(self, params):
+        """Keras 2.x's Adadelta, as the paper trained."""
+        return torch.optim.Adadelta(params, lr=self.learning_rate, rho=0.95, eps=1e-7)
+
+    def _scheduler(self, opt, steps: int):
+        """A learning-rate schedule stepped once per batch; none for the paper's nets."""
+        return None
+
+    def _score(self, out: torch.Tensor, y: torch.Tensor) -> float:
+        """Sum of per-sample accuracy (classes) or absolute error (regression) over a batch."""
+        if self.task == "regress":
+            return float((out.squeeze(1) - y).abs().sum())
+        return float((out.argmax(1) == y).sum())
+
     # -- contract ----------------------------------------------------------------------------
     def fit(self, X, y, eval_set=None):
+        check_task(self.task)
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
         torch.manual_seed(self.random_state)
@@ -51,13 +73,18 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.input_shape_ = tuple(X.shape[1:])
         self.classes_ = np.arange(self.n_classes)
         self.net_ = self._network(self.input_shape_).to(self.device)
-        _glorot(self.net_)
-        opt = torch.optim.Adadelta(self.net_.parameters(), lr=self.learning_rate, rho=0.95, eps=1e-7)
-        loss_fn = nn.CrossEntropyLoss()
-        Xt, yt = self._prepare(X), torch.from_numpy(y.astype(np.int64))
-        history = {"epoch": [], "train_accuracy": [], "loss": []}
+        self._init_weights(self.net_)
+        opt = self._optimizer(self.net_.parameters())
+        regress = self.task == "regress"
+        loss_fn = (lambda out, target: nn.functional.mse_loss(out.squeeze(1), target)) if regress \
+            else nn.CrossEntropyLoss()
+        Xt = self._prepare(X)
+        yt = torch.from_numpy(y.astype(np.float32 if regress else np.int64))
+        sched = self._scheduler(opt, self.epochs * -(-len(Xt) // self.batch_size))
+        metric = "mae" if regress else "accuracy"
+        history = {"epoch": [], f"train_{metric}": [], "loss": []}
         if eval_set is not None:
-            history["test_accuracy"] = []
+            history[f"test_{metric}"] = []
         for epoch in range(self.epochs):
             self.net_.train()
             order = torch.randperm(len(Xt), generator=gen)
@@ -70,26 +97,38 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                 loss = loss_fn(logits, yb)
                 loss.backward()
                 opt.step()
+                if sched is not None:
+                    sched.step()
                 total_loss += float(loss.detach()) * len(idx)
-                correct += int((logits.argmax(1) == yb).sum())
+                correct += self._score(logits.detach(), yb)
             history["epoch"].append(epoch + 1)
-            history["train_accuracy"].append(correct / len(Xt))
+            history[f"train_{metric}"].append(correct / len(Xt))
             history["loss"].append(total_loss / len(Xt))
             if eval_set is not None:
-                history["test_accuracy"].append(float((self.predict(eval_set[0]) == np.asarray(eval_set[1])).mean()))
+                pred, truth = self.predict(eval_set[0]), np.asarray(eval_set[1])
+                history[f"test_{metric}"].append(float(np.abs(pred - truth).mean() if regress else (pred == truth).mean()))
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
         self.history_ = history
         return self
 
     @torch.no_grad()
-    def predict_proba(self, X):
+    def _outputs(self, X) -> np.ndarray:
         self.net_.eval()
         Xt = self._prepare(X)
-        out = [torch.softmax(self.net_(Xt[i:i + 1000].to(self.device)), dim=1).cpu() for i in range(0, len(Xt), 1000)]
+        out = [self.net_(Xt[i:i + 1000].to(self.device)).cpu() for i in range(0, len(Xt), 1000)]
         return torch.cat(out).numpy().astype(float)
 
+    def predict_proba(self, X):
+        if self.task == "regress":
+            raise ValueError(f"{self.registry_name}: a regressor has no class probabilities")
+        logits = self._outputs(X)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
     def predict(self, X):
+        if self.task == "regress":
+            return self._outputs(X)[:, 0]
         return self.predict_proba(X).argmax(axis=1)
 
     # -- persistence: plain tensors, no code -------------------------------------------------
@@ -113,19 +152,20 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.net_.load_state_dict({k[4:]: v for k, v in tensors.items()})
 
 
-def _glorot(net: nn.Module) -> None:
-    """Keras defaults: Glorot-uniform kernels, zero biases."""
-    for m in net.modules():
-        if isinstance(m, (nn.Linear, nn.Conv1d, nn.Conv2d)):
-            nn.init.xavier_uniform_(m.weight)
-            nn.init.zeros_(m.bias)
+    def _init_weights(self, net: nn.Module) -> None:
+        """Keras defaults: Glorot-uniform kernels, zero biases."""
+        for m in net.modules():
+            if isinstance(m, (nn.Linear, nn.Conv1d, nn.Conv2d)):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
 
 class _NetParams(TorchClassifier):
     def __init__(self, n_classes: int = 3, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu"):
+                 random_state: int = 0, device: str = "cpu", task: str = "classify"):
         self.n_classes, self.epochs, self.batch_size = n_classes, epochs, batch_size
-        self.learning_rate, self.random_state, self.device = learning_rate, random_state, device
+        self.learning_rate, self.random_state, self.device, self.task = learning_rate, random_state, device, task
 
 
 @register("dnn")
@@ -134,7 +174,7 @@ class DNNClassifier(_NetParams):
 
     def _network(self, input_shape):
         return nn.Sequential(nn.Flatten(), nn.Linear(int(np.prod(input_shape)), 100), nn.Sigmoid(),
-                             nn.Linear(100, self.n_classes))
+                             nn.Linear(100, self.n_outputs))
 
 
 class _Channels(nn.Module):
@@ -163,8 +203,67 @@ class CNN1DClassifier(_NetParams):
             nn.MaxPool1d(2) if length >= 2 else nn.Identity(),
             nn.Dropout(0.1), nn.Flatten(),
             nn.Linear(32 * pooled, 100), nn.ReLU(),
-            nn.Linear(100, self.n_classes),
+            nn.Linear(100, self.n_outputs),
         )
+
+
+class _CausalBlock(nn.Module):
+    """Two dilated causal convolutions (left padding only: an output never sees a later sample), batch norm,
+    ReLU, dropout, and a residual connection."""
+
+    def __init__(self, channels: int, kernel: int, dilation: int, dropout: float):
+        super().__init__()
+        self.pad = (kernel - 1) * dilation
+        self.conv1 = nn.Conv1d(channels, channels, kernel, dilation=dilation, bias=False)
+        self.conv2 = nn.Conv1d(channels, channels, kernel, dilation=dilation, bias=False)
+        self.bn1, self.bn2 = nn.BatchNorm1d(channels), nn.BatchNorm1d(channels)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x):
+        h = self.drop(torch.relu(self.bn1(self.conv1(nn.functional.pad(x, (self.pad, 0))))))
+        h = self.bn2(self.conv2(nn.functional.pad(h, (self.pad, 0))))
+        return torch.relu(x + h)
+
+
+class _TCN(nn.Module):
+    def __init__(self, channels_in: int, width: int, levels: int, kernel: int, dropout: float, n_out: int):
+        super().__init__()
+        self.inp = nn.Sequential(_Channels(), nn.Conv1d(channels_in, width, 1))
+        self.blocks = nn.Sequential(*[_CausalBlock(width, kernel, 2 ** i, dropout) for i in range(levels)])
+        self.head = nn.Linear(2 * width, n_out)
+
+    def forward(self, x):
+        h = self.blocks(self.inp(x))
+        return self.head(torch.cat([h[:, :, -1], h.mean(2)], dim=1))  # the latest step and the window's summary
+
+
+@register("tcn")
+class TCNClassifier(_NetParams):
+    """The project's temporal convolutional net over a signal window: a 1x1 stem, ``levels`` residual blocks
+    of dilated causal convolutions (dilation 1, 2, 4, …; receptive field 1 + 2 (k - 1)(2^levels - 1) samples),
+    then the last step and the window mean into a linear head. AdamW with a cosine schedule, batch 128."""
+
+    def __init__(self, n_classes: int = 3, epochs: int = 25, batch_size: int = 128, learning_rate: float = 3e-3,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", width: int = 32, levels: int = 4,
+                 kernel: int = 3, dropout: float = 0.1, weight_decay: float = 1e-2):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+        self.width, self.levels, self.kernel, self.dropout, self.weight_decay = width, levels, kernel, dropout, weight_decay
+
+    def _norm_axes(self, ndim):
+        return (0, 1) if ndim == 3 else (0,)
+
+    def _network(self, input_shape):
+        channels = 1 if len(input_shape) == 1 else input_shape[1]
+        return _TCN(channels, self.width, self.levels, self.kernel, self.dropout, self.n_outputs)
+
+    def _init_weights(self, net):
+        pass  # PyTorch's defaults (Kaiming-uniform) suit ReLU nets with batch norm
+
+    def _optimizer(self, params):
+        return torch.optim.AdamW(params, lr=self.learning_rate, weight_decay=self.weight_decay)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
 
 
 class _Image(nn.Module):
@@ -178,8 +277,8 @@ class _ImageNet(_NetParams):
     """Shared by the paper's two image CNNs: 3 x 3 'valid' convolutions (Keras' default), ReLU."""
 
     def __init__(self, n_classes: int = 11, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu"):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device)
+                 random_state: int = 0, device: str = "cpu", task: str = "classify"):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
 
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
@@ -192,7 +291,7 @@ class _ImageNet(_NetParams):
         body = nn.Sequential(_Image(), *self._features(channels), nn.Flatten())
         with torch.no_grad():
             flat = body(torch.zeros(1, *input_shape)).shape[1]
-        return nn.Sequential(*body, nn.Linear(flat, 100), nn.ReLU(), nn.Linear(100, self.n_classes))
+        return nn.Sequential(*body, nn.Linear(flat, 100), nn.ReLU(), nn.Linear(100, self.n_outputs))
 
 
 def _conv(cin, cout):

@@ -79,21 +79,52 @@ def epochs_figure(results: list[dict], title: str, path: Path) -> Path | None:
     curves = [r for r in results if r.get("history")]
     if not curves:
         return None
+    metric = "mae" if "train_mae" in curves[0]["history"] else "accuracy"
+    scale = 1.0 if metric == "mae" else 100.0
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for n, r in enumerate(curves):
         h, c = r["history"], _COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None
         ep = np.asarray(h["epoch"])
-        key = "test_accuracy" if "test_accuracy" in h else "train_accuracy"
-        mean, std = 100 * np.asarray(h[key]), 100 * np.asarray(h[f"{key}_std"])
+        key = f"test_{metric}" if f"test_{metric}" in h else f"train_{metric}"
+        mean, std = scale * np.asarray(h[key]), scale * np.asarray(h[f"{key}_std"])
         line, = ax.plot(ep, mean, color=c, label=f"{r['model'].upper()} ({r['input']}), test")
         ax.fill_between(ep, mean - std, mean + std, color=line.get_color(), alpha=0.15)
-        ax.plot(ep, 100 * np.asarray(h["train_accuracy"]), color=line.get_color(), ls=":", lw=1)
+        ax.plot(ep, scale * np.asarray(h[f"train_{metric}"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xlabel("epoch")
-    ax.set_ylabel("accuracy [%] (dotted: train)")
+    ax.set_ylabel("mean absolute error of slip (dotted: train)" if metric == "mae" else "accuracy [%] (dotted: train)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def reliability_figure(results: list[dict], title: str, path: Path) -> Path | None:
+    """Accuracy against confidence (the top class's probability) in ten bins, summed over runs; the
+    diagonal is perfect calibration. The legend gives each model's expected calibration error."""
+    curves = [r for r in results if r.get("reliability")]
+    if not curves:
+        return None
+    fig, ax = plt.subplots(figsize=(5.6, 5.0), layout="constrained")
+    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="perfectly calibrated")
+    for n, r in enumerate(curves):
+        rel = r["reliability"]
+        count = np.asarray(rel["count"], float)
+        used = count > 0
+        conf = np.asarray(rel["confidence"])[used] / count[used]
+        acc = np.asarray(rel["correct"])[used] / count[used]
+        ax.plot(conf, acc, marker="o", ms=3 + 5 * np.sqrt(count[used] / count.max()).mean(),
+                color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
+                label=f"{r['model'].upper()} ({r['input']}), ECE {r['ece_mean']:.3f}")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("confidence (probability of the predicted class)")
+    ax.set_ylabel("accuracy of those predictions")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -112,5 +143,6 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
         paths.append(confusion_matrix_figure(
             r, names, f"{r['model'].upper()} ({r['input']}) — {100 * r['accuracy_mean']:.1f}% — {split} split",
             folder / f"confusion_{_slug(r['model'], r['input'])}.png"))
-    ep = epochs_figure(results, f"Accuracy per epoch — {label}", folder / "epochs.png")
-    return paths + ([ep] if ep else [])
+    ep = epochs_figure(results, f"Learning curves — {label}", folder / "epochs.png")
+    rel = reliability_figure(results, f"Reliability — {label}", folder / "reliability.png")
+    return paths + [p for p in (ep, rel) if p]

@@ -17,10 +17,11 @@ from ..progress import progress_bar
 from ..report.figures import study_figures
 
 
-def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu", **params):
+def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu",
+                 task: str = "classify", **params):
     """Run i gets seed + i; nets get the epoch count and device when given."""
     takes = create(name).get_params()
-    extra = dict(params)
+    extra = dict(params, task=task)
     if epochs is not None and "epochs" in takes:
         extra["epochs"] = epochs
     if "device" in takes:
@@ -35,26 +36,34 @@ EVALUATION_PARAMS = {"svm": {"probability": False}}
 
 def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
-             model_params: dict | None = None, store=None) -> list[dict]:
-    """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits."""
+             model_params: dict | None = None, store=None, target: np.ndarray | None = None,
+             classify=None) -> list[dict]:
+    """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
+    With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`)."""
     model_params = EVALUATION_PARAMS if model_params is None else model_params
     splits = protocol.splits(y, groups)
-    task = bar.add_task("evaluating", total=len(pairs) * protocol.runs)
+    n_runs = len(splits)
+    task = bar.add_task("evaluating", total=len(pairs) * n_runs)
+    held_out = protocol.held_out(groups)
     results = []
     for name, kind in pairs:
-        factory = make_factory(name, n_classes, protocol.seed, epochs, device, **model_params.get(name, {}))
+        params = {} if target is not None else model_params.get(name, {})  # (vote-only SVM: a classifier setting)
+        factory = make_factory(name, n_classes, protocol.seed, epochs, device,
+                               task="classify" if target is None else "regress", **params)
 
         def make(i, name=name, kind=kind, factory=factory):
             est = factory(i)
-            label = f"{name} · {kind} · {protocol.split} · run {i + 1}/{protocol.runs}"
+            label = f"{name} · {kind} · {protocol.split} · run {i + 1}/{n_runs}"
             bar.update(task, description=label)
             if hasattr(est, "on_epoch"):
                 est.on_epoch = lambda e, n: bar.update(task, description=f"{label} · epoch {e}/{n}")
             return est
 
         ev = evaluate(make, inputs[kind], y, splits, n_classes, name, kind, on_run=lambda i: bar.advance(task),
-                      store=store)
+                      store=store, target=target, classify=classify)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
+        if held_out:
+            ev.extra["held_out"] = held_out
         results.append(ev.to_dict())
     return results
 

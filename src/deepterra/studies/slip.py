@@ -4,6 +4,10 @@ Python API behind ``deepterra slip …``::
 
     from deepterra.studies import slip
     study = slip.evaluate("drive", models=["svm", "cnn1d"], inputs=["filtered", "raw"], out="out/slip")
+    study = slip.evaluate("drive", models=["gbm", "tcn"], inputs=["proprio"], group="session", out="out/slip-proprio")
+
+Inputs come from ``deepterra.features.signals`` without labels; this study's labeller turns the ground-truth
+slip into classes (``target="class"``) or keeps it as the regression target (``target="slip"``).
 """
 
 from __future__ import annotations
@@ -19,15 +23,17 @@ from ..data.signals import SignalDataset, SlipClasses
 from ..data.sources import load_signal_dataset
 from ..data.tabular import LogMapping
 from ..errors import DeepterraError
-from ..evaluation.protocol import Protocol
-from ..features.signals import INPUTS, build_inputs
+from ..evaluation.protocol import Protocol, regression_metrics
+from ..features.signals import INPUTS, SignalInputs, build_inputs
 from ..models.persist import load_model, save_model
 from ..paths import atomic_open
 from ..progress import progress_bar
 from .common import Timer, check_models, fit_with_progress, make_factory, run_grid, study_document, write_study
 
-MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
-GROUPS = ("run", "session")
+PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
+MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
+GROUPS = ("run", "session", "terrain")
+TARGETS = ("class", "slip")
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,10 @@ class SlipSettings:
     thresholds: tuple[float, ...] = (0.3, 0.6)
     n_w: int = 10
     window: int = 32
+
+    def __post_init__(self):
+        if self.n_w < 1 or self.window < 1:
+            raise DeepterraError(f"window lengths must be >= 1 sample, got --n-w {self.n_w}, --window {self.window}")
 
     @property
     def classes(self) -> SlipClasses:
@@ -82,103 +92,154 @@ def evaluate(data, out, **kwargs) -> dict:
     return study
 
 
-def run_study(data, models=MODELS, inputs=("filtered", "raw"), runs: int = 10, split: str = "grouped",
-              group: str = "run", seed: int = 0, epochs: int | None = None, max_samples: int | None = 15000,
-              settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None,
-              device: str = "cpu", show_progress: bool = True, store=None) -> dict:
-    """The slip study's results object (the ``results.json`` schema), written nowhere."""
-    models, inputs = list(models), list(inputs)
+def _groups(inp: SignalInputs, group: str) -> np.ndarray:
+    if group == "terrain" and not all(inp.terrains):
+        raise DeepterraError("--group terrain: the data does not say which terrain each run is on "
+                             "(DRIVE does; for your own logs, split by session instead)")
+    return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[group]
+
+
+def _check_choices(models, inputs, group, target) -> None:
     check_models(models, MODELS + ("mlp30", "mlp15x15"))
     bad = [i for i in inputs if i not in INPUTS]
     if bad:
         raise DeepterraError(f"--inputs: unknown {', '.join(bad)}; expected one of {', '.join(INPUTS)}")
     if group not in GROUPS:
         raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
+    if target not in TARGETS:
+        raise DeepterraError(f"--target {target!r}: expected class (slip classes) or slip (regression)")
+
+
+def run_study(data, models=PAPER_MODELS, inputs=("filtered", "raw"), runs: int = 10, split: str = "grouped",
+              group: str = "run", seed: int = 0, epochs: int | None = None, max_samples: int | None = 15000,
+              settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None, target: str = "class",
+              device: str = "cpu", show_progress: bool = True, store=None) -> dict:
+    """The slip study's results object (the ``results.json`` schema), written nowhere."""
+    models, inputs = list(models), list(inputs)
+    _check_choices(models, inputs, group, target)
     protocol = Protocol(runs=runs, split=split, seed=seed)
     with Timer() as timer:
         ds = load(data, mapping)
         classes = settings.classes
-        built = {k: build_inputs(ds, k, classes, settings.n_w, settings.window) for k in inputs}
+        built = {k: build_inputs(ds, k, settings.n_w, settings.window) for k in inputs}
         first = built[inputs[0]]
-        keep = _subsample(len(first.y), max_samples, seed)
-        y = first.y[keep]
+        keep = _subsample(len(first.slip), max_samples, seed)
+        slip_values = first.slip[keep]
+        y = classes.classify(slip_values)
         present = np.unique(y)
         if len(present) < 2:
             raise DeepterraError(f"{ds.source}: only class {classes.names[present[0]]} present; need at least two slip classes")
-        groups = (first.runs if group == "run" else first.sessions)[keep]
+        groups = _groups(first, group)[keep]
         with progress_bar(show_progress) as bar:
             results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
-                               y, groups, protocol, len(classes.names), bar, epochs, device, store=store)
+                               y, groups, protocol, len(classes.names), bar, epochs, device, store=store,
+                               target=slip_values if target == "slip" else None, classify=classes.classify)
+    counts = np.bincount(y, minlength=len(classes.names))
     dataset = {
         "name": ds.name, "source": ds.source, "n_samples": int(len(y)),
-        "n_labelled_total": int(len(first.y)), "n_groups": int(len(np.unique(groups))),
+        "n_labelled_total": int(len(first.slip)), "n_groups": int(len(np.unique(groups))),
         "classes": list(classes.names), "thresholds": list(classes.thresholds),
-        "class_counts": {n: int((y == i).sum()) for i, n in enumerate(classes.names)},
-        "signals": first.signals, "dropped": ds.dropped, "notes": ds.notes,
+        "class_counts": {n: int(c) for n, c in zip(classes.names, counts)},
+        "baseline": {"majority_class": classes.names[int(counts.argmax())],
+                     "accuracy": float(counts.max() / counts.sum())},
+        "signals": next((b.signals for b in built.values() if b.signals), {}),
+        "label_sources": sorted(ds.label_sources), "dropped": ds.dropped, "notes": ds.notes,
     }
-    inputs_used = {k: {"n_w": settings.n_w} if k == "filtered" else {"window": settings.window} if k == "window"
-                   else {} for k in inputs}
-    protocol_used = {**protocol.to_dict(), "group": group if split == "grouped" else None, "max_samples": max_samples}
-    study = study_document("slip", dataset, protocol_used, inputs_used, results, timer.seconds, epochs=epochs,
-                           device=device)
+    if group == "terrain" or ds.runs[0].meta.get("terrain"):
+        terr, n = np.unique(first.terrains[keep], return_counts=True)
+        dataset["terrain_counts"] = {str(t): int(c) for t, c in zip(terr, n)}
+    protocol_used = {**protocol.to_dict(), "group": group if split != "random" else None, "max_samples": max_samples}
+    study = study_document("slip", dataset, protocol_used, {k: b.describe() for k, b in built.items()}, results,
+                           timer.seconds, target=target, epochs=epochs, device=device)
     return study
 
 
 def fit(data, out, model: str = "svm", input: str = "filtered", seed: int = 0, epochs: int | None = None,
         max_samples: int | None = None, settings: SlipSettings = SlipSettings(),
-        mapping: LogMapping | None = None, device: str = "cpu", show_progress: bool = True) -> Path:
-    """Train one model on all labelled samples and save it with its preprocessing and thresholds."""
-    check_models([model], MODELS + ("mlp30", "mlp15x15"))
+        mapping: LogMapping | None = None, target: str = "class", device: str = "cpu",
+        show_progress: bool = True) -> Path:
+    """Train one model on all labelled samples and save it with its preprocessing, channels and thresholds."""
+    _check_choices([model], [input], "run", target)
     ds = load(data, mapping)
     classes = settings.classes
-    inp = build_inputs(ds, input, classes, settings.n_w, settings.window)
-    keep = _subsample(len(inp.y), max_samples, seed)
-    est = make_factory(model, len(classes.names), seed, epochs, device)(0)
-    fit_with_progress(est, inp.X[keep], inp.y[keep], f"fitting {model} on {input}", show_progress)
-    meta = {"study": "slip", "input": input, "classes": classes.to_dict(), "n_w": settings.n_w,
-            "window": settings.window, "signals": inp.signals,
+    inp = build_inputs(ds, input, settings.n_w, settings.window)
+    keep = _subsample(len(inp.slip), max_samples, seed)
+    y = classes.classify(inp.slip[keep])
+    task = "regress" if target == "slip" else "classify"
+    est = make_factory(model, len(classes.names), seed, epochs, device, task=task)(0)
+    fit_with_progress(est, inp.X[keep], inp.slip[keep] if task == "regress" else y, f"fitting {model} on {input}",
+                      show_progress)
+    meta = {"study": "slip", "input": input, "target": target, "classes": classes.to_dict(), "n_w": settings.n_w,
+            "window": settings.window, "signals": inp.signals, "channels": inp.channels,
             "trained_on": {"source": ds.source, "n_samples": int(len(keep)),
-                           "class_counts": {n: int((inp.y[keep] == i).sum()) for i, n in enumerate(classes.names)}}}
+                           "class_counts": {n: int((y == i).sum()) for i, n in enumerate(classes.names)}}}
     save_model(est, Path(out), meta)
     return Path(out)
 
 
-def _model_inputs(model_dir, data, mapping, labelled_only: bool):
+def load_slip_model(model_dir):
+    """A saved slip model, its meta and its classes."""
     est, meta = load_model(Path(model_dir))
     if meta.get("study") != "slip":
         raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a slip model")
     classes = SlipClasses(tuple(meta["classes"]["thresholds"]), tuple(meta["classes"]["names"]))
+    return est, meta, classes
+
+
+def _model_inputs(model_dir, data, mapping, labelled_only: bool):
+    est, meta, classes = load_slip_model(model_dir)
     ds = load(data, mapping, require_slip=labelled_only)
-    inp = build_inputs(ds, meta["input"], classes, meta["n_w"], meta["window"], labelled_only=labelled_only)
+    inp = build_inputs(ds, meta["input"], meta["n_w"], meta["window"], labelled_only=labelled_only)
     if inp.signals != meta["signals"]:
         diff = [f"{k}: model {meta['signals'][k]!r}, data {inp.signals.get(k)!r}" for k in meta["signals"]
                 if inp.signals.get(k) != meta["signals"][k]]
         raise DeepterraError(f"{ds.source}: channels differ from the model's training data ({'; '.join(diff)})")
-    return est, classes, inp
+    if inp.channels != meta.get("channels", inp.channels):
+        missing = sorted(set(meta["channels"]) - set(inp.channels))
+        extra = sorted(set(inp.channels) - set(meta["channels"]))
+        raise DeepterraError(f"{ds.source}: input {meta['input']} channels differ from the model's "
+                             f"(missing {', '.join(missing) or 'none'}; not in the model {', '.join(extra) or 'none'})")
+    return est, meta, classes, inp
+
+
+def _predict_classes(est, meta, classes, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Classes, probabilities (classifiers) and slip values (regressors)."""
+    if meta.get("target", "class") == "slip":
+        values = est.predict(X)
+        return classes.classify(np.clip(values, 0, 1)), None, values
+    proba = est.predict_proba(X)
+    return proba.argmax(axis=1), proba, None
 
 
 def score(model_dir, data, mapping: LogMapping | None = None) -> dict:
-    """Accuracy and confusion matrix of a saved model on labelled data."""
-    est, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=True)
-    pred = est.predict(inp.X)
+    """Accuracy and confusion matrix of a saved model on labelled data (a regressor adds MAE, RMSE, R²)."""
+    est, meta, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=True)
+    y = classes.classify(inp.slip)
+    pred, _, values = _predict_classes(est, meta, classes, inp.X)
     k = len(classes.names)
     cm = np.zeros((k, k), int)
-    np.add.at(cm, (inp.y, pred), 1)
-    return {"accuracy": float((pred == inp.y).mean()), "confusion": cm.tolist(),
-            "classes": list(classes.names), "n": int(len(inp.y))}
+    np.add.at(cm, (y, pred), 1)
+    res = {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes.names),
+           "n": int(len(y))}
+    if values is not None:
+        res.update(regression_metrics(inp.slip, values))
+    return res
 
 
 def predict(model_dir, data, out, mapping: LogMapping | None = None) -> Path:
-    """Per-sample class and probabilities for every sample of every run, written atomically as CSV."""
-    est, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=False)
-    proba = est.predict_proba(inp.X)
+    """Per-sample class and probabilities (or predicted slip) for every sample of every run, written atomically."""
+    est, meta, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=False)
+    pred, proba, values = _predict_classes(est, meta, classes, inp.X)
+    truth_class = np.where(np.isfinite(inp.slip), classes.classify(np.nan_to_num(inp.slip)), -1)
     out = Path(out)
     with atomic_open(out, newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["run", "time", "slip_true", "class_true", "class", *[f"p_{n}" for n in classes.names]])
-        for i in range(len(inp.y)):
+        tail = ["slip"] if values is not None else [f"p_{n}" for n in classes.names]
+        w.writerow(["run", "time", "slip_true", "class_true", "class", *tail])
+        for i in range(len(pred)):
             truth = inp.slip[i]
+            cells = [f"{values[i]:.4f}"] if values is not None else [f"{p:.4f}" for p in proba[i]]
             w.writerow([inp.runs[i], f"{inp.time[i]:.4f}", "" if not np.isfinite(truth) else f"{truth:.4f}",
-                        classes.names[inp.y[i]] if inp.y[i] >= 0 else "", classes.names[int(proba[i].argmax())],
-                        *[f"{p:.4f}" for p in proba[i]]])
+                        classes.names[truth_class[i]] if truth_class[i] >= 0 else "", classes.names[int(pred[i])],
+                        *cells])
     return out
