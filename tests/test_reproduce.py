@@ -30,11 +30,19 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     assert {("cnn1", "raw"), ("cnn2", "raw"), ("mlp15x15", "hog"), ("svm", "raw")} <= models
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 8 and "Reading" in html
-    assert "| slip | CNN1D | raw |" in (out / "report.md").read_text()
+    md = (out / "report.md").read_text()
+    assert "| slip | CNN1D | raw |" in md
+    # beyond the paper: the paper's slip inputs against proprio, every model, split by session
+    beyond = doc["beyond"][0]
+    assert beyond["protocol"]["group"] == "session"
+    assert {(r["model"], r["input"]) for r in beyond["results"]} >= {("gbm", "proprio"), ("tcn", "proprio"),
+                                                                     ("svm", "filtered")}
+    assert "## Beyond the paper" in md and "| GBM | proprio |" in md and "majority baseline" in md
 
     # an interrupted run resumes: finished runs are reused, not recomputed
     stored = sorted((out / "runs").rglob("*.json"))
-    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2)  # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits
+    # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits, and beyond the paper 6 models x 3 inputs x 2 runs
+    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2
     victim = stored[0]
     record = json.loads(victim.read_text())
     record["metrics"]["accuracy"] = 0.123456
@@ -43,7 +51,7 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     code, _, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)
     assert code == 0, err
     again = json.loads((out / "results.json").read_text())
-    assert any(0.123456 in r["accuracies"] for s in again["studies"] for r in s["results"])
+    assert any(0.123456 in r["accuracies"] for s in again["studies"] + again["beyond"] for r in s["results"])
     assert stored[1].exists()
 
     # other settings in the same folder are refused, naming what differs

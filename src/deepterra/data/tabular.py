@@ -199,6 +199,11 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
 
     t = _numeric(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
     data = {role: _numeric(df, col, file, row_base) for role, col in channels.items()}
+    for role, col in channels.items():
+        values = data[role]
+        if len(values) > 1 and (values == values[0]).all():
+            raise DataError(file, f"column {col!r} ({role}) is constant ({values[0]:g}) in all {len(values)} rows: "
+                                  "expected a logged signal (unplugged sensor? leave it out of the mapping)")
     sources = {} if sources is None else sources
     sources.update({role: [col] for role, col in channels.items()})
     _odometry(data, m, sources)

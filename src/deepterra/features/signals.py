@@ -55,8 +55,14 @@ def derive(option: Derived, channels: dict[str, np.ndarray], t: np.ndarray) -> n
 #: For each paper signal, in order of preference, a role or a derivation that may stand in for it.
 STAND_INS = {
     "torque": ["torque", "current",
+               Derived("(current_left + current_right) / 2 (mean motor current)", ("current_left", "current_right"),
+                       lambda c: (c["current_left"] + c["current_right"]) / 2),
                Derived("cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
-                       ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"])],
+                       ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"]),
+               Derived("mean over sides of cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
+                       ("cmd_speed_left", "cmd_speed_right", "wheel_speed_left", "wheel_speed_right"),
+                       lambda c: (c["cmd_speed_left"] - c["wheel_speed_left"]
+                                  + c["cmd_speed_right"] - c["wheel_speed_right"]) / 2)],
     "accel_x": ["accel_x"],
     "gyro_y": ["gyro_y",
                Derived("d(pitch)/dt (backward difference of the IMU pitch angle)", ("pitch",),

@@ -14,8 +14,13 @@ def _mean(xs) -> float:
     return sum(xs) / len(xs) if xs else 0.0
 
 
+def _pct(r: dict | None, key: str) -> str:
+    return "—" if r is None else f"{100 * r[key]:.1f} %"
+
+
 def results_table(studies: list[dict]) -> list[list[str]]:
-    """Rows: study, model, input, ours (random split), ours (grouped split), paper, train s/run, test s/run."""
+    """Rows: study, model, input, ours (random split), ours (grouped split) with its balanced accuracy, macro-F1
+    and majority baseline, paper, train s/run, test s/run."""
     by = {(s["study"], s["protocol"]["split"]): s for s in studies}
     rows = []
     for study in ("slip", "terrain"):
@@ -32,13 +37,37 @@ def results_table(studies: list[dict]) -> list[list[str]]:
                 cells.append("—" if r is None else f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %")
                 if r is not None and times is None:
                     times = (_mean(r["train_seconds"]), _mean(r["test_seconds"]))
+            cells += [_pct(r, "balanced_accuracy_mean"), "—" if r is None else f"{r['macro_f1_mean']:.3f}",
+                      "—" if r is None else f"{100 * r['baseline']['accuracy']:.1f} %"]
             rows.append([study, model.upper(), inp, *cells, paper_figure(study, model, inp),
                          f"{times[0]:.2f}" if times else "—", f"{times[1]:.3f}" if times else "—"])
     return rows
 
 
-HEADER = ["study", "model", "input", "ours, random split (paper's)", "ours, grouped split (leak-free)", "paper",
+HEADER = ["study", "model", "input", "ours, random split (paper's)", "ours, grouped split (leak-free)",
+          "balanced acc. (grouped)", "macro-F1 (grouped)", "majority baseline (grouped)", "paper",
           "train s/run", "test s/run"]
+BEYOND_HEADER = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline", "ECE",
+                 "train s/run"]
+
+
+def beyond_table(study: dict) -> list[list[str]]:
+    """One row per (model, input) of a "beyond the paper" study, best accuracy first."""
+    rows = []
+    for r in sorted(study["results"], key=lambda r: -r["accuracy_mean"]):
+        rows.append([r["model"].upper(), r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
+                     _pct(r, "balanced_accuracy_mean"), f"{r['macro_f1_mean']:.3f}",
+                     f"{100 * r['baseline']['accuracy']:.1f} %",
+                     f"{r['ece_mean']:.3f}" if "ece_mean" in r else "—", f"{_mean(r['train_seconds']):.2f}"])
+    return rows
+
+
+def _beyond_caption(study: dict) -> str:
+    ds, pr = study["dataset"], study["protocol"]
+    return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out runs "
+            f"split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every proprioceptive "
+            f"channel and the derived ones, last {study['inputs'].get('proprio', {}).get('window', '?')} samples), "
+            "with the paper's models and the project's (GBM, TCN).")
 
 
 def _md_table(header, rows) -> str:
@@ -59,9 +88,11 @@ def _settings_rows(doc: dict) -> list[list[str]]:
     return rows
 
 
-def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path) -> tuple[Path, Path]:
+def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path,
+                 beyond_figures: list[tuple[str, Path]] = ()) -> tuple[Path, Path]:
     """``figures``: (caption, PNG path) in display order. Returns the paths of report.md and report.html."""
     out = Path(out)
+    beyond = doc.get("beyond", [])
     rows = results_table(doc["studies"])
     notes = reading(doc["studies"])
     md = ["# DeepTerramechanics, reproduced by deepterra", "",
@@ -70,6 +101,11 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path) -> tuple
     md += [f"- {n}" for n in notes]
     md += ["", "## Figures", ""]
     md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in figures]
+    if beyond:
+        md += ["## Beyond the paper", ""]
+        for s in beyond:
+            md += [_beyond_caption(s), "", _md_table(BEYOND_HEADER, beyond_table(s)), ""]
+        md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in beyond_figures]
     md += ["## Settings and provenance", "", _md_table(["what", "value"], _settings_rows(doc)), ""]
     for s in doc["studies"]:
         ds = s["dataset"]
@@ -84,10 +120,18 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path) -> tuple
         trs = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body)
         return f"<table><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>"
 
-    figs = "".join(
-        f"<figure><img alt='{html.escape(cap)}' src='data:image/png;base64,"
-        f"{base64.b64encode(p.read_bytes()).decode()}'><figcaption>{html.escape(cap)}</figcaption></figure>"
-        for cap, p in figures)
+    def embed(figures):
+        return "".join(
+            f"<figure><img alt='{html.escape(cap)}' src='data:image/png;base64,"
+            f"{base64.b64encode(p.read_bytes()).decode()}'><figcaption>{html.escape(cap)}</figcaption></figure>"
+            for cap, p in figures)
+
+    figs = embed(figures)
+    beyond_html = ""
+    if beyond:
+        beyond_html = "<h2>Beyond the paper</h2>" + "".join(
+            f"<p>{html.escape(_beyond_caption(s))}</p>{table(BEYOND_HEADER, beyond_table(s))}" for s in beyond)
+        beyond_html += embed(beyond_figures)
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>DeepTerramechanics reproduced — deepterra</title>
 <style>
@@ -106,6 +150,7 @@ figcaption {{ font-size: 0.85em; color: #555; }}
 <h2>Results</h2>{table(HEADER, rows)}
 <h2>Reading</h2><ul>{''.join(f'<li>{html.escape(n)}</li>' for n in notes)}</ul>
 <h2>Figures</h2>{figs}
+{beyond_html}
 <h2>Settings and provenance</h2>{table(["what", "value"], _settings_rows(doc))}
 </body></html>
 """

@@ -1,4 +1,6 @@
-"""``deepterra reproduce``: both studies of the paper, both splits, one report.
+"""``deepterra reproduce``: both studies of the paper, both splits, one report; then "beyond the paper":
+the slip study's paper inputs against ``proprio`` (every proprioceptive channel) with the paper's models
+and the project's (gbm, tcn), on the same data, under the split grouped by session.
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
@@ -25,6 +27,7 @@ from . import slip, terrain
 from .common import environment
 
 SPLITS = ("random", "grouped")
+BEYOND_INPUTS = ("filtered", "raw", "proprio")
 
 
 @dataclass(frozen=True)
@@ -192,13 +195,18 @@ def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path
                                          show_progress=show_progress, name=terrain_name, skip_bad=True,
                                          batch_size=prof.terrain_batch,
                                          store=FileStore(out / "runs" / f"terrain-{split}")))
-    doc = {"studies": studies, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
+    beyond = [slip.run_study(slip_data, models=slip.MODELS, inputs=BEYOND_INPUTS, runs=prof.slip_runs,
+                             split="grouped", group="session", epochs=prof.slip_epochs,
+                             max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
+                             store=FileStore(out / "runs" / "slip-beyond"))]
+    doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
            "machine": machine(), "versions": {k: v for k, v in environment().items() if k not in ("machine", "platform")},
            "data": provenance, "device": device, "seed": 0, "wall_seconds": time.perf_counter() - t0}
     with staged_dir(out) as stage:
         figures = _figures(studies, stage / "figures")
+        beyond_figures = _beyond_figures(beyond, stage / "figures")
         write_json_atomic(stage / "results.json", doc)
-        write_report(doc, figures, stage)
+        write_report(doc, figures, stage, beyond_figures)
     return doc
 
 
@@ -235,4 +243,18 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
         sub = folder / f"{s['study']}-{s['protocol']['split']}"
         sub.mkdir(exist_ok=True)
         study_figures(s, sub)
+    return figs
+
+
+def _beyond_figures(beyond: list[dict], folder: Path) -> list[tuple[str, Path]]:
+    """Accuracy bars and reliability of each "beyond the paper" study."""
+    figs = []
+    for s in beyond:
+        sub = folder / f"{s['study']}-beyond"
+        sub.mkdir(parents=True, exist_ok=True)
+        paths = {p.name: p for p in study_figures(s, sub)}
+        name = s["dataset"]["name"]
+        figs.append((f"Slip: paper inputs vs proprio, every model — {name}, grouped by session", paths["accuracy.png"]))
+        if "reliability.png" in paths:
+            figs.append((f"Slip: reliability of the class probabilities — {name}", paths["reliability.png"]))
     return figs
