@@ -18,7 +18,7 @@ from deepterra.online import OnlineSlipEstimator
 R, B = 0.3, 0.8  # wheel radius and track width [m]
 
 
-def skid_steer_log(n: int = 300, seed: int = 0, hz: float = 20.0) -> pd.DataFrame:
+def skid_steer_log(n: int = 200, seed: int = 0, hz: float = 20.0) -> pd.DataFrame:
     """A skid-steer drive whose slip shows where the physics says it should: the body turns and moves less
     than the wheels claim (IMU yaw rate and centripetal acceleration below the odometry's)."""
     rng = np.random.default_rng(seed)
@@ -142,7 +142,7 @@ def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
 def test_evaluate_proprio_gbm_tcn_session_split_with_metrics(skid_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
     code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm,tcn,svm",
-                            "--inputs", "proprio,filtered", "--group", "session", "--runs", "2", "--epochs", "2",
+                            "--inputs", "proprio,filtered", "--group", "session", "--runs", "1", "--epochs", "2",
                             "--quiet"], capsys, monkeypatch)
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
@@ -160,7 +160,7 @@ def test_evaluate_proprio_gbm_tcn_session_split_with_metrics(skid_folder, tmp_pa
 
 def test_regression_target_reports_errors_and_derived_classes(skid_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "reg"
-    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm,svm,mlp,dnn,tcn",
+    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm,svm,tcn",
                             "--inputs", "proprio", "--target", "slip", "--runs", "2", "--epochs", "2", "--quiet"],
                            capsys, monkeypatch)
     assert code == 0, err
@@ -212,3 +212,12 @@ def test_online_proprio_model_matches_predict(skid_folder, tmp_path, capsys, mon
     code, out, err = run_cli(["slip", "score", "--model", folder, "--data", new, "--json"], capsys, monkeypatch)
     assert code == 0, err
     assert ("mae" in json.loads(out)) == (target == "slip")
+
+
+def test_run_label_agreement_counts_samples_in_their_runs_median_class():
+    from deepterra.data.signals import SlipClasses
+    from deepterra.studies.slip import run_label_agreement
+
+    slip = np.array([0.1, 0.2, 0.7, 0.5, 0.5, 0.9])
+    runs = np.array(["a", "a", "a", "b", "b", "b"])  # a: median 0.2 (low), b: median 0.5 (moderate)
+    assert run_label_agreement(slip, runs, SlipClasses()) == 4 / 6

@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from .features.streaming import StreamingInputs
 from .studies.slip import load_slip_model
@@ -26,6 +27,9 @@ class OnlineSlipEstimator:
         self.model, self.meta, self.slip_classes = load_slip_model(Path(model_dir))
         self.classes = list(self.slip_classes.names)
         self.regressor = self.meta.get("target", "class") == "slip"
+        # One sample is too little work to share: a thread pool's wake-up (OpenMP in gradient boosting, BLAS)
+        # would cost more than the model itself, and the control loop owns the other cores.
+        self._threads = ThreadpoolController()
         self.reset()
 
     def reset(self) -> None:
@@ -36,8 +40,9 @@ class OnlineSlipEstimator:
     def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
         """The slip class and class probabilities (a regressor: ``[slip]``) after this sample."""
         x = self.inputs.push(t, sample)[None]
-        if self.regressor:
-            value = self.model.predict(x)
-            return self.classes[int(self.slip_classes.classify(np.clip(value, 0, 1))[0])], value
-        proba = self.model.predict_proba(x)[0]
+        with self._threads.limit(limits=1):
+            if self.regressor:
+                value = self.model.predict(x)
+                return self.classes[int(self.slip_classes.classify(np.clip(value, 0, 1))[0])], value
+            proba = self.model.predict_proba(x)[0]
         return self.classes[int(proba.argmax())], proba

@@ -241,7 +241,7 @@ class _TCN(nn.Module):
 class TCNClassifier(_NetParams):
     """The project's temporal convolutional net over a signal window: a 1x1 stem, ``levels`` residual blocks
     of dilated causal convolutions (dilation 1, 2, 4, …; receptive field 1 + 2 (k - 1)(2^levels - 1) samples),
-    then the last step and the window mean into a linear head. AdamW with a cosine schedule, batch 128."""
+    then the last step and the window mean into a linear head. AdamW with a one-cycle schedule, batch 128."""
 
     def __init__(self, n_classes: int = 3, epochs: int = 25, batch_size: int = 128, learning_rate: float = 3e-3,
                  random_state: int = 0, device: str = "cpu", task: str = "classify", width: int = 32, levels: int = 4,

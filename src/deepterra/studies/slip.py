@@ -99,6 +99,17 @@ def _groups(inp: SignalInputs, group: str) -> np.ndarray:
     return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[group]
 
 
+def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses) -> float:
+    """Share of samples whose class is that of their run's median slip: how far per-sample labels agree with
+    the run they belong to, an upper bound for an estimator that sees each run as one steady condition."""
+    y = classes.classify(slip)
+    agree = 0
+    for run in np.unique(runs):
+        m = runs == run
+        agree += int((y[m] == classes.classify(np.median(slip[m]))).sum())
+    return agree / len(slip)
+
+
 def _check_choices(models, inputs, group, target) -> None:
     check_models(models, MODELS + ("mlp30", "mlp15x15"))
     bad = [i for i in inputs if i not in INPUTS]
@@ -142,6 +153,7 @@ def run_study(data, models=PAPER_MODELS, inputs=("filtered", "raw"), runs: int =
         "class_counts": {n: int(c) for n, c in zip(classes.names, counts)},
         "baseline": {"majority_class": classes.names[int(counts.argmax())],
                      "accuracy": float(counts.max() / counts.sum())},
+        "run_label_agreement": run_label_agreement(slip_values, first.runs[keep], classes),
         "signals": next((b.signals for b in built.values() if b.signals), {}),
         "label_sources": sorted(ds.label_sources), "dropped": ds.dropped, "notes": ds.notes,
     }
