@@ -4,7 +4,9 @@ Ten independent runs cycle the test fraction through 0.3, 0.4, 0.5 (70/30, 60/40
 each run draws a fresh stratified split, fits a fresh model and scores it on the held-out part.
 ``random`` splits samples (the paper's); ``grouped`` keeps every group (a run, session or
 source image) on one side, so neighbouring, strongly correlated samples never straddle it;
-``leave-one-out`` holds out each group in turn (e.g. each terrain), one run per group.
+``leave-one-out`` holds out each group in turn (e.g. each terrain), one run per group; ``stratified-folds``
+deals whole groups into five class-stratified folds and tests each fold once (BorealTC's published protocol,
+where the groups are 5-second partitions of the experiments, so one drive sits on both sides).
 
 Every run records accuracy, balanced accuracy and macro-F1 with the majority-class baseline (the training
 side's most frequent class, answered always) beside them; classifiers also the expected calibration error
@@ -20,12 +22,13 @@ from typing import Callable
 
 import numpy as np
 from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score
-from sklearn.model_selection import StratifiedShuffleSplit
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
-SPLITS = ("grouped", "random", "leave-one-out")
+SPLITS = ("grouped", "random", "leave-one-out", "stratified-folds")
+FOLDS = 5
 RELIABILITY_BINS = 10
 
 
@@ -51,7 +54,7 @@ class Protocol:
         return {"runs": self.runs, "test_fractions": list(self.test_fractions), "split": self.split, "seed": self.seed}
 
     def n_runs(self, groups: np.ndarray | None) -> int:
-        return len(np.unique(groups)) if self.split == "leave-one-out" else self.runs
+        return {"leave-one-out": len(np.unique(groups)), "stratified-folds": FOLDS}.get(self.split, self.runs)
 
     def held_out(self, groups: np.ndarray | None) -> list[str] | None:
         """The group each leave-one-out run holds out, in run order."""
@@ -63,6 +66,9 @@ class Protocol:
             if groups is None or len(np.unique(groups)) < 2:
                 raise DeepterraError("leave-one-out needs at least 2 groups (e.g. terrains) in the data")
             return [(np.flatnonzero(groups != g), np.flatnonzero(groups == g)) for g in np.unique(groups)]
+        if self.split == "stratified-folds":
+            folds = StratifiedGroupKFold(n_splits=FOLDS, shuffle=True, random_state=self.seed)
+            return list(folds.split(np.zeros(len(y)), y, groups))
         out = []
         for i in range(self.runs):
             seed = self.seed + i

@@ -7,6 +7,8 @@
   over time should see. Samples with less history repeat the run's first sample.
 * ``proprio`` - the last ``W`` samples of every proprioceptive channel the log has plus channels derived
   from the physics of wheel slip and skid-steer kinematics (:data:`PROPRIO_DERIVED`), shape (W, C).
+* ``signals`` - the last ``W`` samples of every measured proprioceptive channel, nothing derived (what the
+  published BorealTC models see).
 
 Inputs never carry the label: the study's labeller turns ``slip`` into classes or targets. No input uses a
 role that measures the true motion (``LABEL_ROLES``) or a column the loader marks as a label source.
@@ -22,7 +24,8 @@ import numpy as np
 from ..data.signals import LABEL_ROLES, ROLES, Run, SignalDataset
 from ..errors import DeepterraError
 
-INPUTS = ("filtered", "raw", "window", "proprio")
+INPUTS = ("filtered", "raw", "window", "proprio", "signals")
+WINDOWED = ("window", "proprio", "signals")
 
 #: The paper's four signals.
 SIGNALS = ("torque", "accel_x", "gyro_y", "accel_z")
@@ -149,18 +152,21 @@ WINDOW_DERIVED = ("dv_accel", "dv_odom", "dv_gap")
 YAW_RATE_FROM_YAW = "yaw_rate_from_yaw"
 
 
-def proprio_channels(roles: set[str]) -> list[str]:
-    """Names of the proprio input's channels for a log with these roles, in input order."""
+def proprio_channels(roles: set[str], derived: bool = True) -> list[str]:
+    """Names of the proprio input's channels for a log with these roles, in input order; ``derived=False``
+    keeps the measured ones (the ``signals`` input)."""
     names = [r for r in PROPRIO_MEASURED if r in roles]
+    if not names:
+        raise DeepterraError(f"no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
+                             f", expected any of {', '.join(PROPRIO_MEASURED)}")
+    if not derived:
+        return names
     if "yaw" in roles and "gyro_z" not in roles:
         names.append(YAW_RATE_FROM_YAW)
         roles = roles | {"gyro_z"}
     names += [d.label for d in PROPRIO_DERIVED if set(d.needs) <= roles]
     if {"accel_x", "odom_speed"} <= roles:
         names += list(WINDOW_DERIVED)
-    if not names:
-        raise DeepterraError(f"input proprio: no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
-                             f", expected any of {', '.join(PROPRIO_MEASURED)}")
     return names
 
 
@@ -246,7 +252,7 @@ def trailing_windows(x: np.ndarray, width: int) -> np.ndarray:
 def run_inputs(run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int,
                width: int) -> np.ndarray:
     """Per-sample inputs of one run (all samples; label selection happens later)."""
-    if kind == "proprio":
+    if kind in ("proprio", "signals"):
         return trailing_windows(proprio_series(run, channels, width), width)
     raw = np.stack([_signal(run, s, choice[s]) for s in SIGNALS], axis=1).astype(float)
     if kind == "raw":
@@ -286,40 +292,50 @@ class SignalInputs:
 
 
 def _used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
-    if kind == "proprio":
+    if kind in ("proprio", "signals"):
         return proprio_roles(channels, roles)
     return {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
 
 
-def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
-                 labelled_only: bool = True) -> SignalInputs:
-    """Compute inputs on whole runs, then keep the samples with valid slip (or all, for prediction)."""
+def channel_choice(kind: str, roles: set[str]) -> tuple[dict[str, str], list[str]]:
+    """(paper-signal choice, channel names) of an input for a log with these roles."""
+    if kind in ("proprio", "signals"):
+        return {}, proprio_channels(roles, derived=kind == "proprio")
+    return choose_signals(roles), list(SIGNALS)
+
+
+def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, labelled_only: bool = True,
+                 select: Callable[[Run], np.ndarray] | None = None) -> SignalInputs:
+    """Compute inputs on whole runs, then keep the samples with valid slip (or all, for prediction), or
+    those ``select(run)`` marks (a study whose label is not slip: e.g. one window every stride)."""
     if kind not in INPUTS:
         raise DeepterraError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
     if n_w < 1 or width < 1:
         raise DeepterraError(f"window lengths must be >= 1 sample, got N_w={n_w}, W={width}")
-    pick = (lambda roles: proprio_channels(roles)) if kind == "proprio" else choose_signals
+
+    def pick(roles):
+        return channel_choice(kind, roles)
+
     for run in ds.runs:  # name the first file that lacks a channel
         try:
             pick(set(run.channels))
         except DeepterraError as exc:
             raise DeepterraError(f"{run.meta.get('file', ds.source)}: input {kind}: {exc}") from None
     roles = ds.roles
-    choice = {} if kind == "proprio" else choose_signals(roles)
-    channels = proprio_channels(roles) if kind == "proprio" else list(SIGNALS)
+    choice, channels = channel_choice(kind, roles)
     used = _used_roles(kind, choice, channels, roles)
     sources = sorted({c for r in used for c in ds.sources.get(r, [r])})
     leaked = (used & LABEL_ROLES) | (set(sources) & ds.label_sources)
     if leaked:  # a loader or stand-in bug, never the user's: say exactly what
         raise DeepterraError(f"{ds.source}: input {kind} would use ground truth {sorted(leaked)}; refused")
-    if kind in ("window", "proprio"):
+    if kind in WINDOWED:
         short = [r for r in ds.runs if len(r) < width and r.labelled.any()]
         if short and len(short) == sum(r.labelled.any() for r in ds.runs):
             raise DeepterraError(f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
                                  f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)")
     xs, slips, runs, sessions, times, terrains = [], [], [], [], [], []
     for run in ds.runs:
-        keep = run.labelled if labelled_only else np.ones(len(run), bool)
+        keep = select(run) if select else run.labelled if labelled_only else np.ones(len(run), bool)
         if not keep.any():
             continue
         xs.append(run_inputs(run, kind, choice, channels, n_w, width)[keep])
@@ -328,8 +344,9 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
         for lst, value in ((runs, run.run_id), (sessions, run.session), (terrains, run.meta.get("terrain", ""))):
             lst.append(np.full(keep.sum(), value, dtype=object))
     if not xs:
-        raise DeepterraError(f"{ds.source}: no sample with valid slip")
-    params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in ("window", "proprio") else {}
+        raise DeepterraError(f"{ds.source}: no sample with valid slip" if select is None
+                             else f"{ds.source}: no window of {width} samples in any run")
+    params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in WINDOWED else {}
     return SignalInputs(X=np.concatenate(xs).astype(np.float32), slip=np.concatenate(slips),
                         time=np.concatenate(times), runs=np.concatenate(runs), sessions=np.concatenate(sessions),
                         terrains=np.concatenate(terrains), kind=kind, signals=choice, channels=channels,

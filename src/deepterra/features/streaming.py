@@ -8,7 +8,8 @@ from collections import deque
 
 import numpy as np
 
-from .signals import PROPRIO_DERIVED, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, YAW_RATE_FROM_YAW, Derived, stand_in
+from .signals import (PROPRIO_DERIVED, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, WINDOWED, YAW_RATE_FROM_YAW, Derived,
+                      stand_in)
 
 
 class _RunningVariance:
@@ -116,12 +117,12 @@ class StreamingInputs:
         return np.array(out, dtype=np.float32)
 
     def push(self, t: float, channels: dict[str, float]) -> np.ndarray:
-        vec = self._proprio(t, channels) if self.kind == "proprio" else self._paper(t, channels)
+        vec = self._proprio(t, channels) if self.kind in ("proprio", "signals") else self._paper(t, channels)
         self.t_prev = t
         self.window.append(vec)
         if self.kind == "raw":
             return vec
-        if self.kind in ("window", "proprio"):
+        if self.kind in WINDOWED:
             hist = list(self.window)
             pad = [hist[0]] * (self.width - len(hist))
             return np.stack(pad + hist)

@@ -157,15 +157,24 @@ class MLP15x15Model(MLPModel):
         super().__init__(n_classes, hidden, learning_rate, max_iter, random_state, task)
 
 
-def window_statistics(X) -> np.ndarray:
-    """Per channel of (n, W, C) windows: mean, std, min, max, last value and last - first (the trend);
+def window_statistics(X, spectral_bands: int = 0) -> np.ndarray:
+    """Per channel of (n, W, C) windows: mean, std, min, max, 10th/50th/90th percentiles, last value and
+    last - first (the trend), and with ``spectral_bands`` the log energy of the mean-free window's spectrum
+    (Hann-tapered) in that many equal bands (vibration: what a surface does to a moving robot);
     feature vectors (n, F) pass as they are."""
     X = np.asarray(X, dtype=np.float32)
     if X.ndim == 2:
         return X
     if X.ndim != 3:
         raise DeepterraError(f"window statistics: expected (n, W, C) windows or (n, F) vectors, got shape {X.shape}")
-    return np.concatenate([X.mean(1), X.std(1), X.min(1), X.max(1), X[:, -1], X[:, -1] - X[:, 0]], axis=1)
+    q = np.percentile(X, [10, 50, 90], axis=1)
+    feats = [X.mean(1), X.std(1), X.min(1), X.max(1), *q, X[:, -1], X[:, -1] - X[:, 0]]
+    if spectral_bands:
+        taper = np.hanning(X.shape[1]).astype(np.float32)[None, :, None]
+        power = np.abs(np.fft.rfft((X - X.mean(1, keepdims=True)) * taper, axis=1)) ** 2
+        edges = np.linspace(1, power.shape[1], spectral_bands + 1).astype(int)  # skip the DC bin
+        feats += [np.log1p(power[:, a:max(b, a + 1)].sum(1)) for a, b in zip(edges[:-1], edges[1:])]
+    return np.concatenate(feats, axis=1).astype(np.float32)
 
 
 @register("gbm")
@@ -176,13 +185,14 @@ class GBMModel(SklearnModel):
     scale = False
 
     def __init__(self, n_classes: int = 3, max_iter: int = 300, learning_rate: float = 0.1, max_leaf_nodes: int = 31,
-                 l2_regularization: float = 1.0, random_state: int = 0, task: str = "classify"):
+                 l2_regularization: float = 1.0, spectral_bands: int = 0, random_state: int = 0,
+                 task: str = "classify"):
         self.n_classes, self.max_iter, self.learning_rate = n_classes, max_iter, learning_rate
         self.max_leaf_nodes, self.l2_regularization = max_leaf_nodes, l2_regularization
-        self.random_state, self.task = random_state, task
+        self.spectral_bands, self.random_state, self.task = spectral_bands, random_state, task
 
     def _features(self, X):
-        return window_statistics(X)
+        return window_statistics(X, self.spectral_bands)
 
     def _estimator(self):
         kind = HistGradientBoostingRegressor if self.task == "regress" else HistGradientBoostingClassifier

@@ -266,6 +266,59 @@ class TCNClassifier(_NetParams):
         return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
 
 
+class _Spectrogram(nn.Module):
+    """(n, W, C) windows -> (n, C, frequencies, frames): log(1 + |STFT|) of every channel, Hamming-tapered."""
+
+    def __init__(self, frame: int, hop: int):
+        super().__init__()
+        self.frame, self.hop = frame, hop
+        self.register_buffer("taper", torch.hamming_window(frame, periodic=False), persistent=False)
+
+    def forward(self, x):
+        frames = x.transpose(1, 2).unfold(2, self.frame, self.hop)  # (n, C, T, frame)
+        frames = frames - frames.mean(-1, keepdim=True)
+        return torch.log1p(torch.fft.rfft(frames * self.taper, dim=-1).abs()).transpose(2, 3)
+
+
+@register("mcs_cnn")
+class MCSCNNClassifier(_NetParams):
+    """BorealTC's CNN (LaRocque et al., IROS 2024), re-implemented from its description: multi-channel
+    spectrograms — short-time spectra of every channel, Hamming window (0.4 s frames, 0.2 s hop at 100 Hz) —
+    then a 1x1 convolution across channels, batch norm, one 3x3 convolution (``filters``, 'same') with ReLU,
+    and a linear layer over the whole time-frequency map. Their recipe trained with Adam-type steps from 0.005;
+    here AdamW with a one-cycle schedule to that rate, batch 64, 30 epochs (a CPU budget, in place of their
+    150 epochs of batch 10 with early stopping)."""
+
+    def __init__(self, n_classes: int = 5, epochs: int = 30, batch_size: int = 64, learning_rate: float = 5e-3,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", frame: int = 40, hop: int = 20,
+                 filters: int = 32):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+        self.frame, self.hop, self.filters = frame, hop, filters
+
+    def _norm_axes(self, ndim):
+        return (0, 1)  # per channel, over windows and time
+
+    def _network(self, input_shape):
+        width, channels = input_shape
+        if width < self.frame:
+            raise ValueError(f"mcs_cnn: a window of {width} samples is shorter than one {self.frame}-sample frame")
+        spec = _Spectrogram(self.frame, self.hop)
+        with torch.no_grad():
+            shape = spec(torch.zeros(1, *input_shape)).shape
+        return nn.Sequential(spec, nn.Conv2d(channels, channels, 1), nn.BatchNorm2d(channels),
+                             nn.Conv2d(channels, self.filters, 3, padding="same"), nn.ReLU(), nn.Flatten(),
+                             nn.Linear(self.filters * shape[2] * shape[3], self.n_outputs))
+
+    def _init_weights(self, net):
+        pass
+
+    def _optimizer(self, params):
+        return torch.optim.AdamW(params, lr=self.learning_rate)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
+
+
 class _Image(nn.Module):
     """(n, H, W) gray or (n, H, W, C) -> (n, C, H, W)."""
 

@@ -64,6 +64,12 @@ def beyond_table(study: dict) -> list[list[str]]:
 
 def _beyond_caption(study: dict) -> str:
     ds, pr = study["dataset"], study["protocol"]
+    if study["study"] == "proprio":
+        published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
+        return (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
+                f"samples from {ds['n_experiments']} experiments, {len(ds['classes'])} terrains), {pr['runs']} runs "
+                f"split by {pr['group']} (no window of a test experiment seen in training). Published on this data "
+                f"under its authors' own protocol (one drive on both sides of the split): {published}.")
     return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out runs "
             f"split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every proprioceptive "
             f"channel and the derived ones, last {study['inputs'].get('proprio', {}).get('window', '?')} samples), "

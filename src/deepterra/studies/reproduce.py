@@ -23,11 +23,13 @@ from ..evaluation.protocol import RunRecord, RunStore
 from ..paths import staged_dir, write_json_atomic
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
-from . import slip, terrain
+from . import proprio, slip, terrain
 from .common import environment
 
 SPLITS = ("random", "grouped")
 BEYOND_INPUTS = ("filtered", "raw", "proprio")
+#: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
+PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
 
 
 @dataclass(frozen=True)
@@ -42,16 +44,21 @@ class Profile:
     terrain_raw_size: int
     terrain_batch: int
     reductions: dict = field(default_factory=dict)
+    proprio_runs: int = 10
+    proprio_max_samples: int | None = None
 
 
 PROFILES = {
     "paper": Profile("paper", 10, 35, 15000, 10, 35, 100, 128, 100, {"none": "the paper's settings"}),
+    # (beyond the paper, terrain from proprioception: ten runs on every window)
     "quick": Profile("quick", 10, 15, 4000, 10, 8, 40, 32, 16, {
         "runs": "10 per study and split, as the paper",
         "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
         "terrain": "40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 "
                    "instead of 128 x 128 (HOG still on 128 x 128); batch 16 instead of 100, so that the fewer "
-                   "images still give the nets a few hundred Adadelta steps"}),
+                   "images still give the nets a few hundred Adadelta steps",
+        "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
+                   "10 runs on all"}, proprio_runs=3, proprio_max_samples=6000),
 }
 
 
@@ -167,6 +174,8 @@ def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path
                             seed=0, skip_bad=True)
         terrain_data, terrain_name = t11, "terrain11"
         provenance["ai4mars"] = {"source": str(data / "ai4mars"), "sha256": _sha(data / "ai4mars" / "manifest.csv")}
+        if (data / "borealtc").exists():
+            provenance["borealtc"] = {"source": str(data / "borealtc"), "sha256": _sha(data / "borealtc" / "manifest.csv")}
     else:
         slip_data = slip.SIMULATED
         provenance["single-wheel-sim"] = {"source": "deepterra data simulate single-wheel (mars-drift, msl, 10 runs, seed 0)",
@@ -199,6 +208,10 @@ def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path
                              split="grouped", group="session", epochs=prof.slip_epochs,
                              max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
                              store=FileStore(out / "runs" / "slip-beyond"))]
+    if data is not None and (data / "borealtc").exists():
+        beyond.append(proprio.run_study(data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs,
+                                        max_samples=prof.proprio_max_samples, device=device,
+                                        show_progress=show_progress, store=FileStore(out / "runs" / "proprio")))
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
            "machine": machine(), "versions": {k: v for k, v in environment().items() if k not in ("machine", "platform")},
            "data": provenance, "device": device, "seed": 0, "wall_seconds": time.perf_counter() - t0}
@@ -247,14 +260,19 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
 
 
 def _beyond_figures(beyond: list[dict], folder: Path) -> list[tuple[str, Path]]:
-    """Accuracy bars and reliability of each "beyond the paper" study."""
+    """Accuracy bars and reliability of each "beyond the paper" study; the best model's confusion matrix."""
     figs = []
     for s in beyond:
         sub = folder / f"{s['study']}-beyond"
         sub.mkdir(parents=True, exist_ok=True)
         paths = {p.name: p for p in study_figures(s, sub)}
         name = s["dataset"]["name"]
-        figs.append((f"Slip: paper inputs vs proprio, every model — {name}, grouped by session", paths["accuracy.png"]))
+        what = {"slip": "Slip: paper inputs vs proprio, every model", "proprio": "Terrain from proprioception"}[s["study"]]
+        figs.append((f"{what} — {name}, grouped by {s['protocol']['group']}", paths["accuracy.png"]))
+        if s["study"] == "proprio":
+            best = max(s["results"], key=lambda r: r["accuracy_mean"])
+            key = f"confusion_{best['model']}_{best['input']}.png"
+            figs.append((f"{what}: confusion matrix of {best['model'].upper()} ({best['input']}) — {name}", paths[key]))
         if "reliability.png" in paths:
-            figs.append((f"Slip: reliability of the class probabilities — {name}", paths["reliability.png"]))
+            figs.append((f"{what}: reliability of the class probabilities — {name}", paths["reliability.png"]))
     return figs

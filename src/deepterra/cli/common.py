@@ -1,0 +1,31 @@
+"""What the command modules share: list parsing and the results table."""
+
+from __future__ import annotations
+
+import sys
+
+
+def csv_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def print_table(study: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    ds = study["dataset"]
+    regress = study.get("target") == "slip"
+    t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
+                    + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else ""))
+    cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
+    cols += ["MAE", "R²"] if regress else ["ECE"]
+    for col in cols + ["train s/run", "test s/run"]:
+        t.add_column(col)
+    for r in study["results"]:
+        row = [r["model"], r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
+               f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
+               f"{100 * r['baseline']['accuracy']:.1f} %"]
+        row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [f"{r.get('ece_mean', float('nan')):.3f}"]
+        t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
+                  f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
+    Console(file=sys.stderr).print(t)

@@ -1,0 +1,96 @@
+"""``deepterra data …`` and ``deepterra sim …``: build benchmark sets, simulate and calibrate the testbed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..errors import DeepterraError
+from . import app
+
+data_app = typer.Typer(help="Make data sets: the terrain-11 benchmark, the simulated single-wheel testbed.",
+                       no_args_is_help=True)
+app.add_typer(data_app, name="data")
+simulate_app = typer.Typer(help="Simulated data sets.", no_args_is_help=True)
+data_app.add_typer(simulate_app, name="simulate")
+sim_app = typer.Typer(help="The single-wheel terramechanics simulator: calibrate it against a real rig.",
+                      no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+
+build_app = typer.Typer(help="Build benchmark data sets from public sources.", no_args_is_help=True)
+data_app.add_typer(build_app, name="build")
+
+
+@build_app.command("terrain11")
+def build_terrain11(
+    ai4mars: Path = typer.Option(..., "--ai4mars", help="AI4Mars folder (manifest.csv, images/, masks/)"),
+    pavements: Path = typer.Option(..., "--pavements", help="deep-pavements folder (one folder per class)"),
+    out: Path = typer.Option(..., "--out", help="output folder: <class>/*.png, manifest.csv, contact_sheet.png"),
+    per_class: str = typer.Option("100", "--per-class", help="images per class, or 'all'"),
+    seed: int = typer.Option(0, "--seed"),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable, truncated or tiny images"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """The paper-scale eleven-class benchmark: 3 Mars classes from AI4Mars, 8 Earth classes from deep-pavements."""
+    from ..data.terrain11 import CLASSES, build_terrain11 as build
+    from ..progress import progress_bar
+
+    if per_class != "all" and not per_class.isdigit():
+        raise DeepterraError(f"--per-class {per_class!r}: expected a positive number or 'all'")
+    n = None if per_class == "all" else int(per_class)
+    with progress_bar(not quiet) as bar:
+        task = bar.add_task("building terrain11", total=(n or 0) * len(CLASSES) or None)
+        info = build(ai4mars, pavements, out, per_class=n, seed=seed, skip_bad=skip_bad,
+                     on_image=lambda: bar.advance(task))
+    typer.echo(f"wrote {info['n_images']} images to {out} ({info['skipped_bad']} bad skipped): "
+               + ", ".join(f"{k} {v}" for k, v in info["class_counts"].items()))
+
+
+@simulate_app.command("single-wheel")
+def simulate_single_wheel(
+    out: Path = typer.Option(..., "--out", help="folder for run_XX.csv and metadata.json"),
+    runs: int = typer.Option(10, "--runs"),
+    seconds: float = typer.Option(130.0, "--seconds", help="length of each run"),
+    soil: str = typer.Option("mars-drift", "--soil", help="soil preset: dry-sand, mars-drift, mars-crusty, cmu-rig"),
+    wheel: str = typer.Option("msl", "--wheel", help="wheel preset: msl, k10-mini, k10-mini-grouser"),
+    load: float = typer.Option(550.0, "--load", help="vertical wheel load [N]"),
+    skid: bool = typer.Option(False, "--skid", help="also sweep skid (negative slip, wheel slower than carriage)"),
+    seed: int = typer.Option(0, "--seed"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML with [soil], [wheel], [testbed] overrides"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """Simulate single-wheel testbed runs (torque, IMU, encoders at 100 Hz) with ground-truth slip."""
+    from ..progress import progress_bar
+    from ..sim.presets import configured, read_config
+    from ..sim.testbed import Testbed, simulate
+
+    cfg = read_config(config)
+    soil_m, wheel_m = configured(soil, wheel, cfg)
+    try:
+        tb = Testbed(**{"seconds": seconds, "load": load, "skid": skid, **cfg.get("testbed", {})})
+    except TypeError as exc:
+        raise DeepterraError(f"{config}: [testbed] {exc}") from None
+    with progress_bar(not quiet) as bar:
+        task = bar.add_task(f"simulating {soil_m.name} / {wheel_m.name}", total=runs)
+        simulate(out, soil_m, wheel_m, tb, runs=runs, seed=seed, on_run=lambda i: bar.advance(task))
+    typer.echo(f"wrote {runs} runs to {out}")
+
+
+@sim_app.command("calibrate")
+def sim_calibrate(
+    data: Path = typer.Option(..., "--data", help="the CMU single-wheel rig folder (raw-data-processing/*.mat)"),
+    out: Path = typer.Option(..., "--out", help="folder for calibration.json and calibration.png"),
+    test_repetition: int = typer.Option(2, "--test-repetition",
+                                        help="which repeat of each condition is held out (0-based; default the third)"),
+):
+    """Fit the soil to part of a real rig's trials; report RMSE and R² on the trials left out."""
+    from ..sim.calibrate import calibrate
+
+    rep = calibrate(data, out, test_repetition=test_repetition)
+    for wheel, r in rep["wheels"].items():
+        t = r["test"]
+        typer.echo(f"{wheel}: held-out drawbar pull RMSE {t['drawbar_pull']['rmse']:.2f} N, R² {t['drawbar_pull']['r2']:.2f}; "
+                   f"sinkage RMSE {1000 * t['sinkage']['rmse']:.1f} mm, R² {t['sinkage']['r2']:.2f} (n = {r['n_test']})")
+    typer.echo(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")

@@ -1,0 +1,28 @@
+"""``deepterra reproduce``: the whole paper, one report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import app
+
+@app.command("reproduce")
+def reproduce_cmd(
+    profile: str = typer.Option("quick", "--profile",
+                                help="quick (every model and input, reduced, minutes on CPU) or paper (exact, a GPU job)"),
+    data: Optional[Path] = typer.Option(None, "--data", help="folder with the public data sets (drive/, ai4mars/, "
+                                        "deep-pavements/); default: the simulated testbed and scikit-image textures"),
+    out: Path = typer.Option(Path("out/reproduce"), "--out", help="report folder; rerun with the same one to resume"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """The whole paper: both studies, both splits, one report (report.html, report.md, results.json)."""
+    from ..studies.reproduce import reproduce
+
+    doc = reproduce(profile=profile, data=data, out=out, device=device, show_progress=not quiet,
+                    warn=lambda m: typer.echo(m, err=True))
+    typer.echo(f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} "
+               f"({doc['wall_seconds']:.0f} s)")

@@ -1,0 +1,140 @@
+"""``deepterra slip …``: wheel-slip classification and regression from signal logs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..errors import DeepterraError
+from . import app
+from .common import csv_list, print_table
+
+slip_app = typer.Typer(
+    help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
+    no_args_is_help=True)
+app.add_typer(slip_app, name="slip")
+
+DATA_HELP = ("A data set name ('sim': the simulated single-wheel testbed; 'drive' or 'drive-current': the DRIVE "
+             "field logs under $DEEPTERRA_DATA), a DRIVE folder, or a CSV/Parquet log file or folder of them")
+MAP_HELP = "ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)"
+
+def _mapping(config: Optional[Path], pairs: list[str]):
+    from ..data.tabular import LogMapping
+
+    if config is None and not pairs:
+        return None
+    base = LogMapping.from_toml(config) if config else LogMapping()
+    return base.with_pairs(pairs) if pairs else base
+
+
+def _settings(thresholds: str, n_w: int, window: int):
+    from ..studies.slip import SlipSettings
+
+    try:
+        values = tuple(float(t) for t in csv_list(thresholds))
+    except ValueError:
+        raise DeepterraError(f"--thresholds {thresholds!r}: expected fractions such as 0.3,0.6") from None
+    return SlipSettings(thresholds=values, n_w=n_w, window=window)
+
+
+_opt_config = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
+_opt_map = typer.Option([], "--map", help=MAP_HELP)
+_opt_thr = typer.Option("0.3,0.6", "--thresholds", help="slip class boundaries as fractions")
+_opt_nw = typer.Option(10, "--n-w", help="samples in the sliding-variance window N_w (filtered input)")
+_opt_win = typer.Option(32, "--window", help="samples W of history in the 'window' and 'proprio' inputs")
+_opt_target = typer.Option("class", "--target", help="class (slip classes) or slip (regression of the slip fraction)")
+SLIP_MODELS_HELP = "svm, mlp, dnn, cnn1d (the paper's), gbm, tcn (the project's)"
+SLIP_INPUTS_HELP = ("filtered (paper's 4 features), raw (4 raw signals), window (last W samples of them), "
+                    "proprio (last W samples of every proprioceptive channel and derived ones)")
+
+
+@slip_app.command("evaluate")
+def slip_evaluate(
+    data: str = typer.Option(..., "--data", help=DATA_HELP),
+    out: Path = typer.Option(..., "--out", help="folder for results.json and figures"),
+    models: str = typer.Option("svm,mlp,dnn,cnn1d", "--models", help="comma-separated: " + SLIP_MODELS_HELP),
+    inputs: str = typer.Option("filtered,raw", "--inputs", help="comma-separated: " + SLIP_INPUTS_HELP),
+    runs: int = typer.Option(10, "--runs", help="independent hold-out runs (test fractions cycle 0.3, 0.4, 0.5)"),
+    split: str = typer.Option("grouped", "--split",
+                              help="grouped (leak-free, default), random (the paper's), or leave-one-out "
+                                   "(each group held out in turn, e.g. with --group terrain)"),
+    group: str = typer.Option("run", "--group",
+                              help="grouping unit of the grouped split: run, session (headline for field logs) "
+                                   "or terrain"),
+    target: str = _opt_target,
+    seed: int = typer.Option(0, "--seed"),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNN (default: the paper's 35)"),
+    max_samples: int = typer.Option(15000, "--max-samples",
+                                    help="random subset of labelled samples (the paper had 15,000); 0 = all"),
+    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
+    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+):
+    """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
+    from ..studies import slip
+
+    study = slip.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, split=split, group=group,
+                          seed=seed, epochs=epochs, max_samples=max_samples or None, target=target,
+                          settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
+                          show_progress=not quiet)
+    print_table(study)
+    typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
+
+
+@slip_app.command("fit")
+def slip_fit(
+    data: str = typer.Option(..., "--data", help=DATA_HELP),
+    model: str = typer.Option("svm", "--model", help=SLIP_MODELS_HELP),
+    input: str = typer.Option("filtered", "--input", help="filtered, raw, window or proprio"),
+    out: Path = typer.Option(..., "--out", help="model folder to write (model.json + weights; no pickle)"),
+    seed: int = typer.Option(0, "--seed"),
+    epochs: Optional[int] = typer.Option(None, "--epochs"),
+    max_samples: int = typer.Option(0, "--max-samples", help="random subset of labelled samples; 0 = all"),
+    target: str = _opt_target,
+    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
+    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """Train one model on all labelled samples and save it with its preprocessing and class thresholds."""
+    from ..studies import slip
+
+    path = slip.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, max_samples=max_samples or None,
+                    target=target, settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
+                    show_progress=not quiet)
+    typer.echo(f"saved {model} ({input}) to {path}")
+
+
+@slip_app.command("score")
+def slip_score(
+    model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
+    data: str = typer.Option(..., "--data", help=DATA_HELP),
+    as_json: bool = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON"),
+    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+):
+    """Accuracy and confusion matrix of a saved model on labelled data."""
+    from ..studies import slip
+
+    res = slip.score(model, data, _mapping(config, map))
+    if as_json:
+        typer.echo(json.dumps(res))
+    else:
+        typer.echo(f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} samples; classes {', '.join(res['classes'])}")
+        for name, row in zip(res["classes"], res["confusion"]):
+            typer.echo(f"  {name:>10}: {row}")
+
+
+@slip_app.command("predict")
+def slip_predict(
+    model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
+    data: str = typer.Option(..., "--data", help=DATA_HELP + " (slip ground truth optional)"),
+    out: Path = typer.Option(..., "--out", help="CSV file: run, time, slip_true, class_true, class, p_<class>…"),
+    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+):
+    """Per-sample slip class and class probabilities."""
+    from ..studies import slip
+
+    path = slip.predict(model, data, out, _mapping(config, map))
+    typer.echo(f"wrote {path}")

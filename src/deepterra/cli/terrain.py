@@ -1,0 +1,103 @@
+"""``deepterra terrain …``: terrain classification from camera images."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import app
+from .common import csv_list, print_table
+
+terrain_app = typer.Typer(
+    help="Terrain classification from camera images (grayscale 128 x 128): HOG or raw pixels.", no_args_is_help=True)
+app.add_typer(terrain_app, name="terrain")
+
+IMAGES_HELP = "a folder with one sub-folder of images per class (e.g. built by 'deepterra data build terrain11')"
+
+
+@terrain_app.command("evaluate")
+def terrain_evaluate(
+    data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
+    out: Path = typer.Option(..., "--out", help="folder for results.json and figures"),
+    models: str = typer.Option("svm,mlp30,mlp15x15,dnn,cnn1,cnn2", "--models",
+                               help="comma-separated: svm, mlp30, mlp15x15, dnn, cnn1, cnn2"),
+    inputs: str = typer.Option("hog,raw", "--inputs", help="comma-separated: hog, raw"),
+    runs: int = typer.Option(10, "--runs"),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNNs (default: the paper's 35)"),
+    split: str = typer.Option("grouped", "--split", help="grouped (by source image, default) or random (the paper's)"),
+    raw_size: Optional[int] = typer.Option(None, "--raw-size",
+                                           help="downsample raw pixels to N x N (a CPU reduction; default 128)"),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="batch of DNN/CNNs (default: the paper's 100)"),
+    all_pairs: bool = typer.Option(False, "--all-pairs",
+                                   help="every model on every input (default: the paper's pairs only)"),
+    color: str = typer.Option("gray", "--color", help="gray (the paper's) or rgb"),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable or tiny images, reporting the count"),
+    seed: int = typer.Option(0, "--seed"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """Compare models on HOG vs raw pixels under the paper's protocol; writes OUT/results.json and figures."""
+    from ..studies import terrain
+
+    study = terrain.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, split=split, seed=seed,
+                             epochs=epochs, raw_size=raw_size, paper_pairs=not all_pairs, color=color,
+                             skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size)
+    print_table(study)
+    typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
+
+
+@terrain_app.command("fit")
+def terrain_fit(
+    data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
+    model: str = typer.Option("svm", "--model", help="svm, mlp30, mlp15x15, dnn, cnn1 or cnn2"),
+    input: str = typer.Option("hog", "--input", help="hog or raw"),
+    out: Path = typer.Option(..., "--out", help="model folder to write"),
+    epochs: Optional[int] = typer.Option(None, "--epochs"),
+    raw_size: Optional[int] = typer.Option(None, "--raw-size"),
+    color: str = typer.Option("gray", "--color"),
+    skip_bad: bool = typer.Option(False, "--skip-bad"),
+    seed: int = typer.Option(0, "--seed"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """Train one model on every image of the folder and save it (no pickle)."""
+    from ..studies import terrain
+
+    path = terrain.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, raw_size=raw_size, color=color,
+                       skip_bad=skip_bad, show_progress=not quiet)
+    typer.echo(f"saved {model} ({input}) to {path}")
+
+
+@terrain_app.command("score")
+def terrain_score(
+    model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit'"),
+    data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
+    as_json: bool = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON"),
+    skip_bad: bool = typer.Option(False, "--skip-bad"),
+):
+    """Accuracy and confusion matrix of a saved model on a labelled folder."""
+    from ..studies import terrain
+
+    res = terrain.score(model, data, skip_bad)
+    if as_json:
+        typer.echo(json.dumps(res))
+    else:
+        typer.echo(f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} images")
+
+
+@terrain_app.command("predict")
+def terrain_predict(
+    paths: list[Path] = typer.Argument(..., help="image files or folders"),
+    model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit'"),
+    as_json: bool = typer.Option(False, "--json", help="print a JSON list of {path, class, probability, probabilities}"),
+):
+    """Terrain class and its probability for each image."""
+    from ..studies import terrain
+
+    rows = terrain.predict(model, paths)
+    if as_json:
+        typer.echo(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            typer.echo(f"{r['path']}\t{r['class']}\t{r['probability']:.3f}")
