@@ -10,7 +10,10 @@ def _blobs(n=300, shape=(4,), seed=0):
     rng = np.random.default_rng(seed)
     y = rng.integers(0, 3, n)
     X = rng.standard_normal((n, *shape)).astype(np.float32) + 3 * y.reshape(-1, *[1] * len(shape))
-    return X, y
+    if shape == WINDOW:  # windows for spectral models: each class also vibrates at its own frequency
+        t = np.arange(shape[0])[None, :, None]
+        X += 3 * np.sin(2 * np.pi * (0.05 + 0.15 * y[:, None, None]) * t + rng.uniform(0, 6, (n, 1, 1)))
+    return X.astype(np.float32), y
 
 
 FAST = {"epochs": 8}
@@ -24,7 +27,14 @@ def _make(name, **kw):
 
 IMAGE_MODELS = {"cnn1", "cnn2"}
 IMAGE = (20, 20)
-CASES = [(n, s) for n in sorted(REGISTRY) for s in ([IMAGE] if n in IMAGE_MODELS else [(4,), (12, 4)])]
+SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
+WINDOW = (64, 3)
+CASES = [(n, s) for n in sorted(REGISTRY)
+         for s in ([IMAGE] if n in IMAGE_MODELS else [WINDOW] if n in SPECTRAL_MODELS else [(4,), (12, 4)])]
+
+
+def _shape(name):
+    return IMAGE if name in IMAGE_MODELS else WINDOW if name in SPECTRAL_MODELS else (4,)
 
 
 @pytest.mark.parametrize("name, shape", CASES)
@@ -41,7 +51,7 @@ def test_every_model_learns_separable_classes(name, shape):
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_same_seed_same_model_and_saved_model_predicts_the_same(name, tmp_path):
-    X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=IMAGE if name in IMAGE_MODELS else (4,))
+    X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=_shape(name))
     a = _make(name, random_state=5).fit(X, y)
     b = _make(name, random_state=5).fit(X, y)
     np.testing.assert_allclose(a.predict_proba(X), b.predict_proba(X), atol=1e-6)
@@ -54,7 +64,7 @@ def test_same_seed_same_model_and_saved_model_predicts_the_same(name, tmp_path):
 
 def test_class_missing_from_training_still_gets_a_column():
     for name in REGISTRY:
-        X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=IMAGE if name in IMAGE_MODELS else (4,))
+        X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=_shape(name))
         keep = y != 1
         proba = _make(name).fit(X[keep], y[keep]).predict_proba(X)
         assert proba.shape[1] == 3
@@ -65,3 +75,17 @@ def test_nets_record_accuracy_per_epoch():
     est = _make("dnn", epochs=5).fit(X[:200], y[:200], eval_set=(X[200:], y[200:]))
     assert est.history_["epoch"] == [1, 2, 3, 4, 5]
     assert len(est.history_["test_accuracy"]) == 5
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_every_model_regresses_and_round_trips(name, tmp_path):
+    """task="regress": one continuous output fitted to the target, saved and loaded as the classifier is."""
+    X, y = _blobs(n=150 if name in IMAGE_MODELS else 450, shape=_shape(name))
+    target = y / 2 + 0.05 * np.random.default_rng(1).standard_normal(len(y))  # 0, 0.5, 1 by class
+    est = _make(name, task="regress").fit(X, target)
+    pred = est.predict(X)
+    assert pred.shape == (len(y),) and np.corrcoef(pred, target)[0, 1] > 0.5
+    with pytest.raises(Exception, match="no class probabilities"):
+        est.predict_proba(X)
+    save_model(est, tmp_path / "m", {})
+    np.testing.assert_allclose(load_model(tmp_path / "m")[0].predict(X), pred, atol=1e-5)

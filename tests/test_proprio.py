@@ -9,7 +9,7 @@ import pytest
 
 from cli_helpers import run_cli
 from deepterra.data.signals import Run, SignalDataset
-from deepterra.data.tabular import LogMapping, load_logs
+from deepterra.data.tabular import load_logs
 from deepterra.errors import DeepterraError
 from deepterra.features.signals import INPUTS, build_inputs, proprio_channels
 from deepterra.features.streaming import StreamingInputs

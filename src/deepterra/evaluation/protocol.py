@@ -17,6 +17,7 @@ the class metrics of the classes their predictions fall in.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -116,9 +117,10 @@ def class_metrics(y: np.ndarray, pred: np.ndarray, n_classes: int) -> dict:
     """Accuracy, balanced accuracy (mean recall over the classes present) and macro-F1 (over the classes
     present in truth or prediction)."""
     labels = np.union1d(np.unique(y), np.unique(pred))
-    return {"accuracy": float((pred == y).mean()),
-            "balanced_accuracy": float(balanced_accuracy_score(y, pred)) if len(np.unique(y)) > 1
-            else float((pred == y).mean()),
+    with warnings.catch_warnings():  # a held-out group may lack a class the model predicts: that is the point
+        warnings.simplefilter("ignore", UserWarning)
+        balanced = float(balanced_accuracy_score(y, pred)) if len(np.unique(y)) > 1 else float((pred == y).mean())
+    return {"accuracy": float((pred == y).mean()), "balanced_accuracy": balanced,
             "macro_f1": float(f1_score(y, pred, labels=labels, average="macro", zero_division=0))}
 
 

@@ -275,8 +275,7 @@ class _Spectrogram(nn.Module):
         self.register_buffer("taper", torch.hamming_window(frame, periodic=False), persistent=False)
 
     def forward(self, x):
-        frames = x.transpose(1, 2).unfold(2, self.frame, self.hop)  # (n, C, T, frame)
-        frames = frames - frames.mean(-1, keepdim=True)
+        frames = x.transpose(1, 2).unfold(2, self.frame, self.hop)  # (n, C, T, frame); the DC bin keeps the level
         return torch.log1p(torch.fft.rfft(frames * self.taper, dim=-1).abs()).transpose(2, 3)
 
 

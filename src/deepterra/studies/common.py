@@ -12,6 +12,7 @@ from .. import __version__
 from ..evaluation.protocol import Protocol, evaluate
 from ..errors import DeepterraError
 from ..models import create
+from ..models.persist import load_model
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
 from ..report.figures import study_figures
@@ -78,6 +79,22 @@ def fit_with_progress(est, X, y, label: str, show_progress: bool):
         est.fit(X, y)
         bar.update(task, completed=total)
     return est
+
+
+def load_study_model(model_dir, study: str, what: str):
+    """A saved model and its meta, refused unless ``study`` made it (``what`` names that kind in the error)."""
+    est, meta = load_model(Path(model_dir))
+    if meta.get("study") != study:
+        raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a {what} model")
+    return est, meta
+
+
+def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
+    """``score``'s answer: accuracy, confusion matrix (rows true, columns predicted), classes, n."""
+    k = len(classes)
+    cm = np.zeros((k, k), int)
+    np.add.at(cm, (y, pred), 1)
+    return {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes), "n": int(len(y))}
 
 
 def check_models(models: list[str], allowed: tuple[str, ...]) -> None:

@@ -21,10 +21,11 @@ from ..data.signals import SignalDataset
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
-from ..models.persist import load_model, save_model
+from ..models.persist import save_model
 from ..paths import atomic_open, data_root
 from ..progress import progress_bar
-from .common import Timer, check_models, fit_with_progress, make_factory, run_grid, study_document, write_study
+from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
+                     score_classes, study_document, write_study)
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -161,10 +162,7 @@ def fit(data, out, model: str = "gbm", input: str = "proprio", seed: int = 0, ep
 
 
 def load_proprio_model(model_dir):
-    est, meta = load_model(Path(model_dir))
-    if meta.get("study") != "proprio":
-        raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a terrain-from-proprioception model")
-    return est, meta
+    return load_study_model(model_dir, "proprio", "terrain-from-proprioception")
 
 
 def _model_windows(model_dir, data):
@@ -180,12 +178,7 @@ def _model_windows(model_dir, data):
 def score(model_dir, data) -> dict:
     """Window accuracy and confusion matrix on a labelled folder; refuses terrains the model does not know."""
     est, meta, inp = _model_windows(model_dir, data)
-    y = labels(inp, meta["classes"])
-    pred = est.predict_proba(inp.X).argmax(axis=1)
-    k = len(meta["classes"])
-    cm = np.zeros((k, k), int)
-    np.add.at(cm, (y, pred), 1)
-    return {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": meta["classes"], "n": int(len(y))}
+    return score_classes(labels(inp, meta["classes"]), est.predict_proba(inp.X).argmax(axis=1), meta["classes"])
 
 
 def predict(model_dir, data, out) -> Path:

@@ -25,10 +25,11 @@ from ..data.tabular import LogMapping
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
-from ..models.persist import load_model, save_model
+from ..models.persist import save_model
 from ..paths import atomic_open
 from ..progress import progress_bar
-from .common import Timer, check_models, fit_with_progress, make_factory, run_grid, study_document, write_study
+from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
+                     score_classes, study_document, write_study)
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -191,9 +192,7 @@ def fit(data, out, model: str = "svm", input: str = "filtered", seed: int = 0, e
 
 def load_slip_model(model_dir):
     """A saved slip model, its meta and its classes."""
-    est, meta = load_model(Path(model_dir))
-    if meta.get("study") != "slip":
-        raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a slip model")
+    est, meta = load_study_model(model_dir, "slip", "slip")
     classes = SlipClasses(tuple(meta["classes"]["thresholds"]), tuple(meta["classes"]["names"]))
     return est, meta, classes
 
@@ -228,11 +227,7 @@ def score(model_dir, data, mapping: LogMapping | None = None) -> dict:
     est, meta, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=True)
     y = classes.classify(inp.slip)
     pred, _, values = _predict_classes(est, meta, classes, inp.X)
-    k = len(classes.names)
-    cm = np.zeros((k, k), int)
-    np.add.at(cm, (y, pred), 1)
-    res = {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes.names),
-           "n": int(len(y))}
+    res = score_classes(y, pred, list(classes.names))
     if values is not None:
         res.update(regression_metrics(inp.slip, values))
     return res

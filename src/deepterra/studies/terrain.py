@@ -13,10 +13,10 @@ from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_fol
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..features.images import INPUTS, image_inputs, input_params
-from ..models.persist import load_model, save_model
+from ..models.persist import save_model
 from ..progress import progress_bar
-from .common import (EVALUATION_PARAMS, Timer, check_models, fit_with_progress, make_factory, run_grid,
-                     study_document, write_study)
+from .common import (EVALUATION_PARAMS, Timer, check_models, fit_with_progress, load_study_model, make_factory,
+                     run_grid, score_classes, study_document, write_study)
 
 MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
 #: The paper's pairs: SVM and DNN on both inputs, the MLPs on HOG, the CNNs on raw pixels.
@@ -95,10 +95,7 @@ def fit(data, out, model: str = "svm", input: str = "hog", seed: int = 0, epochs
 
 
 def _load_terrain_model(model_dir):
-    est, meta = load_model(Path(model_dir))
-    if meta.get("study") != "terrain":
-        raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a terrain model")
-    return est, meta
+    return load_study_model(model_dir, "terrain", "terrain")
 
 
 def score(model_dir, data, skip_bad: bool = False) -> dict:
@@ -106,11 +103,7 @@ def score(model_dir, data, skip_bad: bool = False) -> dict:
     est, meta = _load_terrain_model(model_dir)
     ds = load(Path(data), meta["color"], skip_bad, classes=meta["classes"])
     pred = est.predict(image_inputs(ds.images, meta["input"], meta.get("raw_size")))
-    k = len(meta["classes"])
-    cm = np.zeros((k, k), int)
-    np.add.at(cm, (ds.labels, pred), 1)
-    return {"accuracy": float((pred == ds.labels).mean()), "confusion": cm.tolist(), "classes": meta["classes"],
-            "n": int(len(ds.labels))}
+    return score_classes(ds.labels, pred, meta["classes"])
 
 
 def predict(model_dir, paths: list[Path]) -> list[dict]:
