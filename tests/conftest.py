@@ -50,3 +50,8 @@ def _shared(name: str) -> Path:
 @pytest.fixture
 def drive_dir() -> Path:
     return _shared("drive")
+
+
+@pytest.fixture
+def borealtc_dir() -> Path:
+    return _shared("borealtc")

@@ -153,3 +153,13 @@ def test_fit_predict_and_online_agree(boreal, tmp_path, capsys, monkeypatch):
     from deepterra.online import OnlineSlipEstimator
     with pytest.raises(DeepterraError, match="a proprio model, not a slip model"):
         OnlineSlipEstimator(model)
+
+
+def test_the_shared_borealtc_loads_whole(borealtc_dir):
+    ds = load_borealtc(borealtc_dir)
+    manifest = pd.read_csv(borealtc_dir / "manifest.csv")
+    assert len(ds.runs) == len(manifest) and {r.meta["terrain"] for r in ds.runs} == set(manifest.terrain)
+    assert {"gyro_z", "accel_x", "current_left", "wheel_speed_right", "odom_yaw_rate"} <= ds.roles
+    n = {r.run_id: len(r) for r in ds.runs}
+    row = manifest.iloc[0]
+    assert n[f"{row.terrain}/{row.experiment:02d}"] <= row.imu_rows  # IMU samples before the first wheel one dropped

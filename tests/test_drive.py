@@ -48,6 +48,7 @@ def test_drive_proprio_has_every_channel_and_the_derived_ones(drive_dir):
                  "tracking_error_left", "yaw_rate_ratio", "centripetal_speed_ratio", "dv_gap"):
         assert name in inp.channels, name
     assert inp.X.shape[1:] == (16, len(inp.channels)) and np.isfinite(inp.X).all()
+    assert set(inp.terrains) == {"asphalt", "grass", "gravel", "ice", "sand"}  # what --group terrain holds out
 
 
 def test_drive_current_takes_motor_current_and_pitch_gyro_from_the_raw_logs(drive_dir):
