@@ -26,6 +26,7 @@ from ..errors import DeepterraError
 
 INPUTS = ("filtered", "raw", "window", "proprio", "signals")
 WINDOWED = ("window", "proprio", "signals")
+CHANNEL_INPUTS = ("proprio", "signals")  # named channels, not the paper's four signals
 
 #: The paper's four signals.
 SIGNALS = ("torque", "accel_x", "gyro_y", "accel_z")
@@ -143,6 +144,8 @@ PROPRIO_DERIVED = (
             lambda c: c["current_right"] - c["current_left"]),
 )
 
+DERIVED_BY_LABEL = {d.label: d for d in PROPRIO_DERIVED}
+
 #: Window integrals: the velocity change the accelerometer measures over the last W samples, against the one
 #: wheel odometry claims; a wheel that spins up without the body following is slipping.
 WINDOW_DERIVED = ("dv_accel", "dv_odom", "dv_gap")
@@ -184,24 +187,27 @@ def window_sum(x: np.ndarray, width: int) -> np.ndarray:
     return c[hi] - c[np.maximum(hi - width, 0)]
 
 
+def _window_integrals(ch: dict, t: np.ndarray, width: int) -> dict[str, np.ndarray]:
+    dv_accel = window_sum(ch["accel_x"] * np.diff(t, prepend=t[0]), width)
+    v = ch["odom_speed"]
+    dv_odom = v - v[np.maximum(np.arange(len(v)) - width, 0)]
+    return {"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}
+
+
 def proprio_series(run: Run, names: list[str], width: int) -> np.ndarray:
     """(n, C) per-sample proprio channels of one run."""
     ch = _yaw_view(run.channels, run.time)
-    derived = {d.label: d for d in PROPRIO_DERIVED}
+    integrals = _window_integrals(ch, run.time, width) if set(names) & set(WINDOW_DERIVED) else {}
     cols = []
     for name in names:
         if name in run.channels and name in PROPRIO_MEASURED:
             cols.append(run.channels[name])
         elif name == YAW_RATE_FROM_YAW:
             cols.append(ch["gyro_z"])
-        elif name in derived:
-            cols.append(derive(derived[name], ch, run.time))
-        elif name in WINDOW_DERIVED:
-            dt = np.diff(run.time, prepend=run.time[0])
-            dv_accel = window_sum(ch["accel_x"] * dt, width)
-            v = ch["odom_speed"]
-            dv_odom = v - v[np.maximum(np.arange(len(v)) - width, 0)]
-            cols.append({"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}[name])
+        elif name in DERIVED_BY_LABEL:
+            cols.append(derive(DERIVED_BY_LABEL[name], ch, run.time))
+        elif name in integrals:
+            cols.append(integrals[name])
         else:
             raise DeepterraError(f"run {run.run_id}: lacks channel {name!r} of the proprio input")
     return np.column_stack(cols).astype(float)
@@ -209,11 +215,10 @@ def proprio_series(run: Run, names: list[str], width: int) -> np.ndarray:
 
 def proprio_roles(names: list[str], roles: set[str]) -> set[str]:
     """The measured roles behind a list of proprio channels."""
-    derived = {d.label: d for d in PROPRIO_DERIVED}
     used = set()
     for name in names:
-        if name in derived:
-            used |= set(derived[name].needs)
+        if name in DERIVED_BY_LABEL:
+            used |= set(DERIVED_BY_LABEL[name].needs)
         elif name in WINDOW_DERIVED:
             used |= {"accel_x", "odom_speed"}
         elif name == YAW_RATE_FROM_YAW:
@@ -252,7 +257,7 @@ def trailing_windows(x: np.ndarray, width: int) -> np.ndarray:
 def run_inputs(run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int,
                width: int) -> np.ndarray:
     """Per-sample inputs of one run (all samples; label selection happens later)."""
-    if kind in ("proprio", "signals"):
+    if kind in CHANNEL_INPUTS:
         return trailing_windows(proprio_series(run, channels, width), width)
     raw = np.stack([_signal(run, s, choice[s]) for s in SIGNALS], axis=1).astype(float)
     if kind == "raw":
@@ -292,14 +297,14 @@ class SignalInputs:
 
 
 def _used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
-    if kind in ("proprio", "signals"):
+    if kind in CHANNEL_INPUTS:
         return proprio_roles(channels, roles)
     return {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
 
 
 def channel_choice(kind: str, roles: set[str]) -> tuple[dict[str, str], list[str]]:
     """(paper-signal choice, channel names) of an input for a log with these roles."""
-    if kind in ("proprio", "signals"):
+    if kind in CHANNEL_INPUTS:
         return {}, proprio_channels(roles, derived=kind == "proprio")
     return choose_signals(roles), list(SIGNALS)
 
@@ -312,13 +317,9 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, l
         raise DeepterraError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
     if n_w < 1 or width < 1:
         raise DeepterraError(f"window lengths must be >= 1 sample, got N_w={n_w}, W={width}")
-
-    def pick(roles):
-        return channel_choice(kind, roles)
-
     for run in ds.runs:  # name the first file that lacks a channel
         try:
-            pick(set(run.channels))
+            channel_choice(kind, set(run.channels))
         except DeepterraError as exc:
             raise DeepterraError(f"{run.meta.get('file', ds.source)}: input {kind}: {exc}") from None
     roles = ds.roles

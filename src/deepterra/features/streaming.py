@@ -8,8 +8,8 @@ from collections import deque
 
 import numpy as np
 
-from .signals import (PROPRIO_DERIVED, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, WINDOWED, YAW_RATE_FROM_YAW, Derived,
-                      stand_in)
+from .signals import (CHANNEL_INPUTS, DERIVED_BY_LABEL, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, WINDOWED,
+                      YAW_RATE_FROM_YAW, Derived, stand_in)
 
 
 class _RunningVariance:
@@ -75,7 +75,8 @@ class StreamingInputs:
         self.var = [_RunningVariance(n_w) for _ in range(3)]
         self.window: deque = deque(maxlen=width)
         self.rates = {sig: _Rate() for sig in SIGNALS}
-        self.derived = {d.label: (d, _Rate()) for d in PROPRIO_DERIVED}
+        self.derived = {label: (d, _Rate()) for label, d in DERIVED_BY_LABEL.items()}
+        self.integrates = bool(set(self.channels) & set(WINDOW_DERIVED))  # known once, not per sample
         self.yaw_rate = _Rate(unwrap=True)
         self.dv_accel, self.odom_history = _RunningSum(width), deque(maxlen=width + 1)
         self.t_prev: float | None = None
@@ -95,7 +96,13 @@ class StreamingInputs:
         ch = dict(ch)
         if "gyro_z" not in ch and "yaw" in ch:
             ch["gyro_z"] = self.yaw_rate.push(t, float(ch["yaw"]))
-        dt = 0.0 if self.t_prev is None else t - self.t_prev
+        integrals = {}
+        if self.integrates:
+            dt = 0.0 if self.t_prev is None else t - self.t_prev
+            dv_accel = self.dv_accel.push(float(ch["accel_x"]) * dt)
+            self.odom_history.append(float(ch["odom_speed"]))
+            dv_odom = self.odom_history[-1] - self.odom_history[0]
+            integrals = {"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}
         out = []
         for name in self.channels:
             if name in PROPRIO_MEASURED and name in ch:
@@ -104,20 +111,14 @@ class StreamingInputs:
                 out.append(ch["gyro_z"])
             elif name in self.derived:
                 out.append(self._derived(*self.derived[name], t, ch))
-            elif name in WINDOW_DERIVED:
-                out.append(name)  # filled below, once per sample
+            elif name in integrals:
+                out.append(integrals[name])
             else:
                 raise KeyError(f"sample lacks channel {name!r} of the proprio input")
-        if any(name in WINDOW_DERIVED for name in self.channels):
-            dv_accel = self.dv_accel.push(float(ch["accel_x"]) * dt)
-            self.odom_history.append(float(ch["odom_speed"]))
-            dv_odom = self.odom_history[-1] - self.odom_history[0]
-            values = {"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}
-            out = [values[v] if isinstance(v, str) else v for v in out]
         return np.array(out, dtype=np.float32)
 
     def push(self, t: float, channels: dict[str, float]) -> np.ndarray:
-        vec = self._proprio(t, channels) if self.kind in ("proprio", "signals") else self._paper(t, channels)
+        vec = self._proprio(t, channels) if self.kind in CHANNEL_INPUTS else self._paper(t, channels)
         self.t_prev = t
         self.window.append(vec)
         if self.kind == "raw":
