@@ -31,6 +31,7 @@ import pandas as pd
 
 from ..errors import DataError
 from .signals import ROLES, Run, SignalDataset
+from .tabular import numeric_column
 
 #: BorealTC's columns, by role. ``wheel_speed_*`` are the sides' linear speeds [m/s] here.
 IMU_COLUMNS = {"gyro_x": "wx", "gyro_y": "wy", "gyro_z": "wz", "accel_x": "ax", "accel_y": "ay", "accel_z": "az"}
@@ -62,7 +63,8 @@ def _mapping(folder: Path) -> tuple[str, dict[str, str]]:
     return cfg.get("log", {}).get("time", "time"), mapped or channels
 
 
-def _read(path: Path, time_col: str) -> pd.DataFrame:
+def _read(path: Path, time_col: str) -> tuple[pd.DataFrame, np.ndarray]:
+    """The table and its time stamps [s], checked finite and strictly increasing."""
     try:
         df = pd.read_csv(path)
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
@@ -71,27 +73,13 @@ def _read(path: Path, time_col: str) -> pd.DataFrame:
         raise DataError(path, f"missing column {time_col!r} (time stamps); columns are {', '.join(map(str, df.columns))}")
     if df.empty:
         raise DataError(path, "no data rows: expected a header row and data rows")
-    t = pd.to_numeric(df[time_col], errors="coerce").to_numpy(float)
-    bad = ~np.isfinite(t)
-    if bad.any():
-        raise DataError(path, f"row {int(np.flatnonzero(bad)[0]) + 2}, column {time_col!r}: expected a finite time in s")
+    t = numeric_column(df, time_col, path)
     back = np.flatnonzero(np.diff(t) <= 0)
     if len(back):
         k = int(back[0]) + 1
         raise DataError(path, f"row {k + 2}, column {time_col!r}: time {t[k]:g} s does not increase "
                               f"(previous {t[k - 1]:g} s); expected strictly increasing time stamps")
-    return df
-
-
-def _numeric(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
-    values = pd.to_numeric(df[column], errors="coerce").to_numpy(float)
-    bad = ~np.isfinite(values)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raw = df[column].iloc[i]
-        what = "empty, NaN or Inf" if isinstance(raw, (float, np.floating)) else repr(raw)
-        raise DataError(path, f"row {i + 2}, column {column!r}: {what}, expected a finite number")
-    return values
+    return df, t
 
 
 def experiments(folder: Path) -> list[tuple[str, str, Path, Path]]:
@@ -126,8 +114,7 @@ def load_borealtc(folder: Path, track_width: float = HUSKY_TRACK_WIDTH) -> Signa
     runs, dropped = [], {"imu_before_first_wheel_sample": 0}
     sources: dict[str, list[str]] = {}
     for terrain, exp, imu_path, pro_path in pairs:
-        imu, pro = _read(imu_path, time_col), _read(pro_path, time_col)
-        t_imu, t_pro = imu[time_col].to_numpy(float), pro[time_col].to_numpy(float)
+        (imu, t_imu), (pro, t_pro) = _read(imu_path, time_col), _read(pro_path, time_col)
         if t_pro[-1] < t_imu[-1] - MAX_STALE or t_imu[-1] < t_pro[-1] - MAX_STALE:
             short, other = (pro_path, imu_path) if t_pro[-1] < t_imu[-1] else (imu_path, pro_path)
             raise DataError(short, f"stops at {min(t_pro[-1], t_imu[-1]):.2f} s while {other.name} runs to "
@@ -138,9 +125,9 @@ def load_borealtc(folder: Path, track_width: float = HUSKY_TRACK_WIDTH) -> Signa
         data = {}
         for role, col in channels.items():
             if col in imu.columns:
-                data[role] = _numeric(imu, col, imu_path)[keep]
+                data[role] = numeric_column(imu, col, imu_path)[keep]
             elif col in pro.columns:
-                data[role] = _numeric(pro, col, pro_path)[held[keep]]
+                data[role] = numeric_column(pro, col, pro_path)[held[keep]]
             else:
                 raise DataError(imu_path, f"missing column {col!r} for role {role} (in neither {imu_path.name} "
                                           f"nor {pro_path.name}); columns are {', '.join(map(str, imu.columns))}")

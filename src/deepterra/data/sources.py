@@ -11,7 +11,7 @@ from .signals import SignalDataset
 from .tabular import LogMapping, load_logs
 
 #: Named public data sets, as folders under the data root.
-NAMED = {"drive": "drive", "drive-current": "drive"}
+NAMED = {"drive": "drive", "drive-current": "drive", "borealtc": "borealtc"}
 
 
 def resolve(spec: str) -> Path:

@@ -156,13 +156,15 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
     return df
 
 
-def _numeric(df: pd.DataFrame, column: str, file: Path, row_base: int) -> np.ndarray:
+def numeric_column(df: pd.DataFrame, column: str, file: Path, row_base: int = 2) -> np.ndarray:
+    """A column as finite floats, or the one-line error naming file, row and column (``row_base``: the file row
+    of data row 0; 2 for CSV, whose line 1 is the header)."""
     values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=float)
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raw = df[column].iloc[i]
-        what = "NaN or Inf" if isinstance(raw, (int, float, np.floating)) else f"{raw!r}"
+        what = "empty, NaN or Inf" if isinstance(raw, (int, float, np.floating)) else f"{raw!r}"
         raise DataError(file, f"row {i + row_base}, column {column!r}: {what}, expected a finite number")
     return values
 
@@ -197,8 +199,8 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
     if len(channels) == 0:
         raise DataError(file, f"no channel columns: name columns after roles ({', '.join(ROLES)}) or give a mapping")
 
-    t = _numeric(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
-    data = {role: _numeric(df, col, file, row_base) for role, col in channels.items()}
+    t = numeric_column(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
+    data = {role: numeric_column(df, col, file, row_base) for role, col in channels.items()}
     for role, col in channels.items():
         values = data[role]
         if len(values) > 1 and (values == values[0]).all():
@@ -208,7 +210,7 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
     sources.update({role: [col] for role, col in channels.items()})
     _odometry(data, m, sources)
     if slip_col:
-        slip = _numeric(df, slip_col, file, row_base) * _SLIP_SCALE[m.slip_unit]
+        slip = numeric_column(df, slip_col, file, row_base) * _SLIP_SCALE[m.slip_unit]
     elif {"ground_speed", "wheel_speed"} <= set(data):
         rim = data["wheel_speed"] * (m.wheel_radius or 1.0)
         with np.errstate(divide="ignore", invalid="ignore"):

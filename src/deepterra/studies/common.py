@@ -81,6 +81,13 @@ def fit_with_progress(est, X, y, label: str, show_progress: bool):
     return est
 
 
+def subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
+    """Sorted indices of a seeded random subset of ``max_samples`` of ``n`` (all when there are fewer)."""
+    if not max_samples or n <= max_samples:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, max_samples, replace=False))
+
+
 def load_study_model(model_dir, study: str, what: str):
     """A saved model and its meta, refused unless ``study`` made it (``what`` names that kind in the error)."""
     est, meta = load_model(Path(model_dir))

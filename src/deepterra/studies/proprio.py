@@ -17,15 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from ..data.borealtc import load_borealtc
+from ..data.sources import resolve
 from ..data.signals import SignalDataset
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
 from ..models.persist import save_model
-from ..paths import atomic_open, data_root
+from ..paths import atomic_open
 from ..progress import progress_bar
 from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, write_study)
+                     score_classes, study_document, subsample, write_study)
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -40,14 +41,7 @@ MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}, "svm": {"probabil
 
 def load(data) -> SignalDataset:
     """``"borealtc"`` (under the data root) or a folder in the BorealTC layout."""
-    path = Path(data)
-    if str(data) == "borealtc":
-        root = data_root()
-        if root is None or not (root / "borealtc").exists():
-            raise DeepterraError("data set 'borealtc' not found: set DEEPTERRA_DATA to the folder holding borealtc/ "
-                                 "(see README, 'Data') or pass a path")
-        path = root / "borealtc"
-    return load_borealtc(path)
+    return load_borealtc(resolve(str(data)))
 
 
 def _select(window: int, stride: int, partition: float | None):
@@ -117,9 +111,7 @@ def run_study(data, models=("svm", "mcs_cnn", "gbm"), inputs=("proprio",), proto
         partition = PARTITION if protocol == "borealtc" else None
         built = {k: windows(ds, k, window, stride, partition) for k in inputs}
         first = built[inputs[0]]
-        keep = np.arange(len(first.time))
-        if max_samples and len(keep) > max_samples:
-            keep = np.sort(np.random.default_rng(seed).choice(len(keep), max_samples, replace=False))
+        keep = subsample(len(first.time), max_samples, seed)
         y = labels(first, classes)[keep]
         groups = _groups(first, protocol)[keep]
         with progress_bar(show_progress) as bar:

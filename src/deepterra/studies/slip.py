@@ -29,7 +29,7 @@ from ..models.persist import save_model
 from ..paths import atomic_open
 from ..progress import progress_bar
 from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, write_study)
+                     score_classes, study_document, subsample, write_study)
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -78,12 +78,6 @@ def load(data, mapping: LogMapping | None = None, require_slip: bool = True) -> 
         ds.name, ds.source = "single-wheel-sim", "simulated single-wheel testbed (mars-drift, msl wheel, 10 runs, seed 0)"
         return ds
     return load_signal_dataset(data, mapping, require_slip=require_slip)
-
-
-def _subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
-    if not max_samples or n <= max_samples:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(seed).choice(n, max_samples, replace=False))
 
 
 def evaluate(data, out, **kwargs) -> dict:
@@ -135,7 +129,7 @@ def run_study(data, models=PAPER_MODELS, inputs=("filtered", "raw"), runs: int =
         classes = settings.classes
         built = {k: build_inputs(ds, k, settings.n_w, settings.window) for k in inputs}
         first = built[inputs[0]]
-        keep = _subsample(len(first.slip), max_samples, seed)
+        keep = subsample(len(first.slip), max_samples, seed)
         slip_values = first.slip[keep]
         y = classes.classify(slip_values)
         present = np.unique(y)
@@ -176,7 +170,7 @@ def fit(data, out, model: str = "svm", input: str = "filtered", seed: int = 0, e
     ds = load(data, mapping)
     classes = settings.classes
     inp = build_inputs(ds, input, settings.n_w, settings.window)
-    keep = _subsample(len(inp.slip), max_samples, seed)
+    keep = subsample(len(inp.slip), max_samples, seed)
     y = classes.classify(inp.slip[keep])
     task = "regress" if target == "slip" else "classify"
     est = make_factory(model, len(classes.names), seed, epochs, device, task=task)(0)
