@@ -179,8 +179,10 @@ def test_leave_one_out_holds_out_each_group(skid_folder, tmp_path, capsys, monke
                             "--inputs", "proprio", "--split", "leave-one-out", "--group", "session", "--quiet"],
                            capsys, monkeypatch)
     assert code == 0, err
-    r = json.loads((out / "results.json").read_text())["results"][0]
+    res = json.loads((out / "results.json").read_text())
+    r = res["results"][0]
     assert r["held_out"] == [f"drive{k}.csv" for k in range(4)] and len(r["accuracies"]) == 4
+    assert res["protocol"]["runs"] == 4  # the runs made, not --runs
     code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm",
                             "--inputs", "proprio", "--group", "terrain", "--quiet"], capsys, monkeypatch)
     assert code == 2 and "terrain" in err

@@ -54,9 +54,6 @@ class Protocol:
     def to_dict(self) -> dict:
         return {"runs": self.runs, "test_fractions": list(self.test_fractions), "split": self.split, "seed": self.seed}
 
-    def n_runs(self, groups: np.ndarray | None) -> int:
-        return {"leave-one-out": len(np.unique(groups)), "stratified-folds": FOLDS}.get(self.split, self.runs)
-
     def held_out(self, groups: np.ndarray | None) -> list[str] | None:
         """The group each leave-one-out run holds out, in run order."""
         return [str(g) for g in np.unique(groups)] if self.split == "leave-one-out" else None
@@ -113,7 +110,7 @@ def stratified_group_split(y: np.ndarray, groups: np.ndarray, test_fraction: flo
     return np.flatnonzero(~test_mask), np.flatnonzero(test_mask)
 
 
-def class_metrics(y: np.ndarray, pred: np.ndarray, n_classes: int) -> dict:
+def class_metrics(y: np.ndarray, pred: np.ndarray) -> dict:
     """Accuracy, balanced accuracy (mean recall over the classes present) and macro-F1 (over the classes
     present in truth or prediction)."""
     labels = np.union1d(np.unique(y), np.unique(pred))
@@ -127,7 +124,7 @@ def class_metrics(y: np.ndarray, pred: np.ndarray, n_classes: int) -> dict:
 def baseline_metrics(y_train: np.ndarray, y_test: np.ndarray, n_classes: int) -> dict:
     """The always-answer-the-training-majority baseline's class metrics on the test side."""
     majority = np.bincount(y_train, minlength=n_classes).argmax()
-    return class_metrics(y_test, np.full(len(y_test), majority), n_classes)
+    return class_metrics(y_test, np.full(len(y_test), majority))
 
 
 def reliability(proba: np.ndarray, y: np.ndarray, bins: int = RELIABILITY_BINS) -> dict:
@@ -272,7 +269,7 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
             rel = reliability(est.predict_proba(X[te]), y[te])
         else:
             pred = classify(np.clip(values, 0.0, 1.0))
-        metrics = class_metrics(y[te], pred, n_classes)
+        metrics = class_metrics(y[te], pred)
         if target is None:
             metrics["ece"] = expected_calibration_error(rel)
         else:

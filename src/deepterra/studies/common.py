@@ -124,7 +124,10 @@ def environment() -> dict:
 
 def study_document(study: str, dataset: dict, protocol: dict, inputs: dict, results: list[dict], seconds: float,
                    **settings) -> dict:
-    """A study's results object (the results.json schema), with the run's settings and environment."""
+    """A study's results object (the results.json schema), with the run's settings and environment.
+    ``protocol["runs"]`` is the number of runs made (a leave-one-out or fold split sets it, not ``--runs``)."""
+    if results:
+        protocol = {**protocol, "runs": len(results[0]["accuracies"])}
     return {"study": study, "dataset": dataset, "protocol": protocol, "inputs": inputs, **settings,
             "results": results, "wall_seconds": seconds, "environment": environment()}
 

@@ -128,8 +128,6 @@ def run_study(data, models=("svm", "mcs_cnn", "gbm"), inputs=("proprio",), proto
     protocol_used = {**proto.to_dict(), "protocol": protocol,
                      "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[protocol],
                      "max_samples": max_samples}
-    if protocol == "borealtc":
-        protocol_used["runs"] = len(results[0]["accuracies"])
     return study_document("proprio", dataset, protocol_used, {k: b.describe() for k, b in built.items()}, results,
                           timer.seconds, epochs=epochs, device=device)
 
