@@ -39,8 +39,9 @@ class _OnlineEstimator:
 
     def reset(self) -> None:
         """Start a new recording: the causal features restart here."""
-        m = self.meta
-        self.inputs = StreamingInputs(m["input"], m["signals"], m["n_w"], m["window"], channels=m.get("channels"))
+        m = self.meta  # the paper's inputs name their signals (and N_w); channel inputs name their channels
+        self.inputs = StreamingInputs(m["input"], m.get("signals"), m.get("n_w", 1), m["window"],
+                                      channels=m.get("channels"))
 
     def _answer(self, x: np.ndarray) -> tuple[str, np.ndarray]:
         proba = self.model.predict_proba(x)[0]

@@ -145,7 +145,7 @@ def fit(data, out, model: str = "gbm", input: str = "proprio", seed: int = 0, ep
                                                                        if k != "probability"})(0)
     fit_with_progress(est, inp.X, labels(inp, classes), f"fitting {model} on {input}", show_progress)
     meta = {"study": "proprio", "input": input, "classes": classes, "window": window, "stride": stride,
-            "channels": inp.channels, "signals": {}, "n_w": 1,
+            "channels": inp.channels,
             "trained_on": {"source": ds.source, "n_samples": int(len(inp.time)), "experiments": len(ds.runs)}}
     save_model(est, Path(out), meta)
     return Path(out)
