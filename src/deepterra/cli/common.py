@@ -2,7 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import sys
+
+import typer
+
+#: Every study's ``score --json``.
+OPT_JSON = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON")
+
+
+def echo_score(res: dict, as_json: bool, unit: str, detail: str = "") -> None:
+    """A ``score`` answer: the JSON, or one line of accuracy over how many ``unit`` (and ``detail``)."""
+    typer.echo(json.dumps(res) if as_json else f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} {unit}{detail}")
 
 
 def csv_list(text: str) -> list[str]:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from . import app
-from .common import csv_list, print_table
+from .common import OPT_JSON, csv_list, echo_score, print_table
 
 proprio_app = typer.Typer(
     help="Terrain classification from proprioception: IMU, motor current, wheel odometry (BorealTC layout).",
@@ -77,16 +76,12 @@ def proprio_fit(
 def proprio_score(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra proprio fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP),
-    as_json: bool = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON"),
+    as_json: bool = OPT_JSON,
 ):
     """Window accuracy and confusion matrix of a saved model on a labelled folder."""
     from ..studies import proprio
 
-    res = proprio.score(model, data)
-    if as_json:
-        typer.echo(json.dumps(res))
-    else:
-        typer.echo(f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} windows")
+    echo_score(proprio.score(model, data), as_json, "windows")
 
 
 @proprio_app.command("predict")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -10,7 +9,7 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import csv_list, print_table
+from .common import OPT_JSON, csv_list, echo_score, print_table
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -111,17 +110,15 @@ def slip_fit(
 def slip_score(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP),
-    as_json: bool = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON"),
+    as_json: bool = OPT_JSON,
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
 ):
     """Accuracy and confusion matrix of a saved model on labelled data."""
     from ..studies import slip
 
     res = slip.score(model, data, _mapping(config, map))
-    if as_json:
-        typer.echo(json.dumps(res))
-    else:
-        typer.echo(f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} samples; classes {', '.join(res['classes'])}")
+    echo_score(res, as_json, "samples", f"; classes {', '.join(res['classes'])}")
+    if not as_json:
         for name, row in zip(res["classes"], res["confusion"]):
             typer.echo(f"  {name:>10}: {row}")
 

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import csv_list, print_table
+from .common import OPT_JSON, csv_list, echo_score, print_table
 
 terrain_app = typer.Typer(
     help="Terrain classification from camera images (grayscale 128 x 128): HOG or raw pixels.", no_args_is_help=True)
@@ -73,17 +73,13 @@ def terrain_fit(
 def terrain_score(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit'"),
     data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
-    as_json: bool = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON"),
+    as_json: bool = OPT_JSON,
     skip_bad: bool = typer.Option(False, "--skip-bad"),
 ):
     """Accuracy and confusion matrix of a saved model on a labelled folder."""
     from ..studies import terrain
 
-    res = terrain.score(model, data, skip_bad)
-    if as_json:
-        typer.echo(json.dumps(res))
-    else:
-        typer.echo(f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} images")
+    echo_score(terrain.score(model, data, skip_bad), as_json, "images")
 
 
 @terrain_app.command("predict")
