@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+import torch
+from torch import nn
 
 from deepterra.models import REGISTRY, create
+from deepterra.models.nets import fit_temperature, multiply_adds
 from deepterra.models.persist import load_model, save_model
 
 
@@ -25,7 +28,7 @@ def _make(name, **kw):
     return create(name, **{k: v for k, v in {**fast, "n_classes": 3, **kw}.items() if k in takes})
 
 
-IMAGE_MODELS = {"cnn1", "cnn2"}
+IMAGE_MODELS = {"cnn1", "cnn2", "dtnet"}
 IMAGE = (20, 20)
 SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
 WINDOW = (64, 3)
@@ -89,3 +92,55 @@ def test_every_model_regresses_and_round_trips(name, tmp_path):
         est.predict_proba(X)
     save_model(est, tmp_path / "m", {})
     np.testing.assert_allclose(load_model(tmp_path / "m")[0].predict(X), pred, atol=1e-5)
+
+
+def test_multiply_adds_counts_convolutions_and_linear_layers():
+    net = nn.Sequential(nn.Conv2d(1, 2, 3), nn.ReLU(), nn.Flatten(), nn.Linear(18, 4))
+    assert multiply_adds(net, (1, 5, 5)) == 3 * 3 * 2 * 9 + 18 * 4
+    depthwise = nn.Conv2d(8, 8, 3, padding=1, groups=8)
+    assert multiply_adds(depthwise, (8, 4, 4)) == 4 * 4 * 8 * 9
+
+
+@pytest.mark.parametrize("shape", [(128, 128), (128, 128, 3)])
+def test_dtnet_costs_at_most_a_twentieth_of_cnn1(shape):
+    cost = {name: multiply_adds(create(name, n_classes=11)._network(shape), shape) for name in ("cnn1", "dtnet")}
+    assert 20 * cost["dtnet"] <= cost["cnn1"]
+
+
+def test_temperature_scaling_cools_an_overconfident_net():
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 4, 2000)
+    guess = np.where(rng.random(2000) < 0.6, y, rng.integers(0, 4, 2000))  # right 70 % of the time
+    logits = torch.from_numpy(8.0 * np.eye(4)[guess])  # ... but sure every time
+    t = fit_temperature(logits, torch.from_numpy(y))
+    assert t > 2
+    nll = lambda temp: float(nn.functional.cross_entropy(logits / temp, torch.from_numpy(y)))  # noqa: E731
+    assert nll(t) < nll(1.0) and nll(t) <= min(nll(t * 1.2), nll(t / 1.2)) + 1e-6
+
+
+def test_dtnet_validates_inside_the_training_side_keeping_groups_apart():
+    X, y = _blobs(n=240, shape=IMAGE)
+    groups = np.arange(240) // 4  # four images per source
+    est = _make("dtnet", epochs=3)
+    train, val = est._validation_split(y, groups)
+    assert len(val) and not set(groups[train]) & set(groups[val])
+    est.fit(X, y, groups=groups)
+    assert len(est.history_["val_accuracy"]) == 3 and est.temperature_ > 0
+    assert _make("dnn")._validation_split(y, groups)[1].size == 0  # the paper's nets train on everything
+
+
+def test_dtnet_stops_after_patience_epochs_without_a_gain():
+    X, y = _blobs(n=200, shape=IMAGE)
+    y = np.random.default_rng(0).permutation(y)  # nothing to learn: validation accuracy stalls
+    est = _make("dtnet", epochs=30, patience=2).fit(X, y)
+    assert 3 <= len(est.history_["epoch"]) < 30
+
+
+def test_dtnet_augmentation_is_seeded_and_crops_to_size():
+    est = _make("dtnet", crop_size=12)
+    x = torch.from_numpy(_blobs(n=8, shape=(20, 20, 3))[0])
+    a = est._augment(x, torch.Generator().manual_seed(1))
+    b = est._augment(x, torch.Generator().manual_seed(1))
+    assert a.shape == (8, 12, 12, 3) and torch.equal(a, b)
+    assert not torch.equal(a, est._augment(x, torch.Generator().manual_seed(2)))
+    assert _make("dtnet")._augment(x[..., 0], torch.Generator()).shape == (8, 20, 20)  # grey images

@@ -1,6 +1,7 @@
 import numpy as np
 
-from deepterra.evaluation.protocol import Protocol, stratified_group_split
+from deepterra.evaluation.protocol import Protocol, open_set, stratified_group_split, unknown_score
+from deepterra.models import create
 
 
 def _data(n_groups=40, per=25, seed=0):
@@ -28,3 +29,16 @@ def test_protocol_cycles_fractions_and_is_repeatable():
     assert all((x[1] == z[1]).all() for x, z in zip(a, b))
     grouped = Protocol(runs=3, split="grouped").splits(y, g)
     assert all(not set(g[tr]) & set(g[te]) for tr, te in grouped)
+
+
+def test_open_set_finds_a_left_out_class_that_lies_between_the_known_ones():
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 3, 600)
+    centre = np.array([3.0, 0.0, 6.0])[y]  # class 0 sits halfway between 1 and 2
+    X = (centre[:, None] + 0.6 * rng.standard_normal((600, 2))).astype(np.float32)
+    splits = Protocol(runs=3, split="random").splits(y, None)
+    res = open_set(lambda i: create("svm", n_classes=3, random_state=i), X, y, splits, 3)
+    assert res["held_out_class"] == [0, 1, 2] and len(res["auroc"]) == 3
+    assert res["auroc"][0] > 0.9  # between the known classes: unsure of both
+    assert all(0 <= a <= 1 for a in res["auroc"]) and all(k > 0.9 for k in res["known_accuracy"])
+    np.testing.assert_allclose(unknown_score(np.array([[0.7, 0.2, 0.1]])), [0.3])

@@ -59,8 +59,12 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     res = json.loads((out / "results.json").read_text())
     assert res["study"] == "terrain" and res["dataset"]["classes"] == ["brick", "grass", "gravel"]
     assert {(r["model"], r["input"]) for r in res["results"]} == {
-        ("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("dnn", "hog"), ("dnn", "raw"), ("cnn2", "raw")}
+        ("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("dnn", "hog"), ("dnn", "raw"), ("cnn2", "raw"),
+        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture")}
     assert res["inputs"]["hog"]["pixels_per_cell"] == [16, 16] and res["inputs"]["raw"]["size"] == 32
+    assert res["inputs"]["texture"]["lbp"] == [[8, 1], [16, 2], [24, 3]]
+    svm_texture = next(r for r in res["results"] if r["model"] == "svm" and r["input"] == "texture")
+    assert svm_texture["accuracy_mean"] > 0.6
     assert (out / "accuracy.png").exists() and (out / "confusion_cnn2_raw.png").exists()
     svm_hog = next(r for r in res["results"] if r["model"] == "svm" and r["input"] == "hog")
     assert svm_hog["accuracy_mean"] > 0.6  # three very different textures; chance is 1/3
@@ -78,6 +82,16 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     assert code == 0, err
     rows = json.loads(stdout)
     assert len(rows) == 13 and all(0 < r["probability"] <= 1 for r in rows)
+    assert all(abs(r["unknown_score"] - (1 - r["probability"])) < 1e-9 and r["class"] != "unknown" for r in rows)
+    cut = sorted(r["unknown_score"] for r in rows)[6]
+    code, stdout, err = run_cli(["terrain", "predict", "--model", model, textures / "grass" / "3.png",
+                                 textures / "brick", "--unknown-above", str(cut), "--json"], capsys, monkeypatch)
+    assert code == 0, err
+    answered = json.loads(stdout)
+    assert [a["class"] == "unknown" for a in answered] == [r["unknown_score"] > cut for r in rows]
+    code, _, err = run_cli(["terrain", "predict", "--model", model, textures / "brick", "--unknown-above", "1.5"],
+                           capsys, monkeypatch)
+    assert code == 2 and "--unknown-above" in err
 
     other = tmp_path / "other"
     (other / "sand").mkdir(parents=True)
@@ -131,7 +145,10 @@ def _fake_sources(root):
                                 "paving stones", "sett")):
         (pav / folder).mkdir(parents=True)
         for i in range(3):
-            Image.fromarray(tex[i * 40:i * 40 + 80, c * 40:c * 40 + 100]).save(pav / folder / f"{i}.png")
+            patch = tex[i * 40:i * 40 + 80, c * 40:c * 40 + 100]
+            if folder == "grass":  # a colour photo: green
+                patch = np.dstack([patch // 3, patch, patch // 2])
+            Image.fromarray(patch).save(pav / folder / f"{i}.png")
     return mars, pav
 
 
@@ -153,6 +170,23 @@ def test_terrain11_rules_manifest_and_determinism(tmp_path):
     assert digest(tmp_path / "a") == digest(tmp_path / "b")
     small = build_terrain11(mars, pav, tmp_path / "c", per_class=2, seed=1)
     assert set(small["class_counts"].values()) == {2}
+
+
+def test_terrain11_in_colour_keeps_the_earth_photos_colour_and_the_draw(tmp_path):
+    mars, pav = _fake_sources(tmp_path)
+    build_terrain11(mars, pav, tmp_path / "grey", per_class=None, seed=1)
+    info = build_terrain11(mars, pav, tmp_path / "rgb", per_class=None, seed=1, color="rgb")
+    assert info["color"] == "rgb"
+    assert (pd.read_csv(tmp_path / "rgb" / "manifest.csv")["file"].tolist()
+            == pd.read_csv(tmp_path / "grey" / "manifest.csv")["file"].tolist())
+    grass = np.asarray(Image.open(next((tmp_path / "rgb" / "grass").iterdir())))
+    assert grass.shape == (128, 128, 3) and grass[..., 1].mean() > grass[..., 0].mean() + 20
+    sand = np.asarray(Image.open(next((tmp_path / "rgb" / "mars-sand").iterdir())).convert("RGB")).astype(int)
+    assert np.abs(sand[..., 0] - sand[..., 1]).max() <= 1  # NAVCAM frames stay grey
+    assert load_image_folder(tmp_path / "rgb", color="rgb").images.shape[1:] == (128, 128, 3)
+    with pytest.raises(Exception, match="expected one of gray, rgb"):
+        build_terrain11(mars, pav, tmp_path / "x", color="sepia")
+    assert not (tmp_path / "x").exists()
 
 
 def test_terrain11_from_the_public_data(tmp_path):

@@ -30,6 +30,8 @@ def print_table(study: dict) -> None:
                     + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else ""))
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE"]
+    open_set = any(r.get("open_set") for r in study["results"])
+    cols += ["unknown AUROC"] if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
     for r in study["results"]:
@@ -37,6 +39,9 @@ def print_table(study: dict) -> None:
                f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
                f"{100 * r['baseline']['accuracy']:.1f} %"]
         row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [f"{r.get('ece_mean', float('nan')):.3f}"]
+        if open_set:
+            auroc = (r.get("open_set") or {}).get("auroc_mean")
+            row.append("—" if auroc is None else f"{auroc:.3f}")
         t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
                   f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
     Console(file=sys.stderr).print(t)

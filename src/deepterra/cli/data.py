@@ -30,6 +30,8 @@ def build_terrain11(
     out: Path = typer.Option(..., "--out", help="output folder: <class>/*.png, manifest.csv, contact_sheet.png"),
     per_class: str = typer.Option("100", "--per-class", help="images per class, or 'all'"),
     seed: int = typer.Option(0, "--seed"),
+    color: str = typer.Option("gray", "--color",
+                              help="gray (the paper's) or rgb (Earth photos keep colour; NAVCAM frames stay grey)"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable, truncated or tiny images"),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
@@ -43,7 +45,7 @@ def build_terrain11(
     with progress_bar(not quiet) as bar:
         task = bar.add_task("building terrain11", total=(n or 0) * len(CLASSES) or None)
         info = build(ai4mars, pavements, out, per_class=n, seed=seed, skip_bad=skip_bad,
-                     on_image=lambda: bar.advance(task))
+                     on_image=lambda: bar.advance(task), color=color)
     typer.echo(f"wrote {info['n_images']} images to {out} ({info['skipped_bad']} bad skipped): "
                + ", ".join(f"{k} {v}" for k, v in info["class_counts"].items()))
 

@@ -12,7 +12,8 @@ from . import app
 from .common import OPT_JSON, csv_list, echo_score, print_table
 
 terrain_app = typer.Typer(
-    help="Terrain classification from camera images (grayscale 128 x 128): HOG or raw pixels.", no_args_is_help=True)
+    help="Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
+         "pixels, its classical learners on a texture descriptor, and deepterra's own net (dtnet).", no_args_is_help=True)
 app.add_typer(terrain_app, name="terrain")
 
 IMAGES_HELP = "a folder with one sub-folder of images per class (e.g. built by 'deepterra data build terrain11')"
@@ -22,28 +23,35 @@ IMAGES_HELP = "a folder with one sub-folder of images per class (e.g. built by '
 def terrain_evaluate(
     data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
     out: Path = typer.Option(..., "--out", help="folder for results.json and figures"),
-    models: str = typer.Option("svm,mlp30,mlp15x15,dnn,cnn1,cnn2", "--models",
-                               help="comma-separated: svm, mlp30, mlp15x15, dnn, cnn1, cnn2"),
-    inputs: str = typer.Option("hog,raw", "--inputs", help="comma-separated: hog, raw"),
+    models: str = typer.Option("svm,mlp30,mlp15x15,dnn,cnn1,cnn2,dtnet", "--models",
+                               help="comma-separated: svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet"),
+    inputs: str = typer.Option("hog,raw,texture", "--inputs", help="comma-separated: hog, raw, texture"),
     runs: int = typer.Option(10, "--runs"),
-    epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNNs (default: the paper's 35)"),
+    epochs: Optional[int] = typer.Option(None, "--epochs",
+                                         help="epochs of the nets (default: the paper's 35; dtnet's 40, early-stopped)"),
     split: str = typer.Option("grouped", "--split", help="grouped (by source image, default) or random (the paper's)"),
     raw_size: Optional[int] = typer.Option(None, "--raw-size",
                                            help="downsample raw pixels to N x N (a CPU reduction; default 128)"),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="batch of DNN/CNNs (default: the paper's 100)"),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size",
+                                             help="batch of the nets (default: the paper's 100; dtnet's 64)"),
     all_pairs: bool = typer.Option(False, "--all-pairs",
-                                   help="every model on every input (default: the paper's pairs only)"),
+                                   help="every model on every input (default: the paper's pairs, the classical "
+                                        "learners on texture, dtnet on raw)"),
     color: str = typer.Option("gray", "--color", help="gray (the paper's) or rgb"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable or tiny images, reporting the count"),
+    open_set: bool = typer.Option(False, "--open-set",
+                                  help="also run leave-one-class-out fits and report how well the unknown score "
+                                       "(1 - top probability) finds the left-out terrain (AUROC)"),
     seed: int = typer.Option(0, "--seed"),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
-    """Compare models on HOG vs raw pixels under the paper's protocol; writes OUT/results.json and figures."""
+    """Compare models on HOG, raw pixels and texture under the paper's protocol; writes OUT/results.json and figures."""
     from ..studies import terrain
 
     study = terrain.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, split=split, seed=seed,
-                             epochs=epochs, raw_size=raw_size, paper_pairs=not all_pairs, color=color,
-                             skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size)
+                             epochs=epochs, raw_size=raw_size, all_pairs=all_pairs, color=color,
+                             skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size,
+                             open_set=open_set)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -51,8 +59,8 @@ def terrain_evaluate(
 @terrain_app.command("fit")
 def terrain_fit(
     data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
-    model: str = typer.Option("svm", "--model", help="svm, mlp30, mlp15x15, dnn, cnn1 or cnn2"),
-    input: str = typer.Option("hog", "--input", help="hog or raw"),
+    model: str = typer.Option("svm", "--model", help="svm, mlp30, mlp15x15, dnn, cnn1, cnn2 or dtnet"),
+    input: str = typer.Option("hog", "--input", help="hog, raw or texture"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     raw_size: Optional[int] = typer.Option(None, "--raw-size"),
@@ -86,14 +94,17 @@ def terrain_score(
 def terrain_predict(
     paths: list[Path] = typer.Argument(..., help="image files or folders"),
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit'"),
-    as_json: bool = typer.Option(False, "--json", help="print a JSON list of {path, class, probability, probabilities}"),
+    unknown_above: Optional[float] = typer.Option(
+        None, "--unknown-above", help="answer 'unknown' where the unknown score (1 - top probability) exceeds this"),
+    as_json: bool = typer.Option(False, "--json",
+                                 help="print a JSON list of {path, class, probability, unknown_score, probabilities}"),
 ):
-    """Terrain class and its probability for each image."""
+    """Terrain class, its probability and the unknown score for each image."""
     from ..studies import terrain
 
-    rows = terrain.predict(model, paths)
+    rows = terrain.predict(model, paths, unknown_above)
     if as_json:
         typer.echo(json.dumps(rows, indent=1))
     else:
         for r in rows:
-            typer.echo(f"{r['path']}\t{r['class']}\t{r['probability']:.3f}")
+            typer.echo(f"{r['path']}\t{r['class']}\t{r['probability']:.3f}\tunknown {r['unknown_score']:.3f}")

@@ -33,6 +33,7 @@ UNLABELLED = 255
 MIN_LABELLED = 0.70
 PURITY = 0.90
 SIZE = 128
+COLORS = ("gray", "rgb")
 
 
 def _mars_group(image_id: str) -> str:
@@ -96,11 +97,14 @@ def _pool(cands: list[dict], name: str, seed: int) -> list[dict]:
 
 
 def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | None = 100, seed: int = 0,
-                    skip_bad: bool = False, on_image=None) -> dict:
-    """Write ``out/<class>/*.png`` (128 px grayscale), ``manifest.csv`` and ``contact_sheet.png``.
+                    skip_bad: bool = False, on_image=None, color: str = "gray") -> dict:
+    """Write ``out/<class>/*.png`` (128 px, grayscale as the paper, or ``color="rgb"``: the Earth photos keep
+    their colour, the grey NAVCAM frames become three equal channels), ``manifest.csv`` and ``contact_sheet.png``.
 
     Per class, candidates are read in seeded order until ``per_class`` good ones are in; a bad file
-    is listed (and, with ``skip_bad``, replaced by the next candidate)."""
+    is listed (and, with ``skip_bad``, replaced by the next candidate). The draw does not depend on colour."""
+    if color not in COLORS:
+        raise DeepterraError(f"--color {color!r}: expected one of {', '.join(COLORS)}")
     bad: list = []
     cands = mars_candidates(ai4mars, bad) + earth_candidates(pavements)
     rows, images = [], {}
@@ -110,7 +114,7 @@ def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | 
             if per_class is not None and taken >= per_class:
                 break
             try:
-                img = read_image(c["path"])
+                img = read_image(c["path"], color)
             except BadImage as exc:
                 bad.append((c["path"], str(exc)))
                 continue
@@ -134,7 +138,7 @@ def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | 
         contact_sheet(images, stage / "contact_sheet.png")
     counts = manifest["class"].value_counts().reindex(CLASSES, fill_value=0).to_dict()
     return {"n_images": len(manifest), "class_counts": {k: int(v) for k, v in counts.items()},
-            "skipped_bad": len(bad), "seed": seed, "per_class": per_class}
+            "skipped_bad": len(bad), "seed": seed, "per_class": per_class, "color": color}
 
 
 def contact_sheet(images: dict, path: Path, per_row: int = 8, thumb: int = 64) -> None:

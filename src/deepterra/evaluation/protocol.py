@@ -12,6 +12,9 @@ Every run records accuracy, balanced accuracy and macro-F1 with the majority-cla
 side's most frequent class, answered always) beside them; classifiers also the expected calibration error
 and a reliability histogram of their probabilities; regressors (a continuous target) MAE, RMSE and R², and
 the class metrics of the classes their predictions fall in.
+
+Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
+unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score
+from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score, roc_auc_score
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
@@ -219,13 +222,14 @@ class Evaluation:
 
 def _mean_history(hist: list[dict]) -> dict:
     """Per-epoch mean and std over runs of each recorded curve."""
-    out = {"epoch": hist[0]["epoch"]}
+    out = {"epoch": max((h["epoch"] for h in hist), key=len)}
     for key in hist[0]:
         if key == "epoch":
             continue
-        arr = np.array([h[key] for h in hist], dtype=float)
-        out[key] = arr.mean(0).tolist()
-        out[f"{key}_std"] = arr.std(0).tolist()
+        arr = np.full((len(hist), len(out["epoch"])), np.nan)  # a run that stopped early has a shorter curve:
+        for row, h in zip(arr, hist):                          # later epochs average the runs that reached them
+            row[:len(h[key])] = h[key]
+        out[key], out[f"{key}_std"] = np.nanmean(arr, 0).tolist(), np.nanstd(arr, 0).tolist()
     return out
 
 
@@ -242,11 +246,13 @@ class RunStore:
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, model: str, input: str,
              on_run: Callable[[int], None] | None = None, store: RunStore | None = None,
-             target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None) -> Evaluation:
+             target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None,
+             groups: np.ndarray | None = None) -> Evaluation:
     """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused.
 
     With ``target`` (a continuous value per sample) the models are regressors fitted on it; ``classify`` turns
-    their predictions into the classes ``y`` counts, so both framings are scored alike."""
+    their predictions into the classes ``y`` counts, so both framings are scored alike. ``groups`` go to each fit
+    with its training side, so a model's inner validation split is leak-free as the protocol's."""
     ev = Evaluation(model=model, input=input, n_classes=n_classes)
     store = store or RunStore()
     for i, (tr, te) in enumerate(splits):
@@ -259,7 +265,7 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
         est = make_model(i)
         fit_on = y if target is None else target
         t0 = time.perf_counter()
-        est.fit(X[tr], fit_on[tr], eval_set=(X[te], fit_on[te]))
+        est.fit(X[tr], fit_on[tr], eval_set=(X[te], fit_on[te]), groups=None if groups is None else groups[tr])
         t1 = time.perf_counter()
         values = est.predict(X[te])
         t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
@@ -282,3 +288,33 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
         if on_run:
             on_run(i)
     return ev
+
+
+def unknown_score(proba: np.ndarray) -> np.ndarray:
+    """How unlike every known class a sample is: 1 − its top class probability (Hendrycks & Gimpel, ICLR 2017)."""
+    return 1.0 - np.asarray(proba).max(axis=1)
+
+
+def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
+             splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, on_run: Callable[[int], None] | None = None,
+             groups: np.ndarray | None = None) -> dict:
+    """Leave one class out: run i fits a fresh model on its training side without class i mod K, then scores
+    :func:`unknown_score` on the whole test side; the AUROC of that score for "is the left-out class" (0.5 is
+    chance), and the accuracy on the known classes. A run whose test side lacks the class records ``None``."""
+    held, aurocs, known = [], [], []
+    for i, (tr, te) in enumerate(splits):
+        k = i % n_classes
+        tr = tr[y[tr] != k]
+        est = make_model(i)
+        est.fit(X[tr], y[tr], groups=None if groups is None else groups[tr])
+        proba = est.predict_proba(X[te])
+        novel = y[te] == k
+        held.append(k)
+        aurocs.append(float(roc_auc_score(novel, unknown_score(proba))) if 0 < novel.sum() < len(novel) else None)
+        known.append(float((proba[~novel].argmax(1) == y[te][~novel]).mean()) if (~novel).any() else None)
+        if on_run:
+            on_run(i)
+    valid = [a for a in aurocs if a is not None]
+    return {"score": "1 - max probability", "held_out_class": held, "auroc": aurocs,
+            "auroc_mean": float(np.mean(valid)) if valid else None, "auroc_std": float(np.std(valid)) if valid else None,
+            "known_accuracy": known}

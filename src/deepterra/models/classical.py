@@ -54,7 +54,8 @@ class SklearnModel(ClassifierMixin, BaseEstimator):
     def _features(self, X) -> np.ndarray:
         return _flat(X)
 
-    def fit(self, X, y, eval_set=None):
+    def fit(self, X, y, eval_set=None, groups=None):
+        """``eval_set`` and ``groups`` are for nets (history, inner validation split); these models need neither."""
         check_task(self.task)
         self.classes_ = np.arange(self.n_classes)
         steps = [StandardScaler()] if self.scale else []

@@ -61,37 +61,74 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         return float((out.argmax(1) == y).sum())
 
     # -- contract ----------------------------------------------------------------------------
-    def fit(self, X, y, eval_set=None):
+    #: Share of the training side held out as an inner validation split (0: none, as the paper trained). With one,
+    #: the weights of the epoch with the best validation accuracy are kept, training stops after ``patience``
+    #: epochs without a gain, and a softmax temperature is fitted to the validation logits (calibration).
+    validation_fraction = 0.0
+    patience: int | None = None
+    label_smoothing = 0.0
+
+    def _augment(self, xb: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """A training batch as the net sees it; unchanged but for nets that augment."""
+        return xb
+
+    def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
+        """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
+        idx = np.arange(len(y))
+        if not self.validation_fraction:
+            return idx, idx[:0]
+        from sklearn import model_selection as ms
+
+        seed, share = self.random_state, self.validation_fraction
+        classes = None if self.task == "regress" else y  # a continuous target is split unstratified
+        if groups is not None and len(np.unique(groups)) >= 2:
+            folds = max(2, round(1 / share))
+            kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
+                else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
+            return next(kind.split(idx, classes, groups))
+        kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
+        return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
+
+    def fit(self, X, y, eval_set=None, groups=None):
+        """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
+        validation split (nets that have one) leak-free."""
         check_task(self.task)
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
         torch.manual_seed(self.random_state)
         gen = torch.Generator().manual_seed(self.random_state)
+        train, val = self._validation_split(y, None if groups is None else np.asarray(groups))
         axes = self._norm_axes(X.ndim)
-        self.mean_ = X.mean(axis=axes, keepdims=True)[0:1].astype(np.float32)
-        self.scale_ = (X.std(axis=axes, keepdims=True)[0:1] + 1e-8).astype(np.float32)
+        self.mean_ = X[train].mean(axis=axes, keepdims=True)[0:1].astype(np.float32)
+        self.scale_ = (X[train].std(axis=axes, keepdims=True)[0:1] + 1e-8).astype(np.float32)
         self.input_shape_ = tuple(X.shape[1:])
         self.classes_ = np.arange(self.n_classes)
+        self.temperature_ = 1.0
         self.net_ = self._network(self.input_shape_).to(self.device)
         self._init_weights(self.net_)
         opt = self._optimizer(self.net_.parameters())
         regress = self.task == "regress"
         loss_fn = (lambda out, target: nn.functional.mse_loss(out.squeeze(1), target)) if regress \
-            else nn.CrossEntropyLoss()
+            else nn.CrossEntropyLoss(label_smoothing=self.label_smoothing)
         Xt = self._prepare(X)
         yt = torch.from_numpy(y.astype(np.float32 if regress else np.int64))
+        Xv, yv = Xt[val], yt[val]
+        Xt, yt = Xt[train], yt[train]
         sched = self._scheduler(opt, self.epochs * -(-len(Xt) // self.batch_size))
         metric = "mae" if regress else "accuracy"
         history = {"epoch": [], f"train_{metric}": [], "loss": []}
+        if len(val):
+            history[f"val_{metric}"] = []
         if eval_set is not None:
             history[f"test_{metric}"] = []
+        best, best_state, since_best = -np.inf, None, 0
         for epoch in range(self.epochs):
             self.net_.train()
             order = torch.randperm(len(Xt), generator=gen)
             correct, total_loss = 0, 0.0
             for start in range(0, len(order), self.batch_size):
                 idx = order[start:start + self.batch_size]
-                xb, yb = Xt[idx].to(self.device), yt[idx].to(self.device)
+                xb, yb = self._augment(Xt[idx], gen).to(self.device), yt[idx].to(self.device)
                 opt.zero_grad()
                 logits = self.net_(xb)
                 loss = loss_fn(logits, yb)
@@ -104,25 +141,42 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
             history["epoch"].append(epoch + 1)
             history[f"train_{metric}"].append(correct / len(Xt))
             history["loss"].append(total_loss / len(Xt))
+            if len(val):
+                score = self._score(self._logits(Xv), yv.to(self.device)) / len(val)
+                history[f"val_{metric}"].append(score)
+                gain = -score if regress else score
+                if gain > best:
+                    best, since_best = gain, 0
+                    best_state = {k: v.detach().clone() for k, v in self.net_.state_dict().items()}
+                else:
+                    since_best += 1
             if eval_set is not None:
                 pred, truth = self.predict(eval_set[0]), np.asarray(eval_set[1])
                 history[f"test_{metric}"].append(float(np.abs(pred - truth).mean() if regress else (pred == truth).mean()))
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
+            if self.patience is not None and since_best > self.patience:
+                break
+        if best_state is not None:
+            self.net_.load_state_dict(best_state)
+            if not regress:
+                self.temperature_ = fit_temperature(self._logits(Xv).cpu(), yv)
         self.history_ = history
         return self
 
     @torch.no_grad()
-    def _outputs(self, X) -> np.ndarray:
+    def _logits(self, Xt: torch.Tensor) -> torch.Tensor:
+        """Raw outputs of prepared inputs, in chunks (no temperature)."""
         self.net_.eval()
-        Xt = self._prepare(X)
-        out = [self.net_(Xt[i:i + 1000].to(self.device)).cpu() for i in range(0, len(Xt), 1000)]
-        return torch.cat(out).numpy().astype(float)
+        return torch.cat([self.net_(Xt[i:i + 1000].to(self.device)) for i in range(0, len(Xt), 1000)])
+
+    def _outputs(self, X) -> np.ndarray:
+        return self._logits(self._prepare(X)).cpu().numpy().astype(float)
 
     def predict_proba(self, X):
         if self.task == "regress":
             raise ValueError(f"{self.registry_name}: a regressor has no class probabilities")
-        logits = self._outputs(X)
+        logits = self._outputs(X) / self.temperature_
         e = np.exp(logits - logits.max(axis=1, keepdims=True))
         return e / e.sum(axis=1, keepdims=True)
 
@@ -136,6 +190,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in self.net_.state_dict().items()}
         tensors["mean"] = torch.from_numpy(self.mean_)
         tensors["scale"] = torch.from_numpy(self.scale_)
+        tensors["temperature"] = torch.tensor([self.temperature_], dtype=torch.float64)
         save_file(tensors, str(Path(folder) / WEIGHTS_FILE), metadata={"input_shape": ",".join(map(str, self.input_shape_))})
 
     def load_files(self, folder: Path) -> None:
@@ -147,6 +202,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         tensors = load_file(path)
         self.input_shape_ = tuple(int(s) for s in shape.split(",") if s)
         self.mean_, self.scale_ = tensors.pop("mean").numpy(), tensors.pop("scale").numpy()
+        self.temperature_ = float(tensors.pop("temperature", torch.ones(1))[0])
         self.classes_ = np.arange(self.n_classes)
         self.net_ = self._network(self.input_shape_).to(self.device)
         self.net_.load_state_dict({k[4:]: v for k, v in tensors.items()})
@@ -159,6 +215,23 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                 nn.init.xavier_uniform_(m.weight)
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
+
+
+def fit_temperature(logits: torch.Tensor, y: torch.Tensor) -> float:
+    """The softmax temperature that minimises the negative log-likelihood of held-out logits (Guo et al.,
+    "On Calibration of Modern Neural Networks", ICML 2017); fitted on log T, so T stays positive."""
+    log_t = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+    logits, y = logits.double(), y.long()
+    opt = torch.optim.LBFGS([log_t], lr=0.1, max_iter=100, line_search_fn="strong_wolfe")
+
+    def nll():
+        opt.zero_grad()
+        loss = nn.functional.cross_entropy(logits / log_t.exp(), y)
+        loss.backward()
+        return loss
+
+    opt.step(nll)
+    return float(log_t.detach().exp().clamp(0.05, 20.0))
 
 
 class _NetParams(TorchClassifier):
@@ -365,3 +438,123 @@ class CNN2Classifier(_ImageNet):
     def _features(self, c):
         return [*_conv(c, 32), *_conv(32, 32), nn.MaxPool2d(2), *_conv(32, 64), *_conv(64, 64), nn.MaxPool2d(2),
                 nn.Dropout(0.35)]
+
+
+def multiply_adds(net: nn.Module, input_shape: tuple[int, ...]) -> int:
+    """Multiply-accumulate operations of one forward pass of one sample, counted over the convolutions and
+    linear layers (what dominates; normalisation, activations and pooling are left out)."""
+    total = 0
+
+    def count(module, inputs, output):
+        nonlocal total
+        if isinstance(module, nn.Conv2d | nn.Conv1d):
+            kernel = int(np.prod(module.kernel_size))
+            total += output[0].numel() * (module.in_channels // module.groups) * kernel
+        elif isinstance(module, nn.Linear):
+            total += module.in_features * module.out_features
+
+    hooks = [m.register_forward_hook(count) for m in net.modules() if isinstance(m, nn.Conv2d | nn.Conv1d | nn.Linear)]
+    try:
+        was_training = net.training
+        net.eval()
+        with torch.no_grad():
+            net(torch.zeros(1, *input_shape))
+        net.train(was_training)
+    finally:
+        for h in hooks:
+            h.remove()
+    return total
+
+
+class _InvertedResidual(nn.Module):
+    """MobileNetV2's block (Sandler et al., CVPR 2018): 1x1 expansion, 3x3 depthwise convolution (the stride),
+    1x1 linear projection, batch norm after each; a residual connection where the shape allows."""
+
+    def __init__(self, cin: int, cout: int, stride: int, expand: int):
+        super().__init__()
+        mid = cin * expand
+        self.residual = stride == 1 and cin == cout
+        self.body = nn.Sequential(
+            nn.Conv2d(cin, mid, 1, bias=False), nn.BatchNorm2d(mid), nn.Hardswish(),
+            nn.Conv2d(mid, mid, 3, stride, 1, groups=mid, bias=False), nn.BatchNorm2d(mid), nn.Hardswish(),
+            nn.Conv2d(mid, cout, 1, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        return x + self.body(x) if self.residual else self.body(x)
+
+
+class _DTNet(nn.Module):
+    def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int, head: int,
+                 dropout: float, n_out: int):
+        super().__init__()
+        layers = [_Image(), nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
+                  nn.Hardswish()]
+        for cin, cout, n in zip(widths[:-1], widths[1:], blocks):
+            layers += [_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand) for i in range(n)]
+        layers += [nn.Conv2d(widths[-1], head, 1, bias=False), nn.BatchNorm2d(head), nn.Hardswish(),
+                   nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(dropout), nn.Linear(head, n_out)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x):
+        return self.net(x)
+
+
+@register("dtnet")
+class DTNetClassifier(_ImageNet):
+    """deepterra's own terrain net: a stride-2 stem, stages of inverted-residual blocks (each stage halves the
+    resolution), a 1x1 head, global average pooling and a linear layer — about 1/30 of CNN1's multiply-adds on a
+    128 px image, and resolution-free (the pooling makes any input size work). Trained with a modern recipe:
+    AdamW with a one-cycle schedule, label smoothing, batch augmentation (random resized crops, flips, brightness,
+    contrast and saturation jitter), and an inner validation split of the training side that picks the best epoch,
+    stops after ``patience`` epochs without a gain, and fits a softmax temperature (calibrated probabilities)."""
+
+    def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 4e-3,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify",
+                 widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 2), expand: int = 4,
+                 head: int = 256, dropout: float = 0.2, weight_decay: float = 0.05, label_smoothing: float = 0.1,
+                 validation_fraction: float = 0.15, patience: int | None = 12, crop_scale: float = 0.35,
+                 crop_size: int | None = None, jitter: float = 0.2):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+        self.widths, self.blocks, self.expand, self.head = tuple(widths), tuple(blocks), expand, head
+        self.dropout, self.weight_decay, self.label_smoothing = dropout, weight_decay, label_smoothing
+        self.validation_fraction, self.patience = validation_fraction, patience
+        self.crop_scale, self.crop_size, self.jitter = crop_scale, crop_size, jitter
+
+    def _network(self, input_shape):
+        channels = 1 if len(input_shape) == 2 else input_shape[2]
+        return _DTNet(channels, self.widths, self.blocks, self.expand, self.head, self.dropout, self.n_outputs)
+
+    def _init_weights(self, net):
+        pass  # PyTorch's defaults suit batch-normalised nets
+
+    def _optimizer(self, params):
+        return torch.optim.AdamW(params, lr=self.learning_rate, weight_decay=self.weight_decay)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
+
+    def _augment(self, xb, gen):
+        """Per image: a random crop of ``crop_scale``..1 of the area (aspect 3/4..4/3) resized back, a horizontal and a
+        vertical flip (ground seen from any side), and brightness, contrast and saturation jitter of ±``jitter``.
+        One affine resampling for the whole batch; pixels arrive standardised, so jitter acts around each mean."""
+        n = len(xb)
+        x = xb.unsqueeze(1) if xb.ndim == 3 else xb.permute(0, 3, 1, 2)
+        u = torch.rand(n, 6, generator=gen)
+        area = self.crop_scale + (1 - self.crop_scale) * u[:, 0]
+        aspect = torch.exp((u[:, 1] - 0.5) * 2 * np.log(4 / 3))
+        sx, sy = (area * aspect).sqrt().clamp(max=1), (area / aspect).sqrt().clamp(max=1)
+        flip_x, flip_y = torch.where(u[:, 2] < 0.5, -1.0, 1.0), torch.where(u[:, 3] < 0.5, -1.0, 1.0)
+        theta = torch.zeros(n, 2, 3)
+        theta[:, 0, 0], theta[:, 1, 1] = sx * flip_x, sy * flip_y
+        theta[:, 0, 2], theta[:, 1, 2] = (1 - sx) * (2 * u[:, 4] - 1), (1 - sy) * (2 * u[:, 5] - 1)
+        size = list(x.shape[:2]) + [self.crop_size or x.shape[2], self.crop_size or x.shape[3]]
+        grid = nn.functional.affine_grid(theta, size, align_corners=False)
+        x = nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+        j = (torch.rand(n, 3, 1, 1, 1, generator=gen) * 2 - 1) * self.jitter
+        mean = x.mean(dim=(1, 2, 3), keepdim=True)
+        x = x + j[:, 0]  # brightness (standardised units)
+        x = mean + (x - mean) * (1 + j[:, 1])  # contrast
+        if x.shape[1] > 1:
+            grey = x.mean(dim=1, keepdim=True)
+            x = grey + (x - grey) * (1 + j[:, 2])  # saturation
+        return x.squeeze(1) if xb.ndim == 3 else x.permute(0, 2, 3, 1)

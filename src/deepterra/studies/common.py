@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..evaluation.protocol import Protocol, evaluate
+from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..errors import DeepterraError
 from ..models import create
 from ..models.persist import load_model
@@ -38,13 +38,14 @@ EVALUATION_PARAMS = {"svm": {"probability": False}}
 def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
              model_params: dict | None = None, store=None, target: np.ndarray | None = None,
-             classify=None) -> list[dict]:
+             classify=None, with_open_set: bool = False) -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
-    With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`)."""
+    With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
+    ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`)."""
     model_params = EVALUATION_PARAMS if model_params is None else model_params
     splits = protocol.splits(y, groups)
     n_runs = len(splits)
-    task = bar.add_task("evaluating", total=len(pairs) * n_runs)
+    task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
     held_out = protocol.held_out(groups)
     results = []
     for name, kind in pairs:
@@ -52,31 +53,35 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
                                task="classify" if target is None else "regress", **params)
 
-        def make(i, name=name, kind=kind, factory=factory):
+        def make(i, name=name, kind=kind, factory=factory, what=protocol.split):
             est = factory(i)
-            label = f"{name} · {kind} · {protocol.split} · run {i + 1}/{n_runs}"
+            label = f"{name} · {kind} · {what} · run {i + 1}/{n_runs}"
             bar.update(task, description=label)
             if hasattr(est, "on_epoch"):
                 est.on_epoch = lambda e, n: bar.update(task, description=f"{label} · epoch {e}/{n}")
             return est
 
         ev = evaluate(make, inputs[kind], y, splits, n_classes, name, kind, on_run=lambda i: bar.advance(task),
-                      store=store, target=target, classify=classify)
+                      store=store, target=target, classify=classify, groups=groups)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         if held_out:
             ev.extra["held_out"] = held_out
+        if with_open_set:
+            ev.extra["open_set"] = open_set(lambda i: make(i, what="open set"), inputs[kind], y, splits, n_classes,
+                                            on_run=lambda i: bar.advance(task), groups=groups)
         results.append(ev.to_dict())
     return results
 
 
-def fit_with_progress(est, X, y, label: str, show_progress: bool):
-    """Fit one estimator, with a bar over its epochs (one step for non-iterative models)."""
+def fit_with_progress(est, X, y, label: str, show_progress: bool, groups=None):
+    """Fit one estimator, with a bar over its epochs (one step for non-iterative models); ``groups`` keep a
+    net's inner validation split leak-free."""
     total = getattr(est, "epochs", 1)
     with progress_bar(show_progress) as bar:
         task = bar.add_task(label, total=total)
         if hasattr(est, "on_epoch"):
             est.on_epoch = lambda e, n: bar.update(task, completed=e)
-        est.fit(X, y)
+        est.fit(X, y, groups=groups)
         bar.update(task, completed=total)
     return est
 
