@@ -32,7 +32,9 @@ IMAGE_MODELS = {"cnn1", "cnn2", "dtnet"}
 IMAGE = (20, 20)
 SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
 WINDOW = (64, 3)
-CASES = [(n, s) for n in sorted(REGISTRY)
+#: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py).
+CLASSIFIERS = sorted(set(REGISTRY) - {"dtseg"})
+CASES = [(n, s) for n in CLASSIFIERS
          for s in ([IMAGE] if n in IMAGE_MODELS else [WINDOW] if n in SPECTRAL_MODELS else [(4,), (12, 4)])]
 
 
@@ -52,7 +54,7 @@ def test_every_model_learns_separable_classes(name, shape):
     assert (est.predict(X[cut:]) == y[cut:]).mean() > 0.9
 
 
-@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("name", CLASSIFIERS)
 def test_same_seed_same_model_and_saved_model_predicts_the_same(name, tmp_path):
     X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=_shape(name))
     a = _make(name, random_state=5).fit(X, y)
@@ -66,7 +68,7 @@ def test_same_seed_same_model_and_saved_model_predicts_the_same(name, tmp_path):
 
 
 def test_class_missing_from_training_still_gets_a_column():
-    for name in REGISTRY:
+    for name in CLASSIFIERS:
         X, y = _blobs(n=150 if name in IMAGE_MODELS else 300, shape=_shape(name))
         keep = y != 1
         proba = _make(name).fit(X[keep], y[keep]).predict_proba(X)
@@ -80,7 +82,7 @@ def test_nets_record_accuracy_per_epoch():
     assert len(est.history_["test_accuracy"]) == 5
 
 
-@pytest.mark.parametrize("name", sorted(REGISTRY))
+@pytest.mark.parametrize("name", CLASSIFIERS)
 def test_every_model_regresses_and_round_trips(name, tmp_path):
     """task="regress": one continuous output fitted to the target, saved and loaded as the classifier is."""
     X, y = _blobs(n=150 if name in IMAGE_MODELS else 450, shape=_shape(name))
@@ -139,8 +141,9 @@ def test_dtnet_stops_after_patience_epochs_without_a_gain():
 def test_dtnet_augmentation_is_seeded_and_crops_to_size():
     est = _make("dtnet", crop_size=12)
     x = torch.from_numpy(_blobs(n=8, shape=(20, 20, 3))[0])
-    a = est._augment(x, torch.Generator().manual_seed(1))
-    b = est._augment(x, torch.Generator().manual_seed(1))
-    assert a.shape == (8, 12, 12, 3) and torch.equal(a, b)
-    assert not torch.equal(a, est._augment(x, torch.Generator().manual_seed(2)))
-    assert _make("dtnet")._augment(x[..., 0], torch.Generator()).shape == (8, 20, 20)  # grey images
+    y = torch.arange(8)
+    a, ya = est._augment(x, y, torch.Generator().manual_seed(1))
+    b, _ = est._augment(x, y, torch.Generator().manual_seed(1))
+    assert a.shape == (8, 12, 12, 3) and torch.equal(a, b) and torch.equal(ya, y)
+    assert not torch.equal(a, est._augment(x, y, torch.Generator().manual_seed(2))[0])
+    assert _make("dtnet")._augment(x[..., 0], y, torch.Generator())[0].shape == (8, 20, 20)  # grey images

@@ -58,22 +58,26 @@ def terrain_evaluate(
 
 @terrain_app.command("fit")
 def terrain_fit(
-    data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
-    model: str = typer.Option("svm", "--model", help="svm, mlp30, mlp15x15, dnn, cnn1, cnn2 or dtnet"),
+    data: Path = typer.Option(..., "--data", help=IMAGES_HELP + "; for dtseg, a folder in the AI4Mars layout "
+                                                  "(manifest.csv, images, masks)"),
+    model: str = typer.Option("svm", "--model",
+                              help="svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet, or dtseg (whole-frame terrain maps)"),
     input: str = typer.Option("hog", "--input", help="hog, raw or texture"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     raw_size: Optional[int] = typer.Option(None, "--raw-size"),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="batch of the nets (default: each net's own)"),
     color: str = typer.Option("gray", "--color"),
     skip_bad: bool = typer.Option(False, "--skip-bad"),
     seed: int = typer.Option(0, "--seed"),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
-    """Train one model on every image of the folder and save it (no pickle)."""
+    """Train one model on every image of the folder and save it (no pickle); dtseg trains on the manifest's
+    train rows."""
     from ..studies import terrain
 
     path = terrain.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, raw_size=raw_size, color=color,
-                       skip_bad=skip_bad, show_progress=not quiet)
+                       skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 
@@ -108,3 +112,23 @@ def terrain_predict(
     else:
         for r in rows:
             typer.echo(f"{r['path']}\t{r['class']}\t{r['probability']:.3f}\tunknown {r['unknown_score']:.3f}")
+
+
+@terrain_app.command("map")
+def terrain_map(
+    paths: list[Path] = typer.Argument(..., help="frames (image files) or folders of them"),
+    model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit --model dtseg'"),
+    out: Path = typer.Option(..., "--out", help="folder for <stem>_labels.png, <stem>_overlay.png (and metrics)"),
+    masks: Optional[Path] = typer.Option(None, "--masks",
+                                         help="folder of label masks with the frames' file stems: also write "
+                                              "metrics.json (pixel accuracy, IoU per class, mIoU) and worst_frames.png"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """Label every pixel of each frame with its terrain class; with --masks, score the maps."""
+    from ..studies import terrain_map as tm
+
+    res = tm.map_frames(model, paths, out, masks=masks, show_progress=not quiet)
+    line = f"mapped {res['n_frames']} frames to {out}"
+    if masks is not None:
+        line += f": pixel accuracy {100 * res['pixel_accuracy']:.1f} %, mIoU {res['miou']:.3f}"
+    typer.echo(line)

@@ -14,7 +14,6 @@ Groups for the leak-free split: a Mars crop's group is its camera and spacecraft
 from __future__ import annotations
 
 import hashlib
-import re
 from pathlib import Path
 
 import numpy as np
@@ -23,22 +22,17 @@ from PIL import Image
 
 from ..errors import DataError, DeepterraError
 from ..paths import staged_dir
+from .ai4mars import UNLABELLED, mars_group
 from .images import BadImage, image_files, read_image, report_bad, square_resize, to_uint8
 
 MARS_CLASSES = {"mars-sand": (2,), "mars-soil": (0,), "mars-bedrock": (1, 3)}
 EARTH_CLASSES = {"asphalt": "asphalt", "cobblestone": "cobblestone", "compacted": "compacted", "grass": "grass",
                  "gravel": "gravel", "ground": "ground", "paving-stones": "paving stones", "sett": "sett"}
 CLASSES = list(MARS_CLASSES) + list(EARTH_CLASSES)
-UNLABELLED = 255
 MIN_LABELLED = 0.70
 PURITY = 0.90
 SIZE = 128
 COLORS = ("gray", "rgb")
-
-
-def _mars_group(image_id: str) -> str:
-    m = re.match(r"(NL[AB])_(\d{9})", image_id)
-    return f"{m.group(1)}-{int(m.group(2)) // 3600}" if m else image_id
 
 
 def mars_candidates(ai4mars: Path, bad: list) -> list[dict]:
@@ -69,7 +63,7 @@ def mars_candidates(ai4mars: Path, bad: list) -> list[dict]:
             for name, codes in MARS_CLASSES.items():
                 if sum(frac[c] for c in codes) >= PURITY:
                     out.append({"class": name, "source": f"ai4mars/{row.image}", "path": Path(ai4mars) / row.image,
-                                "box": (left, top, left + w // 2, top + h // 2), "group": _mars_group(row.id),
+                                "box": (left, top, left + w // 2, top + h // 2), "group": mars_group(row.id),
                                 "soil": frac[0], "bedrock": frac[1], "sand": frac[2], "big_rock": frac[3],
                                 "labelled": float(labelled.mean()), "stem": f"{row.id}_q{q}"})
     return out

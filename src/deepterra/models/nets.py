@@ -62,15 +62,24 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
     # -- contract ----------------------------------------------------------------------------
     #: Share of the training side held out as an inner validation split (0: none, as the paper trained). With one,
-    #: the weights of the epoch with the best validation accuracy are kept, training stops after ``patience``
+    #: the weights of the epoch with the lowest validation loss are kept, training stops after ``patience``
     #: epochs without a gain, and a softmax temperature is fitted to the validation logits (calibration).
     validation_fraction = 0.0
     patience: int | None = None
     label_smoothing = 0.0
 
-    def _augment(self, xb: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    #: Samples per forward pass when predicting (a segmentation net's whole frames need fewer).
+    predict_batch = 1000
+
+    def _augment(self, xb: torch.Tensor, yb: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """A training batch as the net sees it; unchanged but for nets that augment."""
-        return xb
+        return xb, yb
+
+    def _loss(self):
+        """Squared error (regression) or cross-entropy, label-smoothed as the net asks."""
+        if self.task == "regress":
+            return lambda out, target: nn.functional.mse_loss(out.squeeze(1), target)
+        return nn.CrossEntropyLoss(label_smoothing=self.label_smoothing)
 
     def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
@@ -80,7 +89,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         from sklearn import model_selection as ms
 
         seed, share = self.random_state, self.validation_fraction
-        classes = None if self.task == "regress" else y  # a continuous target is split unstratified
+        classes = y if self.task != "regress" and y.ndim == 1 else None  # targets not one class each: unstratified
         if groups is not None and len(np.unique(groups)) >= 2:
             folds = max(2, round(1 / share))
             kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
@@ -108,8 +117,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self._init_weights(self.net_)
         opt = self._optimizer(self.net_.parameters())
         regress = self.task == "regress"
-        loss_fn = (lambda out, target: nn.functional.mse_loss(out.squeeze(1), target)) if regress \
-            else nn.CrossEntropyLoss(label_smoothing=self.label_smoothing)
+        loss_fn = self._loss()
         Xt = self._prepare(X)
         yt = torch.from_numpy(y.astype(np.float32 if regress else np.int64))
         Xv, yv = Xt[val], yt[val]
@@ -118,17 +126,18 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         metric = "mae" if regress else "accuracy"
         history = {"epoch": [], f"train_{metric}": [], "loss": []}
         if len(val):
-            history[f"val_{metric}"] = []
+            history[f"val_{metric}"], history["val_loss"] = [], []
         if eval_set is not None:
             history[f"test_{metric}"] = []
-        best, best_state, since_best = -np.inf, None, 0
+        best, best_state, since_best = np.inf, None, 0
         for epoch in range(self.epochs):
             self.net_.train()
             order = torch.randperm(len(Xt), generator=gen)
             correct, total_loss = 0, 0.0
             for start in range(0, len(order), self.batch_size):
                 idx = order[start:start + self.batch_size]
-                xb, yb = self._augment(Xt[idx], gen).to(self.device), yt[idx].to(self.device)
+                xb, yb = self._augment(Xt[idx], yt[idx], gen)
+                xb, yb = xb.to(self.device), yb.to(self.device)
                 opt.zero_grad()
                 logits = self.net_(xb)
                 loss = loss_fn(logits, yb)
@@ -141,12 +150,13 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
             history["epoch"].append(epoch + 1)
             history[f"train_{metric}"].append(correct / len(Xt))
             history["loss"].append(total_loss / len(Xt))
-            if len(val):
-                score = self._score(self._logits(Xv), yv.to(self.device)) / len(val)
-                history[f"val_{metric}"].append(score)
-                gain = -score if regress else score
-                if gain > best:
-                    best, since_best = gain, 0
+            if len(val):  # the best epoch by validation loss: smoother than accuracy on a few hundred samples
+                out, target = self._logits(Xv), yv.to(self.device)
+                history[f"val_{metric}"].append(self._score(out, target) / len(val))
+                with torch.no_grad():
+                    history["val_loss"].append(float(loss_fn(out, target)))
+                if history["val_loss"][-1] < best:
+                    best, since_best = history["val_loss"][-1], 0
                     best_state = {k: v.detach().clone() for k, v in self.net_.state_dict().items()}
                 else:
                     since_best += 1
@@ -168,7 +178,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     def _logits(self, Xt: torch.Tensor) -> torch.Tensor:
         """Raw outputs of prepared inputs, in chunks (no temperature)."""
         self.net_.eval()
-        return torch.cat([self.net_(Xt[i:i + 1000].to(self.device)) for i in range(0, len(Xt), 1000)])
+        step = self.predict_batch
+        return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
 
     def _outputs(self, X) -> np.ndarray:
         return self._logits(self._prepare(X)).cpu().numpy().astype(float)
@@ -219,8 +230,13 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
 def fit_temperature(logits: torch.Tensor, y: torch.Tensor) -> float:
     """The softmax temperature that minimises the negative log-likelihood of held-out logits (Guo et al.,
-    "On Calibration of Modern Neural Networks", ICML 2017); fitted on log T, so T stays positive."""
+    "On Calibration of Modern Neural Networks", ICML 2017); fitted on log T, so T stays positive.
+    Per-pixel logits (n, K, H, W) count every labelled pixel (labels outside 0..K-1 are unlabelled)."""
     log_t = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+    if logits.ndim > 2:
+        logits, y = logits.movedim(1, -1).reshape(-1, logits.shape[1]), y.reshape(-1)
+        keep = (y >= 0) & (y < logits.shape[1])
+        logits, y = logits[keep], y[keep]
     logits, y = logits.double(), y.long()
     opt = torch.optim.LBFGS([log_t], lr=0.1, max_iter=100, line_search_fn="strong_wolfe")
 
@@ -533,7 +549,7 @@ class DTNetClassifier(_ImageNet):
     def _scheduler(self, opt, steps):
         return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
 
-    def _augment(self, xb, gen):
+    def _augment(self, xb, yb, gen):
         """Per image: a random crop of ``crop_scale``..1 of the area (aspect 3/4..4/3) resized back, a horizontal and a
         vertical flip (ground seen from any side), and brightness, contrast and saturation jitter of ±``jitter``.
         One affine resampling for the whole batch; pixels arrive standardised, so jitter acts around each mean."""
@@ -557,4 +573,4 @@ class DTNetClassifier(_ImageNet):
         if x.shape[1] > 1:
             grey = x.mean(dim=1, keepdim=True)
             x = grey + (x - grey) * (1 + j[:, 2])  # saturation
-        return x.squeeze(1) if xb.ndim == 3 else x.permute(0, 2, 3, 1)
+        return (x.squeeze(1) if xb.ndim == 3 else x.permute(0, 2, 3, 1)), yb

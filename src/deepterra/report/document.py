@@ -70,6 +70,13 @@ def _beyond_caption(study: dict) -> str:
                 f"samples from {ds['n_experiments']} experiments, {len(ds['classes'])} terrains), {pr['runs']} runs "
                 f"split by {pr['group']} (no window of a test experiment seen in training). Published on this data "
                 f"under its authors' own protocol (one drive on both sides of the split): {published}.")
+    if study["study"] == "terrain":
+        return (f"Terrain from images on {ds['name']} ({ds['n_samples']} images, {len(ds['classes'])} classes, "
+                f"{ds['color']}), {pr['runs']} hold-out runs split by {pr['group']}: the paper's models on HOG and raw "
+                "pixels (the runs of the grouped paper comparison above) against its classical learners on the "
+                "texture descriptor (local binary patterns, co-occurrence, grey-level and colour statistics) and "
+                "deepterra's dtnet on raw pixels (inverted residuals, under 1/20 of CNN1's multiply-adds, "
+                "augmented, early-stopped, temperature-calibrated).")
     return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out runs "
             f"split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every proprioceptive "
             f"channel and the derived ones, last {study['inputs'].get('proprio', {}).get('window', '?')} samples), "

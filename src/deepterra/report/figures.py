@@ -1,4 +1,5 @@
-"""Figures of a study's results: the paper's accuracy bars, confusion matrices and accuracy per epoch."""
+"""Figures of a study's results: the paper's accuracy bars, confusion matrices and accuracy per epoch; beyond
+the paper, accuracy against training time and the reliability of the class probabilities."""
 
 from __future__ import annotations
 
@@ -130,6 +131,33 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
     return path
 
 
+def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: float | None = None) -> Path:
+    """Mean accuracy against mean training time per run (log scale), one point per (model, input) with its std as
+    error bars: what each point of accuracy costs to train."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.6), layout="constrained")
+    inputs = list(dict.fromkeys(r["input"] for r in results))
+    for r in results:
+        seconds = max(float(np.mean(r["train_seconds"])), 1e-3)
+        c = _COLOURS[inputs.index(r["input"]) % len(_COLOURS)]
+        ax.errorbar(seconds, 100 * r["accuracy_mean"], yerr=100 * r["accuracy_std"], fmt="o", color=c, capsize=3,
+                    label=r["input"])
+        ax.annotate(r["model"].upper(), (seconds, 100 * r["accuracy_mean"]), textcoords="offset points",
+                    xytext=(5, 4), fontsize=7)
+    if majority is not None:
+        ax.axhline(100 * majority, color="grey", ls="--", lw=1, label=f"majority class ({100 * majority:.0f}%)")
+    handles, labels = ax.get_legend_handles_labels()
+    uniq = dict(zip(labels, handles))
+    ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
+    ax.set_xscale("log")
+    ax.set_xlabel("training time per run [s] (log scale)")
+    ax.set_ylabel("accuracy [%] (mean ± std over runs)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def study_figures(study: dict, folder: Path) -> list[Path]:
     """Every figure of one study's results object, written into ``folder``."""
     folder = Path(folder)
@@ -138,7 +166,9 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
     label = f"{study['study']} on {study['dataset']['name']}, {split} split, {study['protocol']['runs']} runs"
     counts = list(study["dataset"]["class_counts"].values())
     majority = max(counts) / sum(counts) if sum(counts) else None
-    paths = [accuracy_bars(results, f"Accuracy — {label}", folder / "accuracy.png", majority)]
+    paths = [accuracy_bars(results, f"Accuracy — {label}", folder / "accuracy.png", majority),
+             accuracy_time_figure(results, f"Accuracy against training time — {label}",
+                                  folder / "accuracy_vs_training_time.png", majority)]
     for r in results:
         paths.append(confusion_matrix_figure(
             r, names, f"{r['model'].upper()} ({r['input']}) — {100 * r['accuracy_mean']:.1f}% — {split} split",

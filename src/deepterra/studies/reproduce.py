@@ -1,6 +1,8 @@
 """``deepterra reproduce``: both studies of the paper, both splits, one report; then "beyond the paper":
 the slip study's paper inputs against ``proprio`` (every proprioceptive channel) with the paper's models
-and the project's (gbm, tcn), on the same data, under the split grouped by session.
+and the project's (gbm, tcn), on the same data, under the split grouped by session; the terrain study's paper
+models against the texture input and dtnet under the grouped split (the paper models' runs are those of the
+paper section, reused); and, with BorealTC, terrain from proprioception.
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
@@ -28,6 +30,7 @@ from .common import environment
 
 SPLITS = ("random", "grouped")
 BEYOND_INPUTS = ("filtered", "raw", "proprio")
+PAPER_TERRAIN_INPUTS = ("hog", "raw")
 #: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
 
@@ -198,16 +201,19 @@ def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path
         studies.append(slip.run_study(slip_data, runs=prof.slip_runs, split=split, epochs=prof.slip_epochs,
                                       max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
                                       store=FileStore(out / "runs" / f"slip-{split}")))
+    def terrain_study(split, models, inputs):
+        return terrain.run_study(terrain_data, models=models, inputs=inputs, runs=prof.terrain_runs, split=split,
+                                 epochs=prof.terrain_epochs, raw_size=prof.terrain_raw_size, device=device,
+                                 show_progress=show_progress, name=terrain_name, skip_bad=True,
+                                 batch_size=prof.terrain_batch, store=FileStore(out / "runs" / f"terrain-{split}"))
+
     for split in SPLITS:
-        studies.append(terrain.run_study(terrain_data, runs=prof.terrain_runs, split=split,
-                                         epochs=prof.terrain_epochs, raw_size=prof.terrain_raw_size, device=device,
-                                         show_progress=show_progress, name=terrain_name, skip_bad=True,
-                                         batch_size=prof.terrain_batch,
-                                         store=FileStore(out / "runs" / f"terrain-{split}")))
+        studies.append(terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS))
     beyond = [slip.run_study(slip_data, models=slip.MODELS, inputs=BEYOND_INPUTS, runs=prof.slip_runs,
                              split="grouped", group="session", epochs=prof.slip_epochs,
                              max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
-                             store=FileStore(out / "runs" / "slip-beyond"))]
+                             store=FileStore(out / "runs" / "slip-beyond")),
+              terrain_study("grouped", terrain.MODELS, terrain.INPUTS)]
     if data is not None and (data / "borealtc").exists():
         beyond.append(proprio.run_study(data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs,
                                         max_samples=prof.proprio_max_samples, device=device,
@@ -267,9 +273,12 @@ def _beyond_figures(beyond: list[dict], folder: Path) -> list[tuple[str, Path]]:
         sub.mkdir(parents=True, exist_ok=True)
         paths = {p.name: p for p in study_figures(s, sub)}
         name = s["dataset"]["name"]
-        what = {"slip": "Slip: paper inputs vs proprio, every model", "proprio": "Terrain from proprioception"}[s["study"]]
+        what = {"slip": "Slip: paper inputs vs proprio, every model", "proprio": "Terrain from proprioception",
+                "terrain": "Terrain from images: the paper's models vs texture and dtnet"}[s["study"]]
         figs.append((f"{what} — {name}, grouped by {s['protocol']['group']}", paths["accuracy.png"]))
-        if s["study"] == "proprio":
+        if s["study"] == "terrain":
+            figs.append((f"{what}: accuracy against training time — {name}", paths["accuracy_vs_training_time.png"]))
+        if s["study"] in ("proprio", "terrain"):
             best = max(s["results"], key=lambda r: r["accuracy_mean"])
             key = f"confusion_{best['model']}_{best['input']}.png"
             figs.append((f"{what}: confusion matrix of {best['model'].upper()} ({best['input']}) — {name}", paths[key]))

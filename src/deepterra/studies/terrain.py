@@ -15,6 +15,7 @@ from ..evaluation.protocol import Protocol, unknown_score
 from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
 from ..progress import progress_bar
+from . import terrain_map
 from .common import (EVALUATION_PARAMS, Timer, check_models, fit_with_progress, load_study_model, make_factory,
                      run_grid, score_classes, study_document, write_study)
 
@@ -87,11 +88,17 @@ def run_study(data, models=MODELS, inputs=INPUTS, runs: int = 10, split: str = "
 
 def fit(data, out, model: str = "svm", input: str = "hog", seed: int = 0, epochs: int | None = None,
         raw_size: int | None = None, color: str = "gray", skip_bad: bool = False, device: str = "cpu",
-        show_progress: bool = True) -> Path:
-    check_models([model], MODELS)
+        show_progress: bool = True, batch_size: int | None = None) -> Path:
+    """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder in
+    the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
+    check_models([model], (*MODELS, terrain_map.MODEL))
+    if model == terrain_map.MODEL:
+        return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=color, device=device,
+                               show_progress=show_progress, batch_size=batch_size)
     ds = load(data, color, skip_bad)
     X = image_inputs(ds.images, input, raw_size)
-    est = make_factory(model, len(ds.classes), seed, epochs, device)(0)
+    est = make_factory(model, len(ds.classes), seed, epochs, device,
+                       **({"batch_size": batch_size} if batch_size and model in NETS else {}))(0)
     fit_with_progress(est, X, ds.labels, f"fitting {model} on {input}", show_progress, groups=ds.groups)
     meta = {"study": "terrain", "input": input, "classes": ds.classes, "color": color, "image_size": SIZE,
             "raw_size": raw_size, "input_params": input_params(input, raw_size, SIZE),

@@ -1,0 +1,131 @@
+"""``dtseg``: deepterra's whole-frame terrain mapper, a small segmentation net behind the same contract.
+
+``fit(frames, masks)`` takes (n, H, W[, C]) frames and (n, H, W) class masks (255: unlabelled, ignored by the loss
+and the scores); ``predict`` gives (n, H, W) label maps and ``predict_proba`` (n, K, H, W) probabilities.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..data.ai4mars import UNLABELLED
+from .nets import TorchClassifier, _Image, _InvertedResidual
+from .registry import register
+
+
+def _pointwise(cin: int, cout: int, act: bool = True) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), *([nn.Hardswish()] if act else []))
+
+
+class _DTSeg(nn.Module):
+    """dtnet's encoder (stride-2 stem, inverted-residual stages at 1/4, 1/8, 1/16) and a light decoder in the manner
+    of MobileNetV3's LR-ASPP and feature pyramids: the 1/16 features, projected, upsampled and added to projections of
+    the 1/8 and 1/4 features, one depthwise-separable 3x3 convolution, a 1x1 classifier, bilinear upsampling to the
+    frame. Fully convolutional: any frame of at least 16 px a side."""
+
+    def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int, decoder: int,
+                 n_out: int):
+        super().__init__()
+        self.image = _Image()
+        self.stem = nn.Sequential(nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
+                                  nn.Hardswish())
+        self.stages = nn.ModuleList(
+            nn.Sequential(*[_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand)
+                            for i in range(n)])
+            for cin, cout, n in zip(widths[:-1], widths[1:], blocks))
+        self.top = _pointwise(widths[-1], decoder)
+        self.laterals = nn.ModuleList(_pointwise(w, decoder, act=False) for w in widths[1:-1])
+        self.fuse = nn.Sequential(nn.Conv2d(decoder, decoder, 3, padding=1, groups=decoder, bias=False),
+                                  nn.BatchNorm2d(decoder), nn.Hardswish(), _pointwise(decoder, decoder))
+        self.classify = nn.Conv2d(decoder, n_out, 1)
+
+    def forward(self, x):
+        x = self.image(x)
+        size = x.shape[-2:]
+        feats = [self.stem(x)]
+        for stage in self.stages:
+            feats.append(stage(feats[-1]))
+        h = self.top(feats[-1])
+        for lateral, f in zip(reversed(self.laterals), reversed(feats[1:-1])):  # 1/8, then 1/4
+            h = nn.functional.interpolate(h, size=f.shape[-2:], mode="bilinear", align_corners=False) + lateral(f)
+        h = self.classify(self.fuse(h))
+        return nn.functional.interpolate(h, size=size, mode="bilinear", align_corners=False)
+
+
+@register("dtseg")
+class DTSegModel(TorchClassifier):
+    """Terrain maps from whole frames. Trained on random ``crop_size`` crops (frames keep their scale) with flips
+    and brightness/contrast jitter; cross-entropy over the labelled pixels, each class weighted by the inverse square
+    root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
+    validation split (by group) picks the best epoch and fits the softmax temperature."""
+
+    predict_batch = 16
+
+    def __init__(self, n_classes: int = 4, epochs: int = 20, batch_size: int = 16, learning_rate: float = 4e-3,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify",
+                 widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 3), expand: int = 4,
+                 decoder: int = 64, weight_decay: float = 0.01, validation_fraction: float = 0.1,
+                 patience: int | None = 6, crop_size: int = 128, jitter: float = 0.2, balance: bool = True):
+        self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
+        self.random_state, self.device, self.task = random_state, device, task
+        self.widths, self.blocks, self.expand, self.decoder = tuple(widths), tuple(blocks), expand, decoder
+        self.weight_decay, self.validation_fraction, self.patience = weight_decay, validation_fraction, patience
+        self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
+
+    def fit(self, X, y, eval_set=None, groups=None):
+        if self.task != "classify":
+            raise ValueError("dtseg: segmentation classifies pixels; task must be 'classify'")
+        y = np.asarray(y)
+        counts = np.bincount(y[y != UNLABELLED].ravel(), minlength=self.n_classes)[:self.n_classes].astype(float)
+        share = counts / max(counts.sum(), 1)
+        weight = np.where(counts > 0, 1 / np.sqrt(np.maximum(share, 1e-6)), 0.0) if self.balance else (counts > 0) * 1.0
+        self.class_weight_ = (weight / max(weight[counts > 0].mean(), 1e-12)).astype(np.float32)
+        return super().fit(X, y, eval_set=eval_set, groups=groups)
+
+    def _norm_axes(self, ndim):
+        return (0, 1, 2)  # one statistic over all pixels (per colour channel)
+
+    def _network(self, input_shape):
+        channels = 1 if len(input_shape) == 2 else input_shape[2]
+        return _DTSeg(channels, self.widths, self.blocks, self.expand, self.decoder, self.n_classes)
+
+    def _init_weights(self, net):
+        pass
+
+    def _optimizer(self, params):
+        return torch.optim.AdamW(params, lr=self.learning_rate, weight_decay=self.weight_decay)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
+
+    def _loss(self):
+        return nn.CrossEntropyLoss(weight=torch.from_numpy(self.class_weight_).to(self.device), ignore_index=UNLABELLED)
+
+    def _score(self, out, y):
+        """Sum over the batch of each frame's pixel accuracy (labelled pixels only; a frame with none counts 0)."""
+        labelled = y != UNLABELLED
+        correct = ((out.argmax(1) == y) & labelled).flatten(1).sum(1)
+        return float((correct / labelled.flatten(1).sum(1).clamp(min=1)).sum())
+
+    def _augment(self, xb, yb, gen):
+        """The same random crop and flips for frame and mask; brightness and contrast jitter of the frame."""
+        n, h, w = yb.shape
+        size = min(self.crop_size, h, w)
+        tops = torch.randint(0, h - size + 1, (n,), generator=gen).tolist()
+        lefts = torch.randint(0, w - size + 1, (n,), generator=gen).tolist()
+        xb = torch.stack([x[t:t + size, s:s + size] for x, t, s in zip(xb, tops, lefts)])
+        yb = torch.stack([y[t:t + size, s:s + size] for y, t, s in zip(yb, tops, lefts)])
+        u = torch.rand(n, 2, generator=gen)
+        for dim, flip in ((2, u[:, 0] < 0.5), (1, u[:, 1] < 0.5)):  # width, height
+            xb, yb = xb.clone(), yb.clone()
+            xb[flip], yb[flip] = xb[flip].flip(dim), yb[flip].flip(dim)
+        j = (torch.rand(n, 2, generator=gen) * 2 - 1) * self.jitter
+        shape = (n,) + (1,) * (xb.ndim - 1)
+        mean = xb.flatten(1).mean(1).view(shape)
+        xb = mean + (xb - mean) * (1 + j[:, 1].view(shape)) + j[:, 0].view(shape)
+        return xb, yb.contiguous()
+
+    def predict(self, X):
+        return self.predict_proba(X).argmax(axis=1).astype(np.uint8)

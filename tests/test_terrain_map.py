@@ -1,0 +1,134 @@
+"""Whole-frame terrain maps: dtseg trained on frames in the AI4Mars layout, mapped and scored against masks."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+from skimage import data as skdata
+
+from cli_helpers import run_cli
+from conftest import _shared
+from deepterra.data.ai4mars import load_ai4mars
+from deepterra.models import create
+from deepterra.models.nets import multiply_adds
+from deepterra.studies.terrain_map import confusion, map_metrics
+
+SIDE = 64
+
+
+def _frame(k: int):
+    """Brick on the left (soil, 0), gravel on the right (bedrock, 1) split at a column that moves with k; the top
+    rows unlabelled."""
+    brick, gravel = skdata.brick(), skdata.gravel()
+    cut = 20 + (k * 7) % 24
+    r, c = (k * 37) % 400, (k * 53) % 400
+    img = np.concatenate([brick[r:r + SIDE, c:c + cut], gravel[r:r + SIDE, c + cut:c + SIDE]], axis=1)
+    mask = np.zeros((SIDE, SIDE), np.uint8)
+    mask[:, cut:] = 1
+    mask[:6] = 255
+    return img, mask
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ai4mars")
+    (root / "images").mkdir()
+    (root / "masks").mkdir()
+    rows = []
+    for k in range(36):
+        img, mask = _frame(k)
+        fid = f"NLA_{397681000 + 4000 * k}EDR_F00"
+        Image.fromarray(img).convert("RGB").save(root / "images" / f"{fid}.jpg", quality=95)
+        Image.fromarray(mask).save(root / "masks" / f"{fid}.png")
+        rows.append({"id": fid, "image": f"images/{fid}.jpg", "mask": f"masks/{fid}.png",
+                     "split": "val" if k >= 30 else "train"})
+    pd.DataFrame(rows).to_csv(root / "manifest.csv", index=False)
+    return root
+
+
+def test_loader_reads_the_train_rows_with_their_clock_groups(frames):
+    fs = load_ai4mars(frames, "train")
+    assert fs.images.shape == (30, SIDE, SIDE) and fs.masks.dtype == np.uint8 and fs.split == "train"
+    assert set(np.unique(fs.masks)) == {0, 1, 255} and len(set(fs.groups)) == 30
+
+
+def test_fit_then_map_and_score_against_masks(frames, tmp_path, capsys, monkeypatch):
+    model = tmp_path / "seg"
+    code, _, err = run_cli(["terrain", "fit", "--data", frames, "--model", "dtseg", "--out", model, "--epochs", "10",
+                            "--batch-size", "4", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    meta = json.loads((model / "model.json").read_text())["meta"]
+    assert meta["trained_on"]["n_frames"] == 30 and meta["study"] == "terrain-map"
+    val = tmp_path / "val"
+    val.mkdir()
+    for k in range(30, 36):
+        (val / f"NLA_{397681000 + 4000 * k}EDR_F00.jpg").write_bytes(
+            (frames / "images" / f"NLA_{397681000 + 4000 * k}EDR_F00.jpg").read_bytes())
+    out = tmp_path / "maps"
+    code, stdout, err = run_cli(["terrain", "map", val, "--model", model, "--out", out, "--masks", frames / "masks",
+                                 "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["n_frames"] == 6 and metrics["labelled_pixels"] == 6 * (SIDE - 6) * SIDE
+    assert metrics["pixel_accuracy"] > 0.75  # brick and gravel differ plainly; chance is about one half
+    assert set(metrics["iou"]) == {"soil", "bedrock", "sand", "big rock"} and 0 < metrics["miou"] <= 1
+    assert (out / "worst_frames.png").stat().st_size > 5000 and "pixel accuracy" in stdout
+    labels = np.asarray(Image.open(out / f"NLA_{397681000 + 4000 * 30}EDR_F00_labels.png"))
+    overlay = np.asarray(Image.open(out / f"NLA_{397681000 + 4000 * 30}EDR_F00_overlay.png"))
+    assert labels.shape == (SIDE, SIDE) and labels.max() < 4 and overlay.shape == (SIDE, SIDE, 3)
+
+
+def test_map_metrics_ignore_unlabelled_pixels():
+    truth = np.array([[0, 0, 1, 255]], np.uint8)
+    pred = np.array([[0, 1, 1, 3]], np.uint8)
+    m = map_metrics(confusion(truth, pred, 4), ["a", "b", "c", "d"])
+    assert m["pixel_accuracy"] == pytest.approx(2 / 3) and m["labelled_pixels"] == 3
+    assert m["iou"] == {"a": 0.5, "b": 0.5, "c": None, "d": None} and m["miou"] == pytest.approx(0.5)
+
+
+def test_dtseg_is_small_and_maps_any_frame_size():
+    est = create("dtseg")
+    net = est._network((256, 256))
+    assert sum(p.numel() for p in net.parameters()) <= 2_000_000
+    assert multiply_adds(net, (256, 256)) < multiply_adds(create("cnn1")._network((128, 128)), (128, 128))
+    for shape in ((64, 96), (200, 256, 3)):
+        assert create("dtseg")._network(shape)(__import__("torch").zeros(1, *shape)).shape[-2:] == shape[:2]
+
+
+@pytest.mark.parametrize("case, expected", [("size", "expected the same size"), ("value", "unknown class value"),
+                                            ("small", "tiny"), ("missing", "no mask")])
+def test_bad_frames_and_masks_are_refused_naming_the_file(frames, tmp_path, capsys, monkeypatch, case, expected):
+    model = tmp_path / "seg"
+    est = create("dtseg", epochs=1)
+    fs = load_ai4mars(frames, "train")
+    from deepterra.models.persist import save_model
+    est.fit(fs.images[:4], fs.masks[:4])
+    save_model(est, model, {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"],
+                            "color": "gray"})
+    img, mask = _frame(0)
+    (tmp_path / "in").mkdir()
+    (tmp_path / "masks").mkdir()
+    if case == "small":
+        img = img[:20, :20]
+    Image.fromarray(img).save(tmp_path / "in" / "f.png")
+    if case == "size":
+        mask = mask[:32]
+    if case == "value":
+        mask[10, 10] = 7
+    if case != "missing":
+        Image.fromarray(mask).save(tmp_path / "masks" / "f.png")
+    out = tmp_path / "out"
+    code, _, err = run_cli(["terrain", "map", tmp_path / "in", "--model", model, "--out", out, "--masks",
+                            tmp_path / "masks", "--quiet"], capsys, monkeypatch)
+    assert code == 2 and expected in err and "f.png" in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_dtseg_learns_on_the_public_ai4mars_frames():
+    """A few real NAVCAM frames: the data loads in its native layout and one epoch runs end to end."""
+    fs = load_ai4mars(_shared("ai4mars"), "val")
+    est = create("dtseg", epochs=1, crop_size=64).fit(fs.images[:16], fs.masks[:16], groups=fs.groups[:16])
+    pred = est.predict(fs.images[16:18])
+    assert pred.shape == (2, 256, 256) and pred.max() < 4
