@@ -74,6 +74,26 @@ def main():
         rows.append((f"latency, one sample, {name} ({'window 32 x 4' if len(shape) > 1 else '4 features'})",
                      f"{lat * 1e3:.2f} ms", f"{0.010 / lat:.0f}x inside a 10 ms (100 Hz) budget"))
 
+    # 4. Terrain from images: one 128 px colour frame through dtnet against the paper's CNN1, and a whole 256 x 256
+    #    AI4Mars-sized frame mapped by dtseg (weights do not change the cost; each net is fitted for one epoch).
+    frames = rng.random((24, 128, 128, 3)).astype(np.float32)
+    labels = np.arange(24) % 11
+    one = frames[:1]
+    lat = {}
+    for name in ("cnn1", "dtnet"):
+        est = create(name, n_classes=11, epochs=1, batch_size=8).fit(frames, labels)
+        est.predict_proba(one)
+        lat[name] = np.median([best_of(lambda: est.predict_proba(one), 1) for _ in range(30)])
+    rows.append(("latency, one 128 px colour frame, dtnet vs the paper's CNN1, one core",
+                 f"{lat['dtnet'] * 1e3:.2f} ms vs {lat['cnn1'] * 1e3:.1f} ms", f"{lat['cnn1'] / lat['dtnet']:.0f}x faster"))
+    seg = create("dtseg", epochs=1, batch_size=4).fit(rng.random((8, 256, 256)).astype(np.float32),
+                                                      rng.integers(0, 4, (8, 256, 256)).astype(np.uint8))
+    frame = rng.random((1, 256, 256)).astype(np.float32)
+    seg.predict(frame)
+    t_map = np.median([best_of(lambda: seg.predict(frame), 1) for _ in range(20)])
+    rows.append(("latency, one 256 x 256 frame mapped by dtseg (every pixel), one core", f"{t_map * 1e3:.1f} ms",
+                 f"{0.100 / t_map:.1f}x inside a 100 ms budget"))
+
     print("| what | measured | ratio |\n|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")

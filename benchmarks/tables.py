@@ -1,7 +1,8 @@
 """Markdown tables from study results: ``python benchmarks/tables.py OUT_DIR [OUT_DIR …]``.
 
 One row per (model, input) of each ``OUT_DIR/results.json`` (any study): accuracy, balanced accuracy and
-macro-F1 with the majority baseline beside them, ECE, regression errors where the target was slip, per-group
+macro-F1 with the majority baseline beside them, ECE, the open-set AUROC where it was measured, regression errors
+where the target was slip, per-group
 rows for leave-one-out splits, and train seconds per run — the tables BENCHMARKS.md quotes.
 """
 
@@ -22,6 +23,8 @@ def table(study: dict) -> str:
     regress = study.get("target") == "slip"
     head = ["model", "input", "accuracy %", "balanced acc. %", "macro-F1", "majority %"]
     head += ["MAE", "RMSE", "R²"] if regress else ["ECE"]
+    open_set = any(r.get("open_set") for r in study["results"])
+    head += ["unknown AUROC"] if open_set else []
     head += ["train s/run"]
     lines = [f"**{study['study']} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
              + (f" by {pr['group']}" if pr.get("group") else "") + f" · {len(study['results'][0]['accuracies'])} runs "
@@ -30,6 +33,7 @@ def table(study: dict) -> str:
         row = [r["model"], r["input"], _pm(r, "accuracy"), _pm(r, "balanced_accuracy"), _pm(r, "macro_f1", 1, 3),
                f"{100 * r['baseline']['accuracy']:.1f}"]
         row += [_pm(r, k, 1, 3) for k in ("mae", "rmse", "r2")] if regress else [_pm(r, "ece", 1, 3)]
+        row += [_pm(r["open_set"], "auroc", 1, 3) if r.get("open_set") else "—"] if open_set else []
         row += [f"{sum(r['train_seconds']) / len(r['train_seconds']):.1f}"]
         lines.append("| " + " | ".join(row) + " |")
         for group, m in zip(r.get("held_out", []), r["runs"]):

@@ -54,20 +54,24 @@ def test_every_format_reads_as_the_same_gray_image(tmp_path):
 def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
     code, _, err = run_cli(["terrain", "evaluate", "--data", textures, "--out", out, "--runs", "3", "--epochs", "2",
-                            "--models", "svm,mlp30,dnn,cnn2", "--raw-size", "32", "--quiet"], capsys, monkeypatch)
+                            "--models", "svm,mlp30,dnn,cnn2,dtnet", "--raw-size", "32", "--quiet"], capsys, monkeypatch)
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["study"] == "terrain" and res["dataset"]["classes"] == ["brick", "grass", "gravel"]
     assert {(r["model"], r["input"]) for r in res["results"]} == {
         ("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("dnn", "hog"), ("dnn", "raw"), ("cnn2", "raw"),
-        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture")}
+        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture"), ("dtnet", "raw")}
+    dtnet = next(r for r in res["results"] if r["model"] == "dtnet")
+    assert "val_loss" in dtnet["history"] and 0 <= dtnet["ece_mean"] <= 1
+    assert (out / "accuracy_vs_training_time.png").exists() and (out / "reliability.png").exists()
     assert res["inputs"]["hog"]["pixels_per_cell"] == [16, 16] and res["inputs"]["raw"]["size"] == 32
     assert res["inputs"]["texture"]["lbp"] == [[8, 1], [16, 2], [24, 3]]
     svm_texture = next(r for r in res["results"] if r["model"] == "svm" and r["input"] == "texture")
-    assert svm_texture["accuracy_mean"] > 0.6
+    assert svm_texture["accuracy_mean"] > 0.6 and svm_texture["settings"] == {"probability": False, "C": 10.0}
     assert (out / "accuracy.png").exists() and (out / "confusion_cnn2_raw.png").exists()
     svm_hog = next(r for r in res["results"] if r["model"] == "svm" and r["input"] == "hog")
     assert svm_hog["accuracy_mean"] > 0.6  # three very different textures; chance is 1/3
+    assert svm_hog["settings"] == {"probability": False}  # the paper's C = 1
 
     model = tmp_path / "m"
     code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", "svm", "--input", "hog", "--out", model,
@@ -98,6 +102,17 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     Image.fromarray(skdata.grass()[:64, :64]).save(other / "sand" / "x.png")
     code, _, err = run_cli(["terrain", "score", "--model", model, "--data", other], capsys, monkeypatch)
     assert code == 2 and "sand" in err and "unknown to the model" in err
+
+
+def test_open_set_runs_leave_one_class_out(textures, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "open"
+    code, _, err = run_cli(["terrain", "evaluate", "--data", textures, "--out", out, "--runs", "3", "--models", "svm",
+                            "--inputs", "texture", "--open-set"], capsys, monkeypatch)
+    assert code == 0, err
+    res = json.loads((out / "results.json").read_text())["results"][0]
+    assert res["open_set"]["held_out_class"] == [0, 1, 2] and len(res["open_set"]["auroc"]) == 3
+    assert all(a is None or 0 <= a <= 1 for a in res["open_set"]["auroc"])
+    assert all(k is None or 0 <= k <= 1 for k in res["open_set"]["known_accuracy"])
 
 
 def test_bad_images_are_all_listed_or_skipped(textures, tmp_path, capsys, monkeypatch):

@@ -524,12 +524,12 @@ class DTNetClassifier(_ImageNet):
     contrast and saturation jitter), and an inner validation split of the training side that picks the best epoch,
     stops after ``patience`` epochs without a gain, and fits a softmax temperature (calibrated probabilities)."""
 
-    def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 4e-3,
+    def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 6e-3,
                  random_state: int = 0, device: str = "cpu", task: str = "classify",
                  widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 2), expand: int = 4,
                  head: int = 256, dropout: float = 0.2, weight_decay: float = 0.05, label_smoothing: float = 0.1,
                  validation_fraction: float = 0.15, patience: int | None = 12, crop_scale: float = 0.35,
-                 crop_size: int | None = None, jitter: float = 0.2):
+                 crop_size: int | None = 96, jitter: float = 0.2):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
         self.widths, self.blocks, self.expand, self.head = tuple(widths), tuple(blocks), expand, head
         self.dropout, self.weight_decay, self.label_smoothing = dropout, weight_decay, label_smoothing
@@ -550,8 +550,10 @@ class DTNetClassifier(_ImageNet):
         return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
 
     def _augment(self, xb, yb, gen):
-        """Per image: a random crop of ``crop_scale``..1 of the area (aspect 3/4..4/3) resized back, a horizontal and a
-        vertical flip (ground seen from any side), and brightness, contrast and saturation jitter of ±``jitter``.
+        """Per image: a random crop of ``crop_scale``..1 of the area (aspect 3/4..4/3) resized to ``crop_size`` px
+        (None, or larger than the input: the input's size; training on crops smaller than the test images costs less and, as Touvron et al.
+        found ("FixRes", NeurIPS 2019), tests well at the larger size), a horizontal and a vertical flip (ground
+        seen from any side), and brightness, contrast and saturation jitter of ±``jitter``.
         One affine resampling for the whole batch; pixels arrive standardised, so jitter acts around each mean."""
         n = len(xb)
         x = xb.unsqueeze(1) if xb.ndim == 3 else xb.permute(0, 3, 1, 2)
@@ -563,7 +565,7 @@ class DTNetClassifier(_ImageNet):
         theta = torch.zeros(n, 2, 3)
         theta[:, 0, 0], theta[:, 1, 1] = sx * flip_x, sy * flip_y
         theta[:, 0, 2], theta[:, 1, 2] = (1 - sx) * (2 * u[:, 4] - 1), (1 - sy) * (2 * u[:, 5] - 1)
-        size = list(x.shape[:2]) + [self.crop_size or x.shape[2], self.crop_size or x.shape[3]]
+        size = list(x.shape[:2]) + [min(self.crop_size or n_px, n_px) for n_px in x.shape[2:]]  # never upsampled
         grid = nn.functional.affine_grid(theta, size, align_corners=False)
         x = nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
         j = (torch.rand(n, 3, 1, 1, 1, generator=gen) * 2 - 1) * self.jitter

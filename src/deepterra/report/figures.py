@@ -133,24 +133,28 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
 
 def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: float | None = None) -> Path:
     """Mean accuracy against mean training time per run (log scale), one point per (model, input) with its std as
-    error bars: what each point of accuracy costs to train."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.6), layout="constrained")
+    error bars — a marker per model, a colour per input: what each point of accuracy costs to train."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
     inputs = list(dict.fromkeys(r["input"] for r in results))
+    models = list(dict.fromkeys(r["model"] for r in results))
+    markers = "osD^vPX*h<>p"
+    fig, ax = plt.subplots(figsize=(7.6, 4.6), layout="constrained")
     for r in results:
         seconds = max(float(np.mean(r["train_seconds"])), 1e-3)
-        c = _COLOURS[inputs.index(r["input"]) % len(_COLOURS)]
-        ax.errorbar(seconds, 100 * r["accuracy_mean"], yerr=100 * r["accuracy_std"], fmt="o", color=c, capsize=3,
-                    label=r["input"])
-        ax.annotate(r["model"].upper(), (seconds, 100 * r["accuracy_mean"]), textcoords="offset points",
-                    xytext=(5, 4), fontsize=7)
+        ax.errorbar(seconds, 100 * r["accuracy_mean"], yerr=100 * r["accuracy_std"], capsize=3, ms=7,
+                    fmt=markers[models.index(r["model"]) % len(markers)],
+                    color=_COLOURS[inputs.index(r["input"]) % len(_COLOURS)],
+                    label=f"{r['model'].upper()} · {r['input']} ({100 * r['accuracy_mean']:.0f} %)")
     if majority is not None:
-        ax.axhline(100 * majority, color="grey", ls="--", lw=1, label=f"majority class ({100 * majority:.0f}%)")
-    handles, labels = ax.get_legend_handles_labels()
-    uniq = dict(zip(labels, handles))
-    ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
+        ax.axhline(100 * majority, color="grey", ls="--", lw=1, label=f"majority class ({100 * majority:.0f} %)")
     ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     ax.set_xlabel("training time per run [s] (log scale)")
     ax.set_ylabel("accuracy [%] (mean ± std over runs)")
+    ax.set_ylim(0, 100)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
     fig.savefig(path, dpi=120)

@@ -49,7 +49,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     held_out = protocol.held_out(groups)
     results = []
     for name, kind in pairs:
-        params = {} if target is not None else model_params.get(name, {})  # (vote-only SVM: a classifier setting)
+        params = {} if target is not None else model_params.get((name, kind), model_params.get(name, {}))
+        # (settings by (model, input) or by model, for classifiers only: e.g. the vote-only SVM)
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
                                task="classify" if target is None else "regress", **params)
 
@@ -64,6 +65,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         ev = evaluate(make, inputs[kind], y, splits, n_classes, name, kind, on_run=lambda i: bar.advance(task),
                       store=store, target=target, classify=classify, groups=groups)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
+        if params:
+            ev.extra["settings"] = params  # what this pair ran with beyond the model's defaults
         if held_out:
             ev.extra["held_out"] = held_out
         if with_open_set:

@@ -28,6 +28,10 @@ PAPER_PAIRS = (("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("mlp15x15", "h
 PAIRS = (*PAPER_PAIRS, ("svm", "texture"), ("mlp30", "texture"), ("mlp15x15", "texture"), ("dnn", "texture"),
          ("dtnet", "raw"))
 NETS = ("dnn", "cnn1", "cnn2", "dtnet")
+#: The study's settings for a (model, input) beyond the paper's defaults: an RBF SVM on the 136-value texture
+#: descriptor wants a looser margin than the paper's C = 1 (C = 10: 83 % against 78 % on terrain-11 in colour,
+#: five grouped runs; the only other value tried).
+PAIR_PARAMS = {("svm", "texture"): {"C": 10.0}}
 SIZE = 128
 
 
@@ -72,7 +76,7 @@ def run_study(data, models=MODELS, inputs=INPUTS, runs: int = 10, split: str = "
             for kind in dict.fromkeys(i for _, i in pairs):
                 X[kind] = image_inputs(ds.images, kind, raw_size)
                 bar.advance(task)
-            params = dict(EVALUATION_PARAMS)
+            params = {**EVALUATION_PARAMS, **{p: {**EVALUATION_PARAMS.get(p[0], {}), **v} for p, v in PAIR_PARAMS.items()}}
             if batch_size:
                 params.update({m: {"batch_size": batch_size} for m in NETS})
             results = run_grid(pairs, X, ds.labels, ds.groups, protocol, len(ds.classes), bar, epochs, device,
@@ -97,7 +101,7 @@ def fit(data, out, model: str = "svm", input: str = "hog", seed: int = 0, epochs
                                show_progress=show_progress, batch_size=batch_size)
     ds = load(data, color, skip_bad)
     X = image_inputs(ds.images, input, raw_size)
-    est = make_factory(model, len(ds.classes), seed, epochs, device,
+    est = make_factory(model, len(ds.classes), seed, epochs, device, **PAIR_PARAMS.get((model, input), {}),
                        **({"batch_size": batch_size} if batch_size and model in NETS else {}))(0)
     fit_with_progress(est, X, ds.labels, f"fitting {model} on {input}", show_progress, groups=ds.groups)
     meta = {"study": "terrain", "input": input, "classes": ds.classes, "color": color, "image_size": SIZE,
