@@ -115,6 +115,25 @@ def test_open_set_runs_leave_one_class_out(textures, tmp_path, capsys, monkeypat
     assert all(k is None or 0 <= k <= 1 for k in res["open_set"]["known_accuracy"])
 
 
+def test_an_empty_class_folder_or_a_single_class_is_refused(textures, tmp_path, capsys, monkeypatch):
+    root = tmp_path / "imgs"
+    for name in ("brick", "grass"):
+        (root / name).mkdir(parents=True)
+        for f in sorted((textures / name).iterdir())[:3]:
+            (root / name / f.name).write_bytes(f.read_bytes())
+    (root / "sand").mkdir()
+    args = ["terrain", "evaluate", "--data", root, "--out", tmp_path / "out", "--models", "svm", "--inputs", "hog",
+            "--runs", "1", "--quiet"]
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and "sand" in err and "without images" in err and not (tmp_path / "out").exists()
+    (root / "sand").rmdir()
+    for f in (root / "grass").iterdir():
+        f.unlink()
+    (root / "grass").rmdir()
+    code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and "one class folder" in err and "Traceback" not in err
+
+
 def test_bad_images_are_all_listed_or_skipped(textures, tmp_path, capsys, monkeypatch):
     root = tmp_path / "imgs"
     for cls in ("brick", "grass"):

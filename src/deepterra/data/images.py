@@ -111,7 +111,13 @@ def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad
         raise DataError(root, "not a folder: expected one sub-folder of images per class")
     if color not in ("gray", "rgb"):
         raise DeepterraError(f"color {color!r}: expected gray or rgb")
-    found = sorted(p.name for p in root.iterdir() if p.is_dir() and image_files(p))
+    folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    empty = [p.name for p in folders if not image_files(p)]
+    if empty and len(empty) < len(folders):
+        more = f" (and {len(empty) - 1} more)" if len(empty) > 1 else ""
+        raise DataError(root / empty[0], f"class folder without images (.png, .jpg, .tif){more}: expected at least "
+                                         "one image per class, or remove the folder")
+    found = [p.name for p in folders if p.name not in empty]
     if not found:
         raise DataError(root, "no class folders with images (.png, .jpg, .tif) inside")
     names = list(classes) if classes else found

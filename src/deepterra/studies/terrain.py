@@ -36,7 +36,11 @@ SIZE = 128
 
 
 def load(data, color: str = "gray", skip_bad: bool = False, classes: list[str] | None = None) -> ImageDataset:
-    return load_image_folder(Path(data), size=SIZE, color=color, skip_bad=skip_bad, classes=classes)
+    """A class-folder image set; without ``classes`` (a model's) it is for training, so it needs two classes."""
+    ds = load_image_folder(Path(data), size=SIZE, color=color, skip_bad=skip_bad, classes=classes)
+    if classes is None and len(ds.classes) < 2:
+        raise DeepterraError(f"{data}: one class folder ({ds.classes[0]}): expected at least two classes to tell apart")
+    return ds
 
 
 def pairs_for(models: list[str], inputs: list[str], all_pairs: bool = False) -> list[tuple[str, str]]:
