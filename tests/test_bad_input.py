@@ -72,3 +72,20 @@ def test_missing_named_data_set_says_what_it_needs(tmp_path, capsys, monkeypatch
     monkeypatch.setenv("DEEPTERRA_DATA", str(tmp_path / "nowhere"))
     code, _, err = run_cli(["slip", "evaluate", "--data", "drive", "--out", tmp_path / "o"], capsys, monkeypatch)
     assert code == 2 and "DEEPTERRA_DATA" in err
+
+
+def test_a_second_run_on_the_same_out_is_refused_and_an_unwritable_out_reported(tmp_path, capsys, monkeypatch):
+    from deepterra.paths import claim
+
+    out = tmp_path / "out"
+    args = ["slip", "evaluate", "--data", "sim", "--out", out, "--models", "svm", "--inputs", "raw", "--runs", "1",
+            "--quiet"]
+    with claim(out):  # another run holds the folder
+        code, _, err = run_cli(args, capsys, monkeypatch)
+    assert code == 2 and "another deepterra run" in err and not out.exists()
+    assert not list(tmp_path.glob(".*.lock"))  # released and removed
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    code, _, err = run_cli(["slip", "evaluate", "--data", "sim", "--out", blocked / "o", "--runs", "1", "--quiet"],
+                           capsys, monkeypatch)
+    assert code == 2 and "cannot write here" in err and len(err.strip().splitlines()) == 1

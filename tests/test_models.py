@@ -147,3 +147,24 @@ def test_dtnet_augmentation_is_seeded_and_crops_to_size():
     assert a.shape == (8, 12, 12, 3) and torch.equal(a, b) and torch.equal(ya, y)
     assert not torch.equal(a, est._augment(x, y, torch.Generator().manual_seed(2))[0])
     assert _make("dtnet")._augment(x[..., 0], y, torch.Generator())[0].shape == (8, 20, 20)  # grey images
+
+
+def test_a_tampered_model_folder_is_refused(tmp_path):
+    X, y = _blobs()
+    for name, seed in (("a", 0), ("b", 1)):
+        save_model(_make("dnn", random_state=seed).fit(X, y), tmp_path / name, {"note": name})
+    load_model(tmp_path / "a")  # as saved: loads
+    weights = tmp_path / "a" / "weights.safetensors"
+    original = weights.read_bytes()
+
+    weights.write_bytes((tmp_path / "b" / "weights.safetensors").read_bytes())  # swapped for another model's
+    with pytest.raises(Exception, match="weights.safetensors: content differs"):
+        load_model(tmp_path / "a")
+    weights.write_bytes(original[:-100])  # truncated
+    with pytest.raises(Exception, match="content differs"):
+        load_model(tmp_path / "a")
+    weights.write_bytes(original)
+    doc = tmp_path / "a" / "model.json"
+    doc.write_text(doc.read_text().replace('"note": "a"', '"note": "x"'))  # the description edited
+    with pytest.raises(Exception, match="model.json: edited after saving"):
+        load_model(tmp_path / "a")

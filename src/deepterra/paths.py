@@ -1,4 +1,4 @@
-"""Where the public data sets live, and atomic writing of outputs."""
+"""Where the public data sets live; atomic writing of outputs, and one run at a time per output folder."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+
+from .errors import DeepterraError
 
 DATA_ENV = "DEEPTERRA_DATA"
 
@@ -49,6 +51,34 @@ def write_json_atomic(path: Path, obj) -> None:
     with atomic_open(path) as fh:
         json.dump(obj, fh, indent=2, allow_nan=False)
         fh.write("\n")
+
+
+@contextmanager
+def claim(out: Path):
+    """Hold ``out`` for one run, checked before any work: refused when it cannot be written or another deepterra run
+    holds it (an exclusive lock on ``.<name>.lock`` beside it, released when the process ends, even if killed;
+    the file is removed when the run ends)."""
+    import fcntl
+
+    out = Path(out)
+    lock = out.parent / f".{out.name}.lock"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(lock, "a")
+    except OSError as exc:
+        raise DeepterraError(f"{out}: cannot write here ({exc.strerror}); expected a writable folder") from None
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DeepterraError(f"{out}: another deepterra run is writing to this folder; wait for it to finish "
+                                 "or use another --out") from None
+        try:
+            yield out
+        finally:
+            lock.unlink(missing_ok=True)  # still held: a run starting now opens a fresh file
+    finally:
+        fh.close()
 
 
 @contextmanager

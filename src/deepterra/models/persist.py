@@ -1,8 +1,12 @@
 """Saved models: a folder with ``model.json`` (name, parameters, preprocessing, classes) and the
-estimator's own files (safetensors weights or a skops file). Nothing in it runs code on load."""
+estimator's own files (safetensors weights or a skops file). Nothing in it runs code on load.
+
+``model.json`` records the SHA-256 of every estimator file and of its own content, so a folder whose weights or
+description were edited, truncated or swapped for another model's is refused on load."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import tempfile
@@ -13,7 +17,17 @@ from ..errors import DeepterraError
 from .registry import create
 
 MODEL_JSON = "model.json"
-FORMAT = 1
+FORMAT = 2  # 2: content hashes
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _doc_hash(doc: dict) -> str:
+    """The hash of model.json's content, its own hash field left out."""
+    body = {k: v for k, v in doc.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
 def save_model(model, folder: Path, meta: dict) -> None:
@@ -24,7 +38,10 @@ def save_model(model, folder: Path, meta: dict) -> None:
     try:
         model.save_files(stage)
         doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
-               "params": model.get_params(), "meta": meta}
+               "params": model.get_params(), "meta": meta,
+               "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}}
+        doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
+        doc["sha256"] = _doc_hash(doc)
         (stage / MODEL_JSON).write_text(json.dumps(doc, indent=2) + "\n")
         if folder.exists():
             if not (folder / MODEL_JSON).exists():
@@ -33,6 +50,20 @@ def save_model(model, folder: Path, meta: dict) -> None:
         stage.rename(folder)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def verify(folder: Path, doc: dict) -> None:
+    """Refuse a model folder whose description or files are not the ones saved."""
+    if doc.get("sha256") != _doc_hash(doc):
+        raise DeepterraError(f"{folder / MODEL_JSON}: edited after saving (its content hash differs); "
+                             "expected the file as deepterra wrote it: refit or restore the folder")
+    for name, digest in doc.get("files", {}).items():
+        path = folder / name
+        if not path.is_file():
+            raise DeepterraError(f"{path}: missing; expected the file model.json records")
+        if _sha256(path) != digest:
+            raise DeepterraError(f"{path}: content differs from the hash in model.json (edited, truncated or swapped "
+                                 "for another model's): refit or restore the folder")
 
 
 def load_model(folder: Path):
@@ -45,7 +76,8 @@ def load_model(folder: Path):
     except json.JSONDecodeError as exc:
         raise DeepterraError(f"{path}: invalid JSON ({exc})") from None
     if doc.get("format") != FORMAT:
-        raise DeepterraError(f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}")
+        raise DeepterraError(f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}; refit the model")
+    verify(Path(folder), doc)
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
     model = create(doc["model"], **params)
     model.load_files(Path(folder))

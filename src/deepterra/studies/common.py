@@ -13,7 +13,7 @@ from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..errors import DeepterraError
 from ..models import create
 from ..models.persist import load_model
-from ..paths import staged_dir, write_json_atomic
+from ..paths import claim, staged_dir, write_json_atomic
 from ..progress import progress_bar
 from ..report.figures import study_figures
 
@@ -138,6 +138,14 @@ def study_document(study: str, dataset: dict, protocol: dict, inputs: dict, resu
         protocol = {**protocol, "runs": len(results[0]["accuracies"])}
     return {"study": study, "dataset": dataset, "protocol": protocol, "inputs": inputs, **settings,
             "results": results, "wall_seconds": seconds, "environment": environment()}
+
+
+def evaluate_study(run_study, data, out, **kwargs) -> dict:
+    """A study's ``evaluate``: claim ``out`` (writable, no other run on it), run, then write results and figures."""
+    with claim(Path(out)):
+        study = run_study(data, **kwargs)
+        write_study(study, Path(out))
+    return study
 
 
 def write_study(study: dict, out: Path) -> Path:

@@ -25,8 +25,8 @@ from ..features.signals import SignalInputs, build_inputs
 from ..models.persist import save_model
 from ..paths import atomic_open
 from ..progress import progress_bar
-from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, subsample, write_study)
+from .common import (Timer, check_models, evaluate_study, fit_with_progress, load_study_model, make_factory, run_grid,
+                     score_classes, study_document, subsample)
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -86,9 +86,7 @@ def _groups(inp: SignalInputs, protocol: str) -> np.ndarray | None:
 
 
 def evaluate(data, out, **kwargs) -> dict:
-    study = run_study(data, **kwargs)
-    write_study(study, Path(out))
-    return study
+    return evaluate_study(run_study, data, out, **kwargs)
 
 
 def run_study(data, models=("svm", "mcs_cnn", "gbm"), inputs=("proprio",), protocol: str = "experiment",

@@ -22,7 +22,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import DeepterraError
 from ..evaluation.protocol import RunRecord, RunStore
-from ..paths import staged_dir, write_json_atomic
+from ..paths import claim, staged_dir, write_json_atomic
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
 from . import proprio, slip, terrain
@@ -144,6 +144,12 @@ def estimate_hours(profile: Profile) -> float:
 
 def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path("out/reproduce"),
               device: str = "cpu", show_progress: bool = True, warn=print) -> dict:
+    """Both studies, both splits, the beyond-the-paper studies and the report into ``out``, one run at a time."""
+    with claim(Path(out)):
+        return _reproduce(profile, data, Path(out), device, show_progress, warn)
+
+
+def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_progress: bool, warn) -> dict:
     if profile not in PROFILES:
         raise DeepterraError(f"--profile {profile!r}: expected one of {', '.join(PROFILES)}")
     if device not in ("cpu", "cuda"):

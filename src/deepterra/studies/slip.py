@@ -28,8 +28,8 @@ from ..features.signals import INPUTS, SignalInputs, build_inputs
 from ..models.persist import save_model
 from ..paths import atomic_open
 from ..progress import progress_bar
-from .common import (Timer, check_models, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, subsample, write_study)
+from .common import (Timer, check_models, evaluate_study, fit_with_progress, load_study_model, make_factory, run_grid,
+                     score_classes, study_document, subsample)
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -82,9 +82,7 @@ def load(data, mapping: LogMapping | None = None, require_slip: bool = True) -> 
 
 def evaluate(data, out, **kwargs) -> dict:
     """Run the paper's protocol for every (model, input); write ``out/results.json`` and figures."""
-    study = run_study(data, **kwargs)
-    write_study(study, Path(out))
-    return study
+    return evaluate_study(run_study, data, out, **kwargs)
 
 
 def _groups(inp: SignalInputs, group: str) -> np.ndarray:

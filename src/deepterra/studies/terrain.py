@@ -16,8 +16,8 @@ from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
 from ..progress import progress_bar
 from . import terrain_map
-from .common import (EVALUATION_PARAMS, Timer, check_models, fit_with_progress, load_study_model, make_factory,
-                     run_grid, score_classes, study_document, write_study)
+from .common import (EVALUATION_PARAMS, Timer, check_models, evaluate_study, fit_with_progress, load_study_model,
+                     make_factory, run_grid, score_classes, study_document)
 
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
 MODELS = (*PAPER_MODELS, "dtnet")
@@ -51,9 +51,7 @@ def pairs_for(models: list[str], inputs: list[str], all_pairs: bool = False) -> 
 
 def evaluate(data, out, **kwargs) -> dict:
     """The paper's image comparison; writes ``out/results.json`` and figures."""
-    study = run_study(data, **kwargs)
-    write_study(study, Path(out))
-    return study
+    return evaluate_study(run_study, data, out, **kwargs)
 
 
 def run_study(data, models=MODELS, inputs=INPUTS, runs: int = 10, split: str = "grouped", seed: int = 0,
