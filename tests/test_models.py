@@ -131,6 +131,16 @@ def test_dtnet_validates_inside_the_training_side_keeping_groups_apart():
     assert _make("dnn")._validation_split(y, groups)[1].size == 0  # the paper's nets train on everything
 
 
+@pytest.mark.parametrize("n, groups", [(24, None), (24, "pairs"), (40, "pairs")])
+def test_dtnet_validates_even_a_tiny_training_side(n, groups):
+    """Fewer validation samples than classes, or classes rarer than the folds: the split falls back, never fails."""
+    X = np.random.default_rng(0).random((n, 16, 16, 3)).astype(np.float32)
+    y = np.arange(n) % 11
+    est = create("dtnet", n_classes=11, epochs=1, batch_size=8)
+    est.fit(X, y, groups=None if groups is None else np.arange(n) // 2)
+    assert len(est.history_["val_loss"]) == 1
+
+
 def test_dtnet_stops_after_patience_epochs_without_a_gain():
     X, y = _blobs(n=200, shape=IMAGE)
     y = np.random.default_rng(0).permutation(y)  # nothing to learn: validation accuracy stalls

@@ -90,13 +90,13 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
         seed, share = self.random_state, self.validation_fraction
         classes = y if self.task != "regress" and y.ndim == 1 else None  # targets not one class each: unstratified
-        rarest = int(np.unique(classes, return_counts=True)[1].min()) if classes is not None else 0
-        if rarest < 2:
-            classes = None  # a class with a single sample cannot be stratified
+        present, counts = np.unique(classes, return_counts=True) if classes is not None else ([], [0])
+        if min(counts) < 2 or share * len(y) < len(present):
+            classes = None  # too few samples to stratify: a class with one, or fewer validation samples than classes
         if groups is not None and len(np.unique(groups)) >= 2:
-            folds = max(2, round(1 / share))
+            folds = min(max(2, round(1 / share)), len(np.unique(groups)))
             if classes is not None:
-                folds = max(2, min(folds, rarest))  # no more folds than the rarest class has samples
+                folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
             kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
                 else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
             return next(kind.split(idx, classes, groups))
