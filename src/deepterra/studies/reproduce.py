@@ -58,8 +58,9 @@ PROFILES = {
         "runs": "10 per study and split, as the paper",
         "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
         "terrain": "40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 "
-                   "instead of 128 x 128 (HOG still on 128 x 128); batch 16 instead of 100, so that the fewer "
-                   "images still give the nets a few hundred Adadelta steps",
+                   "instead of 128 x 128 (HOG and texture still on 128 x 128); batch 16 instead of 100, so that the "
+                   "fewer images still give the nets a few hundred Adadelta steps; dtnet in the beyond-the-paper "
+                   "section gets the same (its own settings: 128 px, 40 epochs, batch 64)",
         "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
                    "10 runs on all"}, proprio_runs=3, proprio_max_samples=6000),
 }
