@@ -18,6 +18,7 @@ from skimage.transform import resize
 from ..errors import DataError, DeepterraError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+COLORS = ("gray", "rgb")
 MIN_SIDE = 32  # px: smaller images carry no texture worth upscaling to 128 px
 
 
@@ -109,8 +110,8 @@ def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad
     root = Path(root)
     if not root.is_dir():
         raise DataError(root, "not a folder: expected one sub-folder of images per class")
-    if color not in ("gray", "rgb"):
-        raise DeepterraError(f"color {color!r}: expected gray or rgb")
+    if color not in COLORS:
+        raise DeepterraError(f"color {color!r}: expected one of {', '.join(COLORS)}")
     folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     empty = [p.name for p in folders if not image_files(p)]
     if empty and len(empty) < len(folders):

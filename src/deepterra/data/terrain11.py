@@ -23,7 +23,7 @@ from PIL import Image
 from ..errors import DataError, DeepterraError
 from ..paths import staged_dir
 from .ai4mars import UNLABELLED, mars_group
-from .images import BadImage, image_files, read_image, report_bad, square_resize, to_uint8
+from .images import COLORS, BadImage, image_files, read_image, report_bad, square_resize, to_uint8
 
 MARS_CLASSES = {"mars-sand": (2,), "mars-soil": (0,), "mars-bedrock": (1, 3)}
 EARTH_CLASSES = {"asphalt": "asphalt", "cobblestone": "cobblestone", "compacted": "compacted", "grass": "grass",
@@ -32,7 +32,6 @@ CLASSES = list(MARS_CLASSES) + list(EARTH_CLASSES)
 MIN_LABELLED = 0.70
 PURITY = 0.90
 SIZE = 128
-COLORS = ("gray", "rgb")
 
 
 def mars_candidates(ai4mars: Path, bad: list) -> list[dict]:

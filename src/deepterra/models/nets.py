@@ -504,17 +504,26 @@ class _InvertedResidual(nn.Module):
         return x + self.body(x) if self.residual else self.body(x)
 
 
+def mobile_encoder(channels: int, widths: tuple[int, ...], blocks: tuple[int, ...],
+                   expand: int) -> tuple[nn.Sequential, list[nn.Sequential]]:
+    """dtnet's (and dtseg's) encoder: a stride-2 stem to ``widths[0]`` channels, then one stage per further width
+    of ``blocks`` inverted-residual blocks, the first of each halving the resolution."""
+    stem = nn.Sequential(nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
+                         nn.Hardswish())
+    stages = [nn.Sequential(*[_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand)
+                              for i in range(n)])
+              for cin, cout, n in zip(widths[:-1], widths[1:], blocks)]
+    return stem, stages
+
+
 class _DTNet(nn.Module):
     def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int, head: int,
                  dropout: float, n_out: int):
         super().__init__()
-        layers = [_Image(), nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
-                  nn.Hardswish()]
-        for cin, cout, n in zip(widths[:-1], widths[1:], blocks):
-            layers += [_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand) for i in range(n)]
-        layers += [nn.Conv2d(widths[-1], head, 1, bias=False), nn.BatchNorm2d(head), nn.Hardswish(),
-                   nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Dropout(dropout), nn.Linear(head, n_out)]
-        self.net = nn.Sequential(*layers)
+        stem, stages = mobile_encoder(channels, widths, blocks, expand)
+        self.net = nn.Sequential(_Image(), stem, *stages, nn.Conv2d(widths[-1], head, 1, bias=False),
+                                 nn.BatchNorm2d(head), nn.Hardswish(), nn.AdaptiveAvgPool2d(1), nn.Flatten(),
+                                 nn.Dropout(dropout), nn.Linear(head, n_out))
 
     def forward(self, x):
         return self.net(x)

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from ..data.ai4mars import UNLABELLED
-from .nets import TorchClassifier, _Image, _InvertedResidual
+from .nets import TorchClassifier, _Image, mobile_encoder
 from .registry import register
 
 
@@ -29,12 +29,8 @@ class _DTSeg(nn.Module):
                  n_out: int):
         super().__init__()
         self.image = _Image()
-        self.stem = nn.Sequential(nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
-                                  nn.Hardswish())
-        self.stages = nn.ModuleList(
-            nn.Sequential(*[_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand)
-                            for i in range(n)])
-            for cin, cout, n in zip(widths[:-1], widths[1:], blocks))
+        self.stem, stages = mobile_encoder(channels, widths, blocks, expand)
+        self.stages = nn.ModuleList(stages)
         self.top = _pointwise(widths[-1], decoder)
         self.laterals = nn.ModuleList(_pointwise(w, decoder, act=False) for w in widths[1:-1])
         self.fuse = nn.Sequential(nn.Conv2d(decoder, decoder, 3, padding=1, groups=decoder, bias=False),

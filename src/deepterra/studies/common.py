@@ -49,8 +49,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     held_out = protocol.held_out(groups)
     results = []
     for name, kind in pairs:
-        params = {} if target is not None else model_params.get((name, kind), model_params.get(name, {}))
-        # (settings by (model, input) or by model, for classifiers only: e.g. the vote-only SVM)
+        # settings by model, then by (model, input) on top; for classifiers only (e.g. the vote-only SVM)
+        params = {} if target is not None else {**model_params.get(name, {}), **model_params.get((name, kind), {})}
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
                                task="classify" if target is None else "regress", **params)
 

@@ -78,7 +78,7 @@ def run_study(data, models=MODELS, inputs=INPUTS, runs: int = 10, split: str = "
             for kind in dict.fromkeys(i for _, i in pairs):
                 X[kind] = image_inputs(ds.images, kind, raw_size)
                 bar.advance(task)
-            params = {**EVALUATION_PARAMS, **{p: {**EVALUATION_PARAMS.get(p[0], {}), **v} for p, v in PAIR_PARAMS.items()}}
+            params = {**EVALUATION_PARAMS, **PAIR_PARAMS}
             if batch_size:
                 params.update({m: {"batch_size": batch_size} for m in NETS})
             results = run_grid(pairs, X, ds.labels, ds.groups, protocol, len(ds.classes), bar, epochs, device,
