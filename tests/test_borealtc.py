@@ -167,16 +167,17 @@ def test_the_shared_borealtc_loads_whole(borealtc_dir):
 
 def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_path):
     from deepterra.report.document import write_report
-    from deepterra.studies import proprio
+    from deepterra.studies.proprio import ProprioStudy
     from deepterra.studies.reproduce import _beyond_figures
 
-    study = proprio.run_study(boreal, models=["gbm"], runs=1, window=100, stride=25, show_progress=False)
+    proprio = ProprioStudy(window=100, stride=25)
+    study = proprio.run(boreal, models=["gbm"], runs=1, show_progress=False)
     figures = _beyond_figures([study], tmp_path / "figures")
     assert any("confusion matrix of GBM (proprio)" in cap for cap, _ in figures)
     doc = {"studies": [], "beyond": [study], "profile": {"name": "quick", "reductions": {}},
            "machine": {"cpu": "cpu", "cores": 2, "gpu": None}, "versions": {}, "data": {}, "device": "cpu", "seed": 0,
            "wall_seconds": 1.0}
-    md, _ = write_report(doc, [], tmp_path, figures)
+    md, _ = write_report(doc, [], tmp_path, [(proprio.caption(study), study)], figures)
     text = md.read_text()
     assert "Terrain from proprioception on boreal" in text and "CNN (spectrogram) 93.96 %" in text
     assert "| GBM | proprio |" in text

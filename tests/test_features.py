@@ -57,10 +57,10 @@ def _dataset():
 
 
 def test_filtered_inputs_use_history_of_unlabelled_samples():
-    inp = build_inputs(_dataset(), "filtered", n_w=4)
+    inp = build_inputs(_dataset(), "filtered", n_w=4, select=lambda run: run.has_slip)
     assert inp.X.shape == (30, 4)
     assert (inp.X[:, 0] == 1).all()  # |torque|
     np.testing.assert_allclose(inp.X[:, 1], np.var([0, 1, 2, 3]))  # full window already at sample 20
-    assert (inp.slip == 0.5).all()  # only labelled samples, and no label in the input
-    windows = build_inputs(_dataset(), "window", width=5)
+    assert (inp.slip == 0.5).all()  # only the selected samples, and no label in the input
+    windows = build_inputs(_dataset(), "window", width=5, select=lambda run: run.has_slip)
     assert windows.X.shape == (30, 5, 4)

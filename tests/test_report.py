@@ -33,7 +33,7 @@ def report(tmp_path):
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": "quick", "reductions": {"runs": "1"}},
            "machine": {"cpu": "test cpu", "cores": 2, "gpu": None}, "versions": {"deepterra": "0"},
            "data": {"x": {"source": "here", "sha256": "ab" * 32}}, "device": "cpu", "seed": 0, "wall_seconds": 1.0}
-    return write_report(doc, [("Accuracy", fig)], tmp_path)
+    return write_report(doc, [("Accuracy", fig)], tmp_path, [("Slip beyond the paper.", beyond[0])])
 
 
 def test_report_tables_paper_figures_and_reading(report):

@@ -68,7 +68,7 @@ def test_same_seed_same_bytes_and_loads_without_flags(tmp_path):
     assert digest(a)["run_00.csv"] != digest(c)["run_00.csv"]
     ds = load_logs(a)
     assert len(ds.runs) == 2 and {"torque", "accel_x", "accel_z", "gyro_y"} <= ds.roles
-    slip = np.concatenate([r.slip[r.labelled] for r in ds.runs])
+    slip = np.concatenate([r.slip[r.has_slip] for r in ds.runs])
     assert len(slip) > 0.8 * 2 * 2000 and slip.min() >= 0 and slip.max() <= 1
 
 

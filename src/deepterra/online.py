@@ -21,7 +21,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .features.streaming import StreamingInputs
-from .studies.proprio import load_proprio_model
+from .studies.proprio import ProprioStudy
 from .studies.slip import load_slip_model
 
 
@@ -72,6 +72,6 @@ class OnlineTerrainEstimator(_OnlineEstimator):
     """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample."""
 
     def __init__(self, model_dir: Path):
-        model, meta = load_proprio_model(Path(model_dir))
+        model, meta = ProprioStudy().load_model(Path(model_dir))
         self.classes = list(meta["classes"])
         super().__init__(model, meta)

@@ -42,11 +42,11 @@ def proprio_evaluate(
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models under a protocol; writes OUT/results.json and figures."""
-    from ..studies import proprio
+    from ..studies.proprio import ProprioStudy
 
-    study = proprio.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), protocol=protocol, runs=runs,
-                             window=window, stride=stride, epochs=epochs, max_samples=max_samples or None, seed=seed,
-                             show_progress=not quiet)
+    study = ProprioStudy(protocol, window, stride, max_samples or None).evaluate(
+        data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, epochs=epochs, seed=seed,
+        show_progress=not quiet)
     print_table(study)
     published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
     typer.echo(f"published (BorealTC's own protocol): {published}")
@@ -65,10 +65,10 @@ def proprio_fit(
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on every window and save it with its channels and terrain classes."""
-    from ..studies import proprio
+    from ..studies.proprio import ProprioStudy
 
-    path = proprio.fit(data, out, model=model, input=input, window=window, stride=stride, epochs=epochs, seed=seed,
-                       show_progress=not quiet)
+    path = ProprioStudy(window=window, stride=stride).fit(data, out, model=model, input=input, epochs=epochs,
+                                                          seed=seed, show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 
@@ -79,9 +79,9 @@ def proprio_score(
     as_json: bool = OPT_JSON,
 ):
     """Window accuracy and confusion matrix of a saved model on a labelled folder."""
-    from ..studies import proprio
+    from ..studies.proprio import ProprioStudy
 
-    echo_score(proprio.score(model, data), as_json, "windows")
+    echo_score(ProprioStudy().score(model, data), as_json, "windows")
 
 
 @proprio_app.command("predict")
@@ -91,6 +91,6 @@ def proprio_predict(
     out: Path = typer.Option(..., "--out", help="CSV: experiment, time, terrain_true, terrain, p_<class>…"),
 ):
     """Terrain and class probabilities per window."""
-    from ..studies import proprio
+    from ..studies.proprio import ProprioStudy
 
-    typer.echo(f"wrote {proprio.predict(model, data, out)}")
+    typer.echo(f"wrote {ProprioStudy().predict(model, data, out)}")

@@ -73,12 +73,11 @@ def slip_evaluate(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
-    from ..studies import slip
+    from ..studies.slip import SlipStudy
 
-    study = slip.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, split=split, group=group,
-                          seed=seed, epochs=epochs, max_samples=max_samples or None, target=target,
-                          settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
-                          show_progress=not quiet)
+    study = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target, split, group,
+                      max_samples or None).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
+                                                    runs=runs, seed=seed, epochs=epochs, show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -98,11 +97,11 @@ def slip_fit(
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on all labelled samples and save it with its preprocessing and class thresholds."""
-    from ..studies import slip
+    from ..studies.slip import SlipStudy
 
-    path = slip.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, max_samples=max_samples or None,
-                    target=target, settings=_settings(thresholds, n_w, window), mapping=_mapping(config, map),
-                    show_progress=not quiet)
+    path = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target,
+                     max_samples=max_samples or None).fit(data, out, model=model, input=input, seed=seed,
+                                                          epochs=epochs, show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 
@@ -114,9 +113,9 @@ def slip_score(
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
 ):
     """Accuracy and confusion matrix of a saved model on labelled data."""
-    from ..studies import slip
+    from ..studies.slip import SlipStudy
 
-    res = slip.score(model, data, _mapping(config, map))
+    res = SlipStudy(mapping=_mapping(config, map)).score(model, data)
     echo_score(res, as_json, "samples", f"; classes {', '.join(res['classes'])}")
     if not as_json:
         for name, row in zip(res["classes"], res["confusion"]):
@@ -131,7 +130,7 @@ def slip_predict(
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
 ):
     """Per-sample slip class and class probabilities."""
-    from ..studies import slip
+    from ..studies.slip import SlipStudy
 
-    path = slip.predict(model, data, out, _mapping(config, map))
+    path = SlipStudy(mapping=_mapping(config, map)).predict(model, data, out)
     typer.echo(f"wrote {path}")

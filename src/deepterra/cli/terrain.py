@@ -46,12 +46,11 @@ def terrain_evaluate(
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models on HOG, raw pixels and texture under the paper's protocol; writes OUT/results.json and figures."""
-    from ..studies import terrain
+    from ..studies.terrain import TerrainStudy
 
-    study = terrain.evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, split=split, seed=seed,
-                             epochs=epochs, raw_size=raw_size, all_pairs=all_pairs, color=color,
-                             skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size,
-                             open_set=open_set)
+    study = TerrainStudy(split, color, raw_size, skip_bad, all_pairs, batch_size, open_set).evaluate(
+        data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, seed=seed, epochs=epochs,
+        show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -74,10 +73,10 @@ def terrain_fit(
 ):
     """Train one model on every image of the folder and save it (no pickle); dtseg trains on the manifest's
     train rows."""
-    from ..studies import terrain
+    from ..studies.terrain import TerrainStudy
 
-    path = terrain.fit(data, out, model=model, input=input, seed=seed, epochs=epochs, raw_size=raw_size, color=color,
-                       skip_bad=skip_bad, show_progress=not quiet, batch_size=batch_size)
+    path = TerrainStudy(color=color, raw_size=raw_size, skip_bad=skip_bad, batch_size=batch_size).fit(
+        data, out, model=model, input=input, seed=seed, epochs=epochs, show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 
@@ -89,9 +88,9 @@ def terrain_score(
     skip_bad: bool = typer.Option(False, "--skip-bad"),
 ):
     """Accuracy and confusion matrix of a saved model on a labelled folder."""
-    from ..studies import terrain
+    from ..studies.terrain import TerrainStudy
 
-    echo_score(terrain.score(model, data, skip_bad), as_json, "images")
+    echo_score(TerrainStudy(skip_bad=skip_bad).score(model, data), as_json, "images")
 
 
 @terrain_app.command("predict")
@@ -104,9 +103,9 @@ def terrain_predict(
                                  help="print a JSON list of {path, class, probability, unknown_score, probabilities}"),
 ):
     """Terrain class, its probability and the unknown score for each image."""
-    from ..studies import terrain
+    from ..studies.terrain import TerrainStudy
 
-    rows = terrain.predict(model, paths, unknown_above)
+    rows = TerrainStudy().predict(model, paths, unknown_above)
     if as_json:
         typer.echo(json.dumps(rows, indent=1))
     else:

@@ -107,7 +107,7 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
     ds = SignalDataset(name="drive-current" if with_current else "drive", runs=runs, source=str(folder),
                        dropped=dropped, sources={**SOURCES, **(RAW_SOURCES if with_current else {})},
                        label_sources=LABEL_SOURCES)
-    if ds.n_labelled == 0:
+    if ds.n_with_slip == 0:
         raise DataError(folder, "no sample with valid slip (steady state, |idd_vel_x| > 0.3 m/s, 0 <= s <= 1)")
     ds.notes.append(
         f"DRIVE: {len(files)} sessions' slip windows, 20 Hz; steady-state samples with |idd_vel_x| > {MIN_SPEED} m/s "

@@ -56,7 +56,7 @@ class Run:
         return len(self.time)
 
     @property
-    def labelled(self) -> np.ndarray:
+    def has_slip(self) -> np.ndarray:
         """Mask of samples with valid ground-truth slip."""
         return np.isfinite(self.slip)
 
@@ -84,8 +84,8 @@ class SignalDataset:
         return set.intersection(*sets) if sets else set()
 
     @property
-    def n_labelled(self) -> int:
-        return int(sum(r.labelled.sum() for r in self.runs))
+    def n_with_slip(self) -> int:
+        return int(sum(r.has_slip.sum() for r in self.runs))
 
 
 @dataclass(frozen=True)

@@ -120,7 +120,7 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     label_sources |= {mapping.slip or "slip"}
     ds = SignalDataset(name=name or path.stem.split(".")[0], runs=runs, source=str(path), dropped=dropped,
                        sources=sources, label_sources=frozenset(label_sources))
-    if require_slip and ds.n_labelled == 0:
+    if require_slip and ds.n_with_slip == 0:
         where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
         raise DataError(where, f"no sample with valid slip (column {mapping.slip or 'slip'!r}, "
                                f"expected values within [0, 1] as a {mapping.slip_unit})")

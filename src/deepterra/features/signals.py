@@ -309,10 +309,10 @@ def channel_choice(kind: str, roles: set[str]) -> tuple[dict[str, str], list[str
     return choose_signals(roles), list(SIGNALS)
 
 
-def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, labelled_only: bool = True,
+def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
                  select: Callable[[Run], np.ndarray] | None = None) -> SignalInputs:
-    """Compute inputs on whole runs, then keep the samples with valid slip (or all, for prediction), or
-    those ``select(run)`` marks (a study whose label is not slip: e.g. one window every stride)."""
+    """Compute inputs on whole runs, then keep every sample, or those ``select(run)`` marks: the study says
+    which samples it wants (the slip study those with valid slip, the proprio study one window every stride)."""
     if kind not in INPUTS:
         raise DeepterraError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
     if n_w < 1 or width < 1:
@@ -330,13 +330,14 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, l
     if leaked:  # a loader or stand-in bug, never the user's: say exactly what
         raise DeepterraError(f"{ds.source}: input {kind} would use ground truth {sorted(leaked)}; refused")
     if kind in WINDOWED:
-        short = [r for r in ds.runs if len(r) < width and r.labelled.any()]
-        if short and len(short) == sum(r.labelled.any() for r in ds.runs):
+        wanted = [r for r in ds.runs if select is None or select(r).any()]
+        short = [r for r in wanted if len(r) < width]
+        if short and len(short) == len(wanted):
             raise DeepterraError(f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
                                  f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)")
     xs, slips, runs, sessions, times, terrains = [], [], [], [], [], []
     for run in ds.runs:
-        keep = select(run) if select else run.labelled if labelled_only else np.ones(len(run), bool)
+        keep = select(run) if select else np.ones(len(run), bool)
         if not keep.any():
             continue
         xs.append(run_inputs(run, kind, choice, channels, n_w, width)[keep])
@@ -345,8 +346,7 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, l
         for lst, value in ((runs, run.run_id), (sessions, run.session), (terrains, run.meta.get("terrain", ""))):
             lst.append(np.full(keep.sum(), value, dtype=object))
     if not xs:
-        raise DeepterraError(f"{ds.source}: no sample with valid slip" if select is None
-                             else f"{ds.source}: no window of {width} samples in any run")
+        raise DeepterraError(f"{ds.source}: no sample selected in any run")
     params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in WINDOWED else {}
     return SignalInputs(X=np.concatenate(xs).astype(np.float32), slip=np.concatenate(slips),
                         time=np.concatenate(times), runs=np.concatenate(runs), sessions=np.concatenate(sessions),

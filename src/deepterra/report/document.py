@@ -23,7 +23,7 @@ def results_table(studies: list[dict]) -> list[list[str]]:
     and majority baseline, paper, train s/run, test s/run."""
     by = {(s["study"], s["protocol"]["split"]): s for s in studies}
     rows = []
-    for study in ("slip", "terrain"):
+    for study in dict.fromkeys(s["study"] for s in studies):
         pairs = []
         for split in ("random", "grouped"):
             for r in by.get((study, split), {"results": []})["results"]:
@@ -62,27 +62,6 @@ def beyond_table(study: dict) -> list[list[str]]:
     return rows
 
 
-def _beyond_caption(study: dict) -> str:
-    ds, pr = study["dataset"], study["protocol"]
-    if study["study"] == "proprio":
-        published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
-        return (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
-                f"samples from {ds['n_experiments']} experiments, {len(ds['classes'])} terrains), {pr['runs']} runs "
-                f"split by {pr['group']} (no window of a test experiment seen in training). Published on this data "
-                f"under its authors' own protocol (one drive on both sides of the split): {published}.")
-    if study["study"] == "terrain":
-        return (f"Terrain from images on {ds['name']} ({ds['n_samples']} images, {len(ds['classes'])} classes, "
-                f"{ds['color']}), {pr['runs']} hold-out runs split by {pr['group']}: the paper's models on HOG and raw "
-                "pixels (the runs of the grouped paper comparison above) against its classical learners on the "
-                "texture descriptor (local binary patterns, co-occurrence, grey-level and colour statistics) and "
-                "deepterra's dtnet on raw pixels (inverted residuals, under 1/20 of CNN1's multiply-adds, "
-                "augmented, early-stopped, temperature-calibrated).")
-    return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out runs "
-            f"split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every proprioceptive "
-            f"channel and the derived ones, last {study['inputs'].get('proprio', {}).get('window', '?')} samples), "
-            "with the paper's models and the project's (GBM, TCN).")
-
-
 def _md_table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -101,11 +80,11 @@ def _settings_rows(doc: dict) -> list[list[str]]:
     return rows
 
 
-def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path,
+def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path, beyond: list[tuple[str, dict]] = (),
                  beyond_figures: list[tuple[str, Path]] = ()) -> tuple[Path, Path]:
-    """``figures``: (caption, PNG path) in display order. Returns the paths of report.md and report.html."""
+    """``figures``: (caption, PNG path) in display order; ``beyond``: (caption, results document) of each
+    "beyond the paper" study, the caption written by the study. Returns the paths of report.md and report.html."""
     out = Path(out)
-    beyond = doc.get("beyond", [])
     rows = results_table(doc["studies"])
     notes = reading(doc["studies"])
     md = ["# DeepTerramechanics, reproduced by deepterra", "",
@@ -116,8 +95,8 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path,
     md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in figures]
     if beyond:
         md += ["## Beyond the paper", ""]
-        for s in beyond:
-            md += [_beyond_caption(s), "", _md_table(BEYOND_HEADER, beyond_table(s)), ""]
+        for caption, s in beyond:
+            md += [caption, "", _md_table(BEYOND_HEADER, beyond_table(s)), ""]
         md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in beyond_figures]
     md += ["## Settings and provenance", "", _md_table(["what", "value"], _settings_rows(doc)), ""]
     for s in doc["studies"]:
@@ -143,7 +122,7 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path,
     beyond_html = ""
     if beyond:
         beyond_html = "<h2>Beyond the paper</h2>" + "".join(
-            f"<p>{html.escape(_beyond_caption(s))}</p>{table(BEYOND_HEADER, beyond_table(s))}" for s in beyond)
+            f"<p>{html.escape(caption)}</p>{table(BEYOND_HEADER, beyond_table(s))}" for caption, s in beyond)
         beyond_html += embed(beyond_figures)
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>DeepTerramechanics reproduced — deepterra</title>

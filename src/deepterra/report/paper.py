@@ -78,7 +78,7 @@ def reading(studies: list[dict]) -> list[str]:
             if a is not None and b is not None:
                 out.append(f"Terrain, {split} split: MLP 15+15 {_pct(b)} vs MLP 30 {_pct(a)} (paper: 24 vs 90 %): "
                            f"{'the deeper narrow MLP is much worse here too' if b < a - 0.2 else 'no such collapse here'}.")
-    for study in ("slip", "terrain"):
+    for study in dict.fromkeys(s["study"] for s in studies):
         r, g = by.get((study, "random")), by.get((study, "grouped"))
         if r and g:
             drops = [(x["model"], x["input"], x["accuracy_mean"] - _acc(g, x["model"], x["input"]))

@@ -1,4 +1,4 @@
-"""What both studies share: running the protocol over (model, input) pairs, writing results."""
+"""What every study shares: running the protocol over (model, input) pairs, writing results."""
 
 from __future__ import annotations
 
@@ -10,10 +10,8 @@ import numpy as np
 
 from .. import __version__
 from ..evaluation.protocol import Protocol, evaluate, open_set
-from ..errors import DeepterraError
 from ..models import create
-from ..models.persist import load_model
-from ..paths import claim, staged_dir, write_json_atomic
+from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
 from ..report.figures import study_figures
 
@@ -42,15 +40,16 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`)."""
-    model_params = EVALUATION_PARAMS if model_params is None else model_params
+    model_params = model_params or {}
     splits = protocol.splits(y, groups)
     n_runs = len(splits)
     task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
     held_out = protocol.held_out(groups)
     results = []
     for name, kind in pairs:
-        # settings by model, then by (model, input) on top; for classifiers only (e.g. the vote-only SVM)
-        params = {} if target is not None else {**model_params.get(name, {}), **model_params.get((name, kind), {})}
+        # the protocol's own settings, then the study's by model and by (model, input); for classifiers only
+        params = {} if target is not None else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}),
+                                                **model_params.get((name, kind), {})}
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
                                task="classify" if target is None else "regress", **params)
 
@@ -96,29 +95,12 @@ def subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, max_samples, replace=False))
 
 
-def load_study_model(model_dir, study: str, what: str):
-    """A saved model and its meta, refused unless ``study`` made it (``what`` names that kind in the error)."""
-    est, meta = load_model(Path(model_dir))
-    if meta.get("study") != study:
-        raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a {what} model")
-    return est, meta
-
-
 def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
     """``score``'s answer: accuracy, confusion matrix (rows true, columns predicted), classes, n."""
     k = len(classes)
     cm = np.zeros((k, k), int)
     np.add.at(cm, (y, pred), 1)
     return {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes), "n": int(len(y))}
-
-
-def check_models(models: list[str], allowed: tuple[str, ...]) -> None:
-    """Every name must be one the study runs (a 2-D image CNN cannot read signal logs)."""
-    unknown = [m for m in models if m not in allowed]
-    if unknown:
-        raise DeepterraError(f"--models: unknown {', '.join(unknown)}; expected one of {', '.join(allowed)}")
-    if not models:
-        raise DeepterraError("--models: expected at least one model")
 
 
 def environment() -> dict:
@@ -138,14 +120,6 @@ def study_document(study: str, dataset: dict, protocol: dict, inputs: dict, resu
         protocol = {**protocol, "runs": len(results[0]["accuracies"])}
     return {"study": study, "dataset": dataset, "protocol": protocol, "inputs": inputs, **settings,
             "results": results, "wall_seconds": seconds, "environment": environment()}
-
-
-def evaluate_study(run_study, data, out, **kwargs) -> dict:
-    """A study's ``evaluate``: claim ``out`` (writable, no other run on it), run, then write results and figures."""
-    with claim(Path(out)):
-        study = run_study(data, **kwargs)
-        write_study(study, Path(out))
-    return study
 
 
 def write_study(study: dict, out: Path) -> Path:

@@ -4,9 +4,9 @@ Python API behind ``deepterra proprio …``. The signal-log model, the window in
 slip study's; what differs is the label — the terrain of the experiment a window was cut from — and which
 windows are cut (every ``stride`` samples, each ``window`` samples long)::
 
-    from deepterra.studies import proprio
-    study = proprio.evaluate("borealtc", models=["gbm"], out="out/borealtc")                 # by experiment
-    study = proprio.evaluate("borealtc", models=["gbm"], protocol="borealtc", out="out/b2")   # theirs
+    from deepterra.studies.proprio import ProprioStudy
+    ProprioStudy().evaluate("borealtc", "out/borealtc", models=["gbm"])                       # by experiment
+    ProprioStudy(protocol="borealtc").evaluate("borealtc", "out/b2", models=["gbm"])         # theirs
 """
 
 from __future__ import annotations
@@ -22,11 +22,10 @@ from ..data.signals import SignalDataset
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
-from ..models.persist import save_model
 from ..paths import atomic_open
-from ..progress import progress_bar
-from .common import (Timer, check_models, evaluate_study, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, subsample)
+from .base import register_study
+from .common import score_classes
+from .signal_logs import SignalLogStudy
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -36,12 +35,7 @@ PARTITION = 5.0  # s, BorealTC's partitions
 #: repository's metrics/): the multi-channel-spectrogram CNN, Mamba, and an SVM.
 PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 #: The project's settings for its models on this task (spectral band energies matter for terrain).
-MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}, "svm": {"probability": False}}
-
-
-def load(data) -> SignalDataset:
-    """``"borealtc"`` (under the data root) or a folder in the BorealTC layout."""
-    return load_borealtc(resolve(str(data)))
+MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
 
 
 def _select(window: int, stride: int, partition: float | None):
@@ -58,126 +52,101 @@ def _select(window: int, stride: int, partition: float | None):
     return select
 
 
-def windows(ds: SignalDataset, kind: str, window: int, stride: int, partition: float | None = None) -> SignalInputs:
-    if window < 2 or stride < 1:
-        raise DeepterraError(f"--window {window} / --stride {stride}: expected a window of at least 2 samples "
-                             "and a stride of at least 1")
-    short = [r for r in ds.runs if len(r) < window]
-    if short:
-        raise DeepterraError(f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter than one "
-                             f"window of {window}: expected every experiment to hold at least one window")
-    return build_inputs(ds, kind, width=window, select=_select(window, stride, partition))
+@register_study
+class ProprioStudy(SignalLogStudy):
+    """The terrain of the experiment each window was cut from, a window of ``window`` samples every ``stride``,
+    under ``protocol`` "experiment" (the paper's ten hold-out runs, whole experiments on one side: the default),
+    "random" (windows at random) or "borealtc" (the published protocol)."""
 
+    name, kind = "proprio", "terrain-from-proprioception"
+    models, inputs = MODELS, INPUTS
+    default_models, default_inputs = ("svm", "mcs_cnn", "gbm"), ("proprio",)
+    title = "Terrain from proprioception"
+    model_params = MODEL_PARAMS
 
-def labels(inp: SignalInputs, classes: list[str]) -> np.ndarray:
-    """The class of each window: its experiment's terrain."""
-    index = {c: i for i, c in enumerate(classes)}
-    unknown = sorted(set(inp.terrains) - set(index))
-    if unknown:
-        raise DeepterraError(f"terrain {unknown[0]!r} is not one of the model's classes ({', '.join(classes)})")
-    return np.array([index[t] for t in inp.terrains])
+    def __init__(self, protocol: str = "experiment", window: int = 170, stride: int = 10,
+                 max_samples: int | None = None):
+        if protocol not in PROTOCOLS:
+            raise DeepterraError(f"--protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+        if window < 2 or stride < 1:
+            raise DeepterraError(f"--window {window} / --stride {stride}: expected a window of at least 2 samples "
+                                 "and a stride of at least 1")
+        self.protocol_name, self.window, self.stride, self.max_samples = protocol, window, stride, max_samples
 
+    def load(self, data, everything: bool = False) -> SignalDataset:
+        """``"borealtc"`` (under the data root) or a folder in the BorealTC layout."""
+        return load_borealtc(resolve(str(data)))
 
-def _groups(inp: SignalInputs, protocol: str) -> np.ndarray | None:
-    if protocol == "borealtc":
-        part = np.floor(inp.time / PARTITION).astype(int)
-        return np.array([f"{r}#{p}" for r, p in zip(inp.runs, part)], dtype=object)
-    return inp.runs
+    def build(self, ds, kind, everything: bool = False) -> SignalInputs:
+        short = [r for r in ds.runs if len(r) < self.window]
+        if short:
+            raise DeepterraError(f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter "
+                                 f"than one window of {self.window}: expected every experiment to hold at least one window")
+        partition = PARTITION if self.protocol_name == "borealtc" else None
+        return build_inputs(ds, kind, width=self.window, select=_select(self.window, self.stride, partition))
 
+    def classes(self, ds) -> list[str]:
+        return sorted({r.meta["terrain"] for r in ds.runs})
 
-def evaluate(data, out, **kwargs) -> dict:
-    return evaluate_study(run_study, data, out, **kwargs)
+    def labels(self, inp, classes) -> np.ndarray:
+        """The class of each window: its experiment's terrain."""
+        index = {c: i for i, c in enumerate(classes)}
+        unknown = sorted(set(inp.terrains) - set(index))
+        if unknown:
+            raise DeepterraError(f"terrain {unknown[0]!r} is not one of the model's classes ({', '.join(classes)})")
+        return np.array([index[t] for t in inp.terrains])
 
+    def groups(self, inp) -> np.ndarray:
+        if self.protocol_name == "borealtc":
+            part = np.floor(inp.time / PARTITION).astype(int)
+            return np.array([f"{r}#{p}" for r, p in zip(inp.runs, part)], dtype=object)
+        return inp.runs
 
-def run_study(data, models=("svm", "mcs_cnn", "gbm"), inputs=("proprio",), protocol: str = "experiment",
-              runs: int = 10, seed: int = 0, epochs: int | None = None, window: int = 170, stride: int = 10,
-              max_samples: int | None = None, device: str = "cpu", show_progress: bool = True, store=None) -> dict:
-    """The study's results object: ``protocol`` "experiment" (the paper's ten hold-out runs, whole experiments on
-    one side: the default), "random" (windows at random) or "borealtc" (the published protocol)."""
-    models, inputs = list(models), list(inputs)
-    check_models(models, MODELS)
-    bad = [i for i in inputs if i not in INPUTS]
-    if bad:
-        raise DeepterraError(f"--inputs: unknown {', '.join(bad)}; expected one of {', '.join(INPUTS)}")
-    if protocol not in PROTOCOLS:
-        raise DeepterraError(f"--protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
-    split = {"experiment": "grouped", "random": "random", "borealtc": "stratified-folds"}[protocol]
-    proto = Protocol(runs=runs, split=split, seed=seed)
-    with Timer() as timer:
-        ds = load(data)
-        classes = sorted({r.meta["terrain"] for r in ds.runs})
-        partition = PARTITION if protocol == "borealtc" else None
-        built = {k: windows(ds, k, window, stride, partition) for k in inputs}
-        first = built[inputs[0]]
-        keep = subsample(len(first.time), max_samples, seed)
-        y = labels(first, classes)[keep]
-        groups = _groups(first, protocol)[keep]
-        with progress_bar(show_progress) as bar:
-            results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
-                               y, groups, proto, len(classes), bar, epochs, device, model_params=MODEL_PARAMS,
-                               store=store)
-    counts = np.bincount(y, minlength=len(classes))
-    dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)), "n_groups": int(len(np.unique(groups))),
-               "n_experiments": len(ds.runs), "classes": classes,
-               "class_counts": {c: int(n) for c, n in zip(classes, counts)},
-               "baseline": {"majority_class": classes[int(counts.argmax())], "accuracy": float(counts.max() / counts.sum())},
-               "window_samples": window, "stride_samples": stride, "dropped": ds.dropped, "notes": ds.notes,
-               "published": PUBLISHED}
-    protocol_used = {**proto.to_dict(), "protocol": protocol,
-                     "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[protocol],
-                     "max_samples": max_samples}
-    return study_document("proprio", dataset, protocol_used, {k: b.describe() for k, b in built.items()}, results,
-                          timer.seconds, epochs=epochs, device=device)
+    def protocol(self, runs, seed) -> Protocol:
+        split = {"experiment": "grouped", "random": "random", "borealtc": "stratified-folds"}[self.protocol_name]
+        return Protocol(runs=runs, split=split, seed=seed)
 
+    def describe_protocol(self, protocol) -> dict:
+        return {**protocol.to_dict(), "protocol": self.protocol_name,
+                "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[self.protocol_name]}
 
-def fit(data, out, model: str = "gbm", input: str = "proprio", seed: int = 0, epochs: int | None = None,
-        window: int = 170, stride: int = 10, device: str = "cpu", show_progress: bool = True) -> Path:
-    """Train one model on every window of every experiment and save it with its channels and classes."""
-    check_models([model], MODELS)
-    if input not in INPUTS:
-        raise DeepterraError(f"--input {input!r}: expected one of {', '.join(INPUTS)}")
-    ds = load(data)
-    classes = sorted({r.meta["terrain"] for r in ds.runs})
-    inp = windows(ds, input, window, stride)
-    est = make_factory(model, len(classes), seed, epochs, device, **{k: v for k, v in MODEL_PARAMS.get(model, {}).items()
-                                                                       if k != "probability"})(0)
-    fit_with_progress(est, inp.X, labels(inp, classes), f"fitting {model} on {input}", show_progress)
-    meta = {"study": "proprio", "input": input, "classes": classes, "window": window, "stride": stride,
-            "channels": inp.channels,
-            "trained_on": {"source": ds.source, "n_samples": int(len(inp.time)), "experiments": len(ds.runs)}}
-    save_model(est, Path(out), meta)
-    return Path(out)
+    def describe_data(self, ds, inp, keep) -> dict:
+        return {"n_experiments": len(ds.runs), "window_samples": self.window, "stride_samples": self.stride,
+                "published": PUBLISHED}
 
+    def model_meta(self, ds, inp) -> dict:
+        return {"classes": self.classes(ds), "window": self.window, "stride": self.stride}
 
-def load_proprio_model(model_dir):
-    return load_study_model(model_dir, "proprio", "terrain-from-proprioception")
+    def for_model(self, meta) -> "ProprioStudy":
+        return ProprioStudy(window=meta["window"], stride=meta["stride"])
 
+    def score(self, model_dir, data) -> dict:
+        """Window accuracy and confusion matrix on a labelled folder; refuses terrains the model does not know."""
+        est, meta, inp, study = self.model_inputs(model_dir, data)
+        return score_classes(study.labels(inp, meta["classes"]), est.predict_proba(inp.X).argmax(axis=1),
+                             meta["classes"])
 
-def _model_windows(model_dir, data):
-    est, meta = load_proprio_model(model_dir)
-    ds = load(data)
-    inp = windows(ds, meta["input"], meta["window"], meta["stride"])
-    if inp.channels != meta["channels"]:
-        missing = sorted(set(meta["channels"]) - set(inp.channels))
-        raise DeepterraError(f"{ds.source}: channels differ from the model's (missing {', '.join(missing) or 'none'})")
-    return est, meta, inp
+    def predict(self, model_dir, data, out) -> Path:
+        """Terrain and probabilities per window (experiment, end time), written atomically as CSV."""
+        est, meta, inp, _ = self.model_inputs(model_dir, data)
+        proba = est.predict_proba(inp.X)
+        out = Path(out)
+        with atomic_open(out, newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in meta["classes"]]])
+            for i in range(len(proba)):
+                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], meta["classes"][int(proba[i].argmax())],
+                            *[f"{p:.4f}" for p in proba[i]]])
+        return out
 
+    def caption(self, doc) -> str:
+        ds, pr = doc["dataset"], doc["protocol"]
+        published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
+        return (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
+                f"samples from {ds['n_experiments']} experiments, {len(ds['classes'])} terrains), {pr['runs']} runs "
+                f"split by {pr['group']} (no window of a test experiment seen in training). Published on this data "
+                f"under its authors' own protocol (one drive on both sides of the split): {published}.")
 
-def score(model_dir, data) -> dict:
-    """Window accuracy and confusion matrix on a labelled folder; refuses terrains the model does not know."""
-    est, meta, inp = _model_windows(model_dir, data)
-    return score_classes(labels(inp, meta["classes"]), est.predict_proba(inp.X).argmax(axis=1), meta["classes"])
-
-
-def predict(model_dir, data, out) -> Path:
-    """Terrain and probabilities per window (experiment, end time), written atomically as CSV."""
-    est, meta, inp = _model_windows(model_dir, data)
-    proba = est.predict_proba(inp.X)
-    out = Path(out)
-    with atomic_open(out, newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in meta["classes"]]])
-        for i in range(len(proba)):
-            w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], meta["classes"][int(proba[i].argmax())],
-                        *[f"{p:.4f}" for p in proba[i]]])
-    return out
+    def report_figures(self, doc, paths):
+        accuracy, *rest = super().report_figures(doc, paths)
+        return [accuracy, self.best_confusion(doc, paths), *rest]

@@ -26,6 +26,7 @@ from ..paths import claim, staged_dir, write_json_atomic
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
 from . import proprio, slip, terrain
+from .base import STUDIES, get_study
 from .common import environment
 
 SPLITS = ("random", "grouped")
@@ -33,6 +34,8 @@ BEYOND_INPUTS = ("filtered", "raw", "proprio")
 PAPER_TERRAIN_INPUTS = ("hog", "raw")
 #: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
+#: The paper's accuracy figure of each of its studies.
+PAPER_FIGURE_TITLES = {"slip": "Slip accuracy, filtered vs raw", "terrain": "Terrain accuracy, HOG vs raw"}
 
 
 @dataclass(frozen=True)
@@ -203,28 +206,27 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
                                  "use another --out or delete it")
     write_json_atomic(settings_file, settings)
 
-    studies = []
-    for split in SPLITS:
-        studies.append(slip.run_study(slip_data, runs=prof.slip_runs, split=split, epochs=prof.slip_epochs,
-                                      max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
-                                      store=FileStore(out / "runs" / f"slip-{split}")))
-    def terrain_study(split, models, inputs):
-        return terrain.run_study(terrain_data, models=models, inputs=inputs, runs=prof.terrain_runs, split=split,
-                                 epochs=prof.terrain_epochs, raw_size=prof.terrain_raw_size, device=device,
-                                 show_progress=show_progress, name=terrain_name, skip_bad=True,
-                                 batch_size=prof.terrain_batch, store=FileStore(out / "runs" / f"terrain-{split}"))
+    common = {"device": device, "show_progress": show_progress}
 
-    for split in SPLITS:
-        studies.append(terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS))
-    beyond = [slip.run_study(slip_data, models=slip.MODELS, inputs=BEYOND_INPUTS, runs=prof.slip_runs,
-                             split="grouped", group="session", epochs=prof.slip_epochs,
-                             max_samples=prof.slip_max_samples, device=device, show_progress=show_progress,
-                             store=FileStore(out / "runs" / "slip-beyond")),
+    def slip_study(split, group, models, inputs, store):
+        return slip.SlipStudy(split=split, group=group, max_samples=prof.slip_max_samples).run(
+            slip_data, models=models, inputs=inputs, runs=prof.slip_runs, epochs=prof.slip_epochs,
+            store=FileStore(out / "runs" / store), **common)
+
+    def terrain_study(split, models, inputs):
+        return terrain.TerrainStudy(split=split, raw_size=prof.terrain_raw_size, skip_bad=True, name=terrain_name,
+                                    batch_size=prof.terrain_batch).run(
+            terrain_data, models=models, inputs=inputs, runs=prof.terrain_runs, epochs=prof.terrain_epochs,
+            store=FileStore(out / "runs" / f"terrain-{split}"), **common)
+
+    studies = [slip_study(split, "run", slip.PAPER_MODELS, ("filtered", "raw"), f"slip-{split}") for split in SPLITS]
+    studies += [terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS) for split in SPLITS]
+    beyond = [slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond"),
               terrain_study("grouped", terrain.MODELS, terrain.INPUTS)]
     if data is not None and (data / "borealtc").exists():
-        beyond.append(proprio.run_study(data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs,
-                                        max_samples=prof.proprio_max_samples, device=device,
-                                        show_progress=show_progress, store=FileStore(out / "runs" / "proprio")))
+        beyond.append(proprio.ProprioStudy(max_samples=prof.proprio_max_samples).run(
+            data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs, store=FileStore(out / "runs" / "proprio"),
+            **common))
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
            "machine": machine(), "versions": {k: v for k, v in environment().items() if k not in ("machine", "platform")},
            "data": provenance, "device": device, "seed": 0, "wall_seconds": time.perf_counter() - t0}
@@ -232,7 +234,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         figures = _figures(studies, stage / "figures")
         beyond_figures = _beyond_figures(beyond, stage / "figures")
         write_json_atomic(stage / "results.json", doc)
-        write_report(doc, figures, stage, beyond_figures)
+        write_report(doc, figures, stage, [(get_study(s["study"]).caption(s), s) for s in beyond], beyond_figures)
     return doc
 
 
@@ -246,10 +248,10 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
         return next((r for r in by[(study, split)]["results"] if r["model"] == model and r["input"] == inp), None)
 
     for split in SPLITS:
-        for name in ("slip", "terrain"):
+        for name in (n for n, cls in STUDIES.items() if cls.paper):
             s = by[(name, split)]
             counts = list(s["dataset"]["class_counts"].values())
-            title = {"slip": "Slip accuracy, filtered vs raw", "terrain": "Terrain accuracy, HOG vs raw"}[name]
+            title = PAPER_FIGURE_TITLES[name]
             p = accuracy_bars(s["results"], f"{title} — {s['dataset']['name']}, {split} split",
                               folder / f"{name}_accuracy_{split}.png", max(counts) / sum(counts))
             figs.append((f"{title} ({split} split)", p))
@@ -278,17 +280,5 @@ def _beyond_figures(beyond: list[dict], folder: Path) -> list[tuple[str, Path]]:
     for s in beyond:
         sub = folder / f"{s['study']}-beyond"
         sub.mkdir(parents=True, exist_ok=True)
-        paths = {p.name: p for p in study_figures(s, sub)}
-        name = s["dataset"]["name"]
-        what = {"slip": "Slip: paper inputs vs proprio, every model", "proprio": "Terrain from proprioception",
-                "terrain": "Terrain from images: the paper's models vs texture and dtnet"}[s["study"]]
-        figs.append((f"{what} — {name}, grouped by {s['protocol']['group']}", paths["accuracy.png"]))
-        if s["study"] == "terrain":
-            figs.append((f"{what}: accuracy against training time — {name}", paths["accuracy_vs_training_time.png"]))
-        if s["study"] in ("proprio", "terrain"):
-            best = max(s["results"], key=lambda r: r["accuracy_mean"])
-            key = f"confusion_{best['model']}_{best['input']}.png"
-            figs.append((f"{what}: confusion matrix of {best['model'].upper()} ({best['input']}) — {name}", paths[key]))
-        if "reliability.png" in paths:
-            figs.append((f"{what}: reliability of the class probabilities — {name}", paths["reliability.png"]))
+        figs += get_study(s["study"]).report_figures(s, {p.name: p for p in study_figures(s, sub)})
     return figs

@@ -2,9 +2,9 @@
 
 Python API behind ``deepterra slip …``::
 
-    from deepterra.studies import slip
-    study = slip.evaluate("drive", models=["svm", "cnn1d"], inputs=["filtered", "raw"], out="out/slip")
-    study = slip.evaluate("drive", models=["gbm", "tcn"], inputs=["proprio"], group="session", out="out/slip-proprio")
+    from deepterra.studies.slip import SlipStudy
+    SlipStudy().evaluate("drive", "out/slip", models=["svm", "cnn1d"], inputs=["filtered", "raw"])
+    SlipStudy(group="session").evaluate("drive", "out/slip-proprio", models=["gbm", "tcn"], inputs=["proprio"])
 
 Inputs come from ``deepterra.features.signals`` without labels; this study's labeller turns the ground-truth
 slip into classes (``target="class"``) or keeps it as the regression target (``target="slip"``).
@@ -25,11 +25,10 @@ from ..data.tabular import LogMapping
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
-from ..models.persist import save_model
 from ..paths import atomic_open
-from ..progress import progress_bar
-from .common import (Timer, check_models, evaluate_study, fit_with_progress, load_study_model, make_factory, run_grid,
-                     score_classes, study_document, subsample)
+from .base import register_study
+from .common import score_classes
+from .signal_logs import SignalLogStudy
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -80,18 +79,6 @@ def load(data, mapping: LogMapping | None = None, require_slip: bool = True) -> 
     return load_signal_dataset(data, mapping, require_slip=require_slip)
 
 
-def evaluate(data, out, **kwargs) -> dict:
-    """Run the paper's protocol for every (model, input); write ``out/results.json`` and figures."""
-    return evaluate_study(run_study, data, out, **kwargs)
-
-
-def _groups(inp: SignalInputs, group: str) -> np.ndarray:
-    if group == "terrain" and not all(inp.terrains):
-        raise DeepterraError("--group terrain: the data does not say which terrain each run is on "
-                             "(DRIVE does; for your own logs, split by session instead)")
-    return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[group]
-
-
 def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses) -> float:
     """Share of samples whose class is that of their run's median slip: how far per-sample labels agree with
     the run they belong to, an upper bound for an estimator that sees each run as one steady condition."""
@@ -103,142 +90,125 @@ def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses
     return agree / len(slip)
 
 
-def _check_choices(models, inputs, group, target) -> None:
-    check_models(models, MODELS + ("mlp30", "mlp15x15"))
-    bad = [i for i in inputs if i not in INPUTS]
-    if bad:
-        raise DeepterraError(f"--inputs: unknown {', '.join(bad)}; expected one of {', '.join(INPUTS)}")
-    if group not in GROUPS:
-        raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
-    if target not in TARGETS:
-        raise DeepterraError(f"--target {target!r}: expected class (slip classes) or slip (regression)")
+@register_study
+class SlipStudy(SignalLogStudy):
+    """Slip classes (or the slip fraction, ``target="slip"``) of every sample with ground-truth slip, split by
+    ``group`` (run, session or terrain) under ``split`` (grouped, random, leave-one-out)."""
 
+    name, kind = "slip", "slip"
+    models, inputs = MODELS + ("mlp30", "mlp15x15"), INPUTS
+    default_models, default_inputs = PAPER_MODELS, ("filtered", "raw")
+    paper = True
+    title = "Slip: paper inputs vs proprio, every model"
 
-def run_study(data, models=PAPER_MODELS, inputs=("filtered", "raw"), runs: int = 10, split: str = "grouped",
-              group: str = "run", seed: int = 0, epochs: int | None = None, max_samples: int | None = 15000,
-              settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None, target: str = "class",
-              device: str = "cpu", show_progress: bool = True, store=None) -> dict:
-    """The slip study's results object (the ``results.json`` schema), written nowhere."""
-    models, inputs = list(models), list(inputs)
-    _check_choices(models, inputs, group, target)
-    protocol = Protocol(runs=runs, split=split, seed=seed)
-    with Timer() as timer:
-        ds = load(data, mapping)
-        classes = settings.classes
-        built = {k: build_inputs(ds, k, settings.n_w, settings.window) for k in inputs}
-        first = built[inputs[0]]
-        keep = subsample(len(first.slip), max_samples, seed)
-        slip_values = first.slip[keep]
-        y = classes.classify(slip_values)
-        present = np.unique(y)
-        if len(present) < 2:
-            raise DeepterraError(f"{ds.source}: only class {classes.names[present[0]]} present; need at least two slip classes")
-        groups = _groups(first, group)[keep]
-        with progress_bar(show_progress) as bar:
-            results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
-                               y, groups, protocol, len(classes.names), bar, epochs, device, store=store,
-                               target=slip_values if target == "slip" else None, classify=classes.classify)
-    counts = np.bincount(y, minlength=len(classes.names))
-    dataset = {
-        "name": ds.name, "source": ds.source, "n_samples": int(len(y)),
-        "n_labelled_total": int(len(first.slip)), "n_groups": int(len(np.unique(groups))),
-        "classes": list(classes.names), "thresholds": list(classes.thresholds),
-        "class_counts": {n: int(c) for n, c in zip(classes.names, counts)},
-        "baseline": {"majority_class": classes.names[int(counts.argmax())],
-                     "accuracy": float(counts.max() / counts.sum())},
-        "run_label_agreement": run_label_agreement(slip_values, first.runs[keep], classes),
-        "signals": next((b.signals for b in built.values() if b.signals), {}),
-        "label_sources": sorted(ds.label_sources), "dropped": ds.dropped, "notes": ds.notes,
-    }
-    if group == "terrain" or ds.runs[0].meta.get("terrain"):
-        terr, n = np.unique(first.terrains[keep], return_counts=True)
-        dataset["terrain_counts"] = {str(t): int(c) for t, c in zip(terr, n)}
-    protocol_used = {**protocol.to_dict(), "group": group if split != "random" else None, "max_samples": max_samples}
-    study = study_document("slip", dataset, protocol_used, {k: b.describe() for k, b in built.items()}, results,
-                           timer.seconds, target=target, epochs=epochs, device=device)
-    return study
+    def __init__(self, settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None,
+                 target: str = "class", split: str = "grouped", group: str = "run", max_samples: int | None = 15000):
+        if group not in GROUPS:
+            raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
+        if target not in TARGETS:
+            raise DeepterraError(f"--target {target!r}: expected class (slip classes) or slip (regression)")
+        self.settings, self.mapping, self.target, self.split, self.group = settings, mapping, target, split, group
+        self.max_samples = max_samples
+        self.slip_classes = settings.classes
+        self.task = "regress" if target == "slip" else "classify"
 
+    def load(self, data, everything: bool = False) -> SignalDataset:
+        return load(data, self.mapping, require_slip=not everything)
 
-def fit(data, out, model: str = "svm", input: str = "filtered", seed: int = 0, epochs: int | None = None,
-        max_samples: int | None = None, settings: SlipSettings = SlipSettings(),
-        mapping: LogMapping | None = None, target: str = "class", device: str = "cpu",
-        show_progress: bool = True) -> Path:
-    """Train one model on all labelled samples and save it with its preprocessing, channels and thresholds."""
-    _check_choices([model], [input], "run", target)
-    ds = load(data, mapping)
-    classes = settings.classes
-    inp = build_inputs(ds, input, settings.n_w, settings.window)
-    keep = subsample(len(inp.slip), max_samples, seed)
-    y = classes.classify(inp.slip[keep])
-    task = "regress" if target == "slip" else "classify"
-    est = make_factory(model, len(classes.names), seed, epochs, device, task=task)(0)
-    fit_with_progress(est, inp.X[keep], inp.slip[keep] if task == "regress" else y, f"fitting {model} on {input}",
-                      show_progress)
-    meta = {"study": "slip", "input": input, "target": target, "classes": classes.to_dict(), "n_w": settings.n_w,
-            "window": settings.window, "signals": inp.signals, "channels": inp.channels,
-            "trained_on": {"source": ds.source, "n_samples": int(len(keep)),
-                           "class_counts": {n: int((y == i).sum()) for i, n in enumerate(classes.names)}}}
-    save_model(est, Path(out), meta)
-    return Path(out)
+    def build(self, ds, kind, everything: bool = False) -> SignalInputs:
+        return build_inputs(ds, kind, self.settings.n_w, self.settings.window,
+                            select=None if everything else lambda run: run.has_slip)
+
+    def classes(self, ds) -> list[str]:
+        return list(self.slip_classes.names)
+
+    def labels(self, inp, classes) -> np.ndarray:
+        return self.slip_classes.classify(inp.slip)
+
+    def groups(self, inp) -> np.ndarray:
+        if self.group == "terrain" and not all(inp.terrains):
+            raise DeepterraError("--group terrain: the data does not say which terrain each run is on "
+                                 "(DRIVE does; for your own logs, split by session instead)")
+        return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[self.group]
+
+    def protocol(self, runs, seed) -> Protocol:
+        return Protocol(runs=runs, split=self.split, seed=seed)
+
+    def describe_protocol(self, protocol) -> dict:
+        return {**protocol.to_dict(), "group": self.group if self.split != "random" else None}
+
+    def run_options(self, inp, keep) -> dict:
+        return {"target": inp.slip[keep] if self.target == "slip" else None, "classify": self.slip_classes.classify}
+
+    def training_target(self, inp, keep, y) -> np.ndarray:
+        return inp.slip[keep] if self.target == "slip" else y
+
+    def describe_data(self, ds, inp, keep) -> dict:
+        classes = self.slip_classes
+        d = {"n_labelled_total": int(len(inp.slip)), "thresholds": list(classes.thresholds),
+             "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
+             "signals": inp.signals, "label_sources": sorted(ds.label_sources)}
+        if self.group == "terrain" or ds.runs[0].meta.get("terrain"):
+            terr, n = np.unique(inp.terrains[keep], return_counts=True)
+            d["terrain_counts"] = {str(t): int(c) for t, c in zip(terr, n)}
+        return d
+
+    def document_settings(self) -> dict:
+        return {"target": self.target}
+
+    def model_meta(self, ds, inp) -> dict:
+        return {"target": self.target, "classes": self.slip_classes.to_dict(), "n_w": self.settings.n_w,
+                "window": self.settings.window, "signals": inp.signals}
+
+    def for_model(self, meta) -> "SlipStudy":
+        settings = SlipSettings(tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"])
+        return SlipStudy(settings, self.mapping, meta.get("target", "class"))
+
+    def _predict(self, est, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Classes, probabilities (classifiers) and slip values (regressors)."""
+        if self.target == "slip":
+            values = est.predict(X)
+            return self.slip_classes.classify(np.clip(values, 0, 1)), None, values
+        proba = est.predict_proba(X)
+        return proba.argmax(axis=1), proba, None
+
+    def score(self, model_dir, data) -> dict:
+        """Accuracy and confusion matrix of a saved model on labelled data (a regressor adds MAE, RMSE, R²)."""
+        est, meta, inp, study = self.model_inputs(model_dir, data)
+        pred, _, values = study._predict(est, inp.X)
+        res = score_classes(study.slip_classes.classify(inp.slip), pred, list(study.slip_classes.names))
+        if values is not None:
+            res.update(regression_metrics(inp.slip, values))
+        return res
+
+    def predict(self, model_dir, data, out) -> Path:
+        """Per-sample class and probabilities (or predicted slip) for every sample of every run, written atomically."""
+        est, meta, inp, study = self.model_inputs(model_dir, data, everything=True)
+        names = study.slip_classes.names
+        pred, proba, values = study._predict(est, inp.X)
+        truth_class = np.where(np.isfinite(inp.slip), study.slip_classes.classify(np.nan_to_num(inp.slip)), -1)
+        out = Path(out)
+        with atomic_open(out, newline="") as fh:
+            w = csv.writer(fh)
+            tail = ["slip"] if values is not None else [f"p_{n}" for n in names]
+            w.writerow(["run", "time", "slip_true", "class_true", "class", *tail])
+            for i in range(len(pred)):
+                truth = inp.slip[i]
+                cells = [f"{values[i]:.4f}"] if values is not None else [f"{p:.4f}" for p in proba[i]]
+                w.writerow([inp.runs[i], f"{inp.time[i]:.4f}", "" if not np.isfinite(truth) else f"{truth:.4f}",
+                            names[truth_class[i]] if truth_class[i] >= 0 else "", names[int(pred[i])], *cells])
+        return out
+
+    def caption(self, doc) -> str:
+        ds, pr = doc["dataset"], doc["protocol"]
+        return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out "
+                f"runs split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every "
+                f"proprioceptive channel and the derived ones, last {doc['inputs'].get('proprio', {}).get('window', '?')} "
+                "samples), with the paper's models and the project's (GBM, TCN).")
 
 
 def load_slip_model(model_dir):
-    """A saved slip model, its meta and its classes."""
-    est, meta = load_study_model(model_dir, "slip", "slip")
-    classes = SlipClasses(tuple(meta["classes"]["thresholds"]), tuple(meta["classes"]["names"]))
-    return est, meta, classes
-
-
-def _model_inputs(model_dir, data, mapping, labelled_only: bool):
-    est, meta, classes = load_slip_model(model_dir)
-    ds = load(data, mapping, require_slip=labelled_only)
-    inp = build_inputs(ds, meta["input"], meta["n_w"], meta["window"], labelled_only=labelled_only)
-    if inp.signals != meta["signals"]:
-        diff = [f"{k}: model {meta['signals'][k]!r}, data {inp.signals.get(k)!r}" for k in meta["signals"]
-                if inp.signals.get(k) != meta["signals"][k]]
-        raise DeepterraError(f"{ds.source}: channels differ from the model's training data ({'; '.join(diff)})")
-    if inp.channels != meta.get("channels", inp.channels):
-        missing = sorted(set(meta["channels"]) - set(inp.channels))
-        extra = sorted(set(inp.channels) - set(meta["channels"]))
-        raise DeepterraError(f"{ds.source}: input {meta['input']} channels differ from the model's "
-                             f"(missing {', '.join(missing) or 'none'}; not in the model {', '.join(extra) or 'none'})")
-    return est, meta, classes, inp
-
-
-def _predict_classes(est, meta, classes, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Classes, probabilities (classifiers) and slip values (regressors)."""
-    if meta.get("target", "class") == "slip":
-        values = est.predict(X)
-        return classes.classify(np.clip(values, 0, 1)), None, values
-    proba = est.predict_proba(X)
-    return proba.argmax(axis=1), proba, None
-
-
-def score(model_dir, data, mapping: LogMapping | None = None) -> dict:
-    """Accuracy and confusion matrix of a saved model on labelled data (a regressor adds MAE, RMSE, R²)."""
-    est, meta, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=True)
-    y = classes.classify(inp.slip)
-    pred, _, values = _predict_classes(est, meta, classes, inp.X)
-    res = score_classes(y, pred, list(classes.names))
-    if values is not None:
-        res.update(regression_metrics(inp.slip, values))
-    return res
-
-
-def predict(model_dir, data, out, mapping: LogMapping | None = None) -> Path:
-    """Per-sample class and probabilities (or predicted slip) for every sample of every run, written atomically."""
-    est, meta, classes, inp = _model_inputs(model_dir, data, mapping, labelled_only=False)
-    pred, proba, values = _predict_classes(est, meta, classes, inp.X)
-    truth_class = np.where(np.isfinite(inp.slip), classes.classify(np.nan_to_num(inp.slip)), -1)
-    out = Path(out)
-    with atomic_open(out, newline="") as fh:
-        w = csv.writer(fh)
-        tail = ["slip"] if values is not None else [f"p_{n}" for n in classes.names]
-        w.writerow(["run", "time", "slip_true", "class_true", "class", *tail])
-        for i in range(len(pred)):
-            truth = inp.slip[i]
-            cells = [f"{values[i]:.4f}"] if values is not None else [f"{p:.4f}" for p in proba[i]]
-            w.writerow([inp.runs[i], f"{inp.time[i]:.4f}", "" if not np.isfinite(truth) else f"{truth:.4f}",
-                        classes.names[truth_class[i]] if truth_class[i] >= 0 else "", classes.names[int(pred[i])],
-                        *cells])
-    return out
+    """A saved slip model, its meta and its classes (what the online estimator needs)."""
+    study = SlipStudy()
+    est, meta = study.load_model(model_dir)
+    return est, meta, study.for_model(meta).slip_classes

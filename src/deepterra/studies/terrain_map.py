@@ -16,7 +16,8 @@ from ..models import create
 from ..models.persist import save_model
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
-from .common import fit_with_progress, load_study_model
+from .base import load_study_model
+from .common import fit_with_progress
 
 STUDY = "terrain-map"
 MODEL = "dtseg"

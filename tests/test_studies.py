@@ -1,0 +1,63 @@
+"""Every study has one shape: registered by name, the same contract, a CLI group and a report section."""
+
+import numpy as np
+import pytest
+
+from cli_helpers import run_cli
+from deepterra.errors import DeepterraError
+from deepterra.models.registry import ALIASES, REGISTRY
+from deepterra.studies.base import STUDIES, Study, get_study
+
+
+def test_every_study_is_registered_and_keeps_the_contract():
+    get_study("slip")  # fills the registry
+    assert set(STUDIES) == {"slip", "terrain", "proprio"}
+    assert {n for n, cls in STUDIES.items() if cls.paper} == {"slip", "terrain"}  # the paper's two
+    for name, cls in STUDIES.items():
+        assert cls.name == name
+        for hook in ("run", "fit", "score", "caption"):  # each study fills what the base leaves open
+            assert getattr(cls, hook) is not getattr(Study, hook), (name, hook)
+        assert set(cls.default_models) <= set(cls.models) <= set(REGISTRY) | set(ALIASES), name
+        assert set(cls.default_inputs) <= set(cls.inputs), name
+
+
+@pytest.mark.parametrize("name", ["slip", "terrain", "proprio"])
+def test_the_cli_has_a_group_for_every_study(name, capsys, monkeypatch):
+    code, out, _ = run_cli([name, "--help"], capsys, monkeypatch)
+    assert code == 0 and "evaluate" in out and "fit" in out and "score" in out and "predict" in out
+
+
+def test_unknown_study_models_and_inputs_are_refused():
+    with pytest.raises(DeepterraError, match="unknown study 'slp'"):
+        get_study("slp")
+    with pytest.raises(DeepterraError, match="--models: unknown cnn1"):
+        get_study("proprio").run("unused", models=["cnn1"])  # a 2-D image CNN cannot read signal logs
+    with pytest.raises(DeepterraError, match="--inputs: unknown hog"):
+        get_study("slip").run("unused", inputs=["hog"])
+
+
+def test_a_study_is_configured_where_its_samples_are_decided():
+    with pytest.raises(DeepterraError, match="--group 'day'"):
+        get_study("slip", group="day")
+    with pytest.raises(DeepterraError, match="--protocol 'folds'"):
+        get_study("proprio", protocol="folds")
+    saved = get_study("proprio").for_model({"window": 50, "stride": 5})  # a saved model's windows, not the defaults
+    assert (saved.window, saved.stride) == (50, 5)
+
+
+def test_the_report_section_comes_from_the_study(tmp_path):
+    from deepterra.report.figures import study_figures
+
+    doc = {"study": "proprio", "protocol": {"split": "grouped", "runs": 1, "group": "experiment"}, "inputs": {},
+           "dataset": {"name": "b", "n_samples": 4, "window_samples": 10, "n_experiments": 2, "classes": ["a", "c"],
+                       "class_counts": {"a": 2, "c": 2}, "published": {"CNN": 0.94}},
+           "results": [{"model": "gbm", "input": "proprio", "accuracy_mean": 0.5, "accuracy_std": 0.0,
+                        "accuracies": [0.5], "balanced_accuracy_mean": 0.5, "macro_f1_mean": 0.5,
+                        "baseline": {"accuracy": 0.5}, "confusion": [[1, 1], [1, 1]], "train_seconds": [1.0],
+                        "test_seconds": [0.1], "history": None}]}
+    study = get_study("proprio")
+    assert "CNN 94.00 %" in study.caption(doc)
+    figures = study.report_figures(doc, {p.name: p for p in study_figures(doc, tmp_path)})
+    assert [cap.split(" — ")[0] for cap, _ in figures][:2] == [
+        "Terrain from proprioception", "Terrain from proprioception: confusion matrix of GBM (proprio)"]
+    assert all(p.exists() for _, p in figures) and np.all([p.suffix == ".png" for _, p in figures])
