@@ -1,14 +1,19 @@
 """deepterra benchmarks: each figure is a ratio against a baseline measured in the same run.
 
-    .venv/bin/python benchmarks/bench.py            # prints a Markdown table (paste into BENCHMARKS.md)
+    .venv/bin/python benchmarks/bench.py                 # one core: simulator, features, on-robot latency (Markdown)
+    .venv/bin/python benchmarks/bench.py train [--json]  # every core: training samples/s of the paper's nets,
+                                                         # against Keras where '.[bench]' is installed
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import time
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
+TRAIN = sys.argv[1:2] == ["train"]
+if not TRAIN:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -19,7 +24,8 @@ from deepterra.sim.presets import SOILS, WHEELS  # noqa: E402
 from deepterra.sim.terramechanics import WheelTable, solve_sinkage  # noqa: E402
 from deepterra.sim.testbed import Testbed, simulate  # noqa: E402
 
-torch.set_num_threads(1)
+if not TRAIN:
+    torch.set_num_threads(1)
 
 
 def best_of(fn, repeat=3):
@@ -100,4 +106,10 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    if TRAIN:
+        sys.path.insert(0, os.path.dirname(__file__))
+        from train import run
+
+        run(as_json="--json" in sys.argv)
+    else:
+        main()

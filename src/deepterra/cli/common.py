@@ -9,6 +9,10 @@ import typer
 
 #: Every study's ``score --json``.
 OPT_JSON = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON")
+#: Every training command's ``--precision``.
+OPT_PRECISION = typer.Option("auto", "--precision",
+                             help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
+                                  "AVX512-BF16, or the GPU supports it; fp32 elsewhere), fp32 or bf16")
 
 
 def echo_score(res: dict, as_json: bool, unit: str, detail: str = "") -> None:
@@ -27,7 +31,8 @@ def print_table(study: dict) -> None:
     ds = study["dataset"]
     regress = study.get("target") == "slip"
     t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
-                    + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else ""))
+                    + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
+                    + (f" · nets in {study['precision']}" if study.get("precision") else ""))
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE"]
     open_set = any(r.get("open_set") for r in study["results"])

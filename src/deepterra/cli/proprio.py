@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JSON, csv_list, echo_score, print_table
+from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
 
 proprio_app = typer.Typer(
     help="Terrain classification from proprioception: IMU, motor current, wheel odometry (BorealTC layout).",
@@ -39,6 +39,7 @@ def proprio_evaluate(
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs of the nets (default: each net's own)"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of windows; 0 = all"),
     seed: int = typer.Option(0, "--seed"),
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models under a protocol; writes OUT/results.json and figures."""
@@ -46,7 +47,7 @@ def proprio_evaluate(
 
     study = ProprioStudy(protocol, window, stride, max_samples or None).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, epochs=epochs, seed=seed,
-        show_progress=not quiet)
+        precision=precision, show_progress=not quiet)
     print_table(study)
     published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
     typer.echo(f"published (BorealTC's own protocol): {published}")
@@ -62,13 +63,15 @@ def proprio_fit(
     window: int = _opt_window, stride: int = _opt_stride,
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     seed: int = typer.Option(0, "--seed"),
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on every window and save it with its channels and terrain classes."""
     from ..studies.proprio import ProprioStudy
 
     path = ProprioStudy(window=window, stride=stride).fit(data, out, model=model, input=input, epochs=epochs,
-                                                          seed=seed, show_progress=not quiet)
+                                                          seed=seed, precision=precision,
+                                                          show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

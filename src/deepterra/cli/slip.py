@@ -9,7 +9,7 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import OPT_JSON, csv_list, echo_score, print_table
+from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -70,6 +70,7 @@ def slip_evaluate(
                                     help="random subset of labelled samples (the paper had 15,000); 0 = all"),
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
@@ -77,7 +78,8 @@ def slip_evaluate(
 
     study = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target, split, group,
                       max_samples or None).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
-                                                    runs=runs, seed=seed, epochs=epochs, show_progress=not quiet)
+                                                    runs=runs, seed=seed, epochs=epochs, precision=precision,
+                                                    show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -94,6 +96,7 @@ def slip_fit(
     target: str = _opt_target,
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on all labelled samples and save it with its preprocessing and class thresholds."""
@@ -101,7 +104,8 @@ def slip_fit(
 
     path = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target,
                      max_samples=max_samples or None).fit(data, out, model=model, input=input, seed=seed,
-                                                          epochs=epochs, show_progress=not quiet)
+                                                          epochs=epochs, precision=precision,
+                                                          show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

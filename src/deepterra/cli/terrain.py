@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JSON, csv_list, echo_score, print_table
+from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
 
 terrain_app = typer.Typer(
     help="Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
@@ -43,6 +43,7 @@ def terrain_evaluate(
                                   help="also run leave-one-class-out fits and report how well the unknown score "
                                        "(1 - top probability) finds the left-out terrain (AUROC)"),
     seed: int = typer.Option(0, "--seed"),
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models on HOG, raw pixels and texture under the paper's protocol; writes OUT/results.json and figures."""
@@ -50,7 +51,7 @@ def terrain_evaluate(
 
     study = TerrainStudy(split, color, raw_size, skip_bad, all_pairs, batch_size, open_set).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, seed=seed, epochs=epochs,
-        show_progress=not quiet)
+        precision=precision, show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -69,6 +70,7 @@ def terrain_fit(
     color: str = typer.Option("gray", "--color"),
     skip_bad: bool = typer.Option(False, "--skip-bad"),
     seed: int = typer.Option(0, "--seed"),
+    precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on every image of the folder and save it (no pickle); dtseg trains on the manifest's
@@ -76,7 +78,8 @@ def terrain_fit(
     from ..studies.terrain import TerrainStudy
 
     path = TerrainStudy(color=color, raw_size=raw_size, skip_bad=skip_bad, batch_size=batch_size).fit(
-        data, out, model=model, input=input, seed=seed, epochs=epochs, show_progress=not quiet)
+        data, out, model=model, input=input, seed=seed, epochs=epochs, precision=precision,
+        show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

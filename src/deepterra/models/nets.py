@@ -19,6 +19,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
 from .classical import check_task
+from .compute import heap_allocations, resolve_precision
 from .registry import register
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -54,11 +55,12 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         """A learning-rate schedule stepped once per batch; none for the paper's nets."""
         return None
 
-    def _score(self, out: torch.Tensor, y: torch.Tensor) -> float:
-        """Sum of per-sample accuracy (classes) or absolute error (regression) over a batch."""
+    def _score(self, out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Sum of per-sample accuracy (classes) or absolute error (regression) over a batch, left on the device
+        (read once per epoch: no host synchronisation per batch)."""
         if self.task == "regress":
-            return float((out.squeeze(1) - y).abs().sum())
-        return float((out.argmax(1) == y).sum())
+            return (out.squeeze(1) - y).abs().sum()
+        return (out.argmax(1) == y).sum()
 
     # -- contract ----------------------------------------------------------------------------
     #: Share of the training side held out as an inner validation split (0: none, as the paper trained). With one,
@@ -106,6 +108,10 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     def fit(self, X, y, eval_set=None, groups=None):
         """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
         validation split (nets that have one) leak-free."""
+        with heap_allocations():
+            return self._fit(X, y, eval_set, groups)
+
+    def _fit(self, X, y, eval_set, groups):
         check_task(self.task)
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
@@ -120,6 +126,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.temperature_ = 1.0
         self.net_ = self._network(self.input_shape_).to(self.device)
         self._init_weights(self.net_)
+        bf16 = resolve_precision(self.precision, self.device) == "bf16"
+        self.net_ = self.net_.to(memory_format=torch.channels_last)  # oneDNN's convolutions are fastest in NHWC
         opt = self._optimizer(self.net_.parameters())
         regress = self.task == "regress"
         loss_fn = self._loss()
@@ -138,26 +146,27 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         for epoch in range(self.epochs):
             self.net_.train()
             order = torch.randperm(len(Xt), generator=gen)
-            correct, total_loss = 0, 0.0
+            correct = total_loss = torch.zeros((), device=self.device)
             for start in range(0, len(order), self.batch_size):
                 idx = order[start:start + self.batch_size]
                 xb, yb = self._augment(Xt[idx], yt[idx], gen)
                 xb, yb = xb.to(self.device), yb.to(self.device)
-                opt.zero_grad()
-                logits = self.net_(xb)
-                loss = loss_fn(logits, yb)
+                opt.zero_grad(set_to_none=True)
+                with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
+                    logits = self.net_(xb)
+                loss = loss_fn(logits.float(), yb)
                 loss.backward()
                 opt.step()
                 if sched is not None:
                     sched.step()
-                total_loss += float(loss.detach()) * len(idx)
-                correct += self._score(logits.detach(), yb)
+                total_loss = total_loss + loss.detach() * len(idx)
+                correct = correct + self._score(logits.detach(), yb)
             history["epoch"].append(epoch + 1)
-            history[f"train_{metric}"].append(correct / len(Xt))
-            history["loss"].append(total_loss / len(Xt))
+            history[f"train_{metric}"].append(float(correct) / len(Xt))
+            history["loss"].append(float(total_loss) / len(Xt))
             if len(val):  # the best epoch by validation loss: smoother than accuracy on a few hundred samples
                 out, target = self._logits(Xv), yv.to(self.device)
-                history[f"val_{metric}"].append(self._score(out, target) / len(val))
+                history[f"val_{metric}"].append(float(self._score(out, target)) / len(val))
                 with torch.no_grad():
                     history["val_loss"].append(float(loss_fn(out, target)))
                 if history["val_loss"][-1] < best:
@@ -257,9 +266,10 @@ def fit_temperature(logits: torch.Tensor, y: torch.Tensor) -> float:
 
 class _NetParams(TorchClassifier):
     def __init__(self, n_classes: int = 3, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify"):
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32"):
         self.n_classes, self.epochs, self.batch_size = n_classes, epochs, batch_size
         self.learning_rate, self.random_state, self.device, self.task = learning_rate, random_state, device, task
+        self.precision = precision
 
 
 @register("dnn")
@@ -338,9 +348,9 @@ class TCNClassifier(_NetParams):
     then the last step and the window mean into a linear head. AdamW with a one-cycle schedule, batch 128."""
 
     def __init__(self, n_classes: int = 3, epochs: int = 25, batch_size: int = 128, learning_rate: float = 3e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", width: int = 32, levels: int = 4,
-                 kernel: int = 3, dropout: float = 0.1, weight_decay: float = 1e-2):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
+                 width: int = 32, levels: int = 4, kernel: int = 3, dropout: float = 0.1, weight_decay: float = 1e-2):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.width, self.levels, self.kernel, self.dropout, self.weight_decay = width, levels, kernel, dropout, weight_decay
 
     def _norm_axes(self, ndim):
@@ -383,9 +393,10 @@ class MCSCNNClassifier(_NetParams):
     150 epochs of batch 10 with early stopping)."""
 
     def __init__(self, n_classes: int = 5, epochs: int = 30, batch_size: int = 64, learning_rate: float = 5e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", frame: int = 40, hop: int = 20,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
+                 frame: int = 40, hop: int = 20,
                  filters: int = 32):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.frame, self.hop, self.filters = frame, hop, filters
 
     def _norm_axes(self, ndim):
@@ -423,8 +434,8 @@ class _ImageNet(_NetParams):
     """Shared by the paper's two image CNNs: 3 x 3 'valid' convolutions (Keras' default), ReLU."""
 
     def __init__(self, n_classes: int = 11, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify"):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32"):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
 
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
@@ -441,7 +452,7 @@ class _ImageNet(_NetParams):
 
 
 def _conv(cin, cout):
-    return [nn.Conv2d(cin, cout, 3), nn.ReLU()]
+    return [nn.Conv2d(cin, cout, 3), nn.ReLU(inplace=True)]  # in place: one activation tensor less per layer
 
 
 @register("cnn1")
@@ -539,12 +550,12 @@ class DTNetClassifier(_ImageNet):
     stops after ``patience`` epochs without a gain, and fits a softmax temperature (calibrated probabilities)."""
 
     def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 6e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify",
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
                  widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 2), expand: int = 4,
                  head: int = 256, dropout: float = 0.2, weight_decay: float = 0.05, label_smoothing: float = 0.1,
                  validation_fraction: float = 0.15, patience: int | None = 12, crop_scale: float = 0.35,
                  crop_size: int | None = 96, jitter: float = 0.2):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.widths, self.blocks, self.expand, self.head = tuple(widths), tuple(blocks), expand, head
         self.dropout, self.weight_decay, self.label_smoothing = dropout, weight_decay, label_smoothing
         self.validation_fraction, self.patience = validation_fraction, patience

@@ -60,12 +60,12 @@ class DTSegModel(TorchClassifier):
     predict_batch = 16
 
     def __init__(self, n_classes: int = 4, epochs: int = 20, batch_size: int = 16, learning_rate: float = 4e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify",
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
                  widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 3), expand: int = 4,
                  decoder: int = 64, weight_decay: float = 0.01, validation_fraction: float = 0.1,
                  patience: int | None = 6, crop_size: int = 128, jitter: float = 0.2, balance: bool = True):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
-        self.random_state, self.device, self.task = random_state, device, task
+        self.random_state, self.device, self.task, self.precision = random_state, device, task, precision
         self.widths, self.blocks, self.expand, self.decoder = tuple(widths), tuple(blocks), expand, decoder
         self.weight_decay, self.validation_fraction, self.patience = weight_decay, validation_fraction, patience
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
@@ -103,7 +103,7 @@ class DTSegModel(TorchClassifier):
         """Sum over the batch of each frame's pixel accuracy (labelled pixels only; a frame with none counts 0)."""
         labelled = y != UNLABELLED
         correct = ((out.argmax(1) == y) & labelled).flatten(1).sum(1)
-        return float((correct / labelled.flatten(1).sum(1).clamp(min=1)).sum())
+        return (correct / labelled.flatten(1).sum(1).clamp(min=1)).sum()
 
     def _augment(self, xb, yb, gen):
         """The same random crop and flips for frame and mask; brightness and contrast jitter of the frame."""

@@ -72,7 +72,8 @@ def _settings_rows(doc: dict) -> list[list[str]]:
     rows = [["profile", doc["profile"]["name"]]]
     rows += [[f"reduction: {k}", str(v)] for k, v in doc["profile"]["reductions"].items()]
     m = doc["machine"]
-    rows += [["CPU", f"{m['cpu']} ({m['cores']} cores)"], ["GPU", m["gpu"] or "none"], ["device", doc["device"]]]
+    rows += [["CPU", f"{m['cpu']} ({m['cores']} cores)"], ["GPU", m["gpu"] or "none"], ["device", doc["device"]],
+             ["training precision", doc.get("precision", "fp32")]]
     rows += [[f"version: {k}", v] for k, v in doc["versions"].items()]
     rows += [["seed", str(doc["seed"])]]
     rows += [[f"data: {k}", f"{v['source']} (sha256 {v['sha256'][:16]}…)"] for k, v in doc["data"].items()]

@@ -38,11 +38,11 @@ class Study:
     title: ClassVar[str]  # heading of its "beyond the paper" section
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None) -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
         raise NotImplementedError
 
-    def fit(self, data, out, model: str | None = None, input: str | None = None, seed: int = 0,
-            epochs: int | None = None, device: str = "cpu", show_progress: bool = True) -> Path:
+    def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
+            show_progress: bool = True, precision: str = "fp32") -> Path:
         raise NotImplementedError
 
     def score(self, model_dir, data) -> dict:

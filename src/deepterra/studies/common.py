@@ -17,14 +17,14 @@ from ..report.figures import study_figures
 
 
 def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu",
-                 task: str = "classify", **params):
-    """Run i gets seed + i; nets get the epoch count and device when given."""
+                 task: str = "classify", precision: str = "fp32", **params):
+    """Run i gets seed + i; nets get the epoch count, device and training precision when given."""
     takes = create(name).get_params()
     extra = dict(params, task=task)
     if epochs is not None and "epochs" in takes:
         extra["epochs"] = epochs
     if "device" in takes:
-        extra["device"] = device
+        extra["device"], extra["precision"] = device, precision
     return lambda i: create(name, n_classes=n_classes, random_state=seed + i, **extra)
 
 
@@ -36,7 +36,7 @@ EVALUATION_PARAMS = {"svm": {"probability": False}}
 def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
              model_params: dict | None = None, store=None, target: np.ndarray | None = None,
-             classify=None, with_open_set: bool = False) -> list[dict]:
+             classify=None, with_open_set: bool = False, precision: str = "fp32") -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`)."""
@@ -51,7 +51,7 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         params = {} if target is not None else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}),
                                                 **model_params.get((name, kind), {})}
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
-                               task="classify" if target is None else "regress", **params)
+                               task="classify" if target is None else "regress", precision=precision, **params)
 
         def make(i, name=name, kind=kind, factory=factory, what=protocol.split):
             est = factory(i)

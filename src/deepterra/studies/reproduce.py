@@ -22,6 +22,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import DeepterraError
 from ..evaluation.protocol import RunRecord, RunStore
+from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
@@ -129,14 +130,16 @@ def textures_folder(out: Path, patch: int = 96) -> Path:
     return folder
 
 
-def estimate_hours(profile: Profile) -> float:
-    """Rough CPU duration of a profile, dominated by CNN1 (about 1 GMAC per 128 px image, forward)."""
+def estimate_hours(profile: Profile, precision: str = "fp32") -> float:
+    """Rough CPU duration of a profile, dominated by CNN1 (about 1 GMAC per 128 px image, forward), from a probe
+    convolution timed as training runs it (NHWC, in ``precision``)."""
     import torch
 
-    x = torch.randn(16, 64, 64, 64)
-    conv = torch.nn.Conv2d(64, 64, 3)
-    t0 = time.perf_counter()
-    with torch.no_grad():
+    x = torch.randn(16, 64, 64, 64).to(memory_format=torch.channels_last)
+    conv = torch.nn.Conv2d(64, 64, 3).to(memory_format=torch.channels_last)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        conv(x)
+        t0 = time.perf_counter()
         for _ in range(3):
             conv(x)
     gmacs = 3 * 16 * 62 * 62 * 64 * 64 * 9 / 1e9 / (time.perf_counter() - t0)
@@ -147,13 +150,14 @@ def estimate_hours(profile: Profile) -> float:
 
 
 def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path("out/reproduce"),
-              device: str = "cpu", show_progress: bool = True, warn=print) -> dict:
+              device: str = "cpu", show_progress: bool = True, warn=print, precision: str = "fp32") -> dict:
     """Both studies, both splits, the beyond-the-paper studies and the report into ``out``, one run at a time."""
     with claim(Path(out)):
-        return _reproduce(profile, data, Path(out), device, show_progress, warn)
+        return _reproduce(profile, data, Path(out), device, show_progress, warn, precision)
 
 
-def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_progress: bool, warn) -> dict:
+def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_progress: bool, warn,
+               precision: str) -> dict:
     if profile not in PROFILES:
         raise DeepterraError(f"--profile {profile!r}: expected one of {', '.join(PROFILES)}")
     if device not in ("cpu", "cuda"):
@@ -164,11 +168,12 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         if not torch.cuda.is_available():
             raise DeepterraError("--device cuda: no CUDA device is available to PyTorch here")
     prof = PROFILES[profile]
+    precision = resolve_precision(precision, device)
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
-        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof):.0f} h here "
-             "(CNN1 is ~1 GMAC per image); it is a GPU job (--device cuda). Continuing.")
+        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, precision):.1f} h here in "
+             f"{precision} (CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
 
     # Data: the public sets when given, the embedded defaults otherwise.
     provenance = {}
@@ -196,7 +201,8 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         terrain_data, terrain_name = textures_folder(out / "data" / "textures"), "skimage-textures"
     provenance[terrain_name] = {"source": str(terrain_data), "sha256": _sha(terrain_data / "manifest.csv")}
 
-    settings = {"deepterra": __version__, "profile": prof.__dict__, "device": device, "data": provenance, "seed": 0}
+    settings = {"deepterra": __version__, "profile": prof.__dict__, "device": device, "precision": precision,
+                "data": provenance, "seed": 0}
     settings_file = out / "settings.json"
     if settings_file.exists():
         old = json.loads(settings_file.read_text())
@@ -206,7 +212,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
                                  "use another --out or delete it")
     write_json_atomic(settings_file, settings)
 
-    common = {"device": device, "show_progress": show_progress}
+    common = {"device": device, "precision": precision, "show_progress": show_progress}
 
     def slip_study(split, group, models, inputs, store):
         return slip.SlipStudy(split=split, group=group, max_samples=prof.slip_max_samples).run(
@@ -229,7 +235,8 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
             **common))
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
            "machine": machine(), "versions": {k: v for k, v in environment().items() if k not in ("machine", "platform")},
-           "data": provenance, "device": device, "seed": 0, "wall_seconds": time.perf_counter() - t0}
+           "data": provenance, "device": device, "precision": precision, "seed": 0,
+           "wall_seconds": time.perf_counter() - t0}
     with staged_dir(out) as stage:
         figures = _figures(studies, stage / "figures")
         beyond_figures = _beyond_figures(beyond, stage / "figures")

@@ -13,6 +13,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs
 from ..models.persist import save_model
+from ..models.compute import resolve_precision
 from ..progress import progress_bar
 from .base import Study
 from .common import Timer, fit_with_progress, make_factory, run_grid, study_document, subsample
@@ -71,9 +72,10 @@ class SignalLogStudy(Study):
     # -- the shared pipeline -------------------------------------------------------------------------------------
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None) -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
         """The results document: every (model, input) under this study's protocol, on the same splits."""
         models, inputs = self._choices(models, inputs)
+        precision = resolve_precision(precision, device)
         proto = self.protocol(runs, seed)
         with Timer() as timer:
             ds = self.load(data)
@@ -90,7 +92,7 @@ class SignalLogStudy(Study):
             with progress_bar(show_progress) as bar:
                 results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
                                    y, groups, proto, len(classes), bar, epochs, device, model_params=self.model_params,
-                                   store=store, **self.run_options(first, keep))
+                                   store=store, precision=precision, **self.run_options(first, keep))
         counts = np.bincount(y, minlength=len(classes))
         dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)),
                    "n_groups": int(len(np.unique(groups if groups is not None else first.runs[keep]))),
@@ -100,22 +102,23 @@ class SignalLogStudy(Study):
                    "dropped": ds.dropped, "notes": ds.notes, **self.describe_data(ds, first, keep)}
         return study_document(self.name, dataset, {**self.describe_protocol(proto), "max_samples": self.max_samples},
                               {k: b.describe() for k, b in built.items()}, results, timer.seconds,
-                              **self.document_settings(), epochs=epochs, device=device)
+                              **self.document_settings(), epochs=epochs, device=device, precision=precision)
 
     def document_settings(self) -> dict:
         """Top-level settings of the results document beyond epochs and device."""
         return {}
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True) -> Path:
+            show_progress: bool = True, precision: str = "fp32") -> Path:
         """Train one model on every sample this study uses and save it with what rebuilds its input."""
         self._choices([model], [input])
+        precision = resolve_precision(precision, device)
         ds = self.load(data)
         classes = self.classes(ds)
         inp = self.build(ds, input)
         keep = subsample(len(inp.time), self.max_samples, seed)
         y = self.labels(inp, classes)[keep]
-        est = make_factory(model, len(classes), seed, epochs, device, task=self.task,
+        est = make_factory(model, len(classes), seed, epochs, device, task=self.task, precision=precision,
                            **self.model_params.get(model, {}))(0)
         groups = self.groups(inp)  # a net's inner validation split stays leak-free
         fit_with_progress(est, inp.X[keep], self.training_target(inp, keep, y), f"fitting {model} on {input}",

@@ -17,6 +17,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, unknown_score
 from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
+from ..models.compute import resolve_precision
 from ..progress import progress_bar
 from . import terrain_map
 from .base import Study, check_names, register_study
@@ -73,10 +74,11 @@ class TerrainStudy(Study):
         return {**PAIR_PARAMS, **({m: {"batch_size": self.batch_size} for m in NETS} if self.batch_size else {})}
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None) -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
         """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
         result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
         models, inputs = self._choices(models, inputs)
+        precision = resolve_precision(precision, device)
         pairs = self.pairs(models, inputs)
         if not pairs:
             raise DeepterraError("no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
@@ -91,28 +93,30 @@ class TerrainStudy(Study):
                     X[kind] = image_inputs(ds.images, kind, self.raw_size)
                     bar.advance(task)
                 results = run_grid(pairs, X, ds.labels, ds.groups, protocol, len(ds.classes), bar, epochs, device,
-                                   model_params=self._model_params(), store=store, with_open_set=self.open_set)
+                                   model_params=self._model_params(), store=store, with_open_set=self.open_set,
+                                   precision=precision)
         dataset = {"name": self.data_name or Path(data).name, "source": ds.source, "n_samples": int(len(ds.labels)),
                    "n_groups": int(len(set(ds.groups))), "classes": ds.classes, "class_counts": ds.class_counts,
                    "skipped_bad": ds.skipped, "image_size": SIZE, "color": self.color}
         protocol_used = {**protocol.to_dict(), "group": "source image" if self.split == "grouped" else None}
         return study_document("terrain", dataset, protocol_used,
                               {k: input_params(k, self.raw_size, SIZE) for k in X}, results, timer.seconds,
-                              epochs=epochs, batch_size=self.batch_size, device=device)
+                              epochs=epochs, batch_size=self.batch_size, device=device, precision=precision)
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True) -> Path:
+            show_progress: bool = True, precision: str = "fp32") -> Path:
         """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
         in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
         check_names("--model", [model], (*MODELS, terrain_map.MODEL))
+        precision = resolve_precision(precision, device)
         if model == terrain_map.MODEL:
             return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=self.color, device=device,
-                                   show_progress=show_progress, batch_size=self.batch_size)
+                                   show_progress=show_progress, batch_size=self.batch_size, precision=precision)
         check_names("--input", [input], INPUTS)
         ds = self.load(data)
         X = image_inputs(ds.images, input, self.raw_size)
         params = self._model_params()
-        est = make_factory(model, len(ds.classes), seed, epochs, device, **params.get(model, {}),
+        est = make_factory(model, len(ds.classes), seed, epochs, device, precision=precision, **params.get(model, {}),
                            **params.get((model, input), {}))(0)
         fit_with_progress(est, X, ds.labels, f"fitting {model} on {input}", show_progress, groups=ds.groups)
         meta = {"study": "terrain", "input": input, "classes": ds.classes, "color": self.color, "image_size": SIZE,

@@ -27,12 +27,12 @@ OVERLAY_ALPHA = 0.45
 
 
 def fit(data, out, seed: int = 0, epochs: int | None = None, color: str = "gray", device: str = "cpu",
-        show_progress: bool = True, batch_size: int | None = None) -> Path:
+        show_progress: bool = True, batch_size: int | None = None, precision: str = "fp32") -> Path:
     """Train dtseg on the manifest's ``train`` rows (every row when it has no split column); the ``val`` rows stay
     for ``terrain map --masks``. The inner validation split keeps each camera-clock hour on one side."""
     frames = load_ai4mars(Path(data), split="train", color=color)
     given = {"epochs": epochs, "batch_size": batch_size}
-    est = create(MODEL, n_classes=len(CLASSES), random_state=seed, device=device,
+    est = create(MODEL, n_classes=len(CLASSES), random_state=seed, device=device, precision=precision,
                  **{k: v for k, v in given.items() if v})
     fit_with_progress(est, frames.images, frames.masks, f"fitting {MODEL}", show_progress, groups=frames.groups)
     counts = np.bincount(frames.masks[frames.masks != UNLABELLED].ravel(), minlength=len(CLASSES))
