@@ -89,3 +89,20 @@ def test_a_second_run_on_the_same_out_is_refused_and_an_unwritable_out_reported(
     code, _, err = run_cli(["slip", "evaluate", "--data", "sim", "--out", blocked / "o", "--runs", "1", "--quiet"],
                            capsys, monkeypatch)
     assert code == 2 and "cannot write here" in err and len(err.strip().splitlines()) == 1
+
+
+def test_claiming_a_folder_removes_what_a_killed_run_left_half_written(tmp_path):
+    from deepterra.paths import claim
+
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / ".svm__raw__0.json.x1y2.tmp").write_text('{"half')  # atomic_open's temporary, cut short
+    (tmp_path / ".out.staging.abc").mkdir()  # staged_dir's folder, never moved in
+    (out / "data" / ".textures.staging.def").mkdir(parents=True)
+    mine = [out / "notes.tmp", out / ".my-settings", out / "runs" / "svm__raw__0.json"]  # not names deepterra makes
+    for p in mine:
+        p.write_text("keep")
+    with claim(out):
+        pass
+    assert not list(tmp_path.rglob("*staging*")) and not list(out.rglob(".*.tmp"))
+    assert all(p.read_text() == "keep" for p in mine)

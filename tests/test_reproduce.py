@@ -68,3 +68,47 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     monkeypatch.setitem(rp.PROFILES, "quick", rp.Profile(**{**tiny.__dict__, "slip_epochs": 2}))
     code, _, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)
     assert code == 2 and "profile" in err and "other settings" in err
+
+
+CHILD = """
+import sys
+from deepterra.studies import reproduce as rp
+rp.PROFILES["quick"] = rp.Profile("quick", slip_runs=2, slip_epochs=1, slip_max_samples=600, terrain_runs=2,
+                                  terrain_epochs=1, terrain_per_class=None, terrain_raw_size=16, terrain_batch=16,
+                                  reductions={"test": "tiny"})
+rp.reproduce(out=sys.argv[1], show_progress=False, warn=lambda m: None)
+"""
+
+
+def _runs(out):
+    return sorted(p.relative_to(out).as_posix() for p in (out / "runs").rglob("*.json")) if (out / "runs").exists() else []
+
+
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_determinism import _without_timings
+
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    reference, killed = tmp_path / "reference", tmp_path / "killed"
+    subprocess.run([sys.executable, script, reference], check=True, timeout=600)
+    expected = _runs(reference)
+    kill_after = random.randint(1, len(expected) - 1)  # any moment must do; the message names the one drawn
+    child = subprocess.Popen([sys.executable, script, killed])
+    while len(_runs(killed)) < kill_after and child.poll() is None:
+        time.sleep(0.05)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert not (killed / "results.json").exists(), f"killed after {kill_after} runs, yet finished"
+    subprocess.run([sys.executable, script, killed], check=True, timeout=600)  # the same --out: resumes
+    assert _runs(killed) == expected, f"killed after {kill_after} runs"  # none lost, none counted twice
+    # the embedded terrain default is built under each --out: its path is the one difference allowed
+    a, b = (_without_timings(json.loads((d / "results.json").read_text().replace(str(d), "OUT")))
+            for d in (reference, killed))
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), f"killed after {kill_after} runs"
+    assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))

@@ -73,12 +73,24 @@ def claim(out: Path):
         except BlockingIOError:
             raise DeepterraError(f"{out}: another deepterra run is writing to this folder; wait for it to finish "
                                  "or use another --out") from None
+        remove_leftovers(out)
         try:
             yield out
         finally:
             lock.unlink(missing_ok=True)  # still held: a run starting now opens a fresh file
     finally:
         fh.close()
+
+
+def remove_leftovers(out: Path) -> None:
+    """Remove what a killed run left half-written under ``out``: temporary files of :func:`atomic_open` and
+    staging folders of :func:`staged_dir` (only names those two make, so nothing the user had goes)."""
+    out = Path(out)
+    stale = list(out.parent.glob(f".{out.name}.staging.*"))
+    if out.is_dir():
+        stale += [p for p in out.rglob(".*.staging.*") if p.is_dir()] + [p for p in out.rglob(".*.tmp") if p.is_file()]
+    for p in stale:
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
 @contextmanager
