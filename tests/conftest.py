@@ -8,6 +8,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import settings
+
+# Fuzzing budgets (tests/test_fuzz.py): small in `make test`, larger in `make fuzz` (HYPOTHESIS_PROFILE=fuzz).
+settings.register_profile("ci", max_examples=15, deadline=None, derandomize=True)
+settings.register_profile("fuzz", max_examples=400, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 from deepterra.paths import data_root
 

@@ -21,8 +21,13 @@ def cpu_with_amx(monkeypatch):
     monkeypatch.setattr(prec, "cpu_bf16", lambda: "AMX-BF16")
 
 
-def test_auto_is_bf16_only_where_the_cpu_has_it(cpu_with_amx):
+def test_auto_is_bf16_only_where_the_cpu_has_it_and_for_nets_it_speeds_up(cpu_with_amx):
     assert prec.resolve_precision("auto") == "bf16" and prec.resolve_precision("fp32") == "fp32"
+    assert prec.resolve_precision("auto", pays=False) == "fp32" and prec.resolve_precision("bf16", pays=False) == "bf16"
+    rng = np.random.default_rng(0)
+    X, y = rng.standard_normal((60, 8, 4)).astype(np.float32), np.arange(60) % 2
+    assert create("cnn1d", n_classes=2, epochs=1, precision="auto").fit(X, y).precision_ == "bf16"
+    assert create("dnn", n_classes=2, epochs=1, precision="auto").fit(X, y).precision_ == "fp32"
 
 
 def test_auto_falls_back_to_fp32_and_bf16_is_refused_without_it(cpu_without_bf16):
@@ -65,7 +70,8 @@ def test_results_record_the_precision_and_bf16_is_refused_before_work(log_folder
     code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--models", "dnn", "--inputs",
                             "raw", "--runs", "1", "--epochs", "1", "--quiet"], capsys, monkeypatch)
     assert code == 0, err
-    assert json.loads((out / "results.json").read_text())["precision"] == "fp32"  # auto on a CPU without bf16
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["precision"] == "auto" and doc["results"][0]["precision"] == "fp32"  # what auto gave on this CPU
     code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "b", "--models", "dnn",
                             "--precision", "bf16", "--quiet"], capsys, monkeypatch)
     assert code == 2 and "lacks AMX-BF16" in err and len(err.strip().splitlines()) == 1

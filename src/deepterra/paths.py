@@ -1,4 +1,5 @@
-"""Where the public data sets live; atomic writing of outputs, and one run at a time per output folder."""
+"""Where the public data sets live; TOML settings files read; atomic writing of outputs, and one run at a time per
+output folder."""
 
 from __future__ import annotations
 
@@ -6,10 +7,11 @@ import json
 import os
 import shutil
 import tempfile
+import tomllib
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import DeepterraError
+from .errors import DataError, DeepterraError
 
 DATA_ENV = "DEEPTERRA_DATA"
 
@@ -115,3 +117,18 @@ def staged_dir(out: Path):
                 os.replace(item, target)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def read_toml(path: Path, what: str) -> dict:
+    """A TOML file's tables, or a one-line error naming the file (unreadable, not UTF-8, not TOML)."""
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise DataError(path, f"cannot read the {what} ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+
+
+def toml_table(cfg: dict, key: str, path: Path) -> dict:
+    value = cfg.get(key, {})
+    if not isinstance(value, dict):
+        raise DataError(path, f"{key} = {value!r}: expected a [{key}] table")
+    return dict(value)

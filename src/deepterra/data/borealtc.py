@@ -23,7 +23,6 @@ Other robots' column names come in through ``deepterra.toml`` at the folder's ro
 from __future__ import annotations
 
 import re
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ import pandas as pd
 
 from ..errors import DataError
 from .signals import ROLES, Run, SignalDataset
+from ..paths import read_toml, toml_table
 from .tabular import numeric_column
 
 #: BorealTC's columns, by role. ``wheel_speed_*`` are the sides' linear speeds [m/s] here.
@@ -52,15 +52,15 @@ def _mapping(folder: Path) -> tuple[str, dict[str, str]]:
     channels = {**IMU_COLUMNS, **PRO_COLUMNS}
     if not cfg_path.exists():
         return "time", channels
-    try:
-        cfg = tomllib.loads(cfg_path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise DataError(cfg_path, f"cannot read the column mapping ({exc})") from None
-    mapped = dict(cfg.get("channels", {}))
+    cfg = read_toml(cfg_path, "column mapping")
+    mapped, log = toml_table(cfg, "channels", cfg_path), toml_table(cfg, "log", cfg_path)
     unknown = [r for r in mapped if r not in ROLES]
     if unknown:
         raise DataError(cfg_path, f"[channels] unknown role {unknown[0]!r}; expected one of {', '.join(ROLES)}")
-    return cfg.get("log", {}).get("time", "time"), mapped or channels
+    bad = next(((k, v) for k, v in [*mapped.items(), ("time", log.get("time", "time"))] if not isinstance(v, str)), None)
+    if bad:
+        raise DataError(cfg_path, f"{bad[0]} = {bad[1]!r}: expected a column name (text)")
+    return log.get("time", "time"), mapped or channels
 
 
 def _read(path: Path, time_col: str) -> tuple[pd.DataFrame, np.ndarray]:

@@ -97,11 +97,16 @@ def image_files(folder: Path) -> list[Path]:
     return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
+#: Bad images a refusal names; the rest are counted.
+NAMED_BAD = 5
+
+
 def report_bad(bad: list[tuple[Path, str]], skip_bad: bool, where: Path) -> None:
-    """Fail listing every bad file (one line each), unless skipping is asked for."""
+    """Fail, in one line naming the first bad files and counting the rest, unless skipping is asked for."""
     if bad and not skip_bad:
-        lines = "\n".join(f"{p}: {why}" for p, why in bad)
-        raise DeepterraError(f"{where}: {len(bad)} bad image(s) (use --skip-bad to skip them):\n{lines}")
+        named = "; ".join(f"{p}: {why}" for p, why in bad[:NAMED_BAD])
+        more = f"; and {len(bad) - NAMED_BAD} more" if len(bad) > NAMED_BAD else ""
+        raise DeepterraError(f"{where}: {len(bad)} bad image(s) (use --skip-bad to skip them): {named}{more}")
 
 
 def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad: bool = False,

@@ -20,7 +20,6 @@ from ``role=column`` pairs on the command line; columns already named like roles
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,12 +27,18 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataError, DeepterraError
+from ..paths import read_toml, toml_table
 from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
 
 CONFIG_NAME = "deepterra.toml"
 LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
 _TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 _SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
+
+
+#: The [log] keys of a mapping file and the type each takes.
+LOG_KEYS = {"time": str, "time_unit": str, "run": str, "slip": str, "slip_unit": str, "delimiter": str,
+            "wheel_radius": (int, float), "track_width": (int, float)}
 
 
 @dataclass
@@ -65,16 +70,19 @@ class LogMapping:
 
     @classmethod
     def from_toml(cls, path: Path) -> "LogMapping":
-        try:
-            cfg = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise DataError(path, f"cannot read log mapping ({exc})") from None
-        log = cfg.get("log", {})
-        known = {"time", "time_unit", "run", "slip", "slip_unit", "delimiter", "wheel_radius", "track_width"}
-        unknown = set(log) - known
+        cfg = read_toml(path, "log mapping")
+        log, channels = toml_table(cfg, "log", path), toml_table(cfg, "channels", path)
+        unknown = set(log) - set(LOG_KEYS)
         if unknown:
-            raise DataError(path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(known))}")
-        return cls(channels=dict(cfg.get("channels", {})), **log)
+            raise DataError(path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(LOG_KEYS))}")
+        for key, value in log.items():
+            kind = LOG_KEYS[key]
+            if isinstance(value, bool) or not isinstance(value, kind):
+                raise DataError(path, f"[log] {key} = {value!r}: expected {'a number' if kind is not str else 'text'}")
+        for role, column in channels.items():
+            if not isinstance(column, str):
+                raise DataError(path, f"[channels] {role} = {column!r}: expected a column name (text)")
+        return cls(channels=channels, **log)
 
     def with_pairs(self, pairs: list[str]) -> "LogMapping":
         """Apply ``role=column`` pairs; ``time``, ``run`` and ``slip`` are accepted as roles too."""

@@ -3,8 +3,10 @@
 Precision: fp32, or bf16 autocast where the hardware does bf16 matrix maths natively.
 
 ``auto`` picks bf16 on a CPU with AMX-BF16 or AVX512-BF16 (Intel Xeon since Cooper Lake / Sapphire Rapids, AMD
-Zen 4) and on a CUDA GPU that supports it; fp32 elsewhere (e.g. older AMD cores, where bf16 would be emulated
-and slower). Weights, optimizer state and the loss stay fp32; only the forward pass's matrix products and
+Zen 4) and on a CUDA GPU that supports it — for the nets it speeds up (dense convolutions: the paper's CNNs, the
+slip CNN, the TCN, the spectrogram CNN; measured in BENCHMARKS.md) — and fp32 elsewhere: on older AMD cores,
+where bf16 would be emulated, and for the nets where casting costs more than it saves (the DNN, dtnet's depthwise
+convolutions). Weights, optimizer state and the loss stay fp32; only the forward pass's matrix products and
 convolutions run in bf16 (``torch.autocast``), and prediction always runs in fp32.
 """
 
@@ -34,8 +36,9 @@ def cpu_bf16() -> str | None:
     return next((name for flag, name in CPU_BF16_FLAGS.items() if flag in flags), None)
 
 
-def resolve_precision(precision: str, device: str = "cpu") -> str:
-    """``fp32`` or ``bf16`` for ``--precision`` on ``device``; bf16 where it is not native is refused."""
+def resolve_precision(precision: str, device: str = "cpu", pays: bool = True) -> str:
+    """``fp32`` or ``bf16`` for ``--precision`` on ``device``, for a net where bf16 ``pays`` (or not); bf16 where
+    it is not native is refused."""
     if precision not in PRECISIONS:
         raise DeepterraError(f"--precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     if precision == "fp32":
@@ -47,7 +50,7 @@ def resolve_precision(precision: str, device: str = "cpu") -> str:
     else:
         native, missing = cpu_bf16() is not None, "AMX-BF16 or AVX512-BF16 (no amx_bf16 or avx512_bf16 flag in /proc/cpuinfo)"
     if precision == "auto":
-        return "bf16" if native else "fp32"
+        return "bf16" if native and pays else "fp32"
     if not native:
         raise DeepterraError(f"--precision bf16: this {'GPU' if device == 'cuda' else 'CPU'} lacks {missing}; "
                              "use --precision fp32 (or auto)")

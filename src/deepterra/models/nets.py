@@ -30,6 +30,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
     #: Called after each epoch with (epoch, n_epochs); set by whoever shows progress.
     on_epoch: Callable[[int, int], None] | None = None
+    #: Whether bf16 autocast trains this net faster where the CPU has it (``precision="auto"`` asks).
+    bf16_pays = True
 
     def _network(self, input_shape: tuple[int, ...]) -> nn.Module:
         raise NotImplementedError
@@ -126,7 +128,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.temperature_ = 1.0
         self.net_ = self._network(self.input_shape_).to(self.device)
         self._init_weights(self.net_)
-        bf16 = resolve_precision(self.precision, self.device) == "bf16"
+        self.precision_ = resolve_precision(self.precision, self.device, self.bf16_pays)
+        bf16 = self.precision_ == "bf16"
         self.net_ = self.net_.to(memory_format=torch.channels_last)  # oneDNN's convolutions are fastest in NHWC
         opt = self._optimizer(self.net_.parameters())
         regress = self.task == "regress"
@@ -275,6 +278,8 @@ class _NetParams(TorchClassifier):
 @register("dnn")
 class DNNClassifier(_NetParams):
     """The paper's DNN: one dense layer of 100 sigmoid units, then softmax."""
+
+    bf16_pays = False  # one matrix product: casting costs what bf16 saves (measured 0.5x on 4 features)
 
     def _network(self, input_shape):
         return nn.Sequential(nn.Flatten(), nn.Linear(int(np.prod(input_shape)), 100), nn.Sigmoid(),
@@ -548,6 +553,8 @@ class DTNetClassifier(_ImageNet):
     AdamW with a one-cycle schedule, label smoothing, batch augmentation (random resized crops, flips, brightness,
     contrast and saturation jitter), and an inner validation split of the training side that picks the best epoch,
     stops after ``patience`` epochs without a gain, and fits a softmax temperature (calibrated probabilities)."""
+
+    bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (measured 0.76x at 128 px)
 
     def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 6e-3,
                  random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",

@@ -57,7 +57,11 @@ def verify(folder: Path, doc: dict) -> None:
     if doc.get("sha256") != _doc_hash(doc):
         raise DeepterraError(f"{folder / MODEL_JSON}: edited after saving (its content hash differs); "
                              "expected the file as deepterra wrote it: refit or restore the folder")
-    for name, digest in doc.get("files", {}).items():
+    files = doc.get("files")
+    if not isinstance(files, dict) or not all(isinstance(n, str) and Path(n).name == n and n not in ("", ".", "..")
+                                              for n in files):
+        raise DeepterraError(f"{folder / MODEL_JSON}: 'files' must map plain file names in the folder to hashes")
+    for name, digest in files.items():
         path = folder / name
         if not path.is_file():
             raise DeepterraError(f"{path}: missing; expected the file model.json records")
@@ -70,11 +74,15 @@ def load_model(folder: Path):
     """The fitted estimator and its ``meta`` (whatever the study stored: inputs, classes, thresholds)."""
     path = Path(folder) / MODEL_JSON
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DeepterraError(f"{folder}: not a model folder (no {MODEL_JSON})") from None
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DeepterraError(f"{path}: invalid JSON ({exc})") from None
+    except OSError as exc:
+        raise DeepterraError(f"{path}: cannot read ({exc.strerror})") from None
+    if not isinstance(doc, dict):
+        raise DeepterraError(f"{path}: a JSON {type(doc).__name__}; expected the object deepterra writes")
     if doc.get("format") != FORMAT:
         raise DeepterraError(f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}; refit the model")
     verify(Path(folder), doc)

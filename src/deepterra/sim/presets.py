@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import DataError, DeepterraError
+from ..paths import read_toml, toml_table
 from .terramechanics import Soil, Wheel, replace
 
 # Bekker moduli in SI: kN/m^(n+1) * 1e3 = N/m^(n+1).
@@ -81,14 +81,17 @@ def read_config(path: Path | None) -> dict:
     """``[soil]``, ``[wheel]`` and ``[testbed]`` tables overriding presets, e.g. ``[soil] phi_deg = 32``."""
     if path is None:
         return {}
-    try:
-        cfg = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise DataError(path, f"cannot read simulator config ({exc})") from None
+    cfg = read_toml(path, "simulator config")
     unknown = set(cfg) - {"soil", "wheel", "testbed"}
     if unknown:
         raise DataError(path, f"unknown table [{sorted(unknown)[0]}]; expected [soil], [wheel] or [testbed]")
-    return cfg
+    tables = {name: toml_table(cfg, name, path) for name in cfg}
+    for name, table in tables.items():
+        for key, value in table.items():
+            kind, what = (str, "a preset name") if key == "preset" else ((int, float, bool), "a number")
+            if not isinstance(value, kind):
+                raise DataError(path, f"[{name}] {key} = {value!r}: expected {what}")
+    return tables
 
 
 def configured(soil: str, wheel: str, cfg: dict) -> tuple[Soil, Wheel]:

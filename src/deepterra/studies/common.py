@@ -11,6 +11,7 @@ import numpy as np
 from .. import __version__
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..models import create
+from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
 from ..report.figures import study_figures
@@ -64,6 +65,9 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         ev = evaluate(make, inputs[kind], y, splits, n_classes, name, kind, on_run=lambda i: bar.advance(task),
                       store=store, target=target, classify=classify, groups=groups)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
+        net = create(name)
+        if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)
+            ev.extra["precision"] = resolve_precision(precision, device, net.bf16_pays)
         if params:
             ev.extra["settings"] = params  # what this pair ran with beyond the model's defaults
         if held_out:

@@ -168,12 +168,13 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         if not torch.cuda.is_available():
             raise DeepterraError("--device cuda: no CUDA device is available to PyTorch here")
     prof = PROFILES[profile]
-    precision = resolve_precision(precision, device)
+    resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
-        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, precision):.1f} h here in "
-             f"{precision} (CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
+        cnn = resolve_precision(precision, device)  # what the CNNs train in
+        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, cnn):.1f} h here in {cnn} "
+             "(CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
 
     # Data: the public sets when given, the embedded defaults otherwise.
     provenance = {}

@@ -75,7 +75,7 @@ class SignalLogStudy(Study):
             device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
         """The results document: every (model, input) under this study's protocol, on the same splits."""
         models, inputs = self._choices(models, inputs)
-        precision = resolve_precision(precision, device)
+        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         proto = self.protocol(runs, seed)
         with Timer() as timer:
             ds = self.load(data)
@@ -112,7 +112,7 @@ class SignalLogStudy(Study):
             show_progress: bool = True, precision: str = "fp32") -> Path:
         """Train one model on every sample this study uses and save it with what rebuilds its input."""
         self._choices([model], [input])
-        precision = resolve_precision(precision, device)
+        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         ds = self.load(data)
         classes = self.classes(ds)
         inp = self.build(ds, input)

@@ -78,7 +78,7 @@ class TerrainStudy(Study):
         """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
         result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
         models, inputs = self._choices(models, inputs)
-        precision = resolve_precision(precision, device)
+        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         pairs = self.pairs(models, inputs)
         if not pairs:
             raise DeepterraError("no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
@@ -108,7 +108,7 @@ class TerrainStudy(Study):
         """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
         in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
         check_names("--model", [model], (*MODELS, terrain_map.MODEL))
-        precision = resolve_precision(precision, device)
+        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         if model == terrain_map.MODEL:
             return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=self.color, device=device,
                                    show_progress=show_progress, batch_size=self.batch_size, precision=precision)
