@@ -240,3 +240,23 @@ def test_simulator_configs(toml):
                 raise DeepterraError(f"{path}: [testbed] {exc}") from None
 
         _check(build)
+
+
+@FUZZ
+@given(manifest=st.one_of(tables(["id", "image", "mask", "split", "x"], monotonic_time=False), st.sampled_from([
+    "id,image,mask\nA,../../outside.png,m.png", "id,image,mask\n,f.png,m.png", "id,image,mask\nA,f.png,link.png",
+    "id,image,mask,split\nA,f.png,m.png,train\nB,g.png,m.png,train", "\xff\xfe"])), frame=images, mask=images)
+def test_ai4mars_layout(manifest, frame, mask):
+    from deepterra.data.ai4mars import load_ai4mars
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / ODD_DIR
+        _write(root / "manifest.csv", manifest)
+        _write(root / "f.png", _cut(*frame))
+        _write(root / "g.png", _image_bytes("PNG", (50, 40), np.random.default_rng(1)))
+        _write(root / "m.png", _cut(*mask))
+        _write(Path(tmp) / "outside.png", _cut(*mask))
+        (root / "link.png").symlink_to(Path(tmp) / "outside.png")  # a link out of the data folder
+        frames = _check(lambda: load_ai4mars(root, split=None))
+        if frames is not None:
+            assert frames.images.shape[:3] == frames.masks.shape

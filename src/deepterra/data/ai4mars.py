@@ -76,10 +76,22 @@ def load_ai4mars(root: Path, split: str | None = "train", color: str = "gray") -
     manifest = root / "manifest.csv"
     if not manifest.exists():
         raise DataError(root, "no manifest.csv: expected the AI4Mars layout (manifest.csv with id,image,mask)")
-    m = pd.read_csv(manifest, dtype=str)
+    try:
+        m = pd.read_csv(manifest, dtype=str, keep_default_na=False)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
+        raise DataError(manifest, f"cannot read as CSV ({type(exc).__name__})") from None
     missing = [c for c in ("id", "image", "mask") if c not in m.columns]
     if missing:
         raise DataError(manifest, f"missing column(s) {', '.join(missing)}: expected id,image,mask[,split]")
+    inside = root.resolve()
+    for k, row in enumerate(m.itertuples(), start=2):
+        for col in ("id", "image", "mask"):
+            value = getattr(row, col)
+            if not value.strip():
+                raise DataError(manifest, f"row {k}, column {col!r}: empty; expected a value")
+            if col != "id" and not (root / value).resolve().is_relative_to(inside):
+                raise DataError(manifest, f"row {k}, column {col!r}: {value!r} lies outside {root}; expected a "
+                                          "path inside the data folder")
     if split is not None and "split" in m.columns:
         m = m[m["split"] == split]
     if m.empty:

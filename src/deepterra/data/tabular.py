@@ -63,6 +63,8 @@ class LogMapping:
             raise DeepterraError(f"log mapping: time_unit {self.time_unit!r}; expected one of {', '.join(_TIME_SCALE)}")
         if self.slip_unit not in _SLIP_SCALE:
             raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
+        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
+            raise DeepterraError(f"log mapping: delimiter {self.delimiter!r}; expected one character such as ',' or ';'")
         for name in ("wheel_radius", "track_width"):
             value = getattr(self, name)
             if value is not None and not value > 0:
