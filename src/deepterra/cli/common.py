@@ -9,6 +9,11 @@ import typer
 
 #: Every study's ``score --json``.
 OPT_JSON = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON")
+#: Every evaluating command's ``--jobs`` and ``--scheduler``: where the protocol's runs execute.
+OPT_JOBS = typer.Option(1, "--jobs", help="run the protocol's runs in N local processes (same results as serial)")
+OPT_SCHEDULER = typer.Option(None, "--scheduler",
+                             help="address of a Dask distributed scheduler (tcp://host:8786) to run the protocol's "
+                                  "runs on; needs pip install 'dask[distributed]'")
 #: Every training command's ``--precision``.
 OPT_PRECISION = typer.Option("auto", "--precision",
                              help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
+from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
 
 proprio_app = typer.Typer(
     help="Terrain classification from proprioception: IMU, motor current, wheel odometry (BorealTC layout).",
@@ -39,7 +39,7 @@ def proprio_evaluate(
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs of the nets (default: each net's own)"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of windows; 0 = all"),
     seed: int = typer.Option(0, "--seed"),
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models under a protocol; writes OUT/results.json and figures."""
@@ -47,7 +47,7 @@ def proprio_evaluate(
 
     study = ProprioStudy(protocol, window, stride, max_samples or None).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, epochs=epochs, seed=seed,
-        precision=precision, show_progress=not quiet)
+        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet)
     print_table(study)
     published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
     typer.echo(f"published (BorealTC's own protocol): {published}")

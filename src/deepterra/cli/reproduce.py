@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_PRECISION
+from .common import OPT_JOBS, OPT_PRECISION, OPT_SCHEDULER
 
 @app.command("reproduce")
 def reproduce_cmd(
@@ -19,13 +19,14 @@ def reproduce_cmd(
                                         "deep-pavements/); default: the simulated testbed and scikit-image textures"),
     out: Path = typer.Option(Path("out/reproduce"), "--out", help="report folder; rerun with the same one to resume"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """The whole paper: both studies, both splits, one report (report.html, report.md, results.json)."""
     from ..studies.reproduce import reproduce
 
-    doc = reproduce(profile=profile, data=data, out=out, device=device, precision=precision, show_progress=not quiet,
+    doc = reproduce(profile=profile, data=data, out=out, device=device, precision=precision, jobs=jobs,
+                    scheduler=scheduler, show_progress=not quiet,
                     warn=lambda m: typer.echo(m, err=True))
     typer.echo(f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} "
                f"({doc['wall_seconds']:.0f} s)")

@@ -9,7 +9,7 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
+from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -70,7 +70,7 @@ def slip_evaluate(
                                     help="random subset of labelled samples (the paper had 15,000); 0 = all"),
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
     config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
@@ -79,7 +79,7 @@ def slip_evaluate(
     study = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target, split, group,
                       max_samples or None).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
                                                     runs=runs, seed=seed, epochs=epochs, precision=precision,
-                                                    show_progress=not quiet)
+                                                    jobs=jobs, scheduler=scheduler, show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 

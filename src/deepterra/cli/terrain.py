@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JSON, OPT_PRECISION, csv_list, echo_score, print_table
+from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
 
 terrain_app = typer.Typer(
     help="Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
@@ -43,7 +43,7 @@ def terrain_evaluate(
                                   help="also run leave-one-class-out fits and report how well the unknown score "
                                        "(1 - top probability) finds the left-out terrain (AUROC)"),
     seed: int = typer.Option(0, "--seed"),
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models on HOG, raw pixels and texture under the paper's protocol; writes OUT/results.json and figures."""
@@ -51,7 +51,7 @@ def terrain_evaluate(
 
     study = TerrainStudy(split, color, raw_size, skip_bad, all_pairs, batch_size, open_set).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, seed=seed, epochs=epochs,
-        precision=precision, show_progress=not quiet)
+        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet)
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 

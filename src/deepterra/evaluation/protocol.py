@@ -29,6 +29,7 @@ from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score,
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
+from .runner import SERIAL, Runner
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
 SPLITS = ("grouped", "random", "leave-one-out", "stratified-folds")
@@ -243,50 +244,73 @@ class RunStore:
         pass
 
 
+@dataclass(frozen=True)
+class RunTask:
+    """Everything one run needs, so that it can run in another process."""
+
+    make_model: Callable[[int], object]
+    run: int
+    X: np.ndarray
+    y: np.ndarray
+    train: np.ndarray
+    test: np.ndarray
+    n_classes: int
+    target: np.ndarray | None = None
+    classify: Callable[[np.ndarray], np.ndarray] | None = None
+    groups: np.ndarray | None = None
+
+
+def fit_and_score(task: RunTask) -> RunRecord:
+    """Fit a fresh model (seeded by the run number) on the training side and score it on the test side."""
+    X, y, tr, te, target = task.X, task.y, task.train, task.test, task.target
+    est = task.make_model(task.run)
+    fit_on = y if target is None else target
+    t0 = time.perf_counter()
+    est.fit(X[tr], fit_on[tr], eval_set=(X[te], fit_on[te]), groups=None if task.groups is None else task.groups[tr])
+    t1 = time.perf_counter()
+    values = est.predict(X[te])
+    t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
+    rel = None
+    if target is None:
+        pred = values
+        rel = reliability(est.predict_proba(X[te]), y[te])
+    else:
+        pred = task.classify(np.clip(values, 0.0, 1.0))
+    metrics = class_metrics(y[te], pred)
+    if target is None:
+        metrics["ece"] = expected_calibration_error(rel)
+    else:
+        metrics.update(regression_metrics(target[te], values))
+    return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
+                     baseline=baseline_metrics(y[tr], y[te], task.n_classes), train_seconds=t1 - t0,
+                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel)
+
+
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, model: str, input: str,
              on_run: Callable[[int], None] | None = None, store: RunStore | None = None,
              target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None,
-             groups: np.ndarray | None = None) -> Evaluation:
-    """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused.
+             groups: np.ndarray | None = None, runner: Runner = SERIAL) -> Evaluation:
+    """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused, the
+    others go to ``runner`` (serial, local processes or a cluster) and are stored as each finishes.
 
     With ``target`` (a continuous value per sample) the models are regressors fitted on it; ``classify`` turns
     their predictions into the classes ``y`` counts, so both framings are scored alike. ``groups`` go to each fit
     with its training side, so a model's inner validation split is leak-free as the protocol's."""
     ev = Evaluation(model=model, input=input, n_classes=n_classes)
     store = store or RunStore()
-    for i, (tr, te) in enumerate(splits):
-        done = store.get(model, input, i)
-        if done is not None:
-            ev.records.append(done)
-            if on_run:
-                on_run(i)
-            continue
-        est = make_model(i)
-        fit_on = y if target is None else target
-        t0 = time.perf_counter()
-        est.fit(X[tr], fit_on[tr], eval_set=(X[te], fit_on[te]), groups=None if groups is None else groups[tr])
-        t1 = time.perf_counter()
-        values = est.predict(X[te])
-        t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
-        rel = None
-        if target is None:
-            pred = values
-            rel = reliability(est.predict_proba(X[te]), y[te])
-        else:
-            pred = classify(np.clip(values, 0.0, 1.0))
-        metrics = class_metrics(y[te], pred)
-        if target is None:
-            metrics["ece"] = expected_calibration_error(rel)
-        else:
-            metrics.update(regression_metrics(target[te], values))
-        record = RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(n_classes)), metrics=metrics,
-                           baseline=baseline_metrics(y[tr], y[te], n_classes), train_seconds=t1 - t0,
-                           test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel)
-        store.put(model, input, i, record)
-        ev.records.append(record)
-        if on_run:
+    records = {i: store.get(model, input, i) for i in range(len(splits))}
+    for i, record in records.items():
+        if record is not None and on_run:
             on_run(i)
+    todo = [RunTask(make_model, i, X, y, tr, te, n_classes, target, classify, groups)
+            for i, (tr, te) in enumerate(splits) if records[i] is None]
+    for task, record in zip(todo, runner.map(fit_and_score, todo)):
+        store.put(model, input, task.run, record)
+        records[task.run] = record
+        if on_run:
+            on_run(task.run)
+    ev.records = [records[i] for i in range(len(splits))]
     return ev
 
 

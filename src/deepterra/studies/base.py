@@ -38,7 +38,9 @@ class Study:
     title: ClassVar[str]  # heading of its "beyond the paper" section
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
+            scheduler: str | None = None) -> dict:
+        """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs (same results as serial)."""
         raise NotImplementedError
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",

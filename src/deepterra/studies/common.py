@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import __version__
 from ..evaluation.protocol import Protocol, evaluate, open_set
+from ..evaluation.runner import SERIAL, Runner
 from ..models import create
 from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
@@ -37,7 +38,7 @@ EVALUATION_PARAMS = {"svm": {"probability": False}}
 def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
              model_params: dict | None = None, store=None, target: np.ndarray | None = None,
-             classify=None, with_open_set: bool = False, precision: str = "fp32") -> list[dict]:
+             classify=None, with_open_set: bool = False, precision: str = "fp32", runner: Runner = SERIAL) -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`)."""
@@ -62,8 +63,10 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
                 est.on_epoch = lambda e, n: bar.update(task, description=f"{label} · epoch {e}/{n}")
             return est
 
-        ev = evaluate(make, inputs[kind], y, splits, n_classes, name, kind, on_run=lambda i: bar.advance(task),
-                      store=store, target=target, classify=classify, groups=groups)
+        # in-process runs show each epoch; runs sent to other processes take the plain (picklable) factory
+        ev = evaluate(make if runner.serial else factory, inputs[kind], y, splits, n_classes, name, kind,
+                      on_run=lambda i: bar.advance(task), store=store, target=target, classify=classify,
+                      groups=groups, runner=runner)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         net = create(name)
         if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)

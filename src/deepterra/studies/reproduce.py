@@ -22,6 +22,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import DeepterraError
 from ..evaluation.protocol import RunRecord, RunStore
+from ..evaluation.runner import Runner
 from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
 from ..report.document import write_report
@@ -150,14 +151,16 @@ def estimate_hours(profile: Profile, precision: str = "fp32") -> float:
 
 
 def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path("out/reproduce"),
-              device: str = "cpu", show_progress: bool = True, warn=print, precision: str = "fp32") -> dict:
-    """Both studies, both splits, the beyond-the-paper studies and the report into ``out``, one run at a time."""
+              device: str = "cpu", show_progress: bool = True, warn=print, precision: str = "fp32", jobs: int = 1,
+              scheduler: str | None = None) -> dict:
+    """Both studies, both splits, the beyond-the-paper studies and the report into ``out``; the runs one at a
+    time, in ``jobs`` processes or on a Dask ``scheduler`` (the same results either way)."""
     with claim(Path(out)):
-        return _reproduce(profile, data, Path(out), device, show_progress, warn, precision)
+        return _reproduce(profile, data, Path(out), device, show_progress, warn, precision, jobs, scheduler)
 
 
 def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_progress: bool, warn,
-               precision: str) -> dict:
+               precision: str, jobs: int, scheduler: str | None) -> dict:
     if profile not in PROFILES:
         raise DeepterraError(f"--profile {profile!r}: expected one of {', '.join(PROFILES)}")
     if device not in ("cpu", "cuda"):
@@ -169,6 +172,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
             raise DeepterraError("--device cuda: no CUDA device is available to PyTorch here")
     prof = PROFILES[profile]
     resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+    Runner(jobs, scheduler)  # and --jobs 0
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
@@ -213,7 +217,8 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
                                  "use another --out or delete it")
     write_json_atomic(settings_file, settings)
 
-    common = {"device": device, "precision": precision, "show_progress": show_progress}
+    common = {"device": device, "precision": precision, "show_progress": show_progress, "jobs": jobs,
+              "scheduler": scheduler}
 
     def slip_study(split, group, models, inputs, store):
         return slip.SlipStudy(split=split, group=group, max_samples=prof.slip_max_samples).run(

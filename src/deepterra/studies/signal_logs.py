@@ -11,6 +11,7 @@ import numpy as np
 from ..data.signals import SignalDataset
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
+from ..evaluation.runner import Runner
 from ..features.signals import SignalInputs
 from ..models.persist import save_model
 from ..models.compute import resolve_precision
@@ -72,12 +73,13 @@ class SignalLogStudy(Study):
     # -- the shared pipeline -------------------------------------------------------------------------------------
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
+            scheduler: str | None = None) -> dict:
         """The results document: every (model, input) under this study's protocol, on the same splits."""
         models, inputs = self._choices(models, inputs)
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         proto = self.protocol(runs, seed)
-        with Timer() as timer:
+        with Timer() as timer, Runner(jobs, scheduler) as runner:
             ds = self.load(data)
             classes = self.classes(ds)
             built = {k: self.build(ds, k) for k in inputs}
@@ -92,7 +94,7 @@ class SignalLogStudy(Study):
             with progress_bar(show_progress) as bar:
                 results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
                                    y, groups, proto, len(classes), bar, epochs, device, model_params=self.model_params,
-                                   store=store, precision=precision, **self.run_options(first, keep))
+                                   store=store, precision=precision, runner=runner, **self.run_options(first, keep))
         counts = np.bincount(y, minlength=len(classes))
         dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)),
                    "n_groups": int(len(np.unique(groups if groups is not None else first.runs[keep]))),

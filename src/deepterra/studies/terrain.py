@@ -15,6 +15,7 @@ import numpy as np
 from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_folder, read_image, square_resize
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, unknown_score
+from ..evaluation.runner import Runner
 from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
 from ..models.compute import resolve_precision
@@ -74,7 +75,8 @@ class TerrainStudy(Study):
         return {**PAIR_PARAMS, **({m: {"batch_size": self.batch_size} for m in NETS} if self.batch_size else {})}
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32") -> dict:
+            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
+            scheduler: str | None = None) -> dict:
         """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
         result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
         models, inputs = self._choices(models, inputs)
@@ -84,7 +86,7 @@ class TerrainStudy(Study):
             raise DeepterraError("no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
                                  "CNNs and dtnet with raw; pass --all-pairs to run every combination")
         protocol = Protocol(runs=runs, split=self.split, seed=seed)
-        with Timer() as timer:
+        with Timer() as timer, Runner(jobs, scheduler) as runner:
             ds = self.load(data)
             with progress_bar(show_progress) as bar:
                 task = bar.add_task("computing inputs", total=len(inputs))
@@ -94,7 +96,7 @@ class TerrainStudy(Study):
                     bar.advance(task)
                 results = run_grid(pairs, X, ds.labels, ds.groups, protocol, len(ds.classes), bar, epochs, device,
                                    model_params=self._model_params(), store=store, with_open_set=self.open_set,
-                                   precision=precision)
+                                   precision=precision, runner=runner)
         dataset = {"name": self.data_name or Path(data).name, "source": ds.source, "n_samples": int(len(ds.labels)),
                    "n_groups": int(len(set(ds.groups))), "classes": ds.classes, "class_counts": ds.class_counts,
                    "skipped_bad": ds.skipped, "image_size": SIZE, "color": self.color}
