@@ -260,3 +260,41 @@ def test_ai4mars_layout(manifest, frame, mask):
         frames = _check(lambda: load_ai4mars(root, split=None))
         if frames is not None:
             assert frames.images.shape[:3] == frames.masks.shape
+
+
+DRIVE_BASES = ("idd_vel_x", "icp_vel_x", "imu_acceleration_x", "imu_acceleration_y", "imu_acceleration_z", "imu_yaw",
+               "idd_vel_yaw", "left_wheel_vel", "right_wheel_vel", "cmd_left", "cmd_right")
+
+
+@FUZZ
+@given(rows=st.integers(0, 6), bad=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 445), cells), max_size=3),
+       drop=st.one_of(st.none(), st.sampled_from(["calib_step", "steady_state_mask", "cmd_left_7"])),
+       manifest=st.one_of(st.none(), tables(["session", "terrain", "x"], monotonic_time=False)),
+       cut=st.one_of(st.none(), st.floats(0, 1)), seed=st.integers(0, 2 ** 16))
+def test_drive_layout(rows, bad, drop, manifest, cut, seed):
+    import pandas as pd
+
+    from deepterra.data.drive import SAMPLES_PER_WINDOW, SLIP_SUFFIX, load_drive
+
+    rng = np.random.default_rng(seed)
+    df = pd.DataFrame({"calib_step": np.arange(rows) // 3, "steady_state_mask": (np.arange(rows) % 3 > 0) * 1.0})
+    for base in DRIVE_BASES:
+        scale = 1.0 if base != "icp_vel_x" else 0.8
+        for k in range(SAMPLES_PER_WINDOW):
+            df[f"{base}_{k}"] = scale * (1 + 0.1 * rng.standard_normal(rows))
+    df = df.astype(object)
+    for r, c, value in bad:
+        if r < rows:
+            df.iat[r, c % df.shape[1]] = value
+    if drop:
+        df = df.drop(columns=drop)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / ODD_DIR
+        root.mkdir()
+        path = root / f"warthog_wheels_asphalt_1{SLIP_SUFFIX}"
+        df.to_csv(path, index=False)
+        if cut is not None:
+            path.write_bytes(path.read_bytes()[:int(path.stat().st_size * cut)])
+        if manifest is not None:
+            _write(root / "manifest.csv", manifest)
+        _check(lambda: load_drive(root))

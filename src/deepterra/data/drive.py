@@ -31,6 +31,7 @@ import pandas as pd
 
 from ..errors import DataError
 from .signals import Run, SignalDataset
+from .tabular import numeric_column
 
 SAMPLES_PER_WINDOW = 40
 DT = 0.05  # s, 20 Hz
@@ -70,11 +71,12 @@ def _block(df: pd.DataFrame, base: str, path: Path) -> np.ndarray:
     missing = [c for c in cols if c not in df.columns]
     if missing:
         raise DataError(path, f"missing column {missing[0]!r} (expected {base}_0 … {base}_{SAMPLES_PER_WINDOW - 1})")
-    block = df[cols].to_numpy(dtype=float)
+    block = df[cols].apply(pd.to_numeric, errors="coerce").to_numpy(dtype=float)
     bad = ~np.isfinite(block)
     if bad.any():
-        row = int(np.argwhere(bad)[0][0])
-        raise DataError(path, f"row {row + 2}: column {base}: NaN or Inf where a number was expected")
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise DataError(path, f"row {row + 2}, column {cols[col]!r}: {df[cols[col]].iloc[row]!r}, expected a finite "
+                              "number")
     return block
 
 
@@ -90,7 +92,12 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
     manifest = folder / "manifest.csv"
     terrain_of = {}
     if manifest.exists():
-        m = pd.read_csv(manifest)
+        try:
+            m = pd.read_csv(manifest, dtype=str, keep_default_na=False)
+        except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
+            raise DataError(manifest, f"cannot read as CSV ({type(exc).__name__})") from None
+        if not {"session", "terrain"} <= set(m.columns):
+            raise DataError(manifest, "expected columns session and terrain")
         terrain_of = dict(zip(m["session"], m["terrain"]))
 
     runs: list[Run] = []
@@ -121,11 +128,13 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
     accelerometer samples in the raw log (the slip windows are cut from it unchanged)."""
     try:
         raw = pd.read_csv(raw_path).iloc[1:]  # row 0 is an all-zero initialisation row
-    except (pd.errors.ParserError, OSError, EOFError) as exc:
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
         raise DataError(raw_path, f"cannot read as gzip CSV ({type(exc).__name__})") from None
     for col in ("imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}):
         if col not in raw.columns:
             raise DataError(raw_path, f"missing column {col!r}")
+    needed = ["imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}]
+    raw = raw[needed].apply(pd.to_numeric, errors="coerce")  # text in the raw log: that window finds no match
     ax = raw["imu_acceleration_x"].to_numpy(float)
     key = np.round(ax, 9)  # both tables went through CSV: equal to ~1e-15, not to the bit
     index = {}
@@ -146,11 +155,13 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
 def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_path: Path | None = None) -> list[Run]:
     try:
         df = pd.read_csv(path)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, OSError, EOFError) as exc:
-        raise DataError(path, f"cannot read as gzip CSV ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else "no detail"
+        raise DataError(path, f"cannot read as gzip CSV ({type(exc).__name__}: {detail})") from None
     for col in ("calib_step", "steady_state_mask"):
         if col not in df.columns:
             raise DataError(path, f"missing column {col!r}")
+        df[col] = numeric_column(df, col, path)
     b = {base: _block(df, base, path) for base in _REQUIRED[2:]}
     idd, icp = b["idd_vel_x"], b["icp_vel_x"]
     moving = np.abs(idd) > MIN_SPEED
