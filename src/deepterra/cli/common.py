@@ -17,7 +17,8 @@ OPT_SCHEDULER = typer.Option(None, "--scheduler",
 #: Every training command's ``--precision``.
 OPT_PRECISION = typer.Option("auto", "--precision",
                              help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
-                                  "AVX512-BF16, or the GPU supports it; fp32 elsewhere), fp32 or bf16")
+                                  "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
+                                  "fp32 or bf16")
 
 
 def echo_score(res: dict, as_json: bool, unit: str, detail: str = "") -> None:
