@@ -13,8 +13,8 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
 from ..features.signals import SignalInputs
-from ..models.persist import save_model
 from ..models.compute import resolve_precision
+from ..models.persist import save_model
 from ..progress import progress_bar
 from .base import Study
 from .common import Timer, fit_with_progress, make_factory, run_grid, study_document, subsample
@@ -27,6 +27,8 @@ class SignalLogStudy(Study):
     max_samples: int | None = None
     #: Settings for a model in this study's protocol beyond the model's defaults, by model name.
     model_params: dict = {}
+    #: What the models do with the label: "classify", or "regress" (the slip study's ``target="slip"``).
+    task = "classify"
 
     # -- hooks ---------------------------------------------------------------------------------------------------
 
@@ -66,9 +68,8 @@ class SignalLogStudy(Study):
         return {}
 
     def training_target(self, inp: SignalInputs, keep: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """What the models are fitted on: the classes, unless the study regresses a value."""
         return y
-
-    task = "classify"
 
     # -- the shared pipeline -------------------------------------------------------------------------------------
 
