@@ -12,7 +12,7 @@ from deepterra.studies.base import STUDIES, Study, get_study
 def test_every_study_is_registered_and_keeps_the_contract():
     get_study("slip")  # fills the registry
     assert set(STUDIES) == {"slip", "terrain", "proprio"}
-    assert {n for n, cls in STUDIES.items() if cls.paper} == {"slip", "terrain"}  # the paper's two
+    assert {n for n, cls in STUDIES.items() if cls.paper_title} == {"slip", "terrain"}  # the paper's two
     for name, cls in STUDIES.items():
         assert cls.name == name
         for hook in ("run", "fit", "score", "caption"):  # each study fills what the base leaves open

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from PIL import Image, UnidentifiedImageError
 
 from ..errors import DataError
 from .images import BadImage, read_image
+from .tabular import read_manifest
 
 CLASSES = ("soil", "bedrock", "sand", "big rock")
 UNLABELLED = 255
@@ -76,10 +76,7 @@ def load_ai4mars(root: Path, split: str | None = "train", color: str = "gray") -
     manifest = root / "manifest.csv"
     if not manifest.exists():
         raise DataError(root, "no manifest.csv: expected the AI4Mars layout (manifest.csv with id,image,mask)")
-    try:
-        m = pd.read_csv(manifest, dtype=str, keep_default_na=False)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
-        raise DataError(manifest, f"cannot read as CSV ({type(exc).__name__})") from None
+    m = read_manifest(manifest)
     missing = [c for c in ("id", "image", "mask") if c not in m.columns]
     if missing:
         raise DataError(manifest, f"missing column(s) {', '.join(missing)}: expected id,image,mask[,split]")

@@ -31,7 +31,7 @@ import pandas as pd
 
 from ..errors import DataError
 from .signals import Run, SignalDataset
-from .tabular import numeric_column
+from .tabular import numeric_column, read_manifest
 
 SAMPLES_PER_WINDOW = 40
 DT = 0.05  # s, 20 Hz
@@ -92,10 +92,7 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
     manifest = folder / "manifest.csv"
     terrain_of = {}
     if manifest.exists():
-        try:
-            m = pd.read_csv(manifest, dtype=str, keep_default_na=False)
-        except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
-            raise DataError(manifest, f"cannot read as CSV ({type(exc).__name__})") from None
+        m = read_manifest(manifest)
         if not {"session", "terrain"} <= set(m.columns):
             raise DataError(manifest, "expected columns session and terrain")
         terrain_of = dict(zip(m["session"], m["terrain"]))

@@ -139,6 +139,14 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     return ds
 
 
+def read_manifest(path: Path) -> pd.DataFrame:
+    """A manifest CSV as text cells (empty cells stay ""), or the one-line error naming it."""
+    try:
+        return pd.read_csv(path, dtype=str, keep_default_na=False)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
+        raise DataError(path, f"cannot read as CSV ({type(exc).__name__})") from None
+
+
 def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
     if file.stat().st_size == 0:
         raise DataError(file, "empty file: expected a header row and data rows")

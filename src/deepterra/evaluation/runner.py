@@ -14,12 +14,6 @@ from typing import Callable, Iterable, Iterator
 from ..errors import DeepterraError
 
 
-def _threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
 def _in_worker(fn: Callable, task, threads: int):
     """Run ``fn(task)`` with the parent's thread count for torch and the BLAS/OpenMP pools."""
     import torch
@@ -67,7 +61,9 @@ class Runner:
             return
         if self.scheduler is not None and self._client is None:
             raise RuntimeError("Runner(scheduler=...) is used inside a 'with' block, which connects to the cluster")
-        threads = _threads()
+        import torch
+
+        threads = torch.get_num_threads()
         if self._client is not None:
             futures = self._client.map(_in_worker, [fn] * len(tasks), tasks, [threads] * len(tasks), pure=False)
             for future in futures:

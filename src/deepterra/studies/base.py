@@ -10,7 +10,7 @@ split — and then shares one contract (in the manner of torchgeo's tasks)::
     study.score(model_dir, data)                              # {accuracy, confusion, classes, n}
 
 A study's report section comes from its class too: whether it belongs to the paper's comparison
-(:attr:`Study.paper`), its heading, its caption and which figures it shows. A new study is a subclass with
+(:attr:`Study.paper_title`, the title of its accuracy figure there), its heading, its caption and which figures it shows. A new study is a subclass with
 ``@register_study``; nothing else needs to learn its name.
 """
 
@@ -34,7 +34,8 @@ class Study:
     inputs: ClassVar[tuple[str, ...]]  # the inputs it builds
     default_models: ClassVar[tuple[str, ...]]
     default_inputs: ClassVar[tuple[str, ...]]
-    paper: ClassVar[bool] = False  # one of the paper's two studies (the comparison table and its reading)
+    #: The title of its accuracy figure in the paper's comparison; None: not one of the paper's two studies.
+    paper_title: ClassVar[str | None] = None
     title: ClassVar[str]  # heading of its "beyond the paper" section
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,

@@ -36,8 +36,6 @@ BEYOND_INPUTS = ("filtered", "raw", "proprio")
 PAPER_TERRAIN_INPUTS = ("hog", "raw")
 #: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
-#: The paper's accuracy figure of each of its studies.
-PAPER_FIGURE_TITLES = {"slip": "Slip accuracy, filtered vs raw", "terrain": "Terrain accuracy, HOG vs raw"}
 
 
 @dataclass(frozen=True)
@@ -171,14 +169,13 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         if not torch.cuda.is_available():
             raise DeepterraError("--device cuda: no CUDA device is available to PyTorch here")
     prof = PROFILES[profile]
-    resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+    cnn_precision = resolve_precision(precision, device)  # bf16 without the hardware: refused before any work
     Runner(jobs, scheduler)  # and --jobs 0
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
-        cnn = resolve_precision(precision, device)  # what the CNNs train in
-        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, cnn):.1f} h here in {cnn} "
-             "(CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
+        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, cnn_precision):.1f} h here in "
+             f"{cnn_precision} (CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
 
     # Data: the public sets when given, the embedded defaults otherwise.
     provenance = {}
@@ -261,10 +258,9 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
         return next((r for r in by[(study, split)]["results"] if r["model"] == model and r["input"] == inp), None)
 
     for split in SPLITS:
-        for name in (n for n, cls in STUDIES.items() if cls.paper):
+        for name, title in ((n, cls.paper_title) for n, cls in STUDIES.items() if cls.paper_title):
             s = by[(name, split)]
             counts = list(s["dataset"]["class_counts"].values())
-            title = PAPER_FIGURE_TITLES[name]
             p = accuracy_bars(s["results"], f"{title} — {s['dataset']['name']}, {split} split",
                               folder / f"{name}_accuracy_{split}.png", max(counts) / sum(counts))
             figs.append((f"{title} ({split} split)", p))

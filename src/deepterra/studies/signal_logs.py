@@ -46,7 +46,8 @@ class SignalLogStudy(Study):
     def labels(self, inp: SignalInputs, classes: list[str]) -> np.ndarray:
         raise NotImplementedError
 
-    def groups(self, inp: SignalInputs) -> np.ndarray | None:
+    def groups(self, inp: SignalInputs) -> np.ndarray:
+        """The group of each sample: what the grouped split keeps on one side (a random split ignores it)."""
         raise NotImplementedError
 
     def protocol(self, runs: int, seed: int) -> Protocol:
@@ -90,15 +91,14 @@ class SignalLogStudy(Study):
             present = np.unique(y)
             if len(present) < 2:
                 raise DeepterraError(f"{ds.source}: only class {classes[present[0]]} present; expected at least two")
-            groups = self.groups(first)
-            groups = None if groups is None else groups[keep]
+            groups = self.groups(first)[keep]
             with progress_bar(show_progress) as bar:
                 results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
                                    y, groups, proto, len(classes), bar, epochs, device, model_params=self.model_params,
                                    store=store, precision=precision, runner=runner, **self.run_options(first, keep))
         counts = np.bincount(y, minlength=len(classes))
         dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)),
-                   "n_groups": int(len(np.unique(groups if groups is not None else first.runs[keep]))),
+                   "n_groups": int(len(np.unique(groups))),
                    "classes": list(classes), "class_counts": {c: int(n) for c, n in zip(classes, counts)},
                    "baseline": {"majority_class": classes[int(counts.argmax())],
                                 "accuracy": float(counts.max() / counts.sum())},
@@ -123,9 +123,8 @@ class SignalLogStudy(Study):
         y = self.labels(inp, classes)[keep]
         est = make_factory(model, len(classes), seed, epochs, device, task=self.task, precision=precision,
                            **self.model_params.get(model, {}))(0)
-        groups = self.groups(inp)  # a net's inner validation split stays leak-free
         fit_with_progress(est, inp.X[keep], self.training_target(inp, keep, y), f"fitting {model} on {input}",
-                          show_progress, groups=None if groups is None else groups[keep])
+                          show_progress, groups=self.groups(inp)[keep])  # a net's inner validation split: leak-free
         meta = {"study": self.name, "input": input, "channels": inp.channels, **self.model_meta(ds, inp),
                 "trained_on": {"source": ds.source, "n_samples": int(len(keep)),
                                "class_counts": {c: int((y == i).sum()) for i, c in enumerate(classes)}}}

@@ -65,20 +65,6 @@ def _names(n_thresholds: int) -> tuple[str, ...]:
 SIMULATED = "sim"  # the embedded default: the simulated single-wheel testbed, ten runs, seed 0
 
 
-def load(data, mapping: LogMapping | None = None, require_slip: bool = True) -> SignalDataset:
-    """A data set by name or path; ``"sim"`` simulates the single-wheel testbed with its defaults."""
-    if str(data) == SIMULATED:
-        from ..sim.presets import SOILS, WHEELS
-        from ..sim.testbed import simulate
-
-        with tempfile.TemporaryDirectory(prefix="deepterra-sim-") as tmp:
-            simulate(Path(tmp) / "single-wheel", SOILS["mars-drift"], WHEELS["msl"], runs=10, seed=0)
-            ds = load_signal_dataset(Path(tmp) / "single-wheel")
-        ds.name, ds.source = "single-wheel-sim", "simulated single-wheel testbed (mars-drift, msl wheel, 10 runs, seed 0)"
-        return ds
-    return load_signal_dataset(data, mapping, require_slip=require_slip)
-
-
 def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses) -> float:
     """Share of samples whose class is that of their run's median slip: how far per-sample labels agree with
     the run they belong to, an upper bound for an estimator that sees each run as one steady condition."""
@@ -98,7 +84,7 @@ class SlipStudy(SignalLogStudy):
     name, kind = "slip", "slip"
     models, inputs = MODELS + ("mlp30", "mlp15x15"), INPUTS
     default_models, default_inputs = PAPER_MODELS, ("filtered", "raw")
-    paper = True
+    paper_title = "Slip accuracy, filtered vs raw"
     title = "Slip: paper inputs vs proprio, every model"
 
     def __init__(self, settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None,
@@ -113,7 +99,18 @@ class SlipStudy(SignalLogStudy):
         self.task = "regress" if target == "slip" else "classify"
 
     def load(self, data, everything: bool = False) -> SignalDataset:
-        return load(data, self.mapping, require_slip=not everything)
+        """A data set by name or path; ``"sim"`` simulates the single-wheel testbed with its defaults."""
+        if str(data) == SIMULATED:
+            from ..sim.presets import SOILS, WHEELS
+            from ..sim.testbed import simulate
+
+            with tempfile.TemporaryDirectory(prefix="deepterra-sim-") as tmp:
+                simulate(Path(tmp) / "single-wheel", SOILS["mars-drift"], WHEELS["msl"], runs=10, seed=0)
+                ds = load_signal_dataset(Path(tmp) / "single-wheel")
+            ds.name = "single-wheel-sim"
+            ds.source = "simulated single-wheel testbed (mars-drift, msl wheel, 10 runs, seed 0)"
+            return ds
+        return load_signal_dataset(data, self.mapping, require_slip=not everything)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
         return build_inputs(ds, kind, self.settings.n_w, self.settings.window,

@@ -50,7 +50,7 @@ class TerrainStudy(Study):
     name, kind = "terrain", "terrain"
     models, inputs = MODELS, INPUTS
     default_models, default_inputs = MODELS, INPUTS
-    paper = True
+    paper_title = "Terrain accuracy, HOG vs raw"
     title = "Terrain from images: the paper's models vs texture and dtnet"
 
     def __init__(self, split: str = "grouped", color: str = "gray", raw_size: int | None = None,
