@@ -152,7 +152,7 @@ def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path
               device: str = "cpu", show_progress: bool = True, warn=print, precision: str = "fp32", jobs: int = 1,
               scheduler: str | None = None) -> dict:
     """Both studies, both splits, the beyond-the-paper studies and the report into ``out``; the runs one at a
-    time, in ``jobs`` processes or on a Dask ``scheduler`` (the same results either way)."""
+    time, in ``jobs`` processes or on a Dask ``scheduler`` (see :mod:`deepterra.evaluation.runner`)."""
     with claim(Path(out)):
         return _reproduce(profile, data, Path(out), device, show_progress, warn, precision, jobs, scheduler)
 
