@@ -41,7 +41,8 @@ class Study:
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
             device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
             scheduler: str | None = None) -> dict:
-        """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs (see :mod:`deepterra.evaluation.runner`)."""
+        """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs
+        (see :mod:`deepterra.evaluation.runner`)."""
         raise NotImplementedError
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
