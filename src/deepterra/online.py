@@ -1,6 +1,6 @@
 """On the robot: a saved model, fed one sample at a time.
 
-    est = OnlineSlipEstimator("models/slip-svm")
+    est = OnlineSlipEstimator("models/slip-svm")  # or its export, "models/slip-svm.onnx" (ONNX Runtime)
     for t, sample in telemetry:                   # sample: {"torque": …, "accel_x": …, "gyro_y": …, "accel_z": …}
         label, proba = est.update(t, sample)      # O(1) per sample; same answer as 'deepterra slip predict'
 
@@ -56,7 +56,7 @@ class _OnlineEstimator:
 
 class OnlineSlipEstimator(_OnlineEstimator):
     def __init__(self, model_dir: Path):
-        model, meta, self.slip_classes = load_slip_model(Path(model_dir))
+        model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1)
         self.classes = list(self.slip_classes.names)
         self.regressor = meta.get("target", "class") == "slip"
         super().__init__(model, meta)
@@ -72,6 +72,6 @@ class OnlineTerrainEstimator(_OnlineEstimator):
     """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample."""
 
     def __init__(self, model_dir: Path):
-        model, meta = ProprioStudy().load_model(Path(model_dir))
+        model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
         self.classes = list(meta["classes"])
         super().__init__(model, meta)

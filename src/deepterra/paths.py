@@ -34,13 +34,13 @@ def data_root() -> Path | None:
 
 
 @contextmanager
-def atomic_open(path: Path, newline: str | None = None):
-    """A text file that appears at ``path`` whole, or not at all if the block fails."""
+def atomic_open(path: Path, newline: str | None = None, mode: str = "w"):
+    """A file (text, or bytes with ``mode="wb"``) that appears at ``path`` whole, or not at all if the block fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", newline=newline) as fh:
+        with os.fdopen(fd, mode, newline=newline) as fh:
             yield fh
         os.replace(tmp, path)
     except BaseException:

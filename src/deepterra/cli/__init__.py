@@ -1,5 +1,5 @@
 """The ``deepterra`` command line: a thin layer over the Python API in ``deepterra.studies``, one module
-per study (``slip``, ``terrain``, ``proprio``) plus ``data`` and ``reproduce``."""
+per study (``slip``, ``terrain``, ``proprio``) plus ``data``, ``export`` and ``reproduce``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ app = typer.Typer(
          "'DeepTerramechanics'. Each study has its own command group; every command has --help.",
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 
-from . import data, proprio, reproduce, slip, terrain  # noqa: E402  (each adds its commands to app)
+from . import data, export, proprio, reproduce, slip, terrain  # noqa: E402  (each adds its commands to app)
 
 
 def main() -> None:

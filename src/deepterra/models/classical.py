@@ -58,6 +58,7 @@ class SklearnModel(ClassifierMixin, BaseEstimator):
         """``eval_set`` and ``groups`` are for nets (history, inner validation split); these models need neither."""
         check_task(self.task)
         self.classes_ = np.arange(self.n_classes)
+        self.input_shape_ = tuple(np.shape(X)[1:])
         steps = [StandardScaler()] if self.scale else []
         self.pipeline_ = make_pipeline(*steps, self._estimator())
         with warnings.catch_warnings():
@@ -77,6 +78,25 @@ class SklearnModel(ClassifierMixin, BaseEstimator):
         if self.task == "regress":
             return self.pipeline_.predict(self._features(X))
         return self.predict_proba(X).argmax(axis=1)
+
+    def to_onnx(self):
+        """One graph from the model's own input to its answer (see :mod:`deepterra.models.onnx`)."""
+        from .onnx import chain
+
+        classify = self.task != "regress"
+        body = self._onnx_body(int(self.pipeline_.n_features_in_), classify)
+        return chain(self._onnx_front(), body, self.pipeline_.classes_ if classify else None, self.n_classes)
+
+    def _onnx_front(self):
+        """The graph from the model's input to the estimator's features: flattened, as :meth:`_features` does."""
+        from .onnx import reshape_graph
+
+        return reshape_graph(self.input_shape_)
+
+    def _onnx_body(self, n_features: int, classify: bool):
+        from .onnx import sklearn_graph
+
+        return sklearn_graph(self.pipeline_, n_features, classify)
 
     def save_files(self, folder: Path) -> None:
         sio.dump(self.pipeline_, Path(folder) / ESTIMATOR_FILE)
@@ -132,6 +152,11 @@ class SVMClassifier(SklearnModel):
             return super().predict(X)
         return self.pipeline_.predict(_flat(X))
 
+    def _onnx_body(self, n_features, classify):
+        from .onnx import sklearn_graph
+
+        return sklearn_graph(self.pipeline_, n_features, classify, softmax_of_scores=classify and not self.probability)
+
 
 @register("mlp30")
 class MLPModel(SklearnModel):
@@ -162,17 +187,21 @@ def window_statistics(X, spectral_bands: int = 0) -> np.ndarray:
     """Per channel of (n, W, C) windows: mean, std, min, max, 10th/50th/90th percentiles, last value and
     last - first (the trend), and with ``spectral_bands`` the log energy of the mean-free window's spectrum
     (Hann-tapered) in that many equal bands (vibration: what a surface does to a moving robot);
-    feature vectors (n, F) pass as they are."""
+    feature vectors (n, F) pass as they are. Computed in float64 and rounded to float32 once, so an exported graph
+    that computes the same in float64 (:func:`deepterra.models.onnx.window_statistics_graph`) gives the same
+    float32 values whatever its order of summation, and the trees take the same branches."""
     X = np.asarray(X, dtype=np.float32)
     if X.ndim == 2:
         return X
     if X.ndim != 3:
         raise DeepterraError(f"window statistics: expected (n, W, C) windows or (n, F) vectors, got shape {X.shape}")
+    X = X.astype(np.float64)
     q = np.percentile(X, [10, 50, 90], axis=1)
-    feats = [X.mean(1), X.std(1), X.min(1), X.max(1), *q, X[:, -1], X[:, -1] - X[:, 0]]
+    mean = X.mean(1)
+    feats = [mean, X.std(1), X.min(1), X.max(1), *q, X[:, -1], X[:, -1] - X[:, 0]]
     if spectral_bands:
-        taper = np.hanning(X.shape[1]).astype(np.float32)[None, :, None]
-        power = np.abs(np.fft.rfft((X - X.mean(1, keepdims=True)) * taper, axis=1)) ** 2
+        taper = np.hanning(X.shape[1])[None, :, None]
+        power = np.abs(np.fft.rfft((X - mean[:, None]) * taper, axis=1)) ** 2
         edges = np.linspace(1, power.shape[1], spectral_bands + 1).astype(int)  # skip the DC bin
         feats += [np.log1p(power[:, a:max(b, a + 1)].sum(1)) for a, b in zip(edges[:-1], edges[1:])]
     return np.concatenate(feats, axis=1).astype(np.float32)
@@ -194,6 +223,18 @@ class GBMModel(SklearnModel):
 
     def _features(self, X):
         return window_statistics(X, self.spectral_bands)
+
+    def _onnx_front(self):
+        from .onnx import window_statistics_graph
+
+        if len(self.input_shape_) != 2:
+            return super()._onnx_front()  # feature vectors pass as they are
+        return window_statistics_graph(*self.input_shape_, self.spectral_bands)
+
+    def _onnx_body(self, n_features, classify):
+        from .onnx import trees_graph
+
+        return trees_graph(self.pipeline_[-1], n_features, classify)
 
     def _estimator(self):
         kind = HistGradientBoostingRegressor if self.task == "regress" else HistGradientBoostingClassifier

@@ -213,6 +213,18 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
             return self._outputs(X)[:, 0]
         return self.predict_proba(X).argmax(axis=1)
 
+    #: Input axes beyond the batch that take any size in the exported graph (a segmentation net's frame).
+    onnx_any_size: tuple[int, ...] = ()
+
+    def to_onnx(self):
+        """One graph from the model's own input to its answer (see :mod:`deepterra.models.onnx`)."""
+        from .onnx import torch_graph
+
+        regress = self.task == "regress"
+        answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress)
+        return torch_graph(answer, self.input_shape_, ["value"] if regress else ["probabilities", "label"],
+                           self.onnx_any_size)
+
     # -- persistence: plain tensors, no code -------------------------------------------------
     def save_files(self, folder: Path) -> None:
         tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in self.net_.state_dict().items()}
@@ -243,6 +255,24 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                 nn.init.xavier_uniform_(m.weight)
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
+
+
+class _Answer(nn.Module):
+    """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
+    and the most probable class, or a regressor's value."""
+
+    def __init__(self, net: nn.Module, mean: np.ndarray, scale: np.ndarray, temperature: float, regress: bool):
+        super().__init__()
+        self.net, self.temperature, self.regress = net, float(temperature), regress
+        self.register_buffer("mean", torch.from_numpy(np.ascontiguousarray(mean, np.float32)))
+        self.register_buffer("scale", torch.from_numpy(np.ascontiguousarray(scale, np.float32)))
+
+    def forward(self, x):
+        out = self.net((x - self.mean) / self.scale)
+        if self.regress:
+            return out[:, 0]
+        proba = torch.softmax(out / self.temperature, dim=1)
+        return proba, proba.argmax(1)
 
 
 def fit_temperature(logits: torch.Tensor, y: torch.Tensor) -> float:

@@ -38,7 +38,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
     try:
         model.save_files(stage)
         doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
-               "params": model.get_params(), "meta": meta,
+               "params": model.get_params(), "input_shape": list(model.input_shape_), "meta": meta,
                "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}}
         doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
         doc["sha256"] = _doc_hash(doc)
@@ -70,8 +70,15 @@ def verify(folder: Path, doc: dict) -> None:
                                  "for another model's): refit or restore the folder")
 
 
-def load_model(folder: Path):
-    """The fitted estimator and its ``meta`` (whatever the study stored: inputs, classes, thresholds)."""
+def load_model(folder: Path, threads: int | None = None):
+    """The fitted estimator and its ``meta`` (whatever the study stored: inputs, classes, thresholds). An ``.onnx``
+    file written by ``deepterra export`` loads as an ONNX Runtime model with the same contract, on at most
+    ``threads`` threads."""
+    if Path(folder).suffix.lower() == ".onnx":
+        from .onnx import OnnxModel
+
+        model = OnnxModel(Path(folder), threads)
+        return model, model.meta
     path = Path(folder) / MODEL_JSON
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -88,5 +95,7 @@ def load_model(folder: Path):
     verify(Path(folder), doc)
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
     model = create(doc["model"], **params)
+    if "input_shape" in doc:  # a net also reads it from its weights file
+        model.input_shape_ = tuple(doc["input_shape"])
     model.load_files(Path(folder))
     return model, doc["meta"]

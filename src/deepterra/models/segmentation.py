@@ -58,6 +58,7 @@ class DTSegModel(TorchClassifier):
     validation split (by group) picks the best epoch and fits the softmax temperature."""
 
     predict_batch = 16
+    onnx_any_size = (1, 2)  # fully convolutional: frames of any size
     bf16_pays = False  # dtnet's encoder: depthwise convolutions (see DTNetClassifier)
 
     def __init__(self, n_classes: int = 4, epochs: int = 20, batch_size: int = 16, learning_rate: float = 4e-3,

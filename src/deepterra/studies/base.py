@@ -59,9 +59,9 @@ class Study:
             write_study(doc, Path(out))
         return doc
 
-    def load_model(self, model_dir) -> tuple[object, dict]:
-        """A saved model and its meta, refused unless this study made it."""
-        return load_study_model(model_dir, self.name, self.kind)
+    def load_model(self, model_dir, threads: int | None = None) -> tuple[object, dict]:
+        """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it."""
+        return load_study_model(model_dir, self.name, self.kind, threads)
 
     def _choices(self, models, inputs) -> tuple[list[str], list[str]]:
         """The models and inputs asked for (the study's defaults when none), each one the study runs."""
@@ -93,9 +93,10 @@ class Study:
                 f"{doc['dataset']['name']}", paths[f"confusion_{best['model']}_{best['input']}.png"])
 
 
-def load_study_model(model_dir, study: str, kind: str) -> tuple[object, dict]:
-    """A saved model and its meta, refused unless ``study`` made it (``kind`` names that kind in the error)."""
-    est, meta = load_model(Path(model_dir))
+def load_study_model(model_dir, study: str, kind: str, threads: int | None = None) -> tuple[object, dict]:
+    """A saved model and its meta, refused unless ``study`` made it (``kind`` names that kind in the error);
+    ``threads`` caps an ONNX model's threads."""
+    est, meta = load_model(Path(model_dir), threads)
     if meta.get("study") != study:
         raise DeepterraError(f"{model_dir}: a {meta.get('study')} model, not a {kind} model")
     return est, meta

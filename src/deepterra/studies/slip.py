@@ -204,8 +204,8 @@ class SlipStudy(SignalLogStudy):
                 "samples), with the paper's models and the project's (GBM, TCN).")
 
 
-def load_slip_model(model_dir):
-    """A saved slip model, its meta and its classes (what the online estimator needs)."""
+def load_slip_model(model_dir, threads: int | None = None):
+    """A saved slip model (or its ONNX export), its meta and its classes (what the online estimator needs)."""
     study = SlipStudy()
-    est, meta = study.load_model(model_dir)
+    est, meta = study.load_model(model_dir, threads)
     return est, meta, study.for_model(meta).slip_classes

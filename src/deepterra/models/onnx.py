@@ -1,0 +1,328 @@
+"""ONNX: every model as one graph from its own input to its answer, run by ONNX Runtime without the training stack.
+
+The graph's contract, the same for every model:
+
+- input ``input``: float32 ``(n, *input shape)``, the model's own input (a signal window, a feature vector, an image);
+- a classifier answers ``probabilities`` (float32 ``(n, K)``; ``(n, K, H, W)`` for a segmentation net) and ``label``
+  (int64, the most probable class); a regressor answers ``value`` (float32 ``(n,)``).
+
+What belongs to the model is inside the graph: the standardisation, the softmax temperature, a tree model's window
+statistics, the zero column of a class the training side lacked. What builds the input from a log or an image (the
+streaming slip features, HOG) is named in the metadata and lives in ``deepterra.features``, which needs neither
+PyTorch nor scikit-learn.
+
+The metadata entry ``deepterra`` holds JSON: the model's name, parameters and meta (classes, thresholds, channel
+order); ``deepterra.sha256`` is the hash of that JSON and of the graph, so a file whose graph or metadata was
+edited is refused, as a model folder is.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DeepterraError
+from ..paths import atomic_open
+
+OPSET = 18  # the default domain; ai.onnx.ml 3 for the tree and SVM operators
+ML_OPSET = 3
+FORMAT = 1
+META_KEY, HASH_KEY = "deepterra", "deepterra.sha256"
+INPUT = "input"
+
+
+# -- graphs ------------------------------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _quiet_exporter():
+    """torch.onnx's exporter logs each stage and warns about torchvision, which deepterra does not use."""
+    names = ("torch.onnx", "torch.export", "torch._dynamo", "onnxscript")
+    levels = [logging.getLogger(n).level for n in names]
+    for n in names:
+        logging.getLogger(n).setLevel(logging.ERROR)
+    try:
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # torch.export's own deprecations
+            yield
+    finally:
+        for n, level in zip(names, levels):
+            logging.getLogger(n).setLevel(level)
+
+
+def torch_graph(module, input_shape: tuple[int, ...], outputs: list[str], dynamic: tuple[int, ...] = ()):
+    """A PyTorch module exported (torch.export, opset :data:`OPSET`), its batch axis and the ``dynamic`` input axes
+    of any size."""
+    import torch
+    from torch.export import Dim
+
+    module.eval()
+    example = torch.zeros(2, *input_shape)
+    axes = {0: Dim("n")} | {axis: Dim(f"d{axis}", min=16) for axis in dynamic}
+    with _quiet_exporter(), torch.no_grad():
+        program = torch.onnx.export(module, (example,), dynamo=True, input_names=[INPUT], output_names=outputs,
+                                    opset_version=OPSET, dynamic_shapes=(axes,), verbose=False, optimize=True)
+    return program.model_proto
+
+
+def reshape_graph(input_shape: tuple[int, ...]):
+    """``input`` (n, *shape) -> ``features`` (n, prod(shape)): what a classical learner sees."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    shape = numpy_helper.from_array(np.array([-1, int(np.prod(input_shape))], np.int64), "flat_shape")
+    graph = helper.make_graph([helper.make_node("Reshape", [INPUT, "flat_shape"], ["features"])], "flatten",
+                              [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["n", *input_shape])],
+                              [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", int(np.prod(input_shape))])],
+                              [shape])
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
+
+
+def window_statistics_graph(width: int, channels: int, spectral_bands: int):
+    """``input`` (n, W, C) -> ``features``: :func:`deepterra.models.classical.window_statistics` as a graph, in
+    float64 as that function computes, rounded to float32 at the end. Percentiles interpolate between sorted samples
+    by NumPy's formula; the band energies come from the real DFT as fixed matrix products."""
+    import torch
+    from torch import nn
+
+    class WindowStatistics(nn.Module):
+        def __init__(self):
+            super().__init__()
+            pos = np.array([10, 50, 90]) / 100 * (width - 1)
+            self.lo, self.hi = np.floor(pos).astype(int).tolist(), np.ceil(pos).astype(int).tolist()
+            self.frac = (pos - np.floor(pos)).tolist()
+            n_bins = width // 2 + 1
+            angle = 2 * np.pi * np.outer(np.arange(width), np.arange(n_bins)) / width
+            taper = np.hanning(width)[:, None]
+            self.register_buffer("cos", torch.from_numpy(taper * np.cos(angle)))
+            self.register_buffer("sin", torch.from_numpy(taper * np.sin(angle)))
+            edges = np.linspace(1, n_bins, spectral_bands + 1).astype(int)  # skip the DC bin, as window_statistics
+            bands = np.zeros((n_bins, spectral_bands))
+            for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+                bands[lo:max(hi, lo + 1), b] = 1
+            self.register_buffer("bands", torch.from_numpy(bands))
+
+        def forward(self, x):
+            x = x.double()
+            s = torch.sort(x, dim=1).values
+            mean = x.mean(1)
+            q = []
+            for lo, hi, t in zip(self.lo, self.hi, self.frac):  # NumPy's lerp: from the nearer end
+                a, b = s[:, lo], s[:, hi]
+                q.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+            feats = [mean, x.std(1, correction=0), s[:, 0], s[:, -1], *q, x[:, -1], x[:, -1] - x[:, 0]]
+            if spectral_bands:
+                centred = (x - mean[:, None]).transpose(1, 2)  # (n, C, W)
+                power = (centred @ self.cos) ** 2 + (centred @ self.sin) ** 2  # (n, C, bins)
+                feats += list(torch.log1p(power @ self.bands).unbind(2))  # (n, C) per band
+            return torch.cat(feats, dim=1).float()
+
+    return torch_graph(WindowStatistics(), (width, channels), ["features"])
+
+
+def sklearn_graph(pipeline, n_features: int, classify: bool, softmax_of_scores: bool = False):
+    """A fitted scikit-learn pipeline (skl2onnx) from ``features``; answers ``probabilities`` or ``variable``.
+    ``softmax_of_scores``: a classifier without probabilities (an SVM's one-vs-rest decision values), whose answer
+    is their softmax, as :class:`deepterra.models.classical.SVMClassifier` gives."""
+    from onnx import helper
+    from skl2onnx import to_onnx
+    from skl2onnx.common.data_types import FloatTensorType
+
+    options = {id(pipeline.steps[-1][1]): {"zipmap": False}} if classify else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # skl2onnx reads the SVM's deprecated probA_ / probB_
+        model = to_onnx(pipeline, initial_types=[("features", FloatTensorType([None, n_features]))],
+                        target_opset={"": OPSET, "ai.onnx.ml": ML_OPSET}, options=options)
+    if softmax_of_scores:
+        g = model.graph
+        for node in g.node:
+            node.output[:] = ["scores" if o == "probabilities" else o for o in node.output]
+        binary = len(pipeline.classes_) == 2  # skl2onnx gives (d, -d) where scikit-learn's one value d favours class 1
+        g.node.extend([helper.make_node("Neg" if binary else "Identity", ["scores"], ["ovr"]),
+                       helper.make_node("Softmax", ["ovr"], ["probabilities"], axis=1)])
+    return model
+
+
+def trees_graph(hgb, n_features: int, classify: bool):
+    """scikit-learn's histogram gradient boosting as an ONNX tree ensemble from ``features``, compared in float64
+    with the model's float64 thresholds (as scikit-learn compares), so every sample takes the branch it takes there.
+    Answers ``probabilities`` (softmax, or the logistic for two classes) or ``variable``."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    a = {k: [] for k in ("treeids", "nodeids", "featureids", "modes", "values", "true", "false", "missing")}
+    t = {k: [] for k in ("treeids", "nodeids", "ids", "weights")}
+    per_iteration = hgb.n_trees_per_iteration_
+    for i, iteration in enumerate(hgb._predictors):
+        for k, predictor in enumerate(iteration):
+            tree, nodes = i * per_iteration + k, predictor.nodes
+            if nodes["is_categorical"].any():
+                raise DeepterraError("gbm: categorical splits cannot be exported; the project's models use none")
+            for n, node in enumerate(nodes):
+                a["treeids"].append(tree)
+                a["nodeids"].append(n)
+                a["featureids"].append(int(node["feature_idx"]) if not node["is_leaf"] else 0)
+                a["modes"].append("LEAF" if node["is_leaf"] else "BRANCH_LEQ")
+                a["values"].append(float(node["num_threshold"]) if not node["is_leaf"] else 0.0)
+                a["true"].append(int(node["left"]) if not node["is_leaf"] else 0)
+                a["false"].append(int(node["right"]) if not node["is_leaf"] else 0)
+                a["missing"].append(int(node["missing_go_to_left"]) if not node["is_leaf"] else 0)
+                if node["is_leaf"]:
+                    t["treeids"].append(tree)
+                    t["nodeids"].append(n)
+                    t["ids"].append(k)
+                    t["weights"].append(float(node["value"]))
+    base = np.asarray(hgb._baseline_prediction, np.float64).ravel()
+    trees = helper.make_node(
+        "TreeEnsembleRegressor", ["features64"], ["raw"], domain="ai.onnx.ml", n_targets=per_iteration,
+        aggregate_function="SUM", post_transform="NONE",
+        base_values_as_tensor=numpy_helper.from_array(base),
+        nodes_treeids=a["treeids"], nodes_nodeids=a["nodeids"], nodes_featureids=a["featureids"],
+        nodes_modes=a["modes"], nodes_values_as_tensor=numpy_helper.from_array(np.array(a["values"], np.float64)),
+        nodes_truenodeids=a["true"], nodes_falsenodeids=a["false"], nodes_missing_value_tracks_true=a["missing"],
+        target_treeids=t["treeids"], target_nodeids=t["nodeids"], target_ids=t["ids"],
+        target_weights_as_tensor=numpy_helper.from_array(np.array(t["weights"], np.float64)))
+    nodes = [helper.make_node("Cast", ["features"], ["features64"], to=TensorProto.DOUBLE), trees]
+    if not classify:
+        out, width = "variable", 1
+        nodes.append(helper.make_node("Identity", ["raw"], [out]))
+    elif per_iteration == 1:  # two classes: the logistic of one score
+        out, width = "probabilities", 2
+        nodes += [helper.make_node("Sigmoid", ["raw"], ["p1"]), helper.make_node("Sub", ["one", "p1"], ["p0"]),
+                  helper.make_node("Concat", ["p0", "p1"], [out], axis=1)]
+    else:
+        out, width = "probabilities", per_iteration
+        nodes.append(helper.make_node("Softmax", ["raw"], [out], axis=1))
+    graph = helper.make_graph(nodes, "trees", [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
+                              [helper.make_tensor_value_info(out, TensorProto.FLOAT, ["n", width])],
+                              [numpy_helper.from_array(np.ones((1, 1), np.float32), "one")])
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET),
+                                                   helper.make_opsetid("ai.onnx.ml", ML_OPSET)])
+
+
+def chain(front, body, seen: np.ndarray | None, n_classes: int):
+    """``front`` (``input`` -> ``features``) then ``body`` (``features`` -> ``probabilities`` or ``variable``), then
+    the contract's outputs: probabilities over all ``n_classes`` (a column of zeros for a class the training side
+    lacked; ``seen`` the classes it had) and the label, or the value as a vector."""
+    from onnx import TensorProto, compose, helper, numpy_helper
+
+    ir = max(front.ir_version, body.ir_version)
+    front.ir_version = body.ir_version = ir
+    model = compose.merge_models(front, body, io_map=[("features", "features")], prefix2="body.")
+    g = model.graph
+    answer = "body." + ("variable" if seen is None else "probabilities")
+    del g.output[:]
+    if seen is None:
+        shape = numpy_helper.from_array(np.array([-1], np.int64), "value_shape")
+        g.initializer.append(shape)
+        g.node.append(helper.make_node("Reshape", [answer, "value_shape"], ["value"]))
+        g.output.append(helper.make_tensor_value_info("value", TensorProto.FLOAT, ["n"]))
+        return model
+    onehot = np.zeros((len(seen), n_classes), np.float32)
+    onehot[np.arange(len(seen)), seen] = 1
+    g.initializer.append(numpy_helper.from_array(onehot, "seen_classes"))
+    g.node.extend([helper.make_node("MatMul", [answer, "seen_classes"], ["probabilities"]),
+                   helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0)])
+    g.output.extend([helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", n_classes]),
+                     helper.make_tensor_value_info("label", TensorProto.INT64, ["n"])])
+    return model
+
+
+# -- files -------------------------------------------------------------------------------------------------------
+
+def _digest(model, doc_text: str) -> str:
+    return hashlib.sha256(doc_text.encode() + model.graph.SerializeToString(deterministic=True)).hexdigest()
+
+
+def write_onnx(model, doc: dict, out: Path) -> Path:
+    """The graph with deepterra's metadata and its hash, written atomically."""
+    import onnx
+
+    from .. import __version__
+
+    doc = {"format": FORMAT, "deepterra": __version__, **doc}
+    text = json.dumps(doc, sort_keys=True)
+    model.producer_name, model.producer_version = "deepterra", __version__
+    del model.metadata_props[:]
+    onnx.helper.set_model_props(model, {META_KEY: text, HASH_KEY: _digest(model, text)})
+    onnx.checker.check_model(model)
+    out = Path(out)
+    with atomic_open(out, mode="wb") as fh:
+        fh.write(model.SerializeToString())
+    return out
+
+
+def read_onnx(path: Path) -> tuple[bytes, dict]:
+    """The file's bytes and its deepterra document, refused unless deepterra wrote both as they are."""
+    import onnx
+    from google.protobuf.message import DecodeError
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise DeepterraError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise DeepterraError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        model = onnx.load_from_string(data)
+    except (DecodeError, RuntimeError, ValueError):
+        raise DeepterraError(f"{path}: not an ONNX file (cannot parse it); expected a file written by "
+                             "'deepterra export'") from None
+    props = {p.key: p.value for p in model.metadata_props}
+    if META_KEY not in props or HASH_KEY not in props:
+        raise DeepterraError(f"{path}: an ONNX file without deepterra's metadata; expected a file written by "
+                             "'deepterra export'")
+    if _digest(model, props[META_KEY]) != props[HASH_KEY]:
+        raise DeepterraError(f"{path}: graph or metadata edited after export (hash differs); export the model again")
+    try:
+        doc = json.loads(props[META_KEY])
+    except json.JSONDecodeError:
+        raise DeepterraError(f"{path}: deepterra metadata is not JSON; export the model again") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("meta"), dict):
+        raise DeepterraError(f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
+                             f"this deepterra reads {FORMAT}; export the model again")
+    return data, doc
+
+
+class OnnxModel:
+    """An exported model run by ONNX Runtime, behind the estimator contract's ``predict`` and ``predict_proba``.
+    ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share)."""
+
+    def __init__(self, path: Path, threads: int | None = None):
+        import onnxruntime as ort
+
+        data, self.doc = read_onnx(path)
+        self.path, self.meta = Path(path), self.doc["meta"]
+        self.registry_name, self.task = self.doc["model"], self.doc.get("task", "classify")
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = options.inter_op_num_threads = threads
+        options.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own unexported types
+            raise DeepterraError(f"{path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
+        self.input_shape_ = tuple(self.doc["input_shape"])
+        self.n_classes = len(self.doc["classes"]) if self.doc.get("classes") else None
+        self.classes_ = np.arange(self.n_classes or 0)
+
+    def _run(self, name: str, X) -> np.ndarray:
+        X = np.ascontiguousarray(X, dtype=np.float32)
+        if X.shape[1:] != self.input_shape_ and not self.doc.get("any_size"):
+            raise DeepterraError(f"{self.path}: input of shape {X.shape[1:]}, the model takes {self.input_shape_}")
+        return self.session.run([name], {INPUT: X})[0]
+
+    def predict_proba(self, X) -> np.ndarray:
+        if self.task == "regress":
+            raise DeepterraError(f"{self.path}: a regressor has no class probabilities")
+        return self._run("probabilities", X).astype(float)
+
+    def predict(self, X) -> np.ndarray:
+        if self.task == "regress":
+            return self._run("value", X).astype(float)
+        return self._run("label", X)
