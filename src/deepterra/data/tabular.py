@@ -12,6 +12,7 @@ from ``role=column`` pairs on the command line; columns already named like roles
     delimiter = ","
     wheel_radius = 0.25    # m; with ground_speed + wheel_speed [rad/s] gives slip = 1 - v / (omega r)
     track_width = 0.55     # m; with wheel_radius and wheel_speed_left/right gives the wheel odometry
+    clock = "/imu/data"    # ROS 2 bags only: the topic whose messages are the samples (see deepterra.data.bags)
 
     [channels]
     torque = "tau_Nm"
@@ -38,7 +39,7 @@ _SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
 
 #: The [log] keys of a mapping file and the type each takes.
 LOG_KEYS = {"time": str, "time_unit": str, "run": str, "slip": str, "slip_unit": str, "delimiter": str,
-            "wheel_radius": (int, float), "track_width": (int, float)}
+            "wheel_radius": (int, float), "track_width": (int, float), "clock": str}
 
 
 @dataclass
@@ -54,6 +55,7 @@ class LogMapping:
     delimiter: str = ","
     wheel_radius: float | None = None
     track_width: float | None = None
+    clock: str | None = None  # bags: the topic that sets the samples
 
     def __post_init__(self):
         for role in self.channels:
@@ -200,8 +202,36 @@ def _odometry(data: dict[str, np.ndarray], m: LogMapping, sources: dict[str, lis
     sources["odom_speed"] = sources["odom_yaw_rate"] = both
 
 
+def with_derived(where, data: dict[str, np.ndarray], names: dict[str, str], slip: np.ndarray | None, m: LogMapping,
+                 dropped: dict, sources: dict[str, list[str]]) -> np.ndarray:
+    """What every log loader does once its channels are numbers (``names``: the column or field behind each role):
+    refuse a constant channel, add the wheel odometry, take the slip (``slip``, in the mapping's unit) or derive
+    it from ground and wheel speed; slip outside [0, 1] becomes NaN and is counted in ``dropped``."""
+    for role, name in names.items():
+        values = data[role]
+        if len(values) > 1 and (values == values[0]).all():
+            raise DataError(where, f"{name!r} ({role}) is constant ({values[0]:g}) in all {len(values)} samples: "
+                                   "expected a logged signal (unplugged sensor? leave it out of the mapping)")
+    sources.update({role: [name] for role, name in names.items()})
+    _odometry(data, m, sources)
+    n = len(next(iter(data.values())))
+    if slip is not None:
+        slip = slip * _SLIP_SCALE[m.slip_unit]
+    elif {"ground_speed", "wheel_speed"} <= set(data):
+        rim = data["wheel_speed"] * (m.wheel_radius or 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slip = np.where(np.abs(rim) > 1e-6, 1.0 - data["ground_speed"] / rim, np.nan)
+    else:
+        slip = np.full(n, np.nan)
+    outside = np.isfinite(slip) & ((slip < 0) | (slip > 1))
+    dropped["slip_outside_0_1"] += int(outside.sum())
+    return np.where(outside, np.nan, slip)
+
+
 def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = True,
                sources: dict[str, list[str]] | None = None) -> list[Run]:
+    if m.clock:
+        raise DataError(file, f"[log] clock = {m.clock!r} is for ROS 2 bags; a table has one clock, its time column")
     df = _read_table(file, m.delimiter)
     row_base = 1 if file.name.lower().endswith((".parquet", ".pq")) else 2  # CSV: line 1 is the header
     channels = dict(m.channels) or {c: c for c in df.columns if c in ROLES}
@@ -219,25 +249,8 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
 
     t = numeric_column(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
     data = {role: numeric_column(df, col, file, row_base) for role, col in channels.items()}
-    for role, col in channels.items():
-        values = data[role]
-        if len(values) > 1 and (values == values[0]).all():
-            raise DataError(file, f"column {col!r} ({role}) is constant ({values[0]:g}) in all {len(values)} rows: "
-                                  "expected a logged signal (unplugged sensor? leave it out of the mapping)")
-    sources = {} if sources is None else sources
-    sources.update({role: [col] for role, col in channels.items()})
-    _odometry(data, m, sources)
-    if slip_col:
-        slip = numeric_column(df, slip_col, file, row_base) * _SLIP_SCALE[m.slip_unit]
-    elif {"ground_speed", "wheel_speed"} <= set(data):
-        rim = data["wheel_speed"] * (m.wheel_radius or 1.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            slip = np.where(np.abs(rim) > 1e-6, 1.0 - data["ground_speed"] / rim, np.nan)
-    else:
-        slip = np.full(len(t), np.nan)
-    outside = np.isfinite(slip) & ((slip < 0) | (slip > 1))
-    dropped["slip_outside_0_1"] += int(outside.sum())
-    slip = np.where(outside, np.nan, slip)
+    given = numeric_column(df, slip_col, file, row_base) if slip_col else None
+    slip = with_derived(file, data, channels, given, m, dropped, {} if sources is None else sources)
 
     if m.run and m.run not in df.columns:
         raise DataError(file, f"missing column {m.run!r} for the run id")

@@ -1,0 +1,217 @@
+"""ROS 2 bags read directly: rosbag2 folders (SQLite3 or MCAP storage), bare ``.mcap`` / ``.db3`` files, or a folder
+of them (one run per bag), with the ``rosbags`` library (pure Python; no ROS installation).
+
+The mapping is the ``deepterra.toml`` of CSV logs, with message fields in place of columns — topic, colon, field
+path with an optional index::
+
+    [log]
+    time = "header"          # each message's header stamp (the default); "receive": the bag's receive time
+    clock = "/imu/data"      # optional: the topic whose messages are the samples (default: the busiest mapped one)
+    wheel_radius = 0.3       # with ground_speed and wheel_speed: slip = 1 - v / (omega r), as for CSV logs
+
+    [channels]
+    torque = "/wheel/state:effort[0]"
+    accel_x = "/imu/data:linear_acceleration.x"
+    gyro_y = "/imu/data:angular_velocity.y"
+    wheel_speed = "/wheel/state:velocity[0]"
+    ground_speed = "/odom:twist.twist.linear.x"
+
+Topics at different rates are put on the clock topic's samples: every other topic is held at its latest message
+at or before each sample (a causal zero-order hold: nothing is looked up ahead), and samples before every mapped
+topic has spoken are dropped.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError, DeepterraError
+from .signals import LABEL_ROLES, Run, SignalDataset
+from .tabular import CONFIG_NAME, LogMapping, with_derived
+
+BAG_FILES = (".mcap", ".db3")
+TIME_SOURCES = ("header", "receive")
+_SEGMENT = re.compile(r"^([A-Za-z_]\w*)(?:\[(\d+)\])?$")
+
+
+def _is_bag(path: Path) -> bool:
+    """A rosbag2 folder (with its metadata.yaml) or a bare storage file."""
+    return (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix.lower() in BAG_FILES)
+
+
+def find_bags(path: Path) -> list[Path]:
+    """The bags ``path`` is or holds (none: not a bag source)."""
+    path = Path(path)
+    if _is_bag(path):
+        return [path]
+    if path.is_dir():
+        return sorted(p for p in path.iterdir() if _is_bag(p))
+    return []
+
+
+class FieldSpec:
+    """``/topic:field.sub[index]``: one number out of each message of a topic."""
+
+    def __init__(self, role: str, text: str, where):
+        topic, sep, path = text.partition(":")
+        self.role, self.text, self.topic = role, text, topic
+        self.steps: list[tuple[str, int | None]] = []
+        for part in path.split(".") if sep else []:
+            m = _SEGMENT.match(part)
+            if not m:
+                break
+            self.steps.append((m.group(1), None if m.group(2) is None else int(m.group(2))))
+        if not sep or not topic.startswith("/") or not path or len(self.steps) != len(path.split(".")):
+            raise DataError(where, f"[channels] {role} = {text!r}: expected TOPIC:FIELD such as "
+                                   "'/imu/data:linear_acceleration.x' or '/wheel/state:effort[0]'")
+
+    def value(self, msg, where, index: int) -> float:
+        """The number this field holds in ``msg`` (the ``index``-th message of the topic, for errors)."""
+        obj, done = msg, []
+        for name, item in self.steps:
+            if not hasattr(obj, name):
+                fields = [f for f in getattr(obj, "__dataclass_fields__", {}) if f != "__msgtype__"]
+                at = ".".join(done) or "the message"
+                raise DataError(where, f"topic {self.topic} ({msg.__msgtype__}): {at} has no field {name!r} "
+                                       f"(for {self.role}); fields are {', '.join(fields) or 'none'}")
+            obj = getattr(obj, name)
+            done.append(name)
+            if item is not None:
+                if len(obj) <= item:
+                    raise DataError(where, f"topic {self.topic}, message {index + 1}: {'.'.join(done)} has {len(obj)} "
+                                           f"values, expected index {item} (for {self.role})")
+                obj = obj[item]
+                done[-1] += f"[{item}]"
+        if isinstance(obj, (bool, str, bytes)) or not np.isscalar(obj) or not np.isfinite(float(obj)):
+            raise DataError(where, f"topic {self.topic}, message {index + 1}: {'.'.join(done)} is {obj!r:.40}, "
+                                   f"expected a finite number (for {self.role})")
+        return float(obj)
+
+
+def _stamp(msg, topic: str, where) -> float:
+    header = getattr(msg, "header", None)
+    if header is None:
+        raise DataError(where, f"topic {topic} ({msg.__msgtype__}) has no header stamp: set time = \"receive\" in [log]")
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """Per mapped topic: its message times [s] and each mapped field's values, in the bag's order."""
+    from rosbags.highlevel import AnyReader
+
+    topics = {s.topic for s in specs}
+    out: dict[str, tuple[list, dict[str, list]]] = {t: ([], {s.role: [] for s in specs if s.topic == t}) for t in topics}
+    try:
+        with AnyReader([bag]) as reader:
+            have = {c.topic: c.msgtype for c in reader.connections}
+            missing = sorted(topics - set(have))
+            if missing:
+                listing = ", ".join(f"{t} ({m})" for t, m in sorted(have.items())) or "none"
+                role = next(s.role for s in specs if s.topic == missing[0])
+                raise DataError(bag, f"no topic {missing[0]} (for {role}); the bag has {listing}")
+            connections = [c for c in reader.connections if c.topic in topics]
+            for conn, received, raw in reader.messages(connections=connections):
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:  # rosbags' own error types, and struct errors of broken data
+                    raise DataError(bag, f"topic {conn.topic}: cannot decode a {conn.msgtype} message "
+                                         f"({type(exc).__name__}: {str(exc)[:80]})") from None
+                times, fields = out[conn.topic]
+                n = len(times)
+                times.append(received * 1e-9 if time_source == "receive" else _stamp(msg, conn.topic, bag))
+                for s in specs:
+                    if s.topic == conn.topic:
+                        fields[s.role].append(s.value(msg, bag, n))
+    except DeepterraError:
+        raise
+    except Exception as exc:  # a truncated or foreign file: SQLite, MCAP and YAML errors of several types
+        raise DataError(bag, f"cannot read as a ROS 2 bag ({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else 'no detail'})") from None
+    return {t: (np.asarray(ts, float), {r: np.asarray(v, float) for r, v in f.items()}) for t, (ts, f) in out.items()}
+
+
+def _on_one_clock(bag: Path, topics: dict, clock: str) -> tuple[np.ndarray, dict[str, np.ndarray], int]:
+    """Every field on the clock topic's samples, each other topic held at its latest message at or before a sample;
+    samples before every topic has a message are dropped (their count is returned)."""
+    t, own = topics[clock]
+    if len(t) < 2:
+        raise DataError(bag, f"clock topic {clock}: {len(t)} message(s), expected a recording")
+    step = np.diff(t)
+    if (step <= 0).any():
+        k = int(np.flatnonzero(step <= 0)[0]) + 1
+        raise DataError(bag, f"clock topic {clock}, message {k + 1}: time {t[k]:.6f} s does not increase (previous "
+                             f"{t[k - 1]:.6f} s); expected strictly increasing stamps (or set time = \"receive\")")
+    data, first = dict(own), 0
+    for topic, (times, fields) in topics.items():
+        if topic == clock:
+            continue
+        if not len(times):
+            raise DataError(bag, f"topic {topic}: no messages")
+        order = np.argsort(times, kind="stable")
+        times = times[order]
+        held = np.searchsorted(times, t, side="right") - 1  # the latest message at or before each sample
+        first = max(first, int(np.searchsorted(held, 0)))  # held stays -1 until the topic's first message
+        for role, values in fields.items():
+            data[role] = values[order][np.maximum(held, 0)]
+    if first >= len(t) - 1:
+        raise DataError(bag, f"no clock sample after every mapped topic has a message (clock {clock})")
+    return t[first:], {r: v[first:] for r, v in data.items()}, first
+
+
+def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool = True) -> SignalDataset:
+    """Each bag ``path`` is or holds as one run, with ``mapping`` (or the ``deepterra.toml`` in or beside it)."""
+    path = Path(path)
+    bags = find_bags(path)
+    if not bags:
+        raise DataError(path, "no ROS 2 bag (a folder with metadata.yaml, or an .mcap or .db3 file)")
+    if mapping is None:
+        places = ([path / CONFIG_NAME] if path.is_dir() else []) + [path.parent / CONFIG_NAME]
+        config = next((p for p in places if p.is_file()), None)
+        if config is None:
+            raise DataError(path, f"a ROS 2 bag needs a mapping of topics to roles: put a {CONFIG_NAME} with [channels] "
+                                  "such as torque = \"/wheel/state:effort[0]\" beside it, or pass --config")
+        mapping = LogMapping.from_toml(config)
+    where = path
+    time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
+    if time_source not in TIME_SOURCES:
+        raise DataError(where, f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
+                               "receive (the bag's receive time)")
+    if not mapping.channels:
+        raise DataError(where, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
+    specs = [FieldSpec(role, text, where) for role, text in mapping.channels.items()]
+    if mapping.slip:
+        specs.append(FieldSpec("slip", mapping.slip, where))
+    roles = {s.role for s in specs}
+    if require_slip and "slip" not in roles and not {"ground_speed", "wheel_speed"} <= roles:
+        raise DataError(where, "no slip ground truth: map slip, or ground_speed and wheel_speed (with wheel_radius)")
+    clock = mapping.clock
+    if clock is not None and clock not in {s.topic for s in specs}:
+        raise DataError(where, f"[log] clock = {clock!r}: not a mapped topic ({', '.join(sorted({s.topic for s in specs}))})")
+
+    runs, dropped, sources, clocks = [], {"slip_outside_0_1": 0, "before_every_topic": 0}, {}, {}
+    for bag in bags:
+        topics = _read(bag, specs, time_source)
+        busiest = clock or max(topics, key=lambda tp: (len(topics[tp][0]), tp))
+        t, data, early = _on_one_clock(bag, topics, busiest)
+        dropped["before_every_topic"] += early
+        given = data.pop("slip", None)
+        names = {s.role: s.text for s in specs if s.role != "slip"}
+        slip = with_derived(bag, data, names, given, mapping, dropped, sources)
+        runs.append(Run(run_id=bag.name, session=bag.name, time=t - t[0], channels=data, slip=slip,
+                        meta={"file": str(bag), "time": time_source, "clock": busiest}))
+        clocks[busiest] = clocks.get(busiest, []) + [(len(t) - 1) / (t[-1] - t[0])]
+    stamps = "message header stamps" if time_source == "header" else "the bags' receive times"
+    notes = [f"{len(bags)} ROS 2 bag(s); times from {stamps}; samples on "
+             + ", ".join(f"{c} ({min(r):.0f}-{max(r):.0f} Hz)" for c, r in clocks.items())
+             + (f"; dropped {dropped['before_every_topic']} samples before every topic had a message"
+                if dropped["before_every_topic"] else "")]
+    labels = {s.text for s in specs if s.role == "slip" or s.role in LABEL_ROLES}
+    ds = SignalDataset(name=path.stem, runs=runs, source=str(path), dropped=dropped, sources=sources,
+                       label_sources=frozenset(labels), notes=notes)
+    if require_slip and ds.n_with_slip == 0:
+        raise DataError(where, "no sample with valid slip (expected values within [0, 1])")
+    if dropped["slip_outside_0_1"]:
+        ds.notes.append(f"dropped {dropped['slip_outside_0_1']} samples with slip outside [0, 1]")
+    return ds
