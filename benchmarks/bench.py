@@ -3,6 +3,8 @@
     .venv/bin/python benchmarks/bench.py                 # one core: simulator, features, on-robot latency (Markdown)
     .venv/bin/python benchmarks/bench.py train [--json]  # every core: training samples/s of the paper's nets,
                                                          # against Keras where '.[bench]' is installed
+    .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
+                                                         # latency on one core in ONNX Runtime (export.py)
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ import sys
 import time
 
 TRAIN = sys.argv[1:2] == ["train"]
-if not TRAIN:
+ONNX = sys.argv[1:2] == ["onnx"]
+if not TRAIN and not ONNX:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
 import numpy as np  # noqa: E402
@@ -24,7 +27,7 @@ from deepterra.sim.presets import SOILS, WHEELS  # noqa: E402
 from deepterra.sim.terramechanics import WheelTable, solve_sinkage  # noqa: E402
 from deepterra.sim.testbed import Testbed, simulate  # noqa: E402
 
-if not TRAIN:
+if not TRAIN and not ONNX:
     torch.set_num_threads(1)
 
 
@@ -106,10 +109,14 @@ def main():
 
 
 if __name__ == "__main__":
-    if TRAIN:
+    if TRAIN or ONNX:
         sys.path.insert(0, os.path.dirname(__file__))
-        from train import run
+        from importlib import import_module
 
-        run(as_json="--json" in sys.argv)
+        if TRAIN:
+            import_module("train").run(as_json="--json" in sys.argv)
+        else:
+            stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")
+            import_module("export").run(as_json="--json" in sys.argv, stages=stages)
     else:
         main()

@@ -228,3 +228,53 @@ def test_export_refuses_what_it_cannot_write(tmp_path, capsys, monkeypatch):
         code, _, err = run_cli(["export", *args], capsys, monkeypatch)
         assert code == 2 and message in err, err
     assert not list(tmp_path.glob("[xyz].*")) and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_the_robot_needs_only_onnxruntime_and_the_streaming_features(log_folder, tmp_path, capsys, monkeypatch):
+    """README's robot-side code, against the online estimator; the features it imports pull in no training stack."""
+    import subprocess
+    import sys
+
+    import onnxruntime as ort
+
+    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "gbm", "--input", "proprio", "--window",
+                            "12", "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    export_model(tmp_path / "m", tmp_path / "slip.onnx")
+    from deepterra.features.streaming import StreamingInputs
+
+    session = ort.InferenceSession(str(tmp_path / "slip.onnx"))
+    meta = json.loads(session.get_modelmeta().custom_metadata_map["deepterra"])["meta"]
+    features = StreamingInputs(meta["input"], meta.get("signals"), meta.get("n_w", 1), meta["window"],
+                               channels=meta["channels"])
+    online = OnlineSlipEstimator(tmp_path / "m")
+    for row in make_log(80, seed=3).itertuples():
+        sample = {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")}
+        proba, label = session.run(["probabilities", "label"], {"input": features.push(row.time, sample)[None]})
+        name, expected = online.update(row.time, sample)
+        assert online.classes[int(label[0])] == name and np.abs(proba[0] - expected).max() <= 1e-4
+    loaded = subprocess.run([sys.executable, "-c", "import sys, deepterra.features.streaming, onnxruntime; "
+                             "print(sorted({'torch', 'sklearn', 'skl2onnx', 'pandas'} & set(sys.modules)))"],
+                            capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "[]"
+
+
+def test_terrain_map_takes_the_onnx_file(tmp_path, capsys, monkeypatch):
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    frames = rng.random((6, 48, 64)).astype(np.float32)
+    est = create("dtseg", epochs=1).fit(frames, (frames > 0.5).astype(np.uint8) * 2)
+    save_model(est, tmp_path / "seg", {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"],
+                                       "color": "gray"})
+    code, _, err = run_cli(["export", tmp_path / "seg", "--out", tmp_path / "seg.onnx"], capsys, monkeypatch)
+    assert code == 0, err
+    (tmp_path / "in").mkdir()
+    Image.fromarray((rng.random((40, 72)) * 255).astype(np.uint8)).save(tmp_path / "in" / "f.png")
+    maps = []
+    for i, source in enumerate((tmp_path / "seg", tmp_path / "seg.onnx")):
+        code, _, err = run_cli(["terrain", "map", tmp_path / "in", "--model", source, "--out", tmp_path / f"o{i}",
+                                "--quiet"], capsys, monkeypatch)
+        assert code == 0, err
+        maps.append(np.asarray(Image.open(tmp_path / f"o{i}" / "f_labels.png")))
+    np.testing.assert_array_equal(maps[0], maps[1])

@@ -298,3 +298,68 @@ def test_drive_layout(rows, bad, drop, manifest, cut, seed):
         if manifest is not None:
             _write(root / "manifest.csv", manifest)
         _check(lambda: load_drive(root))
+
+
+@pytest.fixture(scope="module")
+def exported_model(saved_model, tmp_path_factory):
+    from deepterra.studies.export import export_model
+
+    return export_model(saved_model, tmp_path_factory.mktemp("onnx") / "m.onnx")
+
+
+@FUZZ
+@given(cut=st.floats(0, 1), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4),
+       junk=st.one_of(st.none(), st.binary(max_size=80)))
+def test_onnx_files(exported_model, cut, flips, junk):
+    from deepterra.models.persist import load_model
+
+    data = bytearray(exported_model.read_bytes() if junk is None else junk)
+    for where, value in flips:
+        if data:
+            data[int(where * (len(data) - 1))] = value
+    with tempfile.TemporaryDirectory() as tmp:
+        path = _write(Path(tmp) / ODD_DIR / "m.onnx", bytes(data[:max(1, int(len(data) * cut))] if cut < 1 else data))
+        _check(lambda: load_model(path)[0].predict_proba(np.zeros((2, 4), np.float32)))
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    from test_bags import drive, write_bag
+    from rosbags.rosbag2 import StoragePlugin
+
+    root = tmp_path_factory.mktemp("bag")
+    return {"sqlite3": write_bag(root / "sqlite", drive(seconds=1.0)),
+            "mcap": write_bag(root / "mcap", drive(seconds=1.0), StoragePlugin.MCAP)}
+
+
+FIELDS = ["/imu/data:linear_acceleration.x", "/imu/data:angular_velocity.y", "/wheel/state:effort[0]",
+          "/wheel/state:velocity[9]", "/wheel/state:name[0]", "/odom:twist.twist.linear.x", "/odom:pose",
+          "/imu/data:header.stamp.sec", "/nope:x", "/imu/data:", "imu:data", "/imu/data:a..b", "/imu/data:x[-1]"]
+
+
+@FUZZ
+@given(storage=st.sampled_from(["sqlite3", "mcap"]),
+       channels=st.dictionaries(st.sampled_from(["torque", "accel_x", "gyro_y", "wheel_speed", "ground_speed"]),
+                                st.one_of(st.sampled_from(FIELDS), st.text(max_size=20)), max_size=5),
+       time=st.sampled_from(["header", "receive", "time", "x"]), clock=st.one_of(st.none(), st.sampled_from(FIELDS)),
+       cut=st.one_of(st.none(), st.floats(0, 1)), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)),
+                                                                  max_size=3))
+def test_ros2_bags(small_bag, storage, channels, time, clock, cut, flips):
+    import shutil
+
+    from deepterra.data.sources import load_signal_dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / ODD_DIR / "bag"
+        shutil.copytree(small_bag[storage], folder)
+        body = next(p for p in folder.iterdir() if p.suffix in (".db3", ".mcap"))
+        data = bytearray(body.read_bytes())
+        for where, value in flips:
+            data[int(where * (len(data) - 1))] = value
+        body.write_bytes(bytes(data[:int(len(data) * cut)] if cut is not None else data))
+        lines = [f"time = {json.dumps(time)}", "wheel_radius = 0.25"]
+        if clock is not None:
+            lines.append(f"clock = {json.dumps(clock.split(':')[0])}")
+        table = "\n".join(f"{role} = {json.dumps(spec)}" for role, spec in channels.items())
+        (folder / "deepterra.toml").write_text("[log]\n" + "\n".join(lines) + "\n[channels]\n" + table + "\n")
+        _check(lambda: load_signal_dataset(folder, require_slip=False))

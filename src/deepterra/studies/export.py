@@ -36,6 +36,8 @@ def export_model(model_dir: Path, out: Path) -> Path:
     if model_dir.suffix.lower() == ".onnx":
         raise DeepterraError(f"{model_dir}: already an ONNX file; expected a model folder written by a 'fit' command")
     est, meta = load_model(model_dir)
+    if not hasattr(est, "input_shape_"):
+        raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")
     study = meta.get("study")
     if study not in INPUT_BUILDERS:
         raise DeepterraError(f"{model_dir}: a model of study {study!r}; expected one of {', '.join(INPUT_BUILDERS)}")

@@ -109,7 +109,7 @@ def map_frames(model_dir, paths: list[Path], out, masks: Path | None = None, sho
         task = bar.add_task("mapping frames", total=len(files))
         labels = []
         for frame in frames:
-            labels.append(est.predict(frame[None])[0])
+            labels.append(est.predict(frame[None])[0].astype(np.uint8))  # an ONNX model answers int64
             bar.advance(task)
     summary = {"model": str(model_dir), "classes": classes, "n_frames": len(files)}
     with staged_dir(Path(out)) as stage:
