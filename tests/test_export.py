@@ -82,6 +82,21 @@ def test_regressors_answer_the_value(name, shape, tmp_path):
         exported.predict_proba(X)
 
 
+@pytest.mark.parametrize("shape,bands", [((32, 4), 0), ((120, 3), 8), ((7, 2), 3)])
+def test_the_window_statistics_graph_gives_the_same_float32_values(shape, bands):
+    """The trees compare these features with thresholds: one float32 step apart sends a sample down another branch."""
+    import onnxruntime as ort
+
+    from deepterra.models.classical import window_statistics
+    from deepterra.models.onnx import window_statistics_graph
+
+    rng = np.random.default_rng(0)
+    X = (rng.normal(size=(3000, *shape)) * rng.uniform(0.01, 100, shape[1]) + rng.normal(0, 10, shape[1]))
+    X = X.astype(np.float32)
+    graph = ort.InferenceSession(window_statistics_graph(*shape, bands).SerializeToString())
+    np.testing.assert_array_equal(graph.run(None, {"input": X})[0], window_statistics(X, bands))
+
+
 @pytest.mark.parametrize("name", ["svm", "gbm", "cnn1d"])
 def test_a_class_the_training_side_lacked_keeps_its_zero_column(name, tmp_path):
     est, X = _fitted(name, (32, 4), 3, {})
@@ -253,7 +268,8 @@ def test_the_robot_needs_only_onnxruntime_and_the_streaming_features(log_folder,
         proba, label = session.run(["probabilities", "label"], {"input": features.push(row.time, sample)[None]})
         name, expected = online.update(row.time, sample)
         assert online.classes[int(label[0])] == name and np.abs(proba[0] - expected).max() <= 1e-4
-    loaded = subprocess.run([sys.executable, "-c", "import sys, deepterra.features.streaming, onnxruntime; "
+    loaded = subprocess.run([sys.executable, "-c", "import sys, deepterra.features.streaming, deepterra.features.images, "
+                             "onnxruntime; "
                              "print(sorted({'torch', 'sklearn', 'skl2onnx', 'pandas'} & set(sys.modules)))"],
                             capture_output=True, text=True, check=True).stdout.strip()
     assert loaded == "[]"

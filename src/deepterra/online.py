@@ -15,12 +15,15 @@ Call :meth:`reset` at the start of each new recording (the causal features resta
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .features.streaming import StreamingInputs
+from .models.onnx import OnnxModel
 from .studies.proprio import ProprioStudy
 from .studies.slip import load_slip_model
 
@@ -33,8 +36,10 @@ class _OnlineEstimator:
     def __init__(self, model, meta: dict):
         self.model, self.meta = model, meta
         # One sample is too little work to share: a thread pool's wake-up (OpenMP in gradient boosting, BLAS)
-        # would cost more than the model itself, and the control loop owns the other cores.
-        self._threads = ThreadpoolController()
+        # would cost more than the model itself, and the control loop owns the other cores. An ONNX model was
+        # opened on one thread already; limiting the pools again would cost it ~10 us per sample.
+        self._one_thread = nullcontext if isinstance(model, OnnxModel) else partial(ThreadpoolController().limit,
+                                                                                    limits=1)
         self.reset()
 
     def reset(self) -> None:
@@ -50,7 +55,7 @@ class _OnlineEstimator:
     def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
         """The class and class probabilities after this sample."""
         x = self.inputs.push(t, sample)[None]
-        with self._threads.limit(limits=1):
+        with self._one_thread():
             return self._answer(x)
 
 

@@ -95,7 +95,9 @@ def window_statistics_graph(width: int, channels: int, spectral_bands: int):
             super().__init__()
             pos = np.array([10, 50, 90]) / 100 * (width - 1)
             self.lo, self.hi = np.floor(pos).astype(int).tolist(), np.ceil(pos).astype(int).tolist()
-            self.frac = (pos - np.floor(pos)).tolist()
+            self.upper = (pos - np.floor(pos) >= 0.5).tolist()  # NumPy's lerp works from the nearer end
+            # float64 tensors, not Python floats: the exporter would write those as float32 constants
+            self.register_buffer("frac", torch.from_numpy(pos - np.floor(pos)))
             n_bins = width // 2 + 1
             angle = 2 * np.pi * np.outer(np.arange(width), np.arange(n_bins)) / width
             taper = np.hanning(width)[:, None]
@@ -112,9 +114,9 @@ def window_statistics_graph(width: int, channels: int, spectral_bands: int):
             s = torch.sort(x, dim=1).values
             mean = x.mean(1)
             q = []
-            for lo, hi, t in zip(self.lo, self.hi, self.frac):  # NumPy's lerp: from the nearer end
-                a, b = s[:, lo], s[:, hi]
-                q.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+            for k, (lo, hi, upper) in enumerate(zip(self.lo, self.hi, self.upper)):
+                a, b, t = s[:, lo], s[:, hi], self.frac[k]
+                q.append(b - (b - a) * (1 - t) if upper else a + (b - a) * t)
             feats = [mean, x.std(1, correction=0), s[:, 0], s[:, -1], *q, x[:, -1], x[:, -1] - x[:, 0]]
             if spectral_bands:
                 centred = (x - mean[:, None]).transpose(1, 2)  # (n, C, W)
