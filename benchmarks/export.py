@@ -32,16 +32,19 @@ EPOCHS = 2
 
 
 def _compare(folder_model, onnx_model, X, batch: int = 256) -> dict:
-    """The largest difference of a class probability (a regressor: of its value) and the share of equal classes."""
-    diff, same, n = 0.0, 0, len(X)
+    """The largest difference of a class probability (a regressor: of its value) and the share of equal classes
+    (a classifier's)."""
+    diff, same, over, n = 0.0, 0, 0, len(X)
     regress = folder_model.task == "regress"
     for i in range(0, n, batch):
         answer = (lambda m: m.predict(X[i:i + batch])) if regress else (lambda m: m.predict_proba(X[i:i + batch]))
         a, b = answer(folder_model), answer(onnx_model)
-        diff = max(diff, float(np.abs(a - b).max()))
-        same += int((a == b).sum() if regress else (a.argmax(1) == b.argmax(1)).sum())
-    return {"max_probability_difference" if not regress else "max_value_difference": diff,
-            "same_class" if not regress else "same_value": same / n, "n": n}
+        gap = np.abs(a - b).reshape(len(a), -1).max(axis=1)
+        diff, over = max(diff, float(gap.max())), over + int((gap > 1e-4).sum())
+        same += 0 if regress else int((a.argmax(1) == b.argmax(1)).sum())
+    if regress:
+        return {"max_value_difference": diff, "over_1e-4": over, "n": n}
+    return {"max_probability_difference": diff, "same_class": same / n, "over_1e-4": over, "n": n}
 
 
 def _fit_and_export(study, data, model: str, kind: str, tmp: Path, epochs: int = EPOCHS) -> tuple[Path, Path]:
@@ -97,10 +100,11 @@ def _map_parity(data: Path, tmp: Path) -> dict:
     path = export_model(folder, folder.with_suffix(".onnx"))
     frames = load_ai4mars(data, split="val").images[:24]
     a, b = load_model(folder)[0], load_model(path)[0]
-    diff = max(float(np.abs(a.predict_proba(f[None]) - b.predict_proba(f[None])).max()) for f in frames)
+    gaps = [float(np.abs(a.predict_proba(f[None]) - b.predict_proba(f[None])).max()) for f in frames]
     same = float(np.mean([(a.predict(f[None]) == b.predict(f[None])).mean() for f in frames]))
     return {"study": "terrain-map", "data": data.name, "model": "dtseg", "input": "frame",
-            "max_probability_difference": diff, "same_class": same, "n": int(frames[..., 0].size)}
+            "max_probability_difference": max(gaps), "same_class": same,
+            "over_1e-4": sum(g > 1e-4 for g in gaps), "n": len(frames)}  # frames: same_class is the share of pixels
 
 
 def _median_seconds(fn, repeat: int) -> float:
@@ -118,22 +122,25 @@ def _slip_latency(tmp: Path, data, study) -> list[dict]:
     from deepterra.online import OnlineSlipEstimator
 
     ds = study.load(data)
-    run = max(ds.runs, key=len)
-    samples = [(float(run.time[i]), {r: float(v[i]) for r, v in run.channels.items()}) for i in range(len(run))][:3000]
     rows = []
     for model, kind in SLIP:
         folder = tmp / f"{study.name}-{model}-{kind}"
         row = {"model": model, "input": kind}
         for what, source in (("in_process", folder), ("onnx", folder.with_suffix(".onnx"))):
             est = OnlineSlipEstimator(source)
-            for t, s in samples[:200]:  # warm-up, and a full window of history
-                est.update(t, s)
             times = []
-            for t, s in samples[200:]:
-                t0 = time.perf_counter()
-                est.update(t, s)
-                times.append(time.perf_counter() - t0)
+            for run in ds.runs:  # DRIVE's runs are short: each recording from its start, the first 48 untimed
+                est.reset()
+                for i in range(len(run)):
+                    sample = {r: float(v[i]) for r, v in run.channels.items()}
+                    t0 = time.perf_counter()
+                    est.update(float(run.time[i]), sample)
+                    if i >= 48:
+                        times.append(time.perf_counter() - t0)
+                if len(times) >= 3000:
+                    break
             row[f"update_{what}_us"] = 1e6 * float(np.median(times))
+            row["timed_updates"] = len(times)
         onnx_model = load_model(folder.with_suffix(".onnx"), threads=1)[0]
         x = np.zeros((1, *onnx_model.input_shape_), np.float32)
         row["onnx_model_call_us"] = 1e6 * _median_seconds(lambda: onnx_model.predict_proba(x), 2000)
@@ -172,9 +179,9 @@ def _frame_latency() -> list[dict]:
 
 def _parity_row(r: dict) -> str:
     diff = r.get("max_probability_difference", r.get("max_value_difference"))
-    same = r.get("same_class", r.get("same_value"))
-    what = "" if "same_class" in r else " (slip value; share equal)"
-    return f"| {r['study']} | {r['data']} | {r['model']}{what} | {r['input']} | {diff:.1e} | {100 * same:.2f} % | {r['n']:,} |"
+    same, what = (f"{100 * r['same_class']:.2f} %", "") if "same_class" in r else ("—", " (regressor: slip value)")
+    return (f"| {r['study']} | {r['data']} | {r['model']}{what} | {r['input']} | {diff:.1e} | {r['over_1e-4']:,} | {same} "
+            f"| {r['n']:,} |")
 
 
 def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) -> dict:
@@ -194,8 +201,8 @@ def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if "parity" in stages:
-            show("| study | data | model | input | largest probability difference | same class | samples |\n"
-                 "|---|---|---|---|---|---|---|")
+            show("| study | data | model | input | largest probability difference | samples over 1e-4 | same class | "
+                 "samples |\n|---|---|---|---|---|---|---|---|")
             jobs = [lambda: _signal_parity(slip, slip_data, SLIP, tmp, slip_data),
                     lambda: _signal_parity(SlipStudy(target="slip", max_samples=15000), slip_data,
                                            [("gbm", "proprio")], tmp / "regress", slip_data)]
