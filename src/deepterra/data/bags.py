@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, DeepterraError
-from .signals import LABEL_ROLES, Run, SignalDataset
-from .tabular import CONFIG_NAME, LogMapping, with_derived
+from .signals import Run, SignalDataset
+from .tabular import CONFIG_NAME, LogMapping, signal_dataset, with_derived
 
 BAG_FILES = (".mcap", ".db3")
 TIME_SOURCES = ("header", "receive")
@@ -102,15 +102,18 @@ def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tupl
     """Per mapped topic: its message times [s] and each mapped field's values, in the bag's order."""
     from rosbags.highlevel import AnyReader
 
-    topics = {s.topic for s in specs}
-    out: dict[str, tuple[list, dict[str, list]]] = {t: ([], {s.role: [] for s in specs if s.topic == t}) for t in topics}
+    by_topic: dict[str, list[FieldSpec]] = {}
+    for s in specs:
+        by_topic.setdefault(s.topic, []).append(s)
+    topics = set(by_topic)
+    out: dict[str, tuple[list, dict[str, list]]] = {t: ([], {s.role: [] for s in by_topic[t]}) for t in topics}
     try:
         with AnyReader([bag]) as reader:
             have = {c.topic: c.msgtype for c in reader.connections}
             missing = sorted(topics - set(have))
             if missing:
                 listing = ", ".join(f"{t} ({m})" for t, m in sorted(have.items())) or "none"
-                role = next(s.role for s in specs if s.topic == missing[0])
+                role = by_topic[missing[0]][0].role
                 raise DataError(bag, f"no topic {missing[0]} (for {role}); the bag has {listing}")
             connections = [c for c in reader.connections if c.topic in topics]
             for conn, received, raw in reader.messages(connections=connections):
@@ -122,9 +125,8 @@ def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tupl
                 times, fields = out[conn.topic]
                 n = len(times)
                 times.append(received * 1e-9 if time_source == "receive" else _stamp(msg, conn.topic, bag))
-                for s in specs:
-                    if s.topic == conn.topic:
-                        fields[s.role].append(s.value(msg, bag, n))
+                for s in by_topic[conn.topic]:
+                    fields[s.role].append(s.value(msg, bag, n))
     except DeepterraError:
         raise
     except Exception as exc:  # a truncated or foreign file: SQLite, MCAP and YAML errors of several types
@@ -173,22 +175,22 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
             raise DataError(path, f"a ROS 2 bag needs a mapping of topics to roles: put a {CONFIG_NAME} with [channels] "
                                   "such as torque = \"/wheel/state:effort[0]\" beside it, or pass --config")
         mapping = LogMapping.from_toml(config)
-    where = path
     time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
     if time_source not in TIME_SOURCES:
-        raise DataError(where, f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
-                               "receive (the bag's receive time)")
+        raise DataError(path, f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
+                              "receive (the bag's receive time)")
     if not mapping.channels:
-        raise DataError(where, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
-    specs = [FieldSpec(role, text, where) for role, text in mapping.channels.items()]
+        raise DataError(path, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
+    specs = [FieldSpec(role, text, path) for role, text in mapping.channels.items()]
     if mapping.slip:
-        specs.append(FieldSpec("slip", mapping.slip, where))
+        specs.append(FieldSpec("slip", mapping.slip, path))
     roles = {s.role for s in specs}
     if require_slip and "slip" not in roles and not {"ground_speed", "wheel_speed"} <= roles:
-        raise DataError(where, "no slip ground truth: map slip, or ground_speed and wheel_speed (with wheel_radius)")
-    clock = mapping.clock
-    if clock is not None and clock not in {s.topic for s in specs}:
-        raise DataError(where, f"[log] clock = {clock!r}: not a mapped topic ({', '.join(sorted({s.topic for s in specs}))})")
+        raise DataError(path, "no slip ground truth: map slip, or ground_speed and wheel_speed (with wheel_radius)")
+    clock, mapped = mapping.clock, sorted({s.topic for s in specs})
+    if clock is not None and clock not in mapped:
+        raise DataError(path, f"[log] clock = {clock!r}: not a mapped topic ({', '.join(mapped)})")
+    names = {s.role: s.text for s in specs if s.role != "slip"}
 
     runs, dropped, sources, clocks = [], {"slip_outside_0_1": 0, "before_every_topic": 0}, {}, {}
     for bag in bags:
@@ -197,7 +199,6 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         t, data, early = _on_one_clock(bag, topics, busiest)
         dropped["before_every_topic"] += early
         given = data.pop("slip", None)
-        names = {s.role: s.text for s in specs if s.role != "slip"}
         slip = with_derived(bag, data, names, given, mapping, dropped, sources)
         runs.append(Run(run_id=bag.name, session=bag.name, time=t - t[0], channels=data, slip=slip,
                         meta={"file": str(bag), "time": time_source, "clock": busiest}))
@@ -207,11 +208,6 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
              + ", ".join(f"{c} ({min(r):.0f}-{max(r):.0f} Hz)" for c, r in clocks.items())
              + (f"; dropped {dropped['before_every_topic']} samples before every topic had a message"
                 if dropped["before_every_topic"] else "")]
-    labels = {s.text for s in specs if s.role == "slip" or s.role in LABEL_ROLES}
-    ds = SignalDataset(name=path.stem, runs=runs, source=str(path), dropped=dropped, sources=sources,
-                       label_sources=frozenset(labels), notes=notes)
-    if require_slip and ds.n_with_slip == 0:
-        raise DataError(where, "no sample with valid slip (expected values within [0, 1])")
-    if dropped["slip_outside_0_1"]:
-        ds.notes.append(f"dropped {dropped['slip_outside_0_1']} samples with slip outside [0, 1]")
-    return ds
+    what = f"field {mapping.slip!r}" if mapping.slip else "derived from ground_speed and wheel_speed"
+    return signal_dataset(path.stem, runs, path, dropped, sources, mapping.slip, what, mapping.slip_unit, require_slip,
+                          path, notes)

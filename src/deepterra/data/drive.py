@@ -127,10 +127,10 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
         raw = pd.read_csv(raw_path).iloc[1:]  # row 0 is an all-zero initialisation row
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
         raise DataError(raw_path, f"cannot read as gzip CSV ({type(exc).__name__})") from None
-    for col in ("imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}):
+    needed = ["imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}]
+    for col in needed:
         if col not in raw.columns:
             raise DataError(raw_path, f"missing column {col!r}")
-    needed = ["imu_acceleration_x", *{c for cols in RAW_SOURCES.values() for c in cols}]
     raw = raw[needed].apply(pd.to_numeric, errors="coerce")  # text in the raw log: that window finds no match
     ax = raw["imu_acceleration_x"].to_numpy(float)
     key = np.round(ax, 9)  # both tables went through CSV: equal to ~1e-15, not to the bit

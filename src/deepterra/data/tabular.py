@@ -128,14 +128,23 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     sources: dict[str, list[str]] = {}
     for file in files:
         runs += _load_file(file, mapping, dropped, require_slip, sources)
-    label_sources = {c for role, cols in sources.items() if role in LABEL_ROLES for c in cols}
-    label_sources |= {mapping.slip or "slip"}
-    ds = SignalDataset(name=name or path.stem.split(".")[0], runs=runs, source=str(path), dropped=dropped,
-                       sources=sources, label_sources=frozenset(label_sources))
+    where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
+    return signal_dataset(name or path.stem.split(".")[0], runs, path, dropped, sources, mapping.slip or "slip",
+                          f"column {mapping.slip or 'slip'!r}", mapping.slip_unit, require_slip, where)
+
+
+def signal_dataset(name: str, runs: list[Run], source: Path, dropped: dict, sources: dict[str, list[str]],
+                   slip_source: str | None, slip_what: str, slip_unit: str, require_slip: bool, where,
+                   notes: list[str] | None = None) -> SignalDataset:
+    """What a log loader returns: its runs, with the label sources marked (the slip's ``slip_source`` and those
+    of every label role), refused where slip is required and none is valid (``slip_what`` names where it came
+    from), and a note of the slip :func:`with_derived` dropped."""
+    labels = {c for role, cols in sources.items() if role in LABEL_ROLES for c in cols}
+    labels |= {slip_source} if slip_source else set()
+    ds = SignalDataset(name=name, runs=runs, source=str(source), dropped=dropped, sources=sources,
+                       label_sources=frozenset(labels), notes=list(notes or []))
     if require_slip and ds.n_with_slip == 0:
-        where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
-        raise DataError(where, f"no sample with valid slip (column {mapping.slip or 'slip'!r}, "
-                               f"expected values within [0, 1] as a {mapping.slip_unit})")
+        raise DataError(where, f"no sample with valid slip ({slip_what}, expected values within [0, 1] as a {slip_unit})")
     if dropped["slip_outside_0_1"]:
         ds.notes.append(f"dropped {dropped['slip_outside_0_1']} samples with slip outside [0, 1]")
     return ds

@@ -164,20 +164,18 @@ def trees_graph(hgb, n_features: int, classify: bool):
             tree, nodes = i * per_iteration + k, predictor.nodes
             if nodes["is_categorical"].any():
                 raise DeepterraError("gbm: categorical splits cannot be exported; the project's models use none")
-            for n, node in enumerate(nodes):
-                a["treeids"].append(tree)
-                a["nodeids"].append(n)
-                a["featureids"].append(int(node["feature_idx"]) if not node["is_leaf"] else 0)
-                a["modes"].append("LEAF" if node["is_leaf"] else "BRANCH_LEQ")
-                a["values"].append(float(node["num_threshold"]) if not node["is_leaf"] else 0.0)
-                a["true"].append(int(node["left"]) if not node["is_leaf"] else 0)
-                a["false"].append(int(node["right"]) if not node["is_leaf"] else 0)
-                a["missing"].append(int(node["missing_go_to_left"]) if not node["is_leaf"] else 0)
-                if node["is_leaf"]:
-                    t["treeids"].append(tree)
-                    t["nodeids"].append(n)
-                    t["ids"].append(k)
-                    t["weights"].append(float(node["value"]))
+            leaf = nodes["is_leaf"].astype(bool)
+            a["treeids"] += [tree] * len(nodes)
+            a["nodeids"] += list(range(len(nodes)))
+            a["modes"] += np.where(leaf, "LEAF", "BRANCH_LEQ").tolist()
+            for key, field in (("featureids", "feature_idx"), ("values", "num_threshold"), ("true", "left"),
+                               ("false", "right"), ("missing", "missing_go_to_left")):
+                a[key] += np.where(leaf, 0, nodes[field]).tolist()  # a leaf's split fields are unused: 0
+            leaves = np.flatnonzero(leaf)
+            t["treeids"] += [tree] * len(leaves)
+            t["nodeids"] += leaves.tolist()
+            t["ids"] += [k] * len(leaves)
+            t["weights"] += nodes["value"][leaves].tolist()
     base = np.asarray(hgb._baseline_prediction, np.float64).ravel()
     trees = helper.make_node(
         "TreeEnsembleRegressor", ["features64"], ["raw"], domain="ai.onnx.ml", n_targets=per_iteration,
@@ -310,8 +308,6 @@ class OnnxModel:
         except Exception as exc:  # onnxruntime raises its own unexported types
             raise DeepterraError(f"{path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
         self.input_shape_ = tuple(self.doc["input_shape"])
-        self.n_classes = len(self.doc["classes"]) if self.doc.get("classes") else None
-        self.classes_ = np.arange(self.n_classes or 0)
 
     def _run(self, name: str, X) -> np.ndarray:
         X = np.ascontiguousarray(X, dtype=np.float32)
