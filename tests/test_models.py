@@ -4,7 +4,7 @@ import torch
 from torch import nn
 
 from deepterra.models import REGISTRY, create
-from deepterra.models.nets import fit_temperature, multiply_adds
+from deepterra.models.nets import WEIGHTS_FILE, Dropout, fit_temperature, multiply_adds
 from deepterra.models.persist import load_model, save_model
 
 
@@ -94,6 +94,44 @@ def test_every_model_regresses_and_round_trips(name, tmp_path):
         est.predict_proba(X)
     save_model(est, tmp_path / "m", {})
     np.testing.assert_allclose(load_model(tmp_path / "m")[0].predict(X), pred, atol=1e-5)
+
+
+@pytest.mark.parametrize("p", [0.1, 0.35])
+def test_dropout_drops_a_share_p_scales_the_rest_and_is_seeded(p):
+    x = torch.ones(40, 16, 30, 30).to(memory_format=torch.channels_last)
+    drop = Dropout(p).train()
+    torch.manual_seed(3)
+    out = drop(x)
+    assert out.shape == x.shape and out.is_contiguous(memory_format=torch.channels_last)
+    kept = out != 0
+    assert abs(1 - kept.float().mean().item() - p) < 0.005  # 576,000 values
+    torch.testing.assert_close(out[kept], torch.full_like(out[kept], 1 / (1 - p)))
+    torch.manual_seed(3)
+    assert torch.equal(drop(x), out) and not torch.equal(drop(x), out)  # seeded; a new mask each call
+    assert torch.equal(drop.eval()(x), x)
+    grad, = torch.autograd.grad(Dropout(p).train()(x.requires_grad_()).sum(), x)
+    values = grad.unique()
+    assert len(values) == 2 and values[0] == 0 and values[1] == pytest.approx(1 / (1 - p))
+
+
+@pytest.mark.parametrize("name, shape", [("cnn1", (20, 20)), ("cnn2", (24, 24, 3))])
+def test_paper_cnn_weights_saved_channel_first_load_and_answer_the_same(name, shape, tmp_path):
+    """Weights saved before the paper CNNs flattened channels-last (no "flatten" in the file) are reordered."""
+    from safetensors.torch import load_file, save_file
+
+    rng = np.random.default_rng(0)
+    X, y = rng.standard_normal((60, *shape)).astype(np.float32), np.arange(60) % 3
+    est = _make(name, epochs=1).fit(X, y)
+    est.save_files(tmp_path)
+    tensors = load_file(str(tmp_path / WEIGHTS_FILE))
+    body = est.net_[:-3]  # up to the flatten
+    _, c, h, w = body[:-1](torch.zeros(1, *shape)).shape
+    key = f"net.{len(body)}.weight"
+    tensors[key] = tensors[key].reshape(-1, h, w, c).permute(0, 3, 1, 2).reshape(-1, c * h * w).contiguous()
+    save_file(tensors, str(tmp_path / WEIGHTS_FILE), metadata={"input_shape": ",".join(map(str, shape))})
+    old = _make(name)
+    old.load_files(tmp_path)
+    np.testing.assert_allclose(old.predict_proba(X), est.predict_proba(X), atol=1e-6)
 
 
 def test_multiply_adds_counts_convolutions_and_linear_layers():

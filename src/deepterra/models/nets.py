@@ -231,21 +231,30 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         tensors["mean"] = torch.from_numpy(self.mean_)
         tensors["scale"] = torch.from_numpy(self.scale_)
         tensors["temperature"] = torch.tensor([self.temperature_], dtype=torch.float64)
-        save_file(tensors, str(Path(folder) / WEIGHTS_FILE), metadata={"input_shape": ",".join(map(str, self.input_shape_))})
+        metadata = {"input_shape": ",".join(map(str, self.input_shape_)), **self._weights_metadata()}
+        save_file(tensors, str(Path(folder) / WEIGHTS_FILE), metadata=metadata)
 
     def load_files(self, folder: Path) -> None:
         from safetensors import safe_open
 
         path = str(Path(folder) / WEIGHTS_FILE)
         with safe_open(path, framework="pt") as fh:
-            shape = fh.metadata()["input_shape"]
+            metadata = fh.metadata()
         tensors = load_file(path)
-        self.input_shape_ = tuple(int(s) for s in shape.split(",") if s)
+        self.input_shape_ = tuple(int(s) for s in metadata["input_shape"].split(",") if s)
         self.mean_, self.scale_ = tensors.pop("mean").numpy(), tensors.pop("scale").numpy()
         self.temperature_ = float(tensors.pop("temperature", torch.ones(1))[0])
         self.classes_ = np.arange(self.n_classes)
         self.net_ = self._network(self.input_shape_).to(self.device)
-        self.net_.load_state_dict({k[4:]: v for k, v in tensors.items()})
+        self.net_.load_state_dict({k[4:]: v for k, v in self._upgrade(tensors, metadata).items()})
+
+    def _weights_metadata(self) -> dict[str, str]:
+        """What the weights file records beside the input shape: how to read the weights (see ``_upgrade``)."""
+        return {}
+
+    def _upgrade(self, tensors: dict, metadata: dict) -> dict:
+        """Weights saved by an earlier layout of this net, brought to the current one; unchanged by default."""
+        return tensors
 
 
     def _init_weights(self, net: nn.Module) -> None:
@@ -316,6 +325,27 @@ class DNNClassifier(_NetParams):
                              nn.Linear(100, self.n_outputs))
 
 
+class Dropout(nn.Module):
+    """Dropout whose mask, on a CPU, comes from 16 random bits per value drawn by NumPy's PCG64 (seeded from
+    PyTorch's generator, so a fixed seed still gives the same run): PyTorch's ``bernoulli_`` draws one
+    Mersenne-Twister number per value on one thread, 200 ms for a CNN1 batch's 23 million, a third of the whole
+    step; the bits take 12 ms. A value is kept with probability 1 - p rounded to 1/65,536. Elsewhere (a GPU) and
+    in evaluation, PyTorch's own dropout."""
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = float(p)
+
+    def forward(self, x):
+        if not self.training or x.device.type != "cpu" or not self.p:
+            return nn.functional.dropout(x, self.p, self.training)
+        seed = int(torch.randint(0, 2 ** 62, (1,)))
+        bits = np.random.default_rng(seed).bit_generator.random_raw(-(-x.numel() // 4)).view(np.int16)
+        bits = torch.from_numpy(bits[:x.numel()]).as_strided(x.shape, x.stride())  # x's own memory order
+        keep = bits >= round(self.p * 65536) - 32768
+        return x * keep.to(x.dtype).mul_(1 / (1 - self.p))
+
+
 class _Channels(nn.Module):
     """(n, L, C) -> (n, C, L); a plain feature vector (n, F) is a length-F sequence of one channel."""
 
@@ -340,7 +370,7 @@ class CNN1DClassifier(_NetParams):
             nn.Conv1d(128, 64, 3, padding="same"), nn.ReLU(),
             nn.Conv1d(64, 32, 3, padding="same"), nn.ReLU(),
             nn.MaxPool1d(2) if length >= 2 else nn.Identity(),
-            nn.Dropout(0.1), nn.Flatten(),
+            Dropout(0.1), nn.Flatten(),
             nn.Linear(32 * pooled, 100), nn.ReLU(),
             nn.Linear(100, self.n_outputs),
         )
@@ -356,7 +386,7 @@ class _CausalBlock(nn.Module):
         self.conv1 = nn.Conv1d(channels, channels, kernel, dilation=dilation, bias=False)
         self.conv2 = nn.Conv1d(channels, channels, kernel, dilation=dilation, bias=False)
         self.bn1, self.bn2 = nn.BatchNorm1d(channels), nn.BatchNorm1d(channels)
-        self.drop = nn.Dropout(dropout)
+        self.drop = Dropout(dropout)
 
     def forward(self, x):
         h = self.drop(torch.relu(self.bn1(self.conv1(nn.functional.pad(x, (self.pad, 0))))))
@@ -466,7 +496,7 @@ class _Image(nn.Module):
 
 
 class _ImageNet(_NetParams):
-    """Shared by the paper's two image CNNs: 3 x 3 'valid' convolutions (Keras' default), ReLU."""
+    """Shared by the image nets: the paper's settings by default, one standardisation over all pixels."""
 
     def __init__(self, n_classes: int = 11, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
                  random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32"):
@@ -475,36 +505,71 @@ class _ImageNet(_NetParams):
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
 
+
+class _FlattenHWC(nn.Module):
+    """(n, C, H, W) -> (n, H * W * C), channels fastest, as Keras flattens: a free view of the channels-last
+    maps the convolutions leave, whose gradient arrives channels-last too (flattening channel-first copied the
+    maps, and max-pool's backward, handed a channel-first gradient, ran at a third of its speed)."""
+
+    def forward(self, x):
+        return x.permute(0, 2, 3, 1).flatten(1)
+
+
+class _PaperCNN(_ImageNet):
+    """The paper's two image CNNs: 3 x 3 'valid' convolutions (Keras' default), ReLU, 2 x 2 max-pools, dropout,
+    dense 100, softmax."""
+
     def _features(self, channels: int) -> list[nn.Module]:
         raise NotImplementedError
 
     def _network(self, input_shape):
         channels = 1 if len(input_shape) == 2 else input_shape[2]
-        body = nn.Sequential(_Image(), *self._features(channels), nn.Flatten())
+        body = nn.Sequential(_Image(), *self._features(channels), _FlattenHWC())
         with torch.no_grad():
             flat = body(torch.zeros(1, *input_shape)).shape[1]
         return nn.Sequential(*body, nn.Linear(flat, 100), nn.ReLU(), nn.Linear(100, self.n_outputs))
 
+    def _weights_metadata(self):
+        return {"flatten": "hwc"}
+
+    def _upgrade(self, tensors, metadata):
+        """Weights saved before the features were flattened channels-last: the dense layer's columns reordered
+        from (C, H, W) to (H, W, C), so the net answers as it did."""
+        if metadata.get("flatten") == "hwc":
+            return tensors
+        body = nn.Sequential(_Image(), *self._features(1 if len(self.input_shape_) == 2 else self.input_shape_[2]))
+        with torch.no_grad():
+            _, c, h, w = body(torch.zeros(1, *self.input_shape_)).shape
+        key = f"net.{len(body) + 1}.weight"  # the first Linear, after the body and the flatten
+        tensors[key] = tensors[key].reshape(-1, c, h, w).permute(0, 2, 3, 1).reshape(-1, c * h * w).contiguous()
+        return tensors
+
 
 def _conv(cin, cout):
-    return [nn.Conv2d(cin, cout, 3), nn.ReLU(inplace=True)]  # in place: one activation tensor less per layer
+    # ReLU out of place: in bf16, PyTorch's in-place ReLU ran at half the speed of the out-of-place one
+    return [nn.Conv2d(cin, cout, 3), nn.ReLU()]
+
+
+def _conv_pool(cin, cout):
+    """A convolution, then max-pool before the ReLU: the same values (ReLU is monotone), on a quarter of the
+    pixels."""
+    return [nn.Conv2d(cin, cout, 3), nn.MaxPool2d(2), nn.ReLU()]
 
 
 @register("cnn1")
-class CNN1Classifier(_ImageNet):
+class CNN1Classifier(_PaperCNN):
     """The paper's CNN1: conv 32, 32, 64, 64 -> 2 x 2 max-pool -> dropout 0.25 -> dense 100 -> softmax."""
 
     def _features(self, c):
-        return [*_conv(c, 32), *_conv(32, 32), *_conv(32, 64), *_conv(64, 64), nn.MaxPool2d(2), nn.Dropout(0.25)]
+        return [*_conv(c, 32), *_conv(32, 32), *_conv(32, 64), *_conv_pool(64, 64), Dropout(0.25)]
 
 
 @register("cnn2")
-class CNN2Classifier(_ImageNet):
+class CNN2Classifier(_PaperCNN):
     """The paper's CNN2: conv 32, 32 -> pool -> conv 64, 64 -> pool -> dropout 0.35 -> dense 100 -> softmax."""
 
     def _features(self, c):
-        return [*_conv(c, 32), *_conv(32, 32), nn.MaxPool2d(2), *_conv(32, 64), *_conv(64, 64), nn.MaxPool2d(2),
-                nn.Dropout(0.35)]
+        return [*_conv(c, 32), *_conv_pool(32, 32), *_conv(32, 64), *_conv_pool(64, 64), Dropout(0.35)]
 
 
 def multiply_adds(net: nn.Module, input_shape: tuple[int, ...]) -> int:
@@ -569,7 +634,7 @@ class _DTNet(nn.Module):
         stem, stages = mobile_encoder(channels, widths, blocks, expand)
         self.net = nn.Sequential(_Image(), stem, *stages, nn.Conv2d(widths[-1], head, 1, bias=False),
                                  nn.BatchNorm2d(head), nn.Hardswish(), nn.AdaptiveAvgPool2d(1), nn.Flatten(),
-                                 nn.Dropout(dropout), nn.Linear(head, n_out))
+                                 Dropout(dropout), nn.Linear(head, n_out))
 
     def forward(self, x):
         return self.net(x)
