@@ -145,6 +145,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
             history[f"val_{metric}"], history["val_loss"] = [], []
         if eval_set is not None:
             history[f"test_{metric}"] = []
+            Xe, ye = self._prepare(eval_set[0]), np.asarray(eval_set[1])
         best, best_state, since_best = np.inf, None, 0
         for epoch in range(self.epochs):
             self.net_.train()
@@ -177,9 +178,10 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                     best_state = {k: v.detach().clone() for k, v in self.net_.state_dict().items()}
                 else:
                     since_best += 1
-            if eval_set is not None:
-                pred, truth = self.predict(eval_set[0]), np.asarray(eval_set[1])
-                history[f"test_{metric}"].append(float(np.abs(pred - truth).mean() if regress else (pred == truth).mean()))
+            if eval_set is not None:  # in the training precision: a curve, not the final score (always fp32)
+                out = self._logits(Xe, bf16).float().cpu().numpy()
+                history[f"test_{metric}"].append(float(np.abs(out[:, 0] - ye).mean() if regress
+                                                       else (out.argmax(1) == ye).mean()))
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
             if self.patience is not None and since_best > self.patience:
@@ -192,11 +194,12 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         return self
 
     @torch.no_grad()
-    def _logits(self, Xt: torch.Tensor) -> torch.Tensor:
-        """Raw outputs of prepared inputs, in chunks (no temperature)."""
+    def _logits(self, Xt: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+        """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked."""
         self.net_.eval()
         step = self.predict_batch
-        return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
+        with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
+            return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
 
     def _outputs(self, X) -> np.ndarray:
         return self._logits(self._prepare(X)).cpu().numpy().astype(float)
