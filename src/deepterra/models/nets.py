@@ -332,8 +332,8 @@ class DNNClassifier(_NetParams):
 class Dropout(nn.Module):
     """Dropout whose mask, on a CPU, comes from 16 random bits per value drawn by NumPy's PCG64 (seeded from
     PyTorch's generator, so a fixed seed still gives the same run): PyTorch's ``bernoulli_`` draws one
-    Mersenne-Twister number per value on one thread, 200 ms for a CNN1 batch's 23 million, a third of the whole
-    step; the bits take 12 ms. A value is kept with probability 1 - p rounded to 1/65,536. Elsewhere (a GPU) and
+    Mersenne-Twister number per value on one thread, 200-260 ms for a CNN1 batch's 23 million values (of a 1.4 s
+    step in bf16); the bits take 12 ms. A value is kept with probability 1 - p rounded to 1/65,536. Elsewhere (a GPU) and
     in evaluation, PyTorch's own dropout."""
 
     def __init__(self, p: float):
