@@ -1,7 +1,8 @@
 """Where the protocol's runs execute: one after the other, in ``jobs`` local processes (joblib's loky), or on a
 Dask distributed cluster (``scheduler``). The runs are independent and each is seeded by its number, and every
 worker keeps the parent's thread count, so for a fixed seed local processes give the serial run's results; in a
-Dask worker a net's probabilities can differ in the 7th digit (its predictions do not), cause not yet found.
+Dask worker a net's probabilities can differ in the 7th digit (its predictions do not), cause not yet found
+(seen once; not the thread count, a non-main thread, denormal flushing or input alignment, which were tried).
 
     with Runner(jobs=2) as runner:                   # or Runner(scheduler="tcp://host:8786")
         for record in runner.map(fit_and_score, tasks):  # in task order, as each finishes
