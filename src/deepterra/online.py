@@ -23,7 +23,6 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .features.streaming import StreamingInputs
-from .models.onnx import OnnxModel
 from .studies.proprio import ProprioStudy
 from .studies.slip import load_slip_model
 
@@ -37,9 +36,9 @@ class _OnlineEstimator:
         self.model, self.meta = model, meta
         # One sample is too little work to share: a thread pool's wake-up (OpenMP in gradient boosting, BLAS)
         # would cost more than the model itself, and the control loop owns the other cores. An ONNX model was
-        # opened on one thread already; limiting the pools again would cost it ~10 us per sample.
-        self._one_thread = nullcontext if isinstance(model, OnnxModel) else partial(ThreadpoolController().limit,
-                                                                                    limits=1)
+        # opened on one thread already (it says so); limiting the pools again would cost it ~10 us per sample.
+        self._one_thread = nullcontext if getattr(model, "threads_set", False) else partial(
+            ThreadpoolController().limit, limits=1)
         self.reset()
 
     def reset(self) -> None:

@@ -293,6 +293,9 @@ class OnnxModel:
     """An exported model run by ONNX Runtime, behind the estimator contract's ``predict`` and ``predict_proba``.
     ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share)."""
 
+    #: The session's thread pools are set when it opens: callers need not limit them (see deepterra.online).
+    threads_set = True
+
     def __init__(self, path: Path, threads: int | None = None):
         import onnxruntime as ort
 
