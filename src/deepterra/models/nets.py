@@ -20,7 +20,6 @@ from torch import nn
 
 from .classical import check_task
 from .compute import heap_allocations, resolve_precision
-from .optim import Adadelta
 from .registry import register
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -52,7 +51,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
     def _optimizer(self, params):
         """Keras 2.x's Adadelta, as the paper trained."""
-        return Adadelta(params, lr=self.learning_rate, rho=0.95, eps=1e-7)
+        return torch.optim.Adadelta(params, lr=self.learning_rate, rho=0.95, eps=1e-7)
 
     def _scheduler(self, opt, steps: int):
         """A learning-rate schedule stepped once per batch; none for the paper's nets."""
