@@ -100,8 +100,9 @@ def _map_parity(data: Path, tmp: Path) -> dict:
     path = export_model(folder, folder.with_suffix(".onnx"))
     frames = load_ai4mars(data, split="val").images[:24]
     a, b = load_model(folder)[0], load_model(path)[0]
-    gaps = [float(np.abs(a.predict_proba(f[None]) - b.predict_proba(f[None])).max()) for f in frames]
-    same = float(np.mean([(a.predict(f[None]) == b.predict(f[None])).mean() for f in frames]))
+    answers = [(a.predict_proba(f[None]), b.predict_proba(f[None])) for f in frames]  # (1, classes, H, W) each
+    gaps = [float(np.abs(pa - pb).max()) for pa, pb in answers]
+    same = float(np.mean([(pa.argmax(1) == pb.argmax(1)).mean() for pa, pb in answers]))
     return {"study": "terrain-map", "data": data.name, "model": "dtseg", "input": "frame",
             "max_probability_difference": max(gaps), "same_class": same,
             "over_1e-4": sum(g > 1e-4 for g in gaps), "n": len(frames)}  # frames: same_class is the share of pixels

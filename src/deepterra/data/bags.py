@@ -209,5 +209,5 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
              + (f"; dropped {dropped['before_every_topic']} samples before every topic had a message"
                 if dropped["before_every_topic"] else "")]
     what = f"field {mapping.slip!r}" if mapping.slip else "derived from ground_speed and wheel_speed"
-    return signal_dataset(path.stem, runs, path, dropped, sources, mapping.slip, what, mapping.slip_unit, require_slip,
-                          path, notes)
+    return signal_dataset(path.stem, runs, path, dropped, sources, slip_source=mapping.slip, slip_what=what,
+                          slip_unit=mapping.slip_unit, require_slip=require_slip, where=path, notes=notes)

@@ -129,8 +129,9 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     for file in files:
         runs += _load_file(file, mapping, dropped, require_slip, sources)
     where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
-    return signal_dataset(name or path.stem.split(".")[0], runs, path, dropped, sources, mapping.slip or "slip",
-                          f"column {mapping.slip or 'slip'!r}", mapping.slip_unit, require_slip, where)
+    return signal_dataset(name or path.stem.split(".")[0], runs, path, dropped, sources,
+                          slip_source=mapping.slip or "slip", slip_what=f"column {mapping.slip or 'slip'!r}",
+                          slip_unit=mapping.slip_unit, require_slip=require_slip, where=where)
 
 
 def signal_dataset(name: str, runs: list[Run], source: Path, dropped: dict, sources: dict[str, list[str]],

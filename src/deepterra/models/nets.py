@@ -256,7 +256,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         return {}
 
     def _upgrade(self, tensors: dict, metadata: dict) -> dict:
-        """Weights saved by an earlier layout of this net, brought to the current one; unchanged by default."""
+        """Weights saved by an earlier layout of this net, brought to the current one (``net_``, built for the
+        current layout, is there to look at); unchanged by default."""
         return tensors
 
 
@@ -540,10 +541,10 @@ class _PaperCNN(_ImageNet):
         from (C, H, W) to (H, W, C), so the net answers as it did."""
         if metadata.get("flatten") == "hwc":
             return tensors
-        body = nn.Sequential(_Image(), *self._features(1 if len(self.input_shape_) == 2 else self.input_shape_[2]))
+        features, first_dense = self.net_[:-4], len(self.net_) - 3  # the net: features, flatten, dense, ReLU, dense
         with torch.no_grad():
-            _, c, h, w = body(torch.zeros(1, *self.input_shape_)).shape
-        key = f"net.{len(body) + 1}.weight"  # the first Linear, after the body and the flatten
+            _, c, h, w = features(torch.zeros(1, *self.input_shape_)).shape
+        key = f"net.{first_dense}.weight"
         tensors[key] = tensors[key].reshape(-1, c, h, w).permute(0, 2, 3, 1).reshape(-1, c * h * w).contiguous()
         return tensors
 
