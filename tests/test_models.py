@@ -4,7 +4,8 @@ import torch
 from torch import nn
 
 from deepterra.models import REGISTRY, create
-from deepterra.models.nets import WEIGHTS_FILE, Dropout, fit_temperature, multiply_adds
+from deepterra.models import nets
+from deepterra.models.nets import WEIGHTS_FILE, Dropout, fit_temperature, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
 
 
@@ -139,6 +140,29 @@ def test_multiply_adds_counts_convolutions_and_linear_layers():
     assert multiply_adds(net, (1, 5, 5)) == 3 * 3 * 2 * 9 + 18 * 4
     depthwise = nn.Conv2d(8, 8, 3, padding=1, groups=8)
     assert multiply_adds(depthwise, (8, 4, 4)) == 4 * 4 * 8 * 9
+
+
+def test_largest_activation_is_the_largest_layer_output_of_one_sample():
+    net = nn.Sequential(nn.Linear(5, 7), nn.ReLU(), nn.Linear(7, 2))
+    assert largest_activation(net, (5,)) == 7
+    # CNN1 on 32 px: 'valid' 3 x 3 convolutions of 32, 32, 64, 64 channels; the third's 64 x 26 x 26 map is largest
+    assert largest_activation(create("cnn1")._network((32, 32)), (32, 32)) == 64 * 26 * 26
+
+
+def test_prediction_runs_in_chunks_within_the_activation_budget_and_answers_the_same(monkeypatch):
+    X, y = _blobs(60, (32, 32))
+    est = _make("cnn1").fit(X, y)
+    whole = est.predict_proba(X)
+    chunks = []
+    est.net_.register_forward_pre_hook(lambda m, args: chunks.append(len(args[0])))
+    per_sample = est.activation_size_ * 4  # fp32
+    monkeypatch.setattr(nets, "PREDICT_ACTIVATION_BYTES", 7 * per_sample + 1)
+    np.testing.assert_allclose(est.predict_proba(X), whole, atol=1e-5)
+    assert chunks == [7] * 8 + [4]
+    monkeypatch.setattr(nets, "PREDICT_ACTIVATION_BYTES", 1)  # less than one sample: still one at a time
+    chunks.clear()
+    est.predict(X[:3])
+    assert chunks == [1, 1, 1]
 
 
 @pytest.mark.parametrize("shape", [(128, 128), (128, 128, 3)])

@@ -23,6 +23,9 @@ from .compute import heap_allocations, resolve_precision
 from .registry import register
 
 WEIGHTS_FILE = "weights.safetensors"
+#: Prediction runs in chunks whose largest activation stays within this: CNN1 scored 1,000 images a chunk
+#: (2 GB a feature map) at 70 img/s, 25-50 a chunk at 400 (bf16, two cores; BENCHMARKS.md).
+PREDICT_ACTIVATION_BYTES = 64 * 2**20
 
 
 class TorchClassifier(ClassifierMixin, BaseEstimator):
@@ -72,7 +75,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     patience: int | None = None
     label_smoothing = 0.0
 
-    #: Samples per forward pass when predicting (a segmentation net's whole frames need fewer).
+    #: Samples per forward pass when predicting, at most (a segmentation net's whole frames need fewer); fewer
+    #: where the largest activation would pass PREDICT_ACTIVATION_BYTES.
     predict_batch = 1000
 
     def _augment(self, xb: torch.Tensor, yb: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,11 +130,9 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.input_shape_ = tuple(X.shape[1:])
         self.classes_ = np.arange(self.n_classes)
         self.temperature_ = 1.0
-        self.net_ = self._network(self.input_shape_).to(self.device)
-        self._init_weights(self.net_)
+        self._build_net(init=True)
         self.precision_ = resolve_precision(self.precision, self.device, self.bf16_pays)
         bf16 = self.precision_ == "bf16"
-        self.net_ = self.net_.to(memory_format=torch.channels_last)  # oneDNN's convolutions are fastest in NHWC
         opt = self._optimizer(self.net_.parameters())
         regress = self.task == "regress"
         loss_fn = self._loss()
@@ -197,7 +199,8 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     def _logits(self, Xt: torch.Tensor, bf16: bool = False) -> torch.Tensor:
         """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked."""
         self.net_.eval()
-        step = self.predict_batch
+        per_sample = self.activation_size_ * (2 if bf16 else 4)  # bytes of the largest activation
+        step = max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))
         with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
             return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
 
@@ -248,8 +251,17 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         self.mean_, self.scale_ = tensors.pop("mean").numpy(), tensors.pop("scale").numpy()
         self.temperature_ = float(tensors.pop("temperature", torch.ones(1))[0])
         self.classes_ = np.arange(self.n_classes)
-        self.net_ = self._network(self.input_shape_).to(self.device)
+        self._build_net(init=False)
         self.net_.load_state_dict({k[4:]: v for k, v in self._upgrade(tensors, metadata).items()})
+
+    def _build_net(self, init: bool) -> None:
+        """``net_`` for ``input_shape_``, initialised or not, channels-last (oneDNN's convolutions are fastest in
+        NHWC), and the size of its largest activation, which sizes prediction's chunks."""
+        net = self._network(self.input_shape_).to(self.device)
+        if init:
+            self._init_weights(net)  # before channels-last: the initialisers fill a tensor in memory order
+        self.net_ = net.to(memory_format=torch.channels_last)
+        self.activation_size_ = largest_activation(self.net_, self.input_shape_)
 
     def _weights_metadata(self) -> dict[str, str]:
         """What the weights file records beside the input shape: how to read the weights (see ``_upgrade``)."""
@@ -576,12 +588,26 @@ class CNN2Classifier(_PaperCNN):
         return [*_conv(c, 32), *_conv_pool(32, 32), *_conv(32, 64), *_conv_pool(64, 64), Dropout(0.35)]
 
 
+def _one_sample(net: nn.Module, input_shape: tuple[int, ...], hook: Callable) -> None:
+    """One zero sample through ``net`` in eval mode, ``hook(module, output)`` called on every leaf module."""
+    hooks = [m.register_forward_hook(lambda m, i, out: hook(m, out)) for m in net.modules() if not list(m.children())]
+    was_training = net.training
+    try:
+        net.eval()
+        with torch.no_grad():
+            net(torch.zeros(1, *input_shape))
+    finally:
+        net.train(was_training)
+        for h in hooks:
+            h.remove()
+
+
 def multiply_adds(net: nn.Module, input_shape: tuple[int, ...]) -> int:
     """Multiply-accumulate operations of one forward pass of one sample, counted over the convolutions and
     linear layers (what dominates; normalisation, activations and pooling are left out)."""
     total = 0
 
-    def count(module, inputs, output):
+    def count(module, output):
         nonlocal total
         if isinstance(module, nn.Conv2d | nn.Conv1d):
             kernel = int(np.prod(module.kernel_size))
@@ -589,17 +615,21 @@ def multiply_adds(net: nn.Module, input_shape: tuple[int, ...]) -> int:
         elif isinstance(module, nn.Linear):
             total += module.in_features * module.out_features
 
-    hooks = [m.register_forward_hook(count) for m in net.modules() if isinstance(m, nn.Conv2d | nn.Conv1d | nn.Linear)]
-    try:
-        was_training = net.training
-        net.eval()
-        with torch.no_grad():
-            net(torch.zeros(1, *input_shape))
-        net.train(was_training)
-    finally:
-        for h in hooks:
-            h.remove()
+    _one_sample(net, input_shape, count)
     return total
+
+
+def largest_activation(net: nn.Module, input_shape: tuple[int, ...]) -> int:
+    """Values in the largest output of any layer, for one sample: what sizes a forward pass's working set."""
+    largest = 0
+
+    def measure(module, output):
+        nonlocal largest
+        if isinstance(output, torch.Tensor):
+            largest = max(largest, output[0].numel())
+
+    _one_sample(net, input_shape, measure)
+    return largest
 
 
 class _InvertedResidual(nn.Module):
