@@ -1,4 +1,5 @@
-"""Markdown tables from study results: ``python benchmarks/tables.py OUT_DIR [OUT_DIR …]``.
+"""Markdown tables from study results: ``python benchmarks/tables.py OUT_DIR [OUT_DIR …]`` (a study's folder, or
+``deepterra reproduce``'s, which gives one table per study).
 
 One row per (model, input) of each ``OUT_DIR/results.json`` (any study): accuracy, balanced accuracy and
 macro-F1 with the majority baseline beside them, ECE, the open-set AUROC where it was measured, regression errors
@@ -44,4 +45,6 @@ def table(study: dict) -> str:
 
 if __name__ == "__main__":
     for folder in sys.argv[1:]:
-        print(table(json.loads((Path(folder) / "results.json").read_text())), end="\n\n")
+        doc = json.loads((Path(folder) / "results.json").read_text())
+        for study in doc["studies"] + doc["beyond"] if "studies" in doc else [doc]:  # a reproduce folder: each study
+            print(table(study), end="\n\n")

@@ -112,3 +112,10 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
             for d in (reference, killed))
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), f"killed after {kill_after} runs"
     assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))
+
+
+def test_the_cpu_estimate_times_the_image_cnns_on_the_profiles_shapes():
+    tiny = rp.Profile("tiny", slip_runs=1, slip_epochs=1, slip_max_samples=10, terrain_runs=1, terrain_epochs=2,
+                      terrain_per_class=2, terrain_raw_size=16, terrain_batch=4)
+    hours = rp.estimate_hours(tiny, "fp32")
+    assert 0 < hours < 0.01  # two tiny CNN runs per split: seconds, not hours

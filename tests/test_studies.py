@@ -61,3 +61,28 @@ def test_the_report_section_comes_from_the_study(tmp_path):
     assert [cap.split(" — ")[0] for cap, _ in figures][:2] == [
         "Terrain from proprioception", "Terrain from proprioception: confusion matrix of GBM (proprio)"]
     assert all(p.exists() for _, p in figures) and np.all([p.suffix == ".png" for _, p in figures])
+
+
+def test_the_evaluation_bar_moves_with_each_epoch_of_a_net_and_ends_at_every_run():
+    from deepterra.evaluation.protocol import Protocol
+    from deepterra.studies.common import run_grid
+
+    class Bar:  # records what a rich Progress would be told
+        def __init__(self):
+            self.completed = []
+
+        def add_task(self, description, total):
+            self.total = total
+
+        def update(self, task, completed=None, description=None):
+            if completed is not None:
+                self.completed.append(completed)
+
+    rng = np.random.default_rng(0)
+    y = np.arange(60) % 3
+    X = (rng.standard_normal((60, 4)) + y[:, None]).astype(np.float32)
+    bar = Bar()
+    run_grid([("svm", "x"), ("dnn", "x")], {"x": X}, y, None, Protocol(runs=2, split="random"), 3, bar, epochs=4)
+    assert bar.total == 4
+    assert bar.completed == sorted(bar.completed) and bar.completed[-1] == 4
+    assert {1, 2} <= set(bar.completed) and 2.25 in bar.completed and 3.75 in bar.completed  # svm runs; dnn epochs

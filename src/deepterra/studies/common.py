@@ -47,6 +47,12 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     n_runs = len(splits)
     task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
     held_out = protocol.held_out(groups)
+    done = [0]  # runs finished, stored ones included
+
+    def finished(i):
+        done[0] += 1
+        bar.update(task, completed=done[0])
+
     results = []
     for name, kind in pairs:
         # the protocol's own settings, then the study's by model and by (model, input); for classifiers only
@@ -59,14 +65,15 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
             est = factory(i)
             label = f"{name} · {kind} · {what} · run {i + 1}/{n_runs}"
             bar.update(task, description=label)
-            if hasattr(est, "on_epoch"):
-                est.on_epoch = lambda e, n: bar.update(task, description=f"{label} · epoch {e}/{n}")
+            if hasattr(est, "on_epoch"):  # each epoch a share of a run: the bar, and its eta, move during long runs
+                start = done[0]
+                est.on_epoch = lambda e, n: bar.update(task, completed=start + e / n,
+                                                       description=f"{label} · epoch {e}/{n}")
             return est
 
         # in-process runs show each epoch; runs sent to other processes take the plain (picklable) factory
         ev = evaluate(make if runner.serial else factory, inputs[kind], y, splits, n_classes, name, kind,
-                      on_run=lambda i: bar.advance(task), store=store, target=target, classify=classify,
-                      groups=groups, runner=runner)
+                      on_run=finished, store=store, target=target, classify=classify, groups=groups, runner=runner)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         net = create(name)
         if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)
@@ -77,7 +84,7 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
             ev.extra["held_out"] = held_out
         if with_open_set:
             ev.extra["open_set"] = open_set(lambda i: make(i, what="open set"), inputs[kind], y, splits, n_classes,
-                                            on_run=lambda i: bar.advance(task), groups=groups)
+                                            on_run=finished, groups=groups)
         results.append(ev.to_dict())
     return results
 

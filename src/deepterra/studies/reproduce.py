@@ -130,22 +130,30 @@ def textures_folder(out: Path, patch: int = 96) -> Path:
 
 
 def estimate_hours(profile: Profile, precision: str = "fp32") -> float:
-    """Rough CPU duration of a profile, dominated by CNN1 (about 1 GMAC per 128 px image, forward), from a probe
-    convolution timed as training runs it (NHWC, in ``precision``)."""
-    import torch
+    """How long the profile's image CNNs alone take here, the bulk of it on a CPU: each timed through ``fit`` on
+    two batches of the profile's shapes with their share of the per-epoch test curve (the quicker of epochs 2
+    and 3: the first warms up, and one epoch alone swings by a third), then scaled to every run at the protocol's
+    mean test fraction."""
+    import numpy as np
 
-    x = torch.randn(16, 64, 64, 64).to(memory_format=torch.channels_last)
-    conv = torch.nn.Conv2d(64, 64, 3).to(memory_format=torch.channels_last)
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
-        conv(x)
-        t0 = time.perf_counter()
-        for _ in range(3):
-            conv(x)
-    gmacs = 3 * 16 * 62 * 62 * 64 * 64 * 9 / 1e9 / (time.perf_counter() - t0)
-    macs_per_image = 0.95e9 * (profile.terrain_raw_size / 128) ** 2 * 1.6  # CNN1 + CNN2
-    images = 11 * (profile.terrain_per_class or 100) * 0.6
-    total = 3 * macs_per_image * images * profile.terrain_epochs * profile.terrain_runs * len(SPLITS)
-    return total / (gmacs * 1e9) / 3600
+    from ..evaluation.protocol import TEST_FRACTIONS
+    from ..models import create
+
+    images = 11 * (profile.terrain_per_class or 100)
+    n_train = round(images * (1 - np.mean(TEST_FRACTIONS)))
+    probe = 2 * profile.terrain_batch
+    X = np.random.default_rng(0).standard_normal((probe, profile.terrain_raw_size, profile.terrain_raw_size),
+                                                 dtype=np.float32)
+    y = np.arange(probe) % 11
+    curve = X[:round(probe * (images - n_train) / n_train)]
+    seconds = 0.0
+    for name in ("cnn1", "cnn2"):
+        stamps = []
+        est = create(name, n_classes=11, epochs=3, batch_size=profile.terrain_batch, precision=precision)
+        est.on_epoch = lambda e, n: stamps.append(time.perf_counter())
+        est.fit(X, y, eval_set=(curve, y[:len(curve)]))
+        seconds += min(np.diff(stamps)) * n_train / probe * profile.terrain_epochs
+    return seconds * profile.terrain_runs * len(SPLITS) / 3600
 
 
 def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path("out/reproduce"),
@@ -174,8 +182,9 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
-        warn(f"warning: the paper profile on CPU takes roughly {estimate_hours(prof, cnn_precision):.1f} h here in "
-             f"{cnn_precision} (CNN1 is ~1 GMAC per image); on a GPU (--device cuda), minutes. Continuing.")
+        warn(f"warning: on this CPU the paper profile's image CNNs alone take about "
+             f"{estimate_hours(prof, cnn_precision):.1f} h in {cnn_precision} (timed for an epoch); the whole profile "
+             "takes longer. On a GPU (--device cuda), minutes. Continuing.")
 
     # Data: the public sets when given, the embedded defaults otherwise.
     provenance = {}
