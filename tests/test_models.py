@@ -135,6 +135,20 @@ def test_paper_cnn_weights_saved_channel_first_load_and_answer_the_same(name, sh
     np.testing.assert_allclose(old.predict_proba(X), est.predict_proba(X), atol=1e-6)
 
 
+def test_slip_cnn_weights_saved_with_1d_kernels_load_and_answer_the_same(tmp_path):
+    """Weights saved when the slip CNN's convolutions were 1-D (no "conv" in the file) get their row axis."""
+    from safetensors.torch import load_file, save_file
+
+    X, y = _blobs(60, WINDOW)
+    est = _make("cnn1d", epochs=1).fit(X, y)
+    est.save_files(tmp_path)
+    tensors = {k: v.squeeze(2) if v.ndim == 4 else v for k, v in load_file(str(tmp_path / WEIGHTS_FILE)).items()}
+    save_file(tensors, str(tmp_path / WEIGHTS_FILE), metadata={"input_shape": ",".join(map(str, WINDOW))})
+    old = _make("cnn1d")
+    old.load_files(tmp_path)
+    np.testing.assert_allclose(old.predict_proba(X), est.predict_proba(X), atol=1e-6)
+
+
 def test_multiply_adds_counts_convolutions_and_linear_layers():
     net = nn.Sequential(nn.Conv2d(1, 2, 3), nn.ReLU(), nn.Flatten(), nn.Linear(18, 4))
     assert multiply_adds(net, (1, 5, 5)) == 3 * 3 * 2 * 9 + 18 * 4

@@ -370,10 +370,21 @@ class _Channels(nn.Module):
         return x.unsqueeze(1) if x.ndim == 2 else x.transpose(1, 2)
 
 
+class _Rows(nn.Module):
+    """(n, L, C) windows -> (n, C, 1, L), channels-last: each window one image row, for 1 x k 2-D convolutions,
+    which oneDNN ran at 1.3-1.6x the speed of its 1-D ones on the slip CNN (fp32 and bf16; BENCHMARKS.md); a
+    plain feature vector (n, F) is a row of F values in one channel."""
+
+    def forward(self, x):
+        x = x.unsqueeze(1) if x.ndim == 2 else x.transpose(1, 2)
+        return x.unsqueeze(2).contiguous(memory_format=torch.channels_last)
+
+
 @register("cnn1d")
 class CNN1DClassifier(_NetParams):
     """The paper's slip CNN: conv 128, 64, 32 (kernel 3, ReLU, 'same') -> max-pool 2 -> dropout 0.1
-    -> dense 100 ReLU -> softmax. Over time for windows, over the 4 features for vectors."""
+    -> dense 100 ReLU -> softmax. Over time for windows, over the 4 features for vectors; the convolutions run
+    as 1 x 3 ones over rows (see ``_Rows``)."""
 
     def _norm_axes(self, ndim):
         return (0, 1) if ndim == 3 else (0,)  # windows: per channel, over samples and time
@@ -382,15 +393,24 @@ class CNN1DClassifier(_NetParams):
         length, channels = (input_shape[0], 1) if len(input_shape) == 1 else input_shape
         pooled = max(length // 2, 1)
         return nn.Sequential(
-            _Channels(),
-            nn.Conv1d(channels, 128, 3, padding="same"), nn.ReLU(),
-            nn.Conv1d(128, 64, 3, padding="same"), nn.ReLU(),
-            nn.Conv1d(64, 32, 3, padding="same"), nn.ReLU(),
-            nn.MaxPool1d(2) if length >= 2 else nn.Identity(),
-            Dropout(0.1), nn.Flatten(),
+            _Rows(),
+            nn.Conv2d(channels, 128, (1, 3), padding="same"), nn.ReLU(),
+            nn.Conv2d(128, 64, (1, 3), padding="same"), nn.ReLU(),
+            nn.Conv2d(64, 32, (1, 3), padding="same"), nn.ReLU(),
+            nn.MaxPool2d((1, 2)) if length >= 2 else nn.Identity(),
+            Dropout(0.1), nn.Flatten(),  # (C, L) order, as the 1-D net flattened
             nn.Linear(32 * pooled, 100), nn.ReLU(),
             nn.Linear(100, self.n_outputs),
         )
+
+    def _weights_metadata(self):
+        return {"conv": "rows"}
+
+    def _upgrade(self, tensors, metadata):
+        """Weights saved when the convolutions were 1-D: each kernel (out, in, k) becomes (out, in, 1, k)."""
+        if metadata.get("conv") == "rows":
+            return tensors
+        return {k: v.unsqueeze(2) if v.ndim == 3 else v for k, v in tensors.items()}
 
 
 class _CausalBlock(nn.Module):
