@@ -23,8 +23,8 @@ from .compute import heap_allocations, resolve_precision
 from .registry import register
 
 WEIGHTS_FILE = "weights.safetensors"
-#: Prediction runs in chunks whose largest activation stays within this: CNN1 scored 1,000 images a chunk
-#: (2 GB a feature map) at 70 img/s, 25-50 a chunk at 400 (bf16, two cores; BENCHMARKS.md).
+#: Prediction outside training runs in chunks whose largest activation stays within this: CNN1 scored 600 images
+#: in one chunk (1.1 GB a feature map, fresh memory) at 70 img/s, 25-50 a chunk at 400 (bf16, two cores; BENCHMARKS.md).
 PREDICT_ACTIVATION_BYTES = 64 * 2**20
 
 
@@ -172,7 +172,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
             history[f"train_{metric}"].append(float(correct) / len(Xt))
             history["loss"].append(float(total_loss) / len(Xt))
             if len(val):  # the best epoch by validation loss: smoother than accuracy on a few hundred samples
-                out, target = self._logits(Xv), yv.to(self.device)
+                out, target = self._logits(Xv, warm=True), yv.to(self.device)
                 history[f"val_{metric}"].append(float(self._score(out, target)) / len(val))
                 with torch.no_grad():
                     history["val_loss"].append(float(loss_fn(out, target)))
@@ -182,7 +182,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                 else:
                     since_best += 1
             if eval_set is not None:  # in the training precision: a curve, not the final score (always fp32)
-                out = self._logits(Xe, bf16).float().cpu().numpy()
+                out = self._logits(Xe, bf16, warm=True).float().cpu().numpy()
                 history[f"test_{metric}"].append(float(np.abs(out[:, 0] - ye).mean() if regress
                                                        else (out.argmax(1) == ye).mean()))
             if self.on_epoch:
@@ -197,11 +197,14 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         return self
 
     @torch.no_grad()
-    def _logits(self, Xt: torch.Tensor, bf16: bool = False) -> torch.Tensor:
-        """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked."""
+    def _logits(self, Xt: torch.Tensor, bf16: bool = False, warm: bool = False) -> torch.Tensor:
+        """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked. ``warm``:
+        inside ``fit``, whose heap keeps large blocks (``heap_allocations``), so the per-epoch passes reuse their
+        memory and run fastest in chunks of ``predict_batch`` (CNN1: 373-472 img/s, against 303-340 in chunks of
+        35); elsewhere each large block is a fresh mmap, so the chunks stay within PREDICT_ACTIVATION_BYTES."""
         self.net_.eval()
         per_sample = self.activation_size_ * (2 if bf16 else 4)  # bytes of the largest activation
-        step = max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))
+        step = self.predict_batch if warm else max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))
         with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
             return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
 

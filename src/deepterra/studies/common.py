@@ -47,11 +47,12 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     n_runs = len(splits)
     task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
     held_out = protocol.held_out(groups)
-    done = [0]  # runs finished, stored ones included
+    done = 0  # runs finished, stored ones included
 
     def finished(i):
-        done[0] += 1
-        bar.update(task, completed=done[0])
+        nonlocal done
+        done += 1
+        bar.update(task, completed=done)
 
     results = []
     for name, kind in pairs:
@@ -66,7 +67,7 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
             label = f"{name} · {kind} · {what} · run {i + 1}/{n_runs}"
             bar.update(task, description=label)
             if hasattr(est, "on_epoch"):  # each epoch a share of a run: the bar, and its eta, move during long runs
-                start = done[0]
+                start = done
                 est.on_epoch = lambda e, n: bar.update(task, completed=start + e / n,
                                                        description=f"{label} · epoch {e}/{n}")
             return est

@@ -19,10 +19,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .. import __version__
 from ..errors import DeepterraError
-from ..evaluation.protocol import RunRecord, RunStore
+from ..evaluation.protocol import TEST_FRACTIONS, RunRecord, RunStore
 from ..evaluation.runner import Runner
+from ..models import create
 from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
 from ..report.document import write_report
@@ -134,11 +137,6 @@ def estimate_hours(profile: Profile, precision: str = "fp32") -> float:
     two batches of the profile's shapes with their share of the per-epoch test curve (the quicker of epochs 2
     and 3: the first warms up, and one epoch alone swings by a third), then scaled to every run at the protocol's
     mean test fraction."""
-    import numpy as np
-
-    from ..evaluation.protocol import TEST_FRACTIONS
-    from ..models import create
-
     images = 11 * (profile.terrain_per_class or 100)
     n_train = round(images * (1 - np.mean(TEST_FRACTIONS)))
     probe = 2 * profile.terrain_batch
