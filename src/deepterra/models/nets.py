@@ -192,7 +192,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         if best_state is not None:
             self.net_.load_state_dict(best_state)
             if not regress:
-                self.temperature_ = fit_temperature(self._logits(Xv).cpu(), yv)
+                self.temperature_ = fit_temperature(self._logits(Xv, warm=True).cpu(), yv)
         self.history_ = history
         return self
 
@@ -373,14 +373,13 @@ class _Channels(nn.Module):
         return x.unsqueeze(1) if x.ndim == 2 else x.transpose(1, 2)
 
 
-class _Rows(nn.Module):
+class _Rows(_Channels):
     """(n, L, C) windows -> (n, C, 1, L), channels-last: each window one image row, for 1 x k 2-D convolutions,
     which oneDNN ran at 1.3-1.6x the speed of its 1-D ones on the slip CNN (fp32 and bf16; BENCHMARKS.md); a
     plain feature vector (n, F) is a row of F values in one channel."""
 
     def forward(self, x):
-        x = x.unsqueeze(1) if x.ndim == 2 else x.transpose(1, 2)
-        return x.unsqueeze(2).contiguous(memory_format=torch.channels_last)
+        return super().forward(x).unsqueeze(2).contiguous(memory_format=torch.channels_last)
 
 
 @register("cnn1d")
@@ -614,7 +613,8 @@ class CNN2Classifier(_PaperCNN):
 
 def _one_sample(net: nn.Module, input_shape: tuple[int, ...], hook: Callable) -> None:
     """One zero sample through ``net`` in eval mode, ``hook(module, output)`` called on every leaf module."""
-    hooks = [m.register_forward_hook(lambda m, i, out: hook(m, out)) for m in net.modules() if not list(m.children())]
+    hooks = [m.register_forward_hook(lambda module, inputs, out: hook(module, out)) for m in net.modules()
+             if not list(m.children())]
     was_training = net.training
     try:
         net.eval()
