@@ -1,6 +1,7 @@
 import numpy as np
 
-from deepterra.evaluation.protocol import Protocol, open_set, stratified_group_split, unknown_score
+from deepterra.evaluation.novelty import unknown_score
+from deepterra.evaluation.protocol import Protocol, open_set, stratified_group_split
 from deepterra.models import create
 
 

@@ -42,7 +42,7 @@ def print_table(study: dict) -> None:
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE"]
     open_set = any(r.get("open_set") for r in study["results"])
-    cols += ["unknown AUROC"] if open_set else []
+    cols += ["unknown AUROC (1 − max p)", "unknown AUROC (feature distance)"] if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
     for r in study["results"]:
@@ -51,8 +51,9 @@ def print_table(study: dict) -> None:
                f"{100 * r['baseline']['accuracy']:.1f} %"]
         row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [f"{r.get('ece_mean', float('nan')):.3f}"]
         if open_set:
-            auroc = (r.get("open_set") or {}).get("auroc_mean")
-            row.append("—" if auroc is None else f"{auroc:.3f}")
+            for key in ("auroc_mean", "feature_auroc_mean"):
+                auroc = (r.get("open_set") or {}).get(key)
+                row.append("—" if auroc is None else f"{auroc:.3f}")
         t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
                   f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
     Console(file=sys.stderr).print(t)

@@ -14,7 +14,8 @@ and a reliability histogram of their probabilities; regressors (a continuous tar
 the class metrics of the classes their predictions fall in.
 
 Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
-unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC).
+unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC); for
+feature-vector inputs also the Mahalanobis distance to the nearest known class (:mod:`.novelty`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score,
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
+from .novelty import ClassDistance, feature_space, unknown_score
 from .runner import SERIAL, Runner
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
@@ -314,18 +316,16 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
     return ev
 
 
-def unknown_score(proba: np.ndarray) -> np.ndarray:
-    """How unlike every known class a sample is: 1 − its top class probability (Hendrycks & Gimpel, ICLR 2017)."""
-    return 1.0 - np.asarray(proba).max(axis=1)
-
-
 def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, on_run: Callable[[int], None] | None = None,
              groups: np.ndarray | None = None) -> dict:
     """Leave one class out: run i fits a fresh model on its training side without class i mod K, then scores
     :func:`unknown_score` on the whole test side; the AUROC of that score for "is the left-out class" (0.5 is
-    chance), and the accuracy on the known classes. A run whose test side lacks the class records ``None``."""
-    held, aurocs, known = [], [], []
+    chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`ClassDistance`
+    fitted on the same known training samples (``feature_auroc``). A run whose test side lacks the class records
+    ``None``."""
+    held, aurocs, feature_aurocs, known = [], [], [], []
+    with_features = feature_space(X)
     for i, (tr, te) in enumerate(splits):
         k = i % n_classes
         tr = tr[y[tr] != k]
@@ -334,11 +334,23 @@ def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
         proba = est.predict_proba(X[te])
         novel = y[te] == k
         held.append(k)
-        aurocs.append(float(roc_auc_score(novel, unknown_score(proba))) if 0 < novel.sum() < len(novel) else None)
+        scorable = 0 < novel.sum() < len(novel)
+        aurocs.append(float(roc_auc_score(novel, unknown_score(proba))) if scorable else None)
+        if with_features:
+            distance = ClassDistance().fit(X[tr], y[tr]).score(X[te])
+            feature_aurocs.append(float(roc_auc_score(novel, distance)) if scorable else None)
         known.append(float((proba[~novel].argmax(1) == y[te][~novel]).mean()) if (~novel).any() else None)
         if on_run:
             on_run(i)
-    valid = [a for a in aurocs if a is not None]
-    return {"score": "1 - max probability", "held_out_class": held, "auroc": aurocs,
-            "auroc_mean": float(np.mean(valid)) if valid else None, "auroc_std": float(np.std(valid)) if valid else None,
-            "known_accuracy": known}
+    out = {"score": "1 - max probability", "held_out_class": held, "auroc": aurocs, **_mean_std_valid("auroc", aurocs),
+           "known_accuracy": known}
+    if with_features:
+        out.update({"feature_score": ClassDistance.name, "feature_auroc": feature_aurocs,
+                    **_mean_std_valid("feature_auroc", feature_aurocs)})
+    return out
+
+
+def _mean_std_valid(key: str, values: list) -> dict:
+    valid = [v for v in values if v is not None]
+    return {f"{key}_mean": float(np.mean(valid)) if valid else None,
+            f"{key}_std": float(np.std(valid)) if valid else None}

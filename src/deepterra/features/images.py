@@ -1,6 +1,7 @@
-"""Terrain-classification inputs from images: HOG descriptors (Dalal & Triggs 2005), raw pixels, and ``texture``,
+"""Terrain-classification inputs from images: HOG descriptors (Dalal & Triggs 2005), raw pixels, ``texture``,
 a compact descriptor of what separates ground surfaces: micro-texture (local binary patterns), grey-level
-co-occurrence, grey-level and gradient statistics, colour statistics, and the global orientation histogram."""
+co-occurrence, grey-level and gradient statistics, colour statistics, and the global orientation histogram, and
+``embed``, the pooled features of a frozen ImageNet-pretrained EfficientNet-Lite0 (:mod:`.backbone`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from skimage.transform import rescale, resize
 
 from ..errors import DeepterraError
 
-INPUTS = ("hog", "raw", "texture")
+INPUTS = ("hog", "raw", "texture", "embed")
 
 #: HOG settings, stated in every results file: 9 orientations, 16 x 16 px cells, 2 x 2-cell blocks,
 #: L2-Hys block normalisation -> 1,764 values for a 128 x 128 image.
@@ -89,6 +90,10 @@ def image_inputs(images: np.ndarray, kind: str, raw_size: int | None = None) -> 
         return raw_pixels(images, raw_size)
     if kind == "texture":
         return texture_features(images)
+    if kind == "embed":
+        from .backbone import embed_features  # PyTorch: only this input needs it
+
+        return embed_features(images)
     raise DeepterraError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
 
 
@@ -97,4 +102,8 @@ def input_params(kind: str, raw_size: int | None, size: int) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in HOG.items()}
     if kind == "texture":
         return dict(TEXTURE)
+    if kind == "embed":
+        from .backbone import EMBED
+
+        return dict(EMBED)
     return {"size": raw_size or size}

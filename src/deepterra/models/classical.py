@@ -12,6 +12,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.calibration import CalibratedClassifierCV
 from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 from sklearn.exceptions import ConvergenceWarning
+from sklearn.linear_model import LogisticRegression, Ridge
 from sklearn.neural_network import MLPClassifier, MLPRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
@@ -181,6 +182,21 @@ class MLP15x15Model(MLPModel):
     def __init__(self, n_classes: int = 3, hidden: tuple[int, ...] = (15, 15), learning_rate: float = 0.01,
                  max_iter: int = 200, random_state: int = 0, task: str = "classify"):
         super().__init__(n_classes, hidden, learning_rate, max_iter, random_state, task)
+
+
+@register("logreg")
+class LogisticModel(SklearnModel):
+    """Multinomial logistic regression (L2-penalised, L-BFGS) on standardised features: the linear probe that reads
+    a frozen embedding (``embed``); with ``task="regress"``, ridge regression with penalty 1 / ``C``."""
+
+    def __init__(self, n_classes: int = 3, C: float = 1.0, max_iter: int = 2000, random_state: int = 0,
+                 task: str = "classify"):
+        self.n_classes, self.C, self.max_iter, self.random_state, self.task = n_classes, C, max_iter, random_state, task
+
+    def _estimator(self):
+        if self.task == "regress":
+            return Ridge(alpha=1 / self.C)
+        return LogisticRegression(C=self.C, max_iter=self.max_iter, random_state=self.random_state)
 
 
 def window_statistics(X, spectral_bands: int = 0) -> np.ndarray:
