@@ -5,6 +5,8 @@
                                                          # against Keras where '.[bench]' is installed
     .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
                                                          # latency on one core in ONNX Runtime (export.py)
+    .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency] [--runs N] [--json]  # the pretrained
+                                                         # backbone's defaults on colour terrain-11 (pretrained.py)
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import time
 
 TRAIN = sys.argv[1:2] == ["train"]
 ONNX = sys.argv[1:2] == ["onnx"]
-if not TRAIN and not ONNX:
+PRETRAINED = sys.argv[1:2] == ["pretrained"]
+if not TRAIN and not ONNX and not PRETRAINED:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
 import numpy as np  # noqa: E402
@@ -27,7 +30,7 @@ from deepterra.sim.presets import SOILS, WHEELS  # noqa: E402
 from deepterra.sim.terramechanics import WheelTable, solve_sinkage  # noqa: E402
 from deepterra.sim.testbed import Testbed, simulate  # noqa: E402
 
-if not TRAIN and not ONNX:
+if not TRAIN and not ONNX and not PRETRAINED:
     torch.set_num_threads(1)
 
 
@@ -109,12 +112,17 @@ def main():
 
 
 if __name__ == "__main__":
-    if TRAIN or ONNX:
+    if TRAIN or ONNX or PRETRAINED:
         sys.path.insert(0, os.path.dirname(__file__))
         from importlib import import_module
 
         if TRAIN:
             import_module("train").run(as_json="--json" in sys.argv)
+        elif PRETRAINED:
+            stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency")) or ("embed", "recipe",
+                                                                                                "latency")
+            runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 3
+            import_module("pretrained").run(as_json="--json" in sys.argv, stages=stages, runs=runs)
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")
             import_module("export").run(as_json="--json" in sys.argv, stages=stages)

@@ -28,9 +28,10 @@ CASES = [
     ("mlp15x15", (64,), 3, {}), ("gbm", (32, 4), 3, {}), ("gbm", (120, 6), 4, {"spectral_bands": 8, "max_iter": 30}),
     ("gbm", (4,), 2, {}), ("dnn", (4,), 3, {}), ("cnn1d", (32, 4), 3, {}), ("tcn", (32, 4), 3, {}),
     ("mcs_cnn", (120, 6), 4, {}), ("cnn1", (32, 32), 3, {}), ("cnn2", (32, 32), 3, {}), ("dtnet", (48, 48), 3, {}),
-    ("dtseg", (32, 32), 4, {}),
+    ("dtseg", (32, 32), 4, {}), ("dtseg", (32, 32, 3), 4, {"encoder": "lite0"}), ("logreg", (16,), 3, {}), ("lite0", (32, 32), 3, {"crop_size": None}),
+    ("lite0", (32, 32, 3), 3, {"image_size": 48}),
 ]
-REGRESSORS = [("svm", (4,)), ("mlp30", (32, 4)), ("gbm", (32, 4)), ("cnn1d", (32, 4))]
+REGRESSORS = [("svm", (4,)), ("mlp30", (32, 4)), ("gbm", (32, 4)), ("cnn1d", (32, 4)), ("logreg", (16,))]
 
 
 def _fitted(name, shape, k, params, task="classify", n=90, seed=0):

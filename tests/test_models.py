@@ -29,13 +29,15 @@ def _make(name, **kw):
     return create(name, **{k: v for k, v in {**fast, "n_classes": 3, **kw}.items() if k in takes})
 
 
-IMAGE_MODELS = {"cnn1", "cnn2", "dtnet"}
+IMAGE_MODELS = {"cnn1", "cnn2", "dtnet", "lite0"}
 IMAGE = (20, 20)
 SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
 WINDOW = (64, 3)
 #: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py).
 CLASSIFIERS = sorted(set(REGISTRY) - {"dtseg"})
-CASES = [(n, s) for n in CLASSIFIERS
+#: lite0 reads pixels in [0, 1] as ImageNet's photos, not blobs of any level: it learns real textures in
+#: tests/test_pretrained.py instead.
+CASES = [(n, s) for n in sorted(set(CLASSIFIERS) - {"lite0"})
          for s in ([IMAGE] if n in IMAGE_MODELS else [WINDOW] if n in SPECTRAL_MODELS else [(4,), (12, 4)])]
 
 

@@ -126,6 +126,42 @@ def test_bad_frames_and_masks_are_refused_naming_the_file(frames, tmp_path, caps
     assert not out.exists()
 
 
+def test_dtseg_weights_saved_before_the_encoder_module_load_and_answer_the_same(tmp_path):
+    """Weights saved when dtseg's stem and stages sat on the net itself (no "layout" in the file) move under it."""
+    from safetensors.torch import load_file, save_file
+
+    from deepterra.models.nets import WEIGHTS_FILE
+
+    rng = np.random.default_rng(0)
+    X, y = rng.random((8, 32, 32)).astype(np.float32), rng.integers(0, 4, (8, 32, 32)).astype(np.uint8)
+    est = create("dtseg", epochs=1, crop_size=32).fit(X, y)
+    est.save_files(tmp_path)
+    tensors = {k.replace("net.encoder.", "net."): v for k, v in load_file(str(tmp_path / WEIGHTS_FILE)).items()}
+    save_file(tensors, str(tmp_path / WEIGHTS_FILE), metadata={"input_shape": "32,32"})
+    old = create("dtseg")
+    old.load_files(tmp_path)
+    np.testing.assert_allclose(old.predict_proba(X), est.predict_proba(X), atol=1e-6)
+
+
+def test_dtseg_on_the_pretrained_encoder_starts_from_imagenet(tmp_path):
+    """The encoder's weights are Lite0's before training; the decoder is new; a bad encoder name is refused."""
+    import torch
+
+    from deepterra.errors import DeepterraError
+    from deepterra.features.backbone import pretrained
+
+    rng = np.random.default_rng(0)
+    X, y = rng.random((6, 32, 32, 3)).astype(np.float32), rng.integers(0, 4, (6, 32, 32)).astype(np.uint8)
+    est = create("dtseg", epochs=1, crop_size=32, encoder="lite0", learning_rate=0.0)
+    est.fit(X, y)
+    lite = pretrained("lite0")
+    torch.testing.assert_close(est.net_.encoder.blocks[3]._depthwise_conv.weight.detach(),
+                               lite._blocks[3]._depthwise_conv.weight.contiguous(memory_format=torch.channels_last))
+    assert len(est.net_.encoder.blocks) == lite.strides[16] + 1  # the 1/32 blocks are left out
+    with pytest.raises(DeepterraError, match="encoder 'resnet'"):
+        create("dtseg", encoder="resnet").fit(X, y)
+
+
 def test_dtseg_learns_on_the_public_ai4mars_frames():
     """A few real NAVCAM frames: the data loads in its native layout and one epoch runs end to end."""
     fs = load_ai4mars(_shared("ai4mars"), "val")

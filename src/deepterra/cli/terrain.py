@@ -13,7 +13,8 @@ from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, 
 
 terrain_app = typer.Typer(
     help="Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
-         "pixels, its classical learners on a texture descriptor, and deepterra's own net (dtnet).", no_args_is_help=True)
+         "pixels, its classical learners on a texture descriptor and on a frozen ImageNet embedding, deepterra's own net "
+         "(dtnet) and an ImageNet-pretrained EfficientNet-Lite0 fine-tuned (lite0).", no_args_is_help=True)
 app.add_typer(terrain_app, name="terrain")
 
 IMAGES_HELP = "a folder with one sub-folder of images per class (e.g. built by 'deepterra data build terrain11')"
@@ -23,30 +24,34 @@ IMAGES_HELP = "a folder with one sub-folder of images per class (e.g. built by '
 def terrain_evaluate(
     data: Path = typer.Option(..., "--data", help=IMAGES_HELP),
     out: Path = typer.Option(..., "--out", help="folder for results.json and figures"),
-    models: str = typer.Option("svm,mlp30,mlp15x15,dnn,cnn1,cnn2,dtnet", "--models",
-                               help="comma-separated: svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet"),
-    inputs: str = typer.Option("hog,raw,texture", "--inputs", help="comma-separated: hog, raw, texture"),
+    models: str = typer.Option("svm,mlp30,mlp15x15,dnn,cnn1,cnn2,dtnet,logreg,lite0", "--models",
+                               help="comma-separated: svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet, logreg, lite0"),
+    inputs: str = typer.Option("hog,raw,texture,embed", "--inputs",
+                               help="comma-separated: hog, raw, texture, embed (the frozen ImageNet Lite0's "
+                                    "pooled features)"),
     runs: int = typer.Option(10, "--runs"),
     epochs: Optional[int] = typer.Option(None, "--epochs",
-                                         help="epochs of the nets (default: the paper's 35; dtnet's 40, early-stopped)"),
+                                         help="epochs of the nets (default: the paper's 35; dtnet's 40, early-stopped; "
+                                              "lite0's 12)"),
     split: str = typer.Option("grouped", "--split", help="grouped (by source image, default) or random (the paper's)"),
     raw_size: Optional[int] = typer.Option(None, "--raw-size",
                                            help="downsample raw pixels to N x N (a CPU reduction; default 128)"),
     batch_size: Optional[int] = typer.Option(None, "--batch-size",
-                                             help="batch of the nets (default: the paper's 100; dtnet's 64)"),
+                                             help="batch of the nets (default: the paper's 100; dtnet's 64; lite0's 32)"),
     all_pairs: bool = typer.Option(False, "--all-pairs",
                                    help="every model on every input (default: the paper's pairs, the classical "
-                                        "learners on texture, dtnet on raw)"),
+                                        "learners on texture, svm and logreg on embed, dtnet and lite0 on raw)"),
     color: str = typer.Option("gray", "--color", help="gray (the paper's) or rgb"),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable or tiny images, reporting the count"),
     open_set: bool = typer.Option(False, "--open-set",
                                   help="also run leave-one-class-out fits and report how well the unknown score "
-                                       "(1 - top probability) finds the left-out terrain (AUROC)"),
+                                       "(1 - top probability) finds the left-out terrain (AUROC), and for "
+                                       "feature inputs the Mahalanobis distance to the nearest known class"),
     seed: int = typer.Option(0, "--seed"),
     precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
-    """Compare models on HOG, raw pixels and texture under the paper's protocol; writes OUT/results.json and figures."""
+    """Compare models on HOG, raw pixels, texture and the pretrained embedding under the paper's protocol; writes OUT/results.json and figures."""
     from ..studies.terrain import TerrainStudy
 
     study = TerrainStudy(split, color, raw_size, skip_bad, all_pairs, batch_size, open_set).evaluate(
@@ -61,14 +66,17 @@ def terrain_fit(
     data: Path = typer.Option(..., "--data", help=IMAGES_HELP + "; for dtseg, a folder in the AI4Mars layout "
                                                   "(manifest.csv, images, masks)"),
     model: str = typer.Option("svm", "--model",
-                              help="svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet, or dtseg (whole-frame terrain maps)"),
-    input: str = typer.Option("hog", "--input", help="hog, raw or texture"),
+                              help="svm, mlp30, mlp15x15, dnn, cnn1, cnn2, dtnet, logreg, lite0, or dtseg "
+                                   "(whole-frame terrain maps)"),
+    input: str = typer.Option("hog", "--input", help="hog, raw, texture or embed"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     raw_size: Optional[int] = typer.Option(None, "--raw-size"),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="batch of the nets (default: each net's own)"),
     color: str = typer.Option("gray", "--color"),
     skip_bad: bool = typer.Option(False, "--skip-bad"),
+    encoder: str = typer.Option("dtnet", "--encoder",
+                                help="dtseg's encoder: dtnet (from scratch) or lite0 (ImageNet-pretrained)"),
     seed: int = typer.Option(0, "--seed"),
     precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
@@ -77,7 +85,8 @@ def terrain_fit(
     train rows."""
     from ..studies.terrain import TerrainStudy
 
-    path = TerrainStudy(color=color, raw_size=raw_size, skip_bad=skip_bad, batch_size=batch_size).fit(
+    path = TerrainStudy(color=color, raw_size=raw_size, skip_bad=skip_bad, batch_size=batch_size,
+                        encoder=encoder).fit(
         data, out, model=model, input=input, seed=seed, epochs=epochs, precision=precision,
         show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")

@@ -44,6 +44,12 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         """Axes the standardisation statistics pool over: per input position by default."""
         return (0,)
 
+    def _standardisation(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, scale) the inputs are standardised with, from the training side, pooled over :meth:`_norm_axes`."""
+        axes = self._norm_axes(X.ndim)
+        mean = X.mean(axis=axes, keepdims=True)[0:1].astype(np.float32)
+        return mean, (X.std(axis=axes, keepdims=True)[0:1] + 1e-8).astype(np.float32)
+
     def _prepare(self, X) -> torch.Tensor:
         X = (np.asarray(X, dtype=np.float32) - self.mean_) / self.scale_
         return torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
@@ -124,9 +130,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         torch.manual_seed(self.random_state)
         gen = torch.Generator().manual_seed(self.random_state)
         train, val = self._validation_split(y, None if groups is None else np.asarray(groups))
-        axes = self._norm_axes(X.ndim)
-        self.mean_ = X[train].mean(axis=axes, keepdims=True)[0:1].astype(np.float32)
-        self.scale_ = (X[train].std(axis=axes, keepdims=True)[0:1] + 1e-8).astype(np.float32)
+        self.mean_, self.scale_ = self._standardisation(X[train])
         self.input_shape_ = tuple(X.shape[1:])
         self.classes_ = np.arange(self.n_classes)
         self.temperature_ = 1.0
@@ -735,29 +739,35 @@ class DTNetClassifier(_ImageNet):
         return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
 
     def _augment(self, xb, yb, gen):
-        """Per image: a random crop of ``crop_scale``..1 of the area (aspect 3/4..4/3) resized to ``crop_size`` px
-        (None, or larger than the input: the input's size; training on crops smaller than the test images costs less and, as Touvron et al.
-        found ("FixRes", NeurIPS 2019), tests well at the larger size), a horizontal and a vertical flip (ground
-        seen from any side), and brightness, contrast and saturation jitter of ±``jitter``.
-        One affine resampling for the whole batch; pixels arrive standardised, so jitter acts around each mean."""
-        n = len(xb)
-        x = xb.unsqueeze(1) if xb.ndim == 3 else xb.permute(0, 3, 1, 2)
-        u = torch.rand(n, 6, generator=gen)
-        area = self.crop_scale + (1 - self.crop_scale) * u[:, 0]
-        aspect = torch.exp((u[:, 1] - 0.5) * 2 * np.log(4 / 3))
-        sx, sy = (area * aspect).sqrt().clamp(max=1), (area / aspect).sqrt().clamp(max=1)
-        flip_x, flip_y = torch.where(u[:, 2] < 0.5, -1.0, 1.0), torch.where(u[:, 3] < 0.5, -1.0, 1.0)
-        theta = torch.zeros(n, 2, 3)
-        theta[:, 0, 0], theta[:, 1, 1] = sx * flip_x, sy * flip_y
-        theta[:, 0, 2], theta[:, 1, 2] = (1 - sx) * (2 * u[:, 4] - 1), (1 - sy) * (2 * u[:, 5] - 1)
-        size = list(x.shape[:2]) + [min(self.crop_size or n_px, n_px) for n_px in x.shape[2:]]  # never upsampled
-        grid = nn.functional.affine_grid(theta, size, align_corners=False)
-        x = nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
-        j = (torch.rand(n, 3, 1, 1, 1, generator=gen) * 2 - 1) * self.jitter
-        mean = x.mean(dim=(1, 2, 3), keepdim=True)
-        x = x + j[:, 0]  # brightness (standardised units)
-        x = mean + (x - mean) * (1 + j[:, 1])  # contrast
-        if x.shape[1] > 1:
-            grey = x.mean(dim=1, keepdim=True)
-            x = grey + (x - grey) * (1 + j[:, 2])  # saturation
-        return (x.squeeze(1) if xb.ndim == 3 else x.permute(0, 2, 3, 1)), yb
+        return augment_images(xb, gen, self.crop_scale, self.crop_size, self.jitter), yb
+
+
+def augment_images(xb: torch.Tensor, gen: torch.Generator, crop_scale: float, crop_size: int | None,
+                   jitter: float) -> torch.Tensor:
+    """(n, H, W[, C]) images as a net trains on them. Per image: a random crop of ``crop_scale``..1 of the area
+    (aspect 3/4..4/3) resized to ``crop_size`` px (None, or larger than the input: the input's size; training on
+    crops smaller than the test images costs less and, as Touvron et al. found ("FixRes", NeurIPS 2019), tests
+    well at the larger size), a horizontal and a vertical flip (ground seen from any side), and brightness,
+    contrast and saturation jitter of ±``jitter`` (brightness in the units the pixels arrive in).
+    One affine resampling for the whole batch."""
+    n = len(xb)
+    x = xb.unsqueeze(1) if xb.ndim == 3 else xb.permute(0, 3, 1, 2)
+    u = torch.rand(n, 6, generator=gen)
+    area = crop_scale + (1 - crop_scale) * u[:, 0]
+    aspect = torch.exp((u[:, 1] - 0.5) * 2 * np.log(4 / 3))
+    sx, sy = (area * aspect).sqrt().clamp(max=1), (area / aspect).sqrt().clamp(max=1)
+    flip_x, flip_y = torch.where(u[:, 2] < 0.5, -1.0, 1.0), torch.where(u[:, 3] < 0.5, -1.0, 1.0)
+    theta = torch.zeros(n, 2, 3)
+    theta[:, 0, 0], theta[:, 1, 1] = sx * flip_x, sy * flip_y
+    theta[:, 0, 2], theta[:, 1, 2] = (1 - sx) * (2 * u[:, 4] - 1), (1 - sy) * (2 * u[:, 5] - 1)
+    size = list(x.shape[:2]) + [min(crop_size or n_px, n_px) for n_px in x.shape[2:]]  # never upsampled
+    grid = nn.functional.affine_grid(theta, size, align_corners=False)
+    x = nn.functional.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+    j = (torch.rand(n, 3, 1, 1, 1, generator=gen) * 2 - 1) * jitter
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = x + j[:, 0]  # brightness (standardised units)
+    x = mean + (x - mean) * (1 + j[:, 1])  # contrast
+    if x.shape[1] > 1:
+        grey = x.mean(dim=1, keepdim=True)
+        x = grey + (x - grey) * (1 + j[:, 2])  # saturation
+    return x.squeeze(1) if xb.ndim == 3 else x.permute(0, 2, 3, 1)

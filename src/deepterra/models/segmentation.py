@@ -11,40 +11,78 @@ import torch
 from torch import nn
 
 from ..data.ai4mars import UNLABELLED
+from ..errors import DeepterraError
+from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, weights_file
 from .nets import TorchClassifier, _Image, mobile_encoder
 from .registry import register
+
+#: The encoders dtseg builds on: dtnet's, learned from scratch, or the ImageNet-pretrained EfficientNet-Lite0's.
+ENCODERS = ("dtnet", "lite0")
 
 
 def _pointwise(cin: int, cout: int, act: bool = True) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout), *([nn.Hardswish()] if act else []))
 
 
-class _DTSeg(nn.Module):
-    """dtnet's encoder (stride-2 stem, inverted-residual stages at 1/4, 1/8, 1/16) and a light decoder in the manner
-    of MobileNetV3's LR-ASPP and feature pyramids: the 1/16 features, projected, upsampled and added to projections of
-    the 1/8 and 1/4 features, one depthwise-separable 3x3 convolution, a 1x1 classifier, bilinear upsampling to the
-    frame. Fully convolutional: any frame of at least 16 px a side."""
+class _DTNetEncoder(nn.Module):
+    """dtnet's encoder: a stride-2 stem, then inverted-residual stages at 1/4, 1/8 and 1/16 of the frame."""
 
-    def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int, decoder: int,
-                 n_out: int):
+    def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int):
         super().__init__()
         self.image = _Image()
         self.stem, stages = mobile_encoder(channels, widths, blocks, expand)
         self.stages = nn.ModuleList(stages)
+        self.widths = tuple(widths[1:])
+
+    def forward(self, x):
+        feats = [self.stem(self.image(x))]
+        for stage in self.stages:
+            feats.append(stage(feats[-1]))
+        return feats[1:]
+
+
+class _LiteEncoder(nn.Module):
+    """EfficientNet-Lite's blocks up to 1/16 of the frame (its 1/32 blocks and head left out), tapped at 1/4, 1/8
+    and 1/16; grey frames repeated over the three channels its weights expect."""
+
+    def __init__(self, backbone: EfficientNetLite):
+        super().__init__()
+        self.taps = [backbone.strides[s] for s in (4, 8, 16)]
+        self.stem_pad, self.stem, self.bn = backbone._stem_pad, backbone._conv_stem, backbone._bn0
+        self.blocks = nn.ModuleList(backbone._blocks[:self.taps[-1] + 1])
+        self.widths = tuple(self.blocks[i]._bn2.num_features for i in self.taps)
+
+    def forward(self, x):
+        x = nn.functional.relu6(self.bn(self.stem(self.stem_pad((as_rgb_batch(x) - PIXEL_MEAN) / PIXEL_STD))))
+        feats = []
+        for i, block in enumerate(self.blocks):
+            x = block(x)
+            if i in self.taps:
+                feats.append(x)
+        return feats
+
+
+class _DTSeg(nn.Module):
+    """An encoder's features at 1/4, 1/8 and 1/16 of the frame and a light decoder in the manner of MobileNetV3's
+    LR-ASPP and feature pyramids: the 1/16 features, projected, upsampled and added to projections of the 1/8 and
+    1/4 features, one depthwise-separable 3x3 convolution, a 1x1 classifier, bilinear upsampling to the frame.
+    Fully convolutional: any frame of at least 16 px a side."""
+
+    def __init__(self, encoder: nn.Module, decoder: int, n_out: int):
+        super().__init__()
+        self.encoder = encoder
+        widths = encoder.widths
         self.top = _pointwise(widths[-1], decoder)
-        self.laterals = nn.ModuleList(_pointwise(w, decoder, act=False) for w in widths[1:-1])
+        self.laterals = nn.ModuleList(_pointwise(w, decoder, act=False) for w in widths[:-1])
         self.fuse = nn.Sequential(nn.Conv2d(decoder, decoder, 3, padding=1, groups=decoder, bias=False),
                                   nn.BatchNorm2d(decoder), nn.Hardswish(), _pointwise(decoder, decoder))
         self.classify = nn.Conv2d(decoder, n_out, 1)
 
     def forward(self, x):
-        x = self.image(x)
-        size = x.shape[-2:]
-        feats = [self.stem(x)]
-        for stage in self.stages:
-            feats.append(stage(feats[-1]))
+        size = x.shape[1:3]
+        feats = self.encoder(x)
         h = self.top(feats[-1])
-        for lateral, f in zip(reversed(self.laterals), reversed(feats[1:-1])):  # 1/8, then 1/4
+        for lateral, f in zip(reversed(self.laterals), reversed(feats[:-1])):  # 1/8, then 1/4
             h = nn.functional.interpolate(h, size=f.shape[-2:], mode="bilinear", align_corners=False) + lateral(f)
         h = self.classify(self.fuse(h))
         return nn.functional.interpolate(h, size=size, mode="bilinear", align_corners=False)
@@ -55,7 +93,12 @@ class DTSegModel(TorchClassifier):
     """Terrain maps from whole frames. Trained on random ``crop_size`` crops (frames keep their scale) with flips
     and brightness/contrast jitter; cross-entropy over the labelled pixels, each class weighted by the inverse square
     root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
-    validation split (by group) picks the best epoch and fits the softmax temperature."""
+    validation split (by group) picks the best epoch and fits the softmax temperature.
+
+    ``encoder="dtnet"`` learns dtnet's encoder from scratch; ``"lite0"`` starts from EfficientNet-Lite0's ImageNet
+    weights (read from their package when fitting; a saved model holds every weight), whose pixels are scaled as
+    Lite was trained instead of standardised, and whose encoder steps at ``backbone_rate`` times the decoder's
+    learning rate."""
 
     predict_batch = 16
     onnx_any_size = (1, 2)  # fully convolutional: frames of any size
@@ -65,16 +108,20 @@ class DTSegModel(TorchClassifier):
                  random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
                  widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 3), expand: int = 4,
                  decoder: int = 64, weight_decay: float = 0.01, validation_fraction: float = 0.1,
-                 patience: int | None = 6, crop_size: int = 128, jitter: float = 0.2, balance: bool = True):
+                 patience: int | None = 6, crop_size: int = 128, jitter: float = 0.2, balance: bool = True,
+                 encoder: str = "dtnet", backbone_rate: float = 0.25):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
         self.random_state, self.device, self.task, self.precision = random_state, device, task, precision
         self.widths, self.blocks, self.expand, self.decoder = tuple(widths), tuple(blocks), expand, decoder
         self.weight_decay, self.validation_fraction, self.patience = weight_decay, validation_fraction, patience
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
+        self.encoder, self.backbone_rate = encoder, backbone_rate
 
     def fit(self, X, y, eval_set=None, groups=None):
         if self.task != "classify":
             raise ValueError("dtseg: segmentation classifies pixels; task must be 'classify'")
+        if self.encoder not in ENCODERS:
+            raise DeepterraError(f"dtseg: encoder {self.encoder!r}; expected one of {', '.join(ENCODERS)}")
         y = np.asarray(y)
         counts = np.bincount(y[y != UNLABELLED].ravel(), minlength=self.n_classes)[:self.n_classes].astype(float)
         share = counts / max(counts.sum(), 1)
@@ -85,18 +132,48 @@ class DTSegModel(TorchClassifier):
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
 
+    def _standardisation(self, X):
+        if self.encoder == "dtnet":
+            return super()._standardisation(X)
+        ones = (1,) * X.ndim
+        return np.zeros(ones, np.float32), np.ones(ones, np.float32)  # the encoder scales pixels as it was trained
+
     def _network(self, input_shape):
-        channels = 1 if len(input_shape) == 2 else input_shape[2]
-        return _DTSeg(channels, self.widths, self.blocks, self.expand, self.decoder, self.n_classes)
+        if self.encoder == "lite0":
+            encoder = _LiteEncoder(EfficientNetLite(BACKBONES["lite0"]))
+        else:
+            encoder = _DTNetEncoder(1 if len(input_shape) == 2 else input_shape[2], self.widths, self.blocks,
+                                    self.expand)
+        return _DTSeg(encoder, self.decoder, self.n_classes)
 
     def _init_weights(self, net):
-        pass
+        if self.encoder == "lite0":  # the ImageNet weights of the blocks it keeps; the decoder as PyTorch starts it
+            state = torch.load(weights_file("lite0"), map_location="cpu", weights_only=True)
+            renamed = {"_conv_stem.": "stem.", "_bn0.": "bn.", "_blocks.": "blocks."}
+            kept = {next(new + k[len(old):] for old, new in renamed.items() if k.startswith(old)): v
+                    for k, v in state.items() if k.startswith(tuple(renamed))}
+            net.encoder.load_state_dict({k: v for k, v in kept.items() if k in net.encoder.state_dict()})
 
     def _optimizer(self, params):
-        return torch.optim.AdamW(params, lr=self.learning_rate, weight_decay=self.weight_decay)
+        decoder = [p for name, p in self.net_.named_parameters() if not name.startswith("encoder.")]
+        rate = self.backbone_rate if self.encoder == "lite0" else 1.0
+        groups = [{"params": self.net_.encoder.parameters(), "lr": self.learning_rate * rate},
+                  {"params": decoder, "lr": self.learning_rate}]
+        return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
 
     def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=self.learning_rate, total_steps=max(steps, 1))
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in opt.param_groups],
+                                                   total_steps=max(steps, 1))
+
+    def _weights_metadata(self):
+        return {"layout": "encoder"}
+
+    def _upgrade(self, tensors, metadata):
+        """Weights saved before the encoder was its own module: ``net.image/stem/stages.*`` under ``net.encoder``."""
+        if metadata.get("layout") == "encoder":
+            return tensors
+        moved = ("net.stem.", "net.stages.")
+        return {("net.encoder." + k[4:] if k.startswith(moved) else k): v for k, v in tensors.items()}
 
     def _loss(self):
         return nn.CrossEntropyLoss(weight=torch.from_numpy(self.class_weight_).to(self.device), ignore_index=UNLABELLED)

@@ -1,8 +1,9 @@
 """``deepterra reproduce``: both studies of the paper, both splits, one report; then "beyond the paper":
 the slip study's paper inputs against ``proprio`` (every proprioceptive channel) with the paper's models
 and the project's (gbm, tcn), on the same data, under the split grouped by session; the terrain study's paper
-models against the texture input and dtnet under the grouped split (the paper models' runs are those of the
-paper section, reused); and, with BorealTC, terrain from proprioception.
+models against the texture input, the frozen ImageNet embedding, dtnet and the fine-tuned ImageNet net (lite0) under
+the grouped split (the paper models' runs are those of the paper section, reused); and, with BorealTC, terrain
+from proprioception.
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
@@ -64,9 +65,10 @@ PROFILES = {
         "runs": "10 per study and split, as the paper",
         "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
         "terrain": "40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 "
-                   "instead of 128 x 128 (HOG and texture still on 128 x 128); batch 16 instead of 100, so that the "
-                   "fewer images still give the nets a few hundred Adadelta steps; dtnet in the beyond-the-paper "
-                   "section gets the same (its own settings: 128 px, 40 epochs, batch 64)",
+                   "instead of 128 x 128 (HOG, texture and the embedding still on 128 x 128); batch 16 instead of 100, "
+                   "so that the fewer images still give the nets a few hundred Adadelta steps; dtnet and lite0 in the "
+                   "beyond-the-paper section get the same (their own settings: 128 px, 40 and 12 epochs, batch 64 "
+                   "and 32)",
         "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
                    "10 runs on all"}, proprio_runs=3, proprio_max_samples=6000),
 }

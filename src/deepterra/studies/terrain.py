@@ -3,7 +3,7 @@
 Python API behind ``deepterra terrain …``; the same protocol, registry and report code as the slip study::
 
     from deepterra.studies.terrain import TerrainStudy
-    TerrainStudy(color="rgb").evaluate("t11-rgb", "out/terrain", models=["svm", "dtnet"], inputs=["texture", "raw"])
+    TerrainStudy(color="rgb").evaluate("t11-rgb", "out/terrain", models=["logreg", "lite0"], inputs=["embed", "raw"])
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ import numpy as np
 
 from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_folder, read_image, square_resize
 from ..errors import DeepterraError
-from ..evaluation.protocol import Protocol, unknown_score
+from ..evaluation.novelty import unknown_score
+from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
 from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
@@ -25,14 +26,15 @@ from .base import Study, check_names, register_study
 from .common import Timer, fit_with_progress, make_factory, run_grid, score_classes, study_document
 
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
-MODELS = (*PAPER_MODELS, "dtnet")
+MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0")
 #: The paper's pairs: SVM and DNN on both inputs, the MLPs on HOG, the CNNs on raw pixels.
 PAPER_PAIRS = (("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("mlp15x15", "hog"), ("dnn", "hog"),
                ("dnn", "raw"), ("cnn1", "raw"), ("cnn2", "raw"))
-#: Beyond the paper: its classical learners on the texture descriptor, the project's net on pixels.
+#: Beyond the paper: its classical learners on the texture descriptor, the project's net on pixels, the SVM and a
+#: linear probe on the frozen pretrained embedding, and the pretrained net fine-tuned on pixels.
 PAIRS = (*PAPER_PAIRS, ("svm", "texture"), ("mlp30", "texture"), ("mlp15x15", "texture"), ("dnn", "texture"),
-         ("dtnet", "raw"))
-NETS = ("dnn", "cnn1", "cnn2", "dtnet")
+         ("dtnet", "raw"), ("svm", "embed"), ("logreg", "embed"), ("lite0", "raw"))
+NETS = ("dnn", "cnn1", "cnn2", "dtnet", "lite0")
 #: The study's settings for a (model, input) beyond the paper's defaults: an RBF SVM on the 136-value texture
 #: descriptor wants a looser margin than the paper's C = 1 (C = 10: 83 % against 78 % on terrain-11 in colour,
 #: five grouped runs; the only other value tried).
@@ -55,8 +57,8 @@ class TerrainStudy(Study):
 
     def __init__(self, split: str = "grouped", color: str = "gray", raw_size: int | None = None,
                  skip_bad: bool = False, all_pairs: bool = False, batch_size: int | None = None,
-                 open_set: bool = False, name: str | None = None):
-        self.split, self.color, self.raw_size, self.skip_bad = split, color, raw_size, skip_bad
+                 open_set: bool = False, name: str | None = None, encoder: str = "dtnet"):
+        self.split, self.color, self.raw_size, self.skip_bad, self.encoder = split, color, raw_size, skip_bad, encoder
         self.all_pairs, self.batch_size, self.open_set, self.data_name = all_pairs, batch_size, open_set, name
 
     def load(self, data, classes: list[str] | None = None) -> ImageDataset:
@@ -113,7 +115,8 @@ class TerrainStudy(Study):
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
         if model == terrain_map.MODEL:
             return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=self.color, device=device,
-                                   show_progress=show_progress, batch_size=self.batch_size, precision=precision)
+                                   show_progress=show_progress, batch_size=self.batch_size, precision=precision,
+                                   encoder=self.encoder)
         check_names("--input", [input], INPUTS)
         ds = self.load(data)
         X = image_inputs(ds.images, input, self.raw_size)
@@ -169,9 +172,11 @@ class TerrainStudy(Study):
         return (f"Terrain from images on {ds['name']} ({ds['n_samples']} images, {len(ds['classes'])} classes, "
                 f"{ds['color']}), {pr['runs']} hold-out runs split by {pr['group']}: the paper's models on HOG and raw "
                 "pixels (the runs of the grouped paper comparison above) against its classical learners on the "
-                "texture descriptor (local binary patterns, co-occurrence, grey-level and colour statistics) and "
-                "deepterra's dtnet on raw pixels (inverted residuals, under 1/20 of CNN1's multiply-adds, "
-                "augmented, early-stopped, temperature-calibrated).")
+                "texture descriptor (local binary patterns, co-occurrence, grey-level and colour statistics) and on "
+                "the pooled features of a frozen ImageNet-pretrained EfficientNet-Lite0 (embed; also read by "
+                "logistic regression), deepterra's dtnet on raw pixels (inverted residuals, under 1/20 of CNN1's "
+                "multiply-adds, augmented, early-stopped, temperature-calibrated), and lite0, the ImageNet "
+                "EfficientNet-Lite0 fine-tuned on raw pixels.")
 
     def report_figures(self, doc, paths):
         accuracy, *rest = super().report_figures(doc, paths)

@@ -27,16 +27,18 @@ OVERLAY_ALPHA = 0.45
 
 
 def fit(data, out, seed: int = 0, epochs: int | None = None, color: str = "gray", device: str = "cpu",
-        show_progress: bool = True, batch_size: int | None = None, precision: str = "fp32") -> Path:
-    """Train dtseg on the manifest's ``train`` rows (every row when it has no split column); the ``val`` rows stay
-    for ``terrain map --masks``. The inner validation split keeps each camera-clock hour on one side."""
+        show_progress: bool = True, batch_size: int | None = None, precision: str = "fp32",
+        encoder: str = "dtnet") -> Path:
+    """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
+    ``train`` rows (every row when it has no split column); the ``val`` rows stay for ``terrain map --masks``. The
+    inner validation split keeps each camera-clock hour on one side."""
     frames = load_ai4mars(Path(data), split="train", color=color)
     given = {"epochs": epochs, "batch_size": batch_size}
     est = create(MODEL, n_classes=len(CLASSES), random_state=seed, device=device, precision=precision,
-                 **{k: v for k, v in given.items() if v})
+                 encoder=encoder, **{k: v for k, v in given.items() if v})
     fit_with_progress(est, frames.images, frames.masks, f"fitting {MODEL}", show_progress, groups=frames.groups)
     counts = np.bincount(frames.masks[frames.masks != UNLABELLED].ravel(), minlength=len(CLASSES))
-    meta = {"study": STUDY, "classes": list(CLASSES), "color": color, "unlabelled": UNLABELLED,
+    meta = {"study": STUDY, "classes": list(CLASSES), "color": color, "unlabelled": UNLABELLED, "encoder": encoder,
             "trained_on": {"source": frames.source, "split": frames.split, "n_frames": len(frames.ids),
                            "frame_size": list(frames.images.shape[1:3]),
                            "pixel_counts": dict(zip(CLASSES, map(int, counts)))},

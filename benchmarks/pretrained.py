@@ -1,0 +1,139 @@
+"""The pretrained backbone's defaults, measured: ``python benchmarks/bench.py pretrained [embed|recipe|latency]
+[--runs N] [--json]`` (all three by default) on colour terrain-11 built from the public data
+($DEEPTERRA_DATA or ../shared/data), split by source image as the study's headline is.
+
+embed: the frozen Lite0's pooled features at the images' own 128 px against 224 px (the size it was trained at),
+read by logistic regression (two penalties) and the RBF SVM; seconds to embed the set.
+recipe: ``lite0`` fine-tuned with its defaults against one change at a time (batch norms learning their statistics,
+training on 96 px crops as dtnet does, the backbone at the head's learning rate); accuracy and fit seconds per run,
+on the same splits.
+latency: one 128 px colour frame through ``lite0``, PyTorch against ONNX Runtime, one core and one thread.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepterra.paths import data_root
+
+RECIPES = {"defaults": {}, "batch norms learning their statistics": {"freeze_bn": False},
+           "trained on 96 px crops": {"crop_size": 96}, "backbone at the head's rate": {"backbone_rate": 1.0}}
+
+
+def _terrain11(tmp: Path):
+    from deepterra.data.images import load_image_folder
+    from deepterra.data.terrain11 import build_terrain11
+
+    root = data_root()
+    if root is None or not (root / "ai4mars").exists():
+        sys.exit("benchmarks/pretrained.py: needs the public data (set DEEPTERRA_DATA or place it in ../shared/data)")
+    build_terrain11(root / "ai4mars", root / "deep-pavements", tmp / "t11", per_class=100, seed=0, skip_bad=True,
+                    color="rgb")
+    ds = load_image_folder(tmp / "t11", size=128, color="rgb", skip_bad=True)
+    return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
+
+
+def _splits(y, groups, runs):
+    from deepterra.evaluation.protocol import Protocol
+
+    return Protocol(runs=runs, split="grouped").splits(y, groups)
+
+
+def _accuracy(make, X, y, splits, groups=None):
+    accs, fits = [], []
+    for i, (tr, te) in enumerate(splits):
+        est = make(i)
+        t0 = time.perf_counter()
+        est.fit(X[tr], y[tr], groups=None if groups is None else groups[tr])
+        fits.append(time.perf_counter() - t0)
+        accs.append(float((est.predict(X[te]) == y[te]).mean()))
+    return {"accuracy_mean": float(np.mean(accs)), "accuracy_std": float(np.std(accs)), "accuracies": accs,
+            "fit_seconds_mean": float(np.mean(fits)), "majority": float(np.mean(
+                [np.mean(y[te] == np.bincount(y[tr]).argmax()) for tr, te in splits]))}
+
+
+def embed_rows(X, y, groups, runs):
+    from deepterra.features.backbone import embed_features
+    from deepterra.models import create
+
+    splits, rows = _splits(y, groups, runs), []
+    for size in (128, 224):
+        t0 = time.perf_counter()
+        E = embed_features(X, size=size)
+        seconds = time.perf_counter() - t0
+        for name, params in (("logreg", {"C": 0.1}), ("logreg", {"C": 1.0}), ("svm", {"probability": False})):
+            res = _accuracy(lambda i: create(name, n_classes=11, random_state=i, **params), E, y, splits)
+            rows.append({"stage": "embed", "size": size, "embed_seconds": seconds, "model": name, "params": params,
+                         **res})
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
+def recipe_rows(X, y, groups, runs):
+    from deepterra.models import create
+
+    splits, rows = _splits(y, groups, runs), []
+    for label, params in RECIPES.items():
+        res = _accuracy(lambda i: create("lite0", n_classes=11, random_state=i, **params), X, y, splits, groups)
+        rows.append({"stage": "recipe", "recipe": label, "params": params, **res})
+        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
+def latency_rows(X, y):
+    import torch
+
+    from deepterra.models import create
+    from deepterra.models.persist import load_model, save_model
+    from deepterra.studies.export import export_model
+
+    torch.set_num_threads(1)
+    est = create("lite0", n_classes=11, epochs=1).fit(X[:64], y[:64])
+    one = X[:1]
+    with tempfile.TemporaryDirectory() as tmp:
+        save_model(est, Path(tmp) / "m", {"study": "terrain", "classes": [str(i) for i in range(11)]})
+        onnx_model = load_model(export_model(Path(tmp) / "m", Path(tmp) / "m.onnx"), threads=1)[0]
+        times = {}
+        for name, model in (("pytorch", est), ("onnxruntime", onnx_model)):
+            model.predict_proba(one)
+            laps = []
+            for _ in range(50):
+                t0 = time.perf_counter()
+                model.predict_proba(one)
+                laps.append(time.perf_counter() - t0)
+            times[name] = float(np.median(laps))
+    row = {"stage": "latency", "frame": "128 px colour", "pytorch_ms": times["pytorch"] * 1e3,
+           "onnxruntime_ms": times["onnxruntime"] * 1e3}
+    print(json.dumps(row), file=sys.stderr, flush=True)
+    return [row]
+
+
+def run(as_json: bool = False, stages=("embed", "recipe", "latency"), runs: int = 3):
+    with tempfile.TemporaryDirectory() as tmp:
+        X, y, groups = _terrain11(Path(tmp))
+    rows = []
+    if "embed" in stages:
+        rows += embed_rows(X, y, groups, runs)
+    if "recipe" in stages:
+        rows += recipe_rows(X, y, groups, runs)
+    if "latency" in stages:
+        rows += latency_rows(X, y)
+    if as_json:
+        print(json.dumps(rows, indent=1))
+        return
+    print("| stage | setting | accuracy % (majority %) | seconds |\n|---|---|---|---|")
+    for r in rows:
+        if r["stage"] == "latency":
+            print(f"| latency | {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
+                  f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |")
+            continue
+        setting = r.get("recipe") or f"{r['size']} px, {r['model']} {r['params']}"
+        seconds = f"fit {r['fit_seconds_mean']:.1f}" + (f", embed {r['embed_seconds']:.1f}" if "embed_seconds" in r else "")
+        print(f"| {r['stage']} | {setting} | {100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} "
+              f"({100 * r['majority']:.1f}) | {seconds} |")

@@ -1,0 +1,91 @@
+"""Terrain classifiers fine-tuned from an ImageNet-pretrained backbone (:mod:`deepterra.features.backbone`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..features.backbone import BACKBONES, HEAD, EfficientNetLite, as_rgb_batch, weights_file
+from .nets import Dropout, _NetParams, augment_images
+from .registry import register
+
+
+class _Finetuned(nn.Module):
+    """(n, H, W) grey or (n, H, W, 3) RGB in [0, 1] -> class logits: resized to ``size`` (where given and
+    different), the backbone's pooled features, dropout, a linear layer. With ``freeze_bn`` the backbone's batch
+    norms keep their ImageNet statistics in training too (their scale and shift still learn)."""
+
+    def __init__(self, backbone: EfficientNetLite, n_out: int, size: int | None, dropout: float, freeze_bn: bool):
+        super().__init__()
+        backbone._fc, backbone._dropout = nn.Identity(), nn.Identity()  # its ImageNet classifier: not needed
+        self.backbone, self.size, self.freeze_bn = backbone, size, freeze_bn
+        self.head = nn.Sequential(Dropout(dropout), nn.Linear(HEAD, n_out))
+
+    def forward(self, x):
+        x = as_rgb_batch(x)
+        if self.size and tuple(x.shape[-2:]) != (self.size, self.size):
+            x = nn.functional.interpolate(x, size=(self.size, self.size), mode="bilinear", align_corners=False)
+        return self.head(self.backbone.features(x))
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if mode and self.freeze_bn:
+            for m in self.backbone.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
+        return self
+
+
+@register("lite0")
+class Lite0Classifier(_NetParams):
+    """EfficientNet-Lite0 with its ImageNet weights, fine-tuned whole: a new linear head at ``learning_rate``, the
+    backbone at ``backbone_rate`` times it (the pretrained features move less than the head learns), AdamW with a
+    one-cycle schedule (its warm-up lets the head settle before the backbone's steps grow), label smoothing, the
+    backbone's batch norms kept at their ImageNet statistics (``freeze_bn``; batches of 32 estimate them poorly), the
+    batch augmentation dtnet trains with (on whole images: no smaller training crops), and dtnet's inner validation
+    split of the training side (grouped by
+    source image where groups are given), which picks the best epoch and fits a softmax temperature. Grey images
+    are repeated over the three channels the weights expect. A saved model holds all its weights, so it loads
+    without the weights package; only fitting reads the package."""
+
+    bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (as dtnet's)
+    backbone = "lite0"
+
+    def __init__(self, n_classes: int = 11, epochs: int = 12, batch_size: int = 32, learning_rate: float = 2e-3,
+                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
+                 backbone_rate: float = 0.25, image_size: int | None = None, dropout: float = 0.2,
+                 weight_decay: float = 0.01, label_smoothing: float = 0.1, validation_fraction: float = 0.15,
+                 patience: int | None = None, freeze_bn: bool = True, crop_scale: float = 0.35,
+                 crop_size: int | None = None, jitter: float = 0.1):
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        self.backbone_rate, self.image_size, self.dropout, self.weight_decay = backbone_rate, image_size, dropout, weight_decay
+        self.label_smoothing, self.validation_fraction, self.patience = label_smoothing, validation_fraction, patience
+        self.freeze_bn, self.crop_scale, self.crop_size, self.jitter = freeze_bn, crop_scale, crop_size, jitter
+
+    def _standardisation(self, X):
+        ones = (1,) * X.ndim
+        return np.zeros(ones, np.float32), np.ones(ones, np.float32)  # the backbone scales pixels as it was trained
+
+    def _network(self, input_shape):
+        if len(input_shape) == 3 and input_shape[2] != 3:
+            raise ValueError(f"{self.registry_name}: expected grey or RGB images, got {input_shape[2]} channels")
+        return _Finetuned(EfficientNetLite(BACKBONES[self.backbone]), self.n_outputs, self.image_size, self.dropout,
+                          self.freeze_bn)
+
+    def _init_weights(self, net):
+        """The backbone's ImageNet weights (read from its package, hash checked); the head as PyTorch starts it."""
+        state = torch.load(weights_file(self.backbone), map_location="cpu", weights_only=True)
+        net.backbone.load_state_dict({k: v for k, v in state.items() if not k.startswith("_fc.")})
+
+    def _optimizer(self, params):
+        groups = [{"params": self.net_.backbone.parameters(), "lr": self.learning_rate * self.backbone_rate},
+                  {"params": self.net_.head.parameters(), "lr": self.learning_rate}]
+        return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in opt.param_groups],
+                                                   total_steps=max(steps, 1))
+
+    def _augment(self, xb, yb, gen):
+        return augment_images(xb, gen, self.crop_scale, self.crop_size, self.jitter), yb
