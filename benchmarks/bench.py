@@ -5,8 +5,9 @@
                                                          # against Keras where '.[bench]' is installed
     .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
                                                          # latency on one core in ONNX Runtime (export.py)
-    .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency] [--runs N] [--json]  # the pretrained
-                                                         # backbone's defaults on colour terrain-11 (pretrained.py)
+    .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json] ...
+                                                         # the pretrained backbone's defaults on colour terrain-11,
+                                                         # and maps on AI4Mars (pretrained.py)
 """
 
 from __future__ import annotations
@@ -119,10 +120,14 @@ if __name__ == "__main__":
         if TRAIN:
             import_module("train").run(as_json="--json" in sys.argv)
         elif PRETRAINED:
-            stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency")) or ("embed", "recipe",
-                                                                                                "latency")
+            stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency", "openset", "maps")) or (
+                "embed", "recipe", "latency")
             runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 3
-            import_module("pretrained").run(as_json="--json" in sys.argv, stages=stages, runs=runs)
+            encoders = sys.argv[sys.argv.index("--encoders") + 1].split(",") if "--encoders" in sys.argv else (
+                "dtnet", "lite0")
+            epochs = int(sys.argv[sys.argv.index("--epochs") + 1]) if "--epochs" in sys.argv else None
+            import_module("pretrained").run(as_json="--json" in sys.argv, stages=stages, runs=runs, encoders=encoders,
+                                            epochs=epochs)
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")
             import_module("export").run(as_json="--json" in sys.argv, stages=stages)

@@ -1,13 +1,24 @@
-"""The pretrained backbone's defaults, measured: ``python benchmarks/bench.py pretrained [embed|recipe|latency]
-[--runs N] [--json]`` (all three by default) on colour terrain-11 built from the public data
-($DEEPTERRA_DATA or ../shared/data), split by source image as the study's headline is.
+"""The pretrained backbone's defaults, measured:
+
+    python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--encoders dtnet,lite0]
+                                          [--epochs N] [--json]
+
+(embed, recipe and latency by default) on colour terrain-11 built from the public data ($DEEPTERRA_DATA or
+../shared/data), split by source image as the study's headline is.
 
 embed: the frozen Lite0's pooled features at the images' own 128 px against 224 px (the size it was trained at),
 read by logistic regression (two penalties) and the RBF SVM; seconds to embed the set.
 recipe: ``lite0`` fine-tuned with its defaults against one change at a time (batch norms learning their statistics,
-training on 96 px crops as dtnet does, the backbone at the head's learning rate); accuracy and fit seconds per run,
-on the same splits.
+training on whole 128 px images instead of 96 px crops, the backbone at the head's learning rate); accuracy and fit
+seconds per run, on the same splits.
 latency: one 128 px colour frame through ``lite0``, PyTorch against ONNX Runtime, one core and one thread.
+openset: the unknown scores on the frozen embedding and on texture, each left-out class of the protocol's runs
+(its --open-set): logistic regression's 1 - max probability, the Mahalanobis distance to the nearest class, and the
+cosine distance to the k-th nearest training image for several k.
+maps: ``terrain fit --model dtseg --encoder E [--epochs N]`` on the AI4Mars ``train`` rows for each encoder (wall
+time), then
+``terrain map`` of the ``val`` frames against their masks: all of them, and the leak-free ones (those whose
+camera-clock hour has no ``train`` frame).
 """
 
 from __future__ import annotations
@@ -23,7 +34,7 @@ import numpy as np
 from deepterra.paths import data_root
 
 RECIPES = {"defaults": {}, "batch norms learning their statistics": {"freeze_bn": False},
-           "trained on 96 px crops": {"crop_size": 96}, "backbone at the head's rate": {"backbone_rate": 1.0}}
+           "trained on whole 128 px images": {"crop_size": None}, "backbone at the head's rate": {"backbone_rate": 1.0}}
 
 
 def _terrain11(tmp: Path):
@@ -86,6 +97,49 @@ def recipe_rows(X, y, groups, runs):
     return rows
 
 
+def _mahalanobis(Xtr, ytr, Xte):
+    """Squared Mahalanobis distance to the nearest class mean, shared Ledoit-Wolf covariance of standardised
+    features (Lee et al. 2018): the feature-space score tried before the nearest neighbours."""
+    from sklearn.covariance import LedoitWolf
+
+    mean, scale = Xtr.mean(0), Xtr.std(0) + 1e-8
+    Z, Q = (Xtr - mean) / scale, (Xte - mean) / scale
+    classes = np.unique(ytr)
+    centres = np.stack([Z[ytr == c].mean(0) for c in classes])
+    precision = LedoitWolf(assume_centered=True).fit(Z - centres[np.searchsorted(classes, ytr)]).precision_
+    d = Q[:, None, :] - centres[None]
+    return np.einsum("nkf,fg,nkg->nk", d, precision, d, optimize=True).min(axis=1)
+
+
+def openset_rows(X, y, groups, runs):
+    """Leave class i mod K out of run i's training side (the study's --open-set); AUROC of each unknown score."""
+    from sklearn.metrics import roc_auc_score
+
+    from deepterra.evaluation.novelty import NeighbourDistance, unknown_score
+    from deepterra.features.backbone import embed_features
+    from deepterra.features.images import texture_features
+    from deepterra.models import create
+
+    splits, rows = _splits(y, groups, runs), []
+    for name, F in (("embed", embed_features(X)), ("texture", texture_features(X))):
+        scores = {"logreg: 1 - max probability": lambda tr, te: unknown_score(
+                      create("logreg", n_classes=11).fit(F[tr], y[tr]).predict_proba(F[te])),
+                  "Mahalanobis, nearest class": lambda tr, te: _mahalanobis(F[tr], y[tr], F[te])}
+        for k in (1, 5, 10, 20, 50):
+            scores[f"cosine distance to neighbour k = {k}"] = lambda tr, te, k=k: NeighbourDistance(k).fit(F[tr]).score(F[te])
+        for label, score in scores.items():
+            aurocs = []
+            for i, (tr, te) in enumerate(splits):
+                tr = tr[y[tr] != i % 11]
+                novel = y[te] == i % 11
+                if 0 < novel.sum() < len(novel):
+                    aurocs.append(float(roc_auc_score(novel, score(tr, te))))
+            rows.append({"stage": "openset", "input": name, "score": label, "auroc_mean": float(np.mean(aurocs)),
+                         "auroc_std": float(np.std(aurocs)), "aurocs": aurocs})
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
 def latency_rows(X, y):
     import torch
 
@@ -114,21 +168,65 @@ def latency_rows(X, y):
     return [row]
 
 
-def run(as_json: bool = False, stages=("embed", "recipe", "latency"), runs: int = 3):
+def map_rows(encoders, epochs=None):
+    import pandas as pd
+
+    from deepterra.data.ai4mars import load_ai4mars
+    from deepterra.studies.terrain_map import fit, map_frames
+
+    root, rows = data_root() / "ai4mars", []
+    train_hours = set(load_ai4mars(root, "train").groups)
+    val = load_ai4mars(root, "val")
+    manifest = pd.read_csv(root / "manifest.csv").set_index("id")
+    leak_free = [i for i, g in zip(val.ids, val.groups) if g not in train_hours]
     with tempfile.TemporaryDirectory() as tmp:
-        X, y, groups = _terrain11(Path(tmp))
+        for encoder in encoders:
+            model = Path(tmp) / encoder
+            t0 = time.perf_counter()
+            fit(root, model, encoder=encoder, epochs=epochs, show_progress=False)
+            fit_seconds = time.perf_counter() - t0
+            for frames, ids in (("all val", val.ids), ("leak-free val", leak_free)):
+                t0 = time.perf_counter()
+                m = map_frames(model, [root / manifest.loc[i, "image"] for i in ids], Path(tmp) / f"maps-{encoder}",
+                               masks=root / "masks", show_progress=False)
+                rows.append({"stage": "maps", "encoder": encoder, "epochs": epochs, "frames": frames,
+                             "n_frames": m["n_frames"],
+                             "fit_seconds": fit_seconds, "map_seconds": time.perf_counter() - t0,
+                             "pixel_accuracy": m["pixel_accuracy"], "iou": m["iou"], "miou": m["miou"]})
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return rows
+
+
+def run(as_json: bool = False, stages=("embed", "recipe", "latency"), runs: int = 3, encoders=("dtnet", "lite0"),
+        epochs: int | None = None):
     rows = []
-    if "embed" in stages:
-        rows += embed_rows(X, y, groups, runs)
-    if "recipe" in stages:
-        rows += recipe_rows(X, y, groups, runs)
-    if "latency" in stages:
-        rows += latency_rows(X, y)
+    if "maps" in stages:
+        rows += map_rows(encoders, epochs)
+    if {"embed", "recipe", "latency", "openset"} & set(stages):
+        with tempfile.TemporaryDirectory() as tmp:
+            X, y, groups = _terrain11(Path(tmp))
+        if "embed" in stages:
+            rows += embed_rows(X, y, groups, runs)
+        if "recipe" in stages:
+            rows += recipe_rows(X, y, groups, runs)
+        if "latency" in stages:
+            rows += latency_rows(X, y)
+        if "openset" in stages:
+            rows += openset_rows(X, y, groups, runs)
     if as_json:
         print(json.dumps(rows, indent=1))
         return
     print("| stage | setting | accuracy % (majority %) | seconds |\n|---|---|---|---|")
     for r in rows:
+        if r["stage"] == "openset":
+            print(f"| open set | {r['input']}: {r['score']} | AUROC {r['auroc_mean']:.3f} ± {r['auroc_std']:.3f} | — |")
+            continue
+        if r["stage"] == "maps":
+            iou = ", ".join(f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in r["iou"].items())
+            print(f"| maps | dtseg on {r['encoder']}, {r['frames']} ({r['n_frames']} frames) | pixels "
+                  f"{100 * r['pixel_accuracy']:.1f}, mIoU {r['miou']:.3f} ({iou}) | fit {r['fit_seconds']:.0f}, "
+                  f"map {r['map_seconds']:.1f} |")
+            continue
         if r["stage"] == "latency":
             print(f"| latency | {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
                   f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |")

@@ -15,7 +15,7 @@ from skimage.transform import resize
 
 from cli_helpers import run_cli
 from deepterra.errors import DeepterraError
-from deepterra.evaluation.novelty import ClassDistance
+from deepterra.evaluation.novelty import NeighbourDistance
 from deepterra.evaluation.protocol import Protocol, open_set
 from deepterra.features import backbone
 from deepterra.features.images import image_inputs
@@ -91,8 +91,16 @@ def test_the_feature_distance_finds_a_cluster_it_never_saw():
     X = np.concatenate([c + rng.normal(size=(60, 20)) for c in centres])
     y = np.repeat(np.arange(4), 60)
     known = y < 3
-    d = ClassDistance().fit(X[known], y[known]).score(X)
-    assert d[~known].min() > np.percentile(d[known], 90)  # every unseen sample beyond 90 % of the known ones
+    d = NeighbourDistance(k=5).fit(X[known][::2]).score(X[1::2])
+    held = ~known[1::2]
+    assert d[held].min() > np.percentile(d[~held], 90)  # every unseen sample beyond 90 % of the known ones
+
+
+def test_the_feature_distance_is_the_kth_neighbours_cosine_distance():
+    train = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
+    query = np.array([[2.0, 0.0]])  # cosine similarities 1, 0, 1/sqrt(2)
+    for k, expected in ((1, 0.0), (2, 1 - 1 / np.sqrt(2)), (3, 1.0)):
+        np.testing.assert_allclose(NeighbourDistance(k=k).fit(train).score(query), [expected], atol=1e-12)
 
 
 def test_open_set_adds_the_feature_auroc_for_feature_vectors_only():

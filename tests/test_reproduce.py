@@ -38,11 +38,14 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     assert {(r["model"], r["input"]) for r in beyond["results"]} >= {("gbm", "proprio"), ("tcn", "proprio"),
                                                                      ("svm", "filtered")}
     assert "## Beyond the paper" in md and "| GBM | proprio |" in md and "majority baseline" in md
-    # ... and the terrain study's paper models against texture and dtnet, on the paper section's grouped runs
+    # ... and the terrain study's paper models against texture, the pretrained embedding, dtnet and lite0, on the
+    # paper section's grouped runs
     images = doc["beyond"][1]
     assert images["study"] == "terrain" and images["protocol"]["split"] == "grouped"
     pairs = {(r["model"], r["input"]) for r in images["results"]}
-    assert {("dtnet", "raw"), ("svm", "texture"), ("cnn1", "raw"), ("svm", "hog")} <= pairs
+    assert {("dtnet", "raw"), ("svm", "texture"), ("cnn1", "raw"), ("svm", "hog"), ("logreg", "embed"),
+            ("lite0", "raw")} <= pairs
+    assert images["inputs"]["embed"]["backbone"] == "lite0"
     paper = {(r["model"], r["input"]): r["accuracies"] for r in doc["studies"][3]["results"]}
     assert all(r["accuracies"] == paper[(r["model"], r["input"])] for r in images["results"]
                if (r["model"], r["input"]) in paper)
@@ -51,8 +54,8 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     # an interrupted run resumes: finished runs are reused, not recomputed
     stored = sorted((out / "runs").rglob("*.json"))
     # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits, and beyond the paper 6 models x 3 inputs x 2 runs
-    # (slip) and 5 new terrain pairs x 2 runs (the paper's 8 reused)
-    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2 + 5 * 2
+    # (slip) and 8 new terrain pairs x 2 runs (the paper's 8 reused)
+    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2 + 8 * 2
     victim = stored[0]
     record = json.loads(victim.read_text())
     record["metrics"]["accuracy"] = 0.123456

@@ -46,7 +46,7 @@ def terrain_evaluate(
     open_set: bool = typer.Option(False, "--open-set",
                                   help="also run leave-one-class-out fits and report how well the unknown score "
                                        "(1 - top probability) finds the left-out terrain (AUROC), and for "
-                                       "feature inputs the Mahalanobis distance to the nearest known class"),
+                                       "feature inputs the distance to the nearest known training images"),
     seed: int = typer.Option(0, "--seed"),
     precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),

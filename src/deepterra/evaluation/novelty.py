@@ -1,18 +1,17 @@
 """Scores of how unlike every known class a sample is, for telling terrain the model never saw from the rest.
 
 Two kinds: from the answer, 1 − the top class probability (Hendrycks & Gimpel, ICLR 2017), which any
-classifier gives; and from the input's feature space, the Mahalanobis distance to the nearest known class
-(Lee et al., "A Simple Unified Framework for Detecting Out-of-Distribution Samples", NeurIPS 2018): class means
-and one shared covariance of the standardised training features, shrunk (Ledoit & Wolf 2004) so that a few
-hundred samples of a 1,280-value embedding give a covariance that inverts.
+classifier gives; and from the input's feature space, the cosine distance to the k-th nearest known training
+sample (Sun et al., "Out-of-Distribution Detection with Deep Nearest Neighbors", ICML 2022), which needs no
+fitted density: on the frozen ImageNet embedding it finds a left-out terrain better than a class-conditional
+Gaussian (Mahalanobis) does (BENCHMARKS.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from sklearn.covariance import LedoitWolf
 
-#: Feature vectors longer than this get no feature-space score (raw pixels: a covariance of their size is no use).
+#: Feature vectors longer than this get no feature-space score (raw pixels are no feature space).
 MAX_FEATURES = 4096
 
 
@@ -21,25 +20,28 @@ def unknown_score(proba: np.ndarray) -> np.ndarray:
     return 1.0 - np.asarray(proba).max(axis=1)
 
 
-class ClassDistance:
-    """Squared Mahalanobis distance to the nearest class mean, with a shared shrunk covariance."""
+def _unit(X: np.ndarray) -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    return X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)
 
-    name = "Mahalanobis distance to the nearest known class (shared Ledoit-Wolf covariance)"
 
-    def fit(self, X: np.ndarray, y: np.ndarray) -> "ClassDistance":
-        X = np.asarray(X, dtype=np.float64)
-        self.mean_, self.scale_ = X.mean(0), X.std(0) + 1e-8
-        Z = (X - self.mean_) / self.scale_
-        self.classes_ = np.unique(y)
-        self.centres_ = np.stack([Z[y == c].mean(0) for c in self.classes_])
-        within = Z - self.centres_[np.searchsorted(self.classes_, y)]
-        self.precision_ = LedoitWolf(assume_centered=True).fit(within).precision_
+class NeighbourDistance:
+    """1 − the cosine similarity to the ``k``-th nearest training sample (features L2-normalised, as given)."""
+
+    name = "cosine distance to the 10th nearest known training sample"
+
+    def __init__(self, k: int = 10):
+        self.k = k
+
+    def fit(self, X: np.ndarray) -> "NeighbourDistance":
+        self.train_ = _unit(X)
         return self
 
-    def score(self, X: np.ndarray) -> np.ndarray:
-        Z = (np.asarray(X, dtype=np.float64) - self.mean_) / self.scale_
-        d = Z[:, None, :] - self.centres_[None]  # (n, K, F)
-        return np.einsum("nkf,fg,nkg->nk", d, self.precision_, d, optimize=True).min(axis=1)
+    def score(self, X: np.ndarray, chunk: int = 2048) -> np.ndarray:
+        k = min(self.k, len(self.train_))
+        out = [1.0 - np.partition(_unit(X[i:i + chunk]) @ self.train_.T, -k, axis=1)[:, -k]
+               for i in range(0, len(X), chunk)]
+        return np.concatenate(out) if out else np.zeros(0)
 
 
 def feature_space(X: np.ndarray) -> bool:

@@ -15,7 +15,7 @@ the class metrics of the classes their predictions fall in.
 
 Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
 unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC); for
-feature-vector inputs also the Mahalanobis distance to the nearest known class (:mod:`.novelty`).
+feature-vector inputs also the distance to the nearest known training samples (:mod:`.novelty`).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score,
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
-from .novelty import ClassDistance, feature_space, unknown_score
+from .novelty import NeighbourDistance, feature_space, unknown_score
 from .runner import SERIAL, Runner
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
@@ -321,8 +321,8 @@ def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              groups: np.ndarray | None = None) -> dict:
     """Leave one class out: run i fits a fresh model on its training side without class i mod K, then scores
     :func:`unknown_score` on the whole test side; the AUROC of that score for "is the left-out class" (0.5 is
-    chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`ClassDistance`
-    fitted on the same known training samples (``feature_auroc``). A run whose test side lacks the class records
+    chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`NeighbourDistance`
+    to the same known training samples (``feature_auroc``). A run whose test side lacks the class records
     ``None``."""
     held, aurocs, feature_aurocs, known = [], [], [], []
     with_features = feature_space(X)
@@ -337,7 +337,7 @@ def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
         scorable = 0 < novel.sum() < len(novel)
         aurocs.append(float(roc_auc_score(novel, unknown_score(proba))) if scorable else None)
         if with_features:
-            distance = ClassDistance().fit(X[tr], y[tr]).score(X[te])
+            distance = NeighbourDistance().fit(X[tr]).score(X[te])
             feature_aurocs.append(float(roc_auc_score(novel, distance)) if scorable else None)
         known.append(float((proba[~novel].argmax(1) == y[te][~novel]).mean()) if (~novel).any() else None)
         if on_run:
@@ -345,7 +345,7 @@ def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
     out = {"score": "1 - max probability", "held_out_class": held, "auroc": aurocs, **_mean_std_valid("auroc", aurocs),
            "known_accuracy": known}
     if with_features:
-        out.update({"feature_score": ClassDistance.name, "feature_auroc": feature_aurocs,
+        out.update({"feature_score": NeighbourDistance.name, "feature_auroc": feature_aurocs,
                     **_mean_std_valid("feature_auroc", feature_aurocs)})
     return out
 

@@ -43,9 +43,9 @@ class Lite0Classifier(_NetParams):
     backbone at ``backbone_rate`` times it (the pretrained features move less than the head learns), AdamW with a
     one-cycle schedule (its warm-up lets the head settle before the backbone's steps grow), label smoothing, the
     backbone's batch norms kept at their ImageNet statistics (``freeze_bn``; batches of 32 estimate them poorly), the
-    batch augmentation dtnet trains with (on whole images: no smaller training crops), and dtnet's inner validation
-    split of the training side (grouped by
-    source image where groups are given), which picks the best epoch and fits a softmax temperature. Grey images
+    batch augmentation dtnet trains with (96 px crops, tested at the full size), and dtnet's inner validation split
+    of the training side (grouped by source image where groups are given), which picks the best epoch and fits a
+    softmax temperature. Grey images
     are repeated over the three channels the weights expect. A saved model holds all its weights, so it loads
     without the weights package; only fitting reads the package."""
 
@@ -57,7 +57,7 @@ class Lite0Classifier(_NetParams):
                  backbone_rate: float = 0.25, image_size: int | None = None, dropout: float = 0.2,
                  weight_decay: float = 0.01, label_smoothing: float = 0.1, validation_fraction: float = 0.15,
                  patience: int | None = None, freeze_bn: bool = True, crop_scale: float = 0.35,
-                 crop_size: int | None = None, jitter: float = 0.1):
+                 crop_size: int | None = 96, jitter: float = 0.1):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.backbone_rate, self.image_size, self.dropout, self.weight_decay = backbone_rate, image_size, dropout, weight_decay
         self.label_smoothing, self.validation_fraction, self.patience = label_smoothing, validation_fraction, patience
