@@ -1,6 +1,7 @@
 """Bad logs get one line naming the file and what was expected, exit code 2, and no output."""
 
 import gzip
+import json
 
 import pytest
 
@@ -28,13 +29,21 @@ def _cases(tmp_path):
     back.loc[10, "time"] = back.loc[8, "time"]
     d["time goes back"] = (back, "does not increase")
     noslip = good.copy()
-    noslip["slip"] = 1.5
+    noslip["slip"] = -0.5
     d["no valid slip"] = (noslip, "no sample with valid slip")
+    percent = good.copy()
+    percent["slip"] = 100 * percent["slip"]
+    d["slip in percent"] = (percent, 'percent? set slip_unit = "percent"')
+    twice = good.rename(columns={"gyro_y": "accel_x"})
+    d["a column twice"] = (twice, "column 'accel_x' appears twice in the header")
+    cased = good.rename(columns={"gyro_y": " Accel_X"})
+    d["two columns by case"] = (cased, "columns 'accel_x' and ' Accel_X' differ only in case or spaces")
     return d
 
 
 @pytest.mark.parametrize("case", ["missing column", "nan", "inf", "time goes back", "no valid slip",
-                                  "empty", "delimiter", "garbled gzip"])
+                                  "slip in percent", "a column twice", "two columns by case", "empty", "delimiter",
+                                  "garbled gzip"])
 def test_bad_log_is_one_line_exit_2_no_output(case, tmp_path, capsys, monkeypatch):
     folder = tmp_path / "logs"
     folder.mkdir()
@@ -59,6 +68,30 @@ def test_bad_log_is_one_line_exit_2_no_output(case, tmp_path, capsys, monkeypatc
     assert "run.csv" in lines[0] and expect in lines[0]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if "staging" in p.name]
+
+
+def test_slip_partly_outside_0_1_is_dropped_with_a_warning_line(tmp_path, capsys, monkeypatch):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for k in range(3):
+        log = make_log(seed=k)
+        log.loc[:39, "slip"] = 1.2  # 40 of 400 samples
+        log.to_csv(folder / f"run{k}.csv", index=False)
+    out = tmp_path / "out"
+    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", out, "--models", "svm", "--inputs", "raw",
+                            "--runs", "1", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    warned = [line for line in err.splitlines() if line.startswith("deepterra: warning:")]
+    assert len(warned) == 1 and "dropped 120 samples (10.0 %) with slip outside [0, 1]" in warned[0], err
+    notes = json.loads((out / "results.json").read_text())["dataset"]["notes"]
+    assert any("dropped 120 samples (10.0 %)" in n for n in notes)
+
+
+def test_two_roles_mapped_to_one_column_are_refused(log_folder, tmp_path, capsys, monkeypatch):
+    (log_folder / "deepterra.toml").write_text('[channels]\ntorque = "torque"\naccel_x = "torque"\n')
+    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", "--runs", "1",
+                            "--quiet"], capsys, monkeypatch)
+    assert code == 2 and "roles torque and accel_x both map to 'torque'" in err and len(err.strip().splitlines()) == 1
 
 
 def test_unknown_model_and_input_are_named(log_folder, tmp_path, capsys, monkeypatch):

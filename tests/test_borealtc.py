@@ -84,6 +84,8 @@ def test_other_robots_map_their_columns(tmp_path):
      "imu_00.csv.gz: row 7, column 'ax': 'abc', expected a finite number"),
     (lambda f: _edit(f / "ICE" / "pro_00.csv.gz", lambda d: d.assign(curL=d.curL.where(d.index != 3))),
      "pro_00.csv.gz: row 5, column 'curL': empty, NaN or Inf"),
+    (lambda f: _edit(f / "SNOW" / "imu_01.csv.gz", lambda d: d.rename(columns={"wy": "ax"})),
+     "imu_01.csv.gz: column 'ax' appears twice in the header"),
 ])
 def test_bad_input_is_one_line_and_writes_nothing(boreal, tmp_path, capsys, monkeypatch, damage, message):
     damage(boreal)

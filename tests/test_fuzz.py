@@ -99,6 +99,42 @@ def test_log_mappings(toml, text):
             _check(lambda: load_signal_dataset(log, mapping))
 
 
+@FUZZ
+@given(scaled=st.floats(0, 1), factor=st.sampled_from([100.0, 1.0, -1.0]), twice=st.sampled_from([None, "accel_x",
+                                                                                                   " Gyro_Y"]))
+def test_percent_slip_and_repeated_names_are_refused_not_read(scaled, factor, twice):
+    """A log whose slip is partly scaled to percent, or whose header repeats a name (also by case and spaces): read
+    with the share dropped, or refused in one line that says why, exactly when most of the slip lies outside
+    [0, 1] within [0, 100] or a name repeats."""
+    from conftest import make_log
+    from deepterra.data.sources import load_signal_dataset
+
+    log = make_log(200)
+    k = int(scaled * len(log))
+    log.loc[:k - 1, "slip"] *= factor
+    if twice:
+        log = log.rename(columns={"torque": twice})
+    outside = ((log.slip < 0) | (log.slip > 1)).sum()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / ODD_DIR / "log.csv"
+        path.parent.mkdir(parents=True)
+        log.to_csv(path, index=False)
+        try:
+            ds = load_signal_dataset(path)
+        except DeepterraError as exc:
+            message = str(exc)
+            assert "\n" not in message
+            if twice:
+                assert "in the header" in message
+            elif factor == 100.0 and outside > 0.5 * len(log):
+                assert 'slip_unit = "percent"' in message
+            else:
+                assert "no sample with valid slip" in message
+            return
+        assert not twice and not (factor == 100.0 and outside > 0.5 * len(log))
+        assert ds.dropped["slip_outside_0_1"] == outside
+
+
 IMU, PRO = ["time", "wx", "wy", "wz", "ax", "ay", "az", "junk"], ["time", "curL", "curR", "velL", "velR", "junk"]
 
 

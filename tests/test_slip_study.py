@@ -86,3 +86,27 @@ def test_column_mapping_from_toml_and_parquet(tmp_path):
     np.testing.assert_allclose(ds.runs[0].slip, make_log(80)["slip"][:40])
     same = load_logs(folder / "rig.parquet", LogMapping.from_toml(folder / "deepterra.toml"))
     assert len(same.runs) == 2
+
+
+def test_version_and_what_made_a_result_are_recorded(log_folder, tmp_path, capsys, monkeypatch):
+    """`deepterra --version`, and the versions that decide results in results.json and in a model folder."""
+    from importlib import metadata
+
+    import deepterra
+
+    code, stdout, err = run_cli(["--version"], capsys, monkeypatch)
+    assert code == 0, err
+    assert stdout.startswith(f"deepterra {deepterra.__version__}")
+    for package in ("torch", "scikit-learn", "numpy", "onnxruntime"):
+        assert f"{package} {metadata.version(package)}" in stdout
+    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "ev", "--runs", "1",
+                            "--models", "svm", "--inputs", "raw", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    env = json.loads((tmp_path / "ev" / "results.json").read_text())["environment"]
+    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "svm", "--input", "raw", "--out",
+                            tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    saved = json.loads((tmp_path / "m" / "model.json").read_text())["versions"]
+    for found in (env, saved):
+        assert found["deepterra"] == deepterra.__version__ and found["onnxruntime"] == metadata.version("onnxruntime")
+        assert found["torch"] == metadata.version("torch") and "git_commit" in found

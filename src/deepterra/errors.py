@@ -11,3 +11,7 @@ class DataError(DeepterraError):
     def __init__(self, path, problem: str):
         self.path = str(path)
         super().__init__(f"{self.path}: {problem}")
+
+
+class DataWarning(UserWarning):
+    """Data used, but not all of it: what was left out and why. The CLI prints it as one line."""

@@ -21,13 +21,14 @@ from ``role=column`` pairs on the command line; columns already named like roles
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError, DeepterraError
+from ..errors import DataError, DataWarning, DeepterraError
 from ..paths import read_toml, toml_table
 from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
 
@@ -71,6 +72,12 @@ class LogMapping:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise DeepterraError(f"log mapping: {name} must be > 0 m, got {value}")
+        seen = {}
+        for role, column in self.channels.items():
+            if column in seen:
+                raise DeepterraError(f"log mapping: roles {seen[column]} and {role} both map to {column!r}: expected "
+                                     "one column (or bag field) per role")
+            seen[column] = role
 
     @classmethod
     def from_toml(cls, path: Path) -> "LogMapping":
@@ -147,7 +154,10 @@ def signal_dataset(name: str, runs: list[Run], source: Path, dropped: dict, sour
     if require_slip and ds.n_with_slip == 0:
         raise DataError(where, f"no sample with valid slip ({slip_what}, expected values within [0, 1] as a {slip_unit})")
     if dropped["slip_outside_0_1"]:
-        ds.notes.append(f"dropped {dropped['slip_outside_0_1']} samples with slip outside [0, 1]")
+        share = dropped["slip_outside_0_1"] / (ds.n_with_slip + dropped["slip_outside_0_1"])
+        note = f"dropped {dropped['slip_outside_0_1']} samples ({100 * share:.1f} %) with slip outside [0, 1]"
+        ds.notes.append(note)
+        warnings.warn(DataWarning(f"{where}: {note}"))
     return ds
 
 
@@ -159,13 +169,40 @@ def read_manifest(path: Path) -> pd.DataFrame:
         raise DataError(path, f"cannot read as CSV ({type(exc).__name__})") from None
 
 
+def check_unique_columns(names, file: Path) -> None:
+    """Refuse a header that names a column twice, or two that differ only in case or surrounding spaces: one of them
+    would be read in place of the other without a word."""
+    seen = {}
+    for name in map(str, names):
+        key = name.strip().casefold()
+        if key in seen:
+            same = f"column {name!r} appears twice" if seen[key] == name else \
+                f"columns {seen[key]!r} and {name!r} differ only in case or spaces"
+            raise DataError(file, f"{same} in the header: expected each column once (rename or drop one)")
+        seen[key] = name
+
+
+def _header(file: Path, delimiter: str) -> list:
+    """The header's names as written (pandas renames a repeated one ``name.1``)."""
+    if file.name.lower().endswith((".parquet", ".pq")):
+        import pyarrow.parquet as pq
+
+        return pq.read_schema(file).names
+    return pd.read_csv(file, sep=delimiter, header=None, nrows=1, dtype=str).iloc[0].tolist()
+
+
 def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
     if file.stat().st_size == 0:
         raise DataError(file, "empty file: expected a header row and data rows")
     if file.name.lower().endswith((".parquet", ".pq")):
         try:
-            return pd.read_parquet(file)
+            names = _header(file, delimiter)
         except Exception as exc:  # pyarrow raises several unrelated types
+            raise DataError(file, f"cannot read as Parquet ({type(exc).__name__})") from None
+        check_unique_columns(names, file)
+        try:
+            return pd.read_parquet(file)
+        except Exception as exc:
             raise DataError(file, f"cannot read as Parquet ({type(exc).__name__})") from None
     if file.name.lower().endswith(".tsv"):
         delimiter = "\t"
@@ -183,6 +220,7 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
                                       f"found {other!r} (set delimiter in {CONFIG_NAME})")
     if df.empty:
         raise DataError(file, "no data rows: expected a header row and data rows")
+    check_unique_columns(_header(file, delimiter), file)
     return df
 
 
@@ -225,7 +263,8 @@ def with_derived(where, data: dict[str, np.ndarray], names: dict[str, str], slip
     sources.update({role: [name] for role, name in names.items()})
     _odometry(data, m, sources)
     n = len(next(iter(data.values())))
-    if slip is not None:
+    given = slip is not None
+    if given:
         slip = slip * _SLIP_SCALE[m.slip_unit]
     elif {"ground_speed", "wheel_speed"} <= set(data):
         rim = data["wheel_speed"] * (m.wheel_radius or 1.0)
@@ -233,9 +272,27 @@ def with_derived(where, data: dict[str, np.ndarray], names: dict[str, str], slip
             slip = np.where(np.abs(rim) > 1e-6, 1.0 - data["ground_speed"] / rim, np.nan)
     else:
         slip = np.full(n, np.nan)
-    outside = np.isfinite(slip) & ((slip < 0) | (slip > 1))
+    finite = np.isfinite(slip)
+    outside = finite & ((slip < 0) | (slip > 1))
+    if outside.sum() > MOST * finite.sum():
+        _refuse_slip_unit(where, slip[finite], int(outside.sum()), given, m)
     dropped["slip_outside_0_1"] += int(outside.sum())
     return np.where(outside, np.nan, slip)
+
+
+#: Share of a run's slip outside [0, 1] beyond which its unit, not the ground, is taken to be wrong.
+MOST = 0.5
+
+
+def _refuse_slip_unit(where, values: np.ndarray, outside: int, given: bool, m: LogMapping) -> None:
+    """Most of a run's slip outside [0, 1], where a unit read wrongly explains it: one line saying which to set
+    (otherwise the samples are dropped as any others outside [0, 1])."""
+    share = f"{outside} of {len(values)} slip values lie outside [0, 1]"
+    if given and m.slip_unit == "fraction" and values.min() >= 0 and values.max() <= 100:
+        raise DataError(where, f"{share}, all within [0, 100]: percent? set slip_unit = \"percent\" in [log]")
+    if not given:
+        raise DataError(where, f"{share} (derived as 1 - ground_speed / (wheel_speed x wheel_radius)): expected "
+                               "wheel_speed in rad/s (not rpm), ground_speed in m/s and wheel_radius in m")
 
 
 def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = True,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import DeepterraError
+from ..provenance import versions
 from .registry import create
 
 MODEL_JSON = "model.json"
@@ -39,7 +40,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
         model.save_files(stage)
         doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
                "params": model.get_params(), "input_shape": list(model.input_shape_), "meta": meta,
-               "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}}
+               "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}, "versions": versions()}
         doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
         doc["sha256"] = _doc_hash(doc)
         (stage / MODEL_JSON).write_text(json.dumps(doc, indent=2) + "\n")

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..evaluation.runner import SERIAL, Runner
 from ..models import create
 from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
+from ..provenance import environment
 from ..progress import progress_bar
 from ..report.figures import study_figures
 
@@ -116,15 +115,6 @@ def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
     cm = np.zeros((k, k), int)
     np.add.at(cm, (y, pred), 1)
     return {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes), "n": int(len(y))}
-
-
-def environment() -> dict:
-    import sklearn
-    import torch
-
-    return {"deepterra": __version__, "python": platform.python_version(), "torch": torch.__version__,
-            "scikit-learn": sklearn.__version__, "numpy": np.__version__,
-            "machine": platform.processor() or platform.machine(), "platform": platform.platform()}
 
 
 def study_document(study: str, dataset: dict, protocol: dict, inputs: dict, results: list[dict], seconds: float,

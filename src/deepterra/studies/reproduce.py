@@ -29,11 +29,11 @@ from ..evaluation.runner import Runner
 from ..models import create
 from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
+from ..provenance import versions
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
 from . import proprio, slip, terrain
 from .base import STUDIES, get_study
-from .common import environment
 
 SPLITS = ("random", "grouped")
 BEYOND_INPUTS = ("filtered", "raw", "proprio")
@@ -246,7 +246,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
             data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs, store=FileStore(out / "runs" / "proprio"),
             **common))
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
-           "machine": machine(), "versions": {k: v for k, v in environment().items() if k not in ("machine", "platform")},
+           "machine": machine(), "versions": versions(),
            "data": provenance, "device": device, "precision": precision, "seed": 0,
            "wall_seconds": time.perf_counter() - t0}
     with staged_dir(out) as stage:
