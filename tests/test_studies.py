@@ -86,3 +86,15 @@ def test_the_evaluation_bar_moves_with_each_epoch_of_a_net_and_ends_at_every_run
     assert bar.total == 4
     assert bar.completed == sorted(bar.completed) and bar.completed[-1] == 4
     assert {1, 2} <= set(bar.completed) and 2.25 in bar.completed and 3.75 in bar.completed  # svm runs; dnn epochs
+
+
+def test_a_log_that_is_not_a_terminal_gets_a_line_per_finished_run(log_folder, tmp_path, capsys, monkeypatch):
+    """rich redraws its bar in place, which a file or a CI log never shows: there each finished run is a line."""
+    from cli_helpers import run_cli
+
+    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "ev", "--runs", "3",
+                            "--models", "svm,dnn", "--inputs", "raw", "--epochs", "2"], capsys, monkeypatch)
+    assert code == 0, err
+    runs = [line for line in err.splitlines() if " · run " in line and " done (" in line]
+    assert [line.split(": ")[-1].split(" done")[0] for line in runs] == [f"{k}/6" for k in range(1, 7)], err
+    assert runs[0].startswith("svm · raw · grouped · run 1/3") and "dnn · raw" in runs[-1]
