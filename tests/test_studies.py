@@ -98,3 +98,22 @@ def test_a_log_that_is_not_a_terminal_gets_a_line_per_finished_run(log_folder, t
     runs = [line for line in err.splitlines() if " · run " in line and " done (" in line]
     assert [line.split(": ")[-1].split(" done")[0] for line in runs] == [f"{k}/6" for k in range(1, 7)], err
     assert runs[0].startswith("svm · raw · grouped · run 1/3") and "dnn · raw" in runs[-1]
+
+
+def test_a_long_svm_is_announced_up_front_with_what_bounds_it(monkeypatch):
+    import warnings
+
+    from deepterra.errors import DeepterraWarning
+    from deepterra.studies import common
+
+    monkeypatch.setattr(common, "SVM_ESTIMATE_ABOVE", 200)
+    monkeypatch.setattr(common, "SVM_PROBE", 100)
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(600, 4)), np.arange(600) % 3
+    splits = [(np.arange(400), np.arange(400, 600))] * 2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        minutes = common.warn_svm_cost([("svm", "raw"), ("gbm", "raw")], {"raw": X}, y, splits)
+        assert common.warn_svm_cost([("gbm", "raw")], {"raw": X}, y, splits) is None
+    assert minutes > 0 and len(caught) == 1 and issubclass(caught[0].category, DeepterraWarning)
+    assert "up to 400 samples" in str(caught[0].message) and "--max-samples bounds it" in str(caught[0].message)

@@ -13,5 +13,9 @@ class DataError(DeepterraError):
         super().__init__(f"{self.path}: {problem}")
 
 
-class DataWarning(UserWarning):
-    """Data used, but not all of it: what was left out and why. The CLI prints it as one line."""
+class DeepterraWarning(UserWarning):
+    """Something the user should know before or while the work runs. The CLI prints it as one line."""
+
+
+class DataWarning(DeepterraWarning):
+    """Data used, but not all of it: what was left out and why."""

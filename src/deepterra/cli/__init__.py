@@ -8,7 +8,7 @@ import warnings
 
 import typer
 
-from ..errors import DataWarning, DeepterraError
+from ..errors import DeepterraError, DeepterraWarning
 
 app = typer.Typer(
     help="Terrain classification and wheel-slip estimation for ground robots, after Gonzalez & Iagnemma, "
@@ -36,7 +36,7 @@ from . import data, export, proprio, reproduce, slip, terrain  # noqa: E402  (ea
 
 
 def _show_data_warning(message, category, filename, lineno, file=None, line=None):
-    if issubclass(category, DataWarning):
+    if issubclass(category, DeepterraWarning):
         typer.echo(f"deepterra: warning: {message}", err=True)
     else:
         _show_warning(message, category, filename, lineno, file, line)
@@ -46,7 +46,8 @@ _show_warning = warnings.showwarning
 
 
 def main() -> None:
-    """Entry point: bad input becomes one line on stderr and exit code 2; data left out, a warning line."""
+    """Entry point: bad input becomes one line on stderr and exit code 2; a warning (data left out, a long run
+    ahead), one line."""
     warnings.showwarning = _show_data_warning
     try:
         app()

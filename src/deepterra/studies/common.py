@@ -102,6 +102,40 @@ def fit_with_progress(est, X, y, label: str, show_progress: bool, groups=None):
     return est
 
 
+#: Training sets above this many samples get an up-front estimate of the RBF SVM's time (its fit grows with about
+#: the square of the samples).
+SVM_ESTIMATE_ABOVE = 10_000
+SVM_PROBE = 2_000
+
+
+def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, splits,
+                  option: str = "--max-samples") -> float | None:
+    """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
+    runs take, scaled with the square of the training side; the estimate in minutes, or None."""
+    import warnings
+
+    from ..errors import DeepterraWarning
+
+    svm = [k for m, k in pairs if m == "svm"]
+    n_train = max(len(tr) for tr, _ in splits)
+    if not svm or n_train <= SVM_ESTIMATE_ABOVE:
+        return None
+    rng = np.random.default_rng(0)
+    probe = rng.choice(n_train, SVM_PROBE, replace=False)
+    seconds = 0.0
+    for kind in svm:
+        est = create("svm", n_classes=int(y.max()) + 1, **EVALUATION_PARAMS["svm"])
+        X = inputs[kind]
+        t0 = time.perf_counter()
+        est.fit(X[probe], y[probe])
+        seconds += (time.perf_counter() - t0) * (n_train / SVM_PROBE) ** 2 * len(splits)
+    minutes = seconds / 60
+    warnings.warn(DeepterraWarning(
+        f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "
+        f"{len(splits)} runs (timed on {SVM_PROBE:,}, scaled with the square); {option} bounds it"))
+    return minutes
+
+
 def subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
     """Sorted indices of a seeded random subset of ``max_samples`` of ``n`` (all when there are fewer)."""
     if not max_samples or n <= max_samples:

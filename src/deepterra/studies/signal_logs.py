@@ -17,7 +17,7 @@ from ..models.compute import resolve_precision
 from ..models.persist import save_model
 from ..progress import progress_bar
 from .base import Study
-from .common import Timer, fit_with_progress, make_factory, run_grid, study_document, subsample
+from .common import Timer, fit_with_progress, make_factory, run_grid, study_document, subsample, warn_svm_cost
 
 
 class SignalLogStudy(Study):
@@ -92,10 +92,12 @@ class SignalLogStudy(Study):
             if len(present) < 2:
                 raise DeepterraError(f"{ds.source}: only class {classes[present[0]]} present; expected at least two")
             groups = self.groups(first)[keep]
+            pairs, X = [(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()}
+            warn_svm_cost(pairs, X, y, proto.splits(y, groups))
             with progress_bar(show_progress) as bar:
-                results = run_grid([(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()},
-                                   y, groups, proto, len(classes), bar, epochs, device, model_params=self.model_params,
-                                   store=store, precision=precision, runner=runner, **self.run_options(first, keep))
+                results = run_grid(pairs, X, y, groups, proto, len(classes), bar, epochs, device,
+                                   model_params=self.model_params, store=store, precision=precision, runner=runner,
+                                   **self.run_options(first, keep))
         counts = np.bincount(y, minlength=len(classes))
         dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)),
                    "n_groups": int(len(np.unique(groups))),
