@@ -51,6 +51,9 @@ class Lite0Classifier(_NetParams):
 
     bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (as dtnet's)
     backbone = "lite0"
+    #: Images per pass of the per-epoch scoring inside ``fit``: at 128 px a 1,000-image pass held 6.7 GB of
+    #: activations and ran far slower than its chunks
+    predict_batch = 64
 
     def __init__(self, n_classes: int = 11, epochs: int = 12, batch_size: int = 32, learning_rate: float = 2e-3,
                  random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
