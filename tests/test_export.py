@@ -39,7 +39,8 @@ def _fitted(name, shape, k, params, task="classify", n=90, seed=0):
     X = rng.normal(size=(n, *shape)).astype(np.float32)
     flat = X.reshape(n, -1)
     if name == "dtseg":
-        y = (X > 0).astype(int) + (X > 1)
+        grey = X[..., 0] if X.ndim == 4 else X  # a mask per frame, also for colour frames
+        y = (grey > 0).astype(int) + (grey > 1)
     elif task == "regress":
         y = flat[:, 0] + 0.5 * flat[:, 1]
     else:
@@ -69,9 +70,10 @@ def test_every_model_answers_as_its_folder_does(name, shape, k, params, tmp_path
     assert p_onnx.shape == p_folder.shape
     assert np.abs(p_onnx - p_folder).max() <= 1e-4
     np.testing.assert_array_equal(exported.predict(X_new), p_folder.argmax(axis=1))
-    if name == "dtseg":  # fully convolutional: a frame of another size
-        frame = np.random.default_rng(2).normal(size=(1, 40, 56)).astype(np.float32)
-        assert np.abs(exported.predict_proba(frame) - folder.predict_proba(frame)).max() <= 1e-4
+    if name == "dtseg":  # fully convolutional: a frame of another size (odd sides for the padding Lite0 computes)
+        for side in ((40, 56), (41, 57)) if params.get("encoder") == "lite0" else ((40, 56),):
+            frame = np.random.default_rng(2).normal(size=(1, *side, *shape[2:])).astype(np.float32)
+            assert np.abs(exported.predict_proba(frame) - folder.predict_proba(frame)).max() <= 1e-4
 
 
 @pytest.mark.parametrize("name,shape", REGRESSORS)
