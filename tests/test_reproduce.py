@@ -87,6 +87,25 @@ def _runs(out):
     return sorted(p.relative_to(out).as_posix() for p in (out / "runs").rglob("*.json")) if (out / "runs").exists() else []
 
 
+def _assert_same(a, b, where: str, path: str = "") -> None:
+    """Equal documents, numbers to a relative 1e-5: a net's first fit in a fresh process (the resumed one) can differ
+    from a later fit in the 7th digit (issue 26, item 4), which a float printed in full shows."""
+    import math
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert sorted(a) == sorted(b), f"{where}: keys of {path or 'the document'} differ"
+        for k in a:
+            _assert_same(a[k], b[k], where, f"{path}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), f"{where}: lengths of {path} differ"
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, where, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-9) or (a != a and b != b), f"{where}: {path} {a} != {b}"
+    else:
+        assert a == b, f"{where}: {path} {a!r} != {b!r}"
+
+
 def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
     import random
     import signal
@@ -113,7 +132,7 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
     # the embedded terrain default is built under each --out: its path is the one difference allowed
     a, b = (_without_timings(json.loads((d / "results.json").read_text().replace(str(d), "OUT")))
             for d in (reference, killed))
-    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True), f"killed after {kill_after} runs"
+    _assert_same(a, b, f"killed after {kill_after} runs")
     assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))
 
 

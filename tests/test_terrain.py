@@ -60,7 +60,7 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     assert res["study"] == "terrain" and res["dataset"]["classes"] == ["brick", "grass", "gravel"]
     assert {(r["model"], r["input"]) for r in res["results"]} == {
         ("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("dnn", "hog"), ("dnn", "raw"), ("cnn2", "raw"),
-        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture"), ("dtnet", "raw")}
+        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture"), ("dtnet", "raw"), ("svm", "embed")}
     dtnet = next(r for r in res["results"] if r["model"] == "dtnet")
     assert "val_loss" in dtnet["history"] and 0 <= dtnet["ece_mean"] <= 1
     assert (out / "accuracy_vs_training_time.png").exists() and (out / "reliability.png").exists()
