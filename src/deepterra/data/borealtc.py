@@ -31,7 +31,7 @@ import pandas as pd
 from ..errors import DataError
 from .signals import ROLES, Run, SignalDataset
 from ..paths import read_toml, toml_table
-from .tabular import check_unique_columns, numeric_column
+from .tabular import check_unique_columns, header_names, numeric_column
 
 #: BorealTC's columns, by role. ``wheel_speed_*`` are the sides' linear speeds [m/s] here.
 IMU_COLUMNS = {"gyro_x": "wx", "gyro_y": "wy", "gyro_z": "wz", "accel_x": "ax", "accel_y": "ay", "accel_z": "az"}
@@ -69,7 +69,7 @@ def _read(path: Path, time_col: str) -> tuple[pd.DataFrame, np.ndarray]:
         df = pd.read_csv(path)
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
         raise DataError(path, f"cannot read as CSV ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
-    check_unique_columns(pd.read_csv(path, header=None, nrows=1, dtype=str).iloc[0].tolist(), path)
+    check_unique_columns(header_names(path), path)
     if time_col not in df.columns:
         raise DataError(path, f"missing column {time_col!r} (time stamps); columns are {', '.join(map(str, df.columns))}")
     if df.empty:

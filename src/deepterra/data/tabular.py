@@ -182,7 +182,7 @@ def check_unique_columns(names, file: Path) -> None:
         seen[key] = name
 
 
-def _header(file: Path, delimiter: str) -> list:
+def header_names(file: Path, delimiter: str = ",") -> list:
     """The header's names as written (pandas renames a repeated one ``name.1``)."""
     if file.name.lower().endswith((".parquet", ".pq")):
         import pyarrow.parquet as pq
@@ -196,7 +196,7 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
         raise DataError(file, "empty file: expected a header row and data rows")
     if file.name.lower().endswith((".parquet", ".pq")):
         try:
-            names = _header(file, delimiter)
+            names = header_names(file, delimiter)
         except Exception as exc:  # pyarrow raises several unrelated types
             raise DataError(file, f"cannot read as Parquet ({type(exc).__name__})") from None
         check_unique_columns(names, file)
@@ -220,7 +220,7 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
                                       f"found {other!r} (set delimiter in {CONFIG_NAME})")
     if df.empty:
         raise DataError(file, "no data rows: expected a header row and data rows")
-    check_unique_columns(_header(file, delimiter), file)
+    check_unique_columns(header_names(file, delimiter), file)
     return df
 
 

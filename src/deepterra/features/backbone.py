@@ -142,9 +142,13 @@ class EfficientNetLite(nn.Module):
             size *= block._depthwise_conv.stride[0]
             self.strides[size] = i
 
+    def stem(self, x: torch.Tensor) -> torch.Tensor:
+        """(n, 32, H/2, W/2): pixels in [0, 1] scaled as Lite was trained, then the stride-2 stem."""
+        return nn.functional.relu6(self._bn0(self._conv_stem(self._stem_pad((x - PIXEL_MEAN) / PIXEL_STD))))
+
     def feature_map(self, x: torch.Tensor) -> torch.Tensor:
         """(n, 1280, H/32, W/32): the head's activations before pooling."""
-        x = nn.functional.relu6(self._bn0(self._conv_stem(self._stem_pad((x - PIXEL_MEAN) / PIXEL_STD))))
+        x = self.stem(x)
         for block in self._blocks:
             x = block(x)
         return nn.functional.relu6(self._bn1(self._conv_head(x)))
@@ -184,11 +188,16 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def imagenet_state(name: str = "lite0") -> dict[str, torch.Tensor]:
+    """The backbone's ImageNet state dict, from its package's file (hash checked), read as plain tensors
+    (``weights_only``)."""
+    return torch.load(weights_file(name), map_location="cpu", weights_only=True)
+
+
 def pretrained(name: str = "lite0") -> EfficientNetLite:
-    """The backbone with its ImageNet weights (read as plain tensors: ``weights_only``), in evaluation mode."""
-    path = weights_file(name)
+    """The backbone with its ImageNet weights, in evaluation mode."""
+    state = imagenet_state(name)
     net = EfficientNetLite(BACKBONES[name])
-    state = torch.load(path, map_location="cpu", weights_only=True)
     net.load_state_dict(state)
     return net.eval()
 

@@ -290,6 +290,13 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                     nn.init.zeros_(m.bias)
 
 
+def as_given(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean 0, scale 1) of ``X``'s rank: no standardisation, for nets whose pretrained layers scale pixels
+    themselves."""
+    ones = (1,) * X.ndim
+    return np.zeros(ones, np.float32), np.ones(ones, np.float32)
+
+
 class _Answer(nn.Module):
     """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
     and the most probable class, or a regressor's value."""

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import nn
 
-from ..features.backbone import BACKBONES, HEAD, EfficientNetLite, as_rgb_batch, weights_file
-from .nets import Dropout, _NetParams, augment_images
+from ..features.backbone import BACKBONES, HEAD, EfficientNetLite, as_rgb_batch, imagenet_state
+from .nets import Dropout, _NetParams, as_given, augment_images
 from .registry import register
 
 
@@ -45,9 +44,8 @@ class Lite0Classifier(_NetParams):
     backbone's batch norms kept at their ImageNet statistics (``freeze_bn``; batches of 32 estimate them poorly), the
     batch augmentation dtnet trains with (96 px crops, tested at the full size), and dtnet's inner validation split
     of the training side (grouped by source image where groups are given), which picks the best epoch and fits a
-    softmax temperature. Grey images
-    are repeated over the three channels the weights expect. A saved model holds all its weights, so it loads
-    without the weights package; only fitting reads the package."""
+    softmax temperature. Grey images are repeated over the three channels the weights expect. A saved model holds
+    all its weights, so it loads without the weights package; only fitting reads the package."""
 
     bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (as dtnet's)
     backbone = "lite0"
@@ -67,8 +65,7 @@ class Lite0Classifier(_NetParams):
         self.freeze_bn, self.crop_scale, self.crop_size, self.jitter = freeze_bn, crop_scale, crop_size, jitter
 
     def _standardisation(self, X):
-        ones = (1,) * X.ndim
-        return np.zeros(ones, np.float32), np.ones(ones, np.float32)  # the backbone scales pixels as it was trained
+        return as_given(X)  # the backbone scales pixels as it was trained
 
     def _network(self, input_shape):
         if len(input_shape) == 3 and input_shape[2] != 3:
@@ -78,8 +75,8 @@ class Lite0Classifier(_NetParams):
 
     def _init_weights(self, net):
         """The backbone's ImageNet weights (read from its package, hash checked); the head as PyTorch starts it."""
-        state = torch.load(weights_file(self.backbone), map_location="cpu", weights_only=True)
-        net.backbone.load_state_dict({k: v for k, v in state.items() if not k.startswith("_fc.")})
+        net.backbone.load_state_dict({k: v for k, v in imagenet_state(self.backbone).items()
+                                      if not k.startswith("_fc.")})
 
     def _optimizer(self, params):
         groups = [{"params": self.net_.backbone.parameters(), "lr": self.learning_rate * self.backbone_rate},

@@ -12,8 +12,8 @@ from torch import nn
 
 from ..data.ai4mars import UNLABELLED
 from ..errors import DeepterraError
-from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, weights_file
-from .nets import TorchClassifier, _Image, mobile_encoder
+from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, imagenet_state
+from .nets import TorchClassifier, _Image, as_given, mobile_encoder
 from .registry import register
 
 #: The encoders dtseg builds on: dtnet's, learned from scratch, or the ImageNet-pretrained EfficientNet-Lite0's.
@@ -135,8 +135,7 @@ class DTSegModel(TorchClassifier):
     def _standardisation(self, X):
         if self.encoder == "dtnet":
             return super()._standardisation(X)
-        ones = (1,) * X.ndim
-        return np.zeros(ones, np.float32), np.ones(ones, np.float32)  # the encoder scales pixels as it was trained
+        return as_given(X)  # the encoder scales pixels as it was trained
 
     def _network(self, input_shape):
         if self.encoder == "lite0":
@@ -148,7 +147,7 @@ class DTSegModel(TorchClassifier):
 
     def _init_weights(self, net):
         if self.encoder == "lite0":  # the ImageNet weights of the blocks it keeps; the decoder as PyTorch starts it
-            state = torch.load(weights_file("lite0"), map_location="cpu", weights_only=True)
+            state = imagenet_state("lite0")
             renamed = {"_conv_stem.": "stem.", "_bn0.": "bn.", "_blocks.": "blocks."}
             kept = {next(new + k[len(old):] for old, new in renamed.items() if k.startswith(old)): v
                     for k, v in state.items() if k.startswith(tuple(renamed))}
