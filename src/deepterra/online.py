@@ -15,6 +15,7 @@ Call :meth:`reset` at the start of each new recording (the causal features resta
 
 from __future__ import annotations
 
+from collections import deque
 from contextlib import nullcontext
 from functools import partial
 from pathlib import Path
@@ -73,9 +74,33 @@ class OnlineSlipEstimator(_OnlineEstimator):
 
 
 class OnlineTerrainEstimator(_OnlineEstimator):
-    """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample."""
+    """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample.
 
-    def __init__(self, model_dir: Path):
+    With ``smooth`` (seconds, or "5s") it answers what ``proprio predict --smooth`` does: the mean probabilities of
+    the windows ending every ``stride`` samples since at most ``smooth`` ago — the terrain the robot has been on."""
+
+    def __init__(self, model_dir: Path, smooth: float | str | None = None):
         model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
         self.classes = list(meta["classes"])
+        self.smooth = None if smooth is None else float(smooth) if isinstance(smooth, (int, float)) else \
+            ProprioStudy(smooth=smooth).smooth.value  # "5s": parsed and checked as the study parses it
         super().__init__(model, meta)
+
+    def reset(self) -> None:
+        super().reset()
+        self._n, self._recent = 0, deque()  # samples since the reset; (time, proba) of the stride's windows
+
+    def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
+        label, proba = super().update(t, sample)
+        self._n += 1
+        if self.smooth is None:
+            return label, proba
+        window, stride = self.meta["window"], self.meta["stride"]
+        if self._n >= window and (self._n - window) % stride == 0:
+            self._recent.append((t, proba))
+        while self._recent and self._recent[0][0] <= t - self.smooth:
+            self._recent.popleft()
+        if not self._recent:
+            return label, proba
+        mean = np.mean([p for _, p in self._recent], axis=0)
+        return self.classes[int(mean.argmax())], mean

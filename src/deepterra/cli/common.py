@@ -20,6 +20,21 @@ OPT_PRECISION = typer.Option("auto", "--precision",
                                   "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
                                   "fp32 or bf16")
 
+#: The signal-log commands' column mapping: a TOML file and ROLE=COLUMN pairs.
+OPT_CONFIG = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
+OPT_MAP = typer.Option([], "--map", help="ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau "
+                                         "(repeatable)")
+
+
+def log_mapping(config, pairs: list[str]):
+    """The mapping ``--config`` and ``--map`` give, or None (the loader looks for a deepterra.toml)."""
+    from ..data.tabular import LogMapping
+
+    if config is None and not pairs:
+        return None
+    base = LogMapping.from_toml(config) if config else LogMapping()
+    return base.with_pairs(pairs) if pairs else base
+
 
 def echo_score(res: dict, as_json: bool, unit: str, detail: str = "") -> None:
     """A ``score`` answer: the JSON, or one line of accuracy over how many ``unit`` (and ``detail``)."""
@@ -56,4 +71,11 @@ def print_table(study: dict) -> None:
                 row.append("—" if auroc is None else f"{auroc:.3f}")
         t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
                   f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
+    for r in study["results"]:  # the answer smoothed along each drive: its own rows, never the window figures'
+        sm = (r.get("drives") or {}).get("smoothed")
+        if sm:
+            t.add_row(r["model"], f"{r['input']} · smoothed {sm['seconds']:g} s",
+                      f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
+                      f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
+                      f"{100 * r['baseline']['accuracy']:.1f} %", *["—"] * (len(cols) - 4))
     Console(file=sys.stderr).print(t)

@@ -1,4 +1,4 @@
-"""``deepterra proprio …``: terrain classification from proprioception (the BorealTC benchmark)."""
+"""``deepterra proprio …``: terrain classification from proprioception (any robot's terrain logs; BorealTC)."""
 
 from __future__ import annotations
 
@@ -8,17 +8,22 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
+from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score,
+                     log_mapping, print_table)
 
 proprio_app = typer.Typer(
-    help="Terrain classification from proprioception: IMU, motor current, wheel odometry (BorealTC layout).",
+    help="Terrain classification from proprioception: IMU, motor current, wheel odometry, from any robot's logs.",
     no_args_is_help=True)
 app.add_typer(proprio_app, name="proprio")
 
-DATA_HELP = ("'borealtc' (under $DEEPTERRA_DATA) or a folder in its layout: <TERRAIN>/imu_NN.csv[.gz] + "
-             "pro_NN.csv[.gz], the folder name the label")
-_opt_window = typer.Option(170, "--window", help="window length in IMU samples (170 = 1.7 s at 100 Hz)")
-_opt_stride = typer.Option(10, "--stride", help="samples between window ends (10 = 0.1 s at 100 Hz)")
+DATA_HELP = ("'borealtc' (under $DEEPTERRA_DATA), a folder per terrain (<terrain>/<run>.csv|.parquet|.mcap, the "
+             "folder name the label), logs with a label column ([log] terrain = ...), or BorealTC's layout "
+             "(<TERRAIN>/imu_NN.csv + pro_NN.csv)")
+_opt_window = typer.Option("170", "--window", help="window length: samples (170) or seconds (1.7s)")
+_opt_stride = typer.Option("10", "--stride", help="between window ends: samples (10) or seconds (0.1s)")
+_opt_smooth = typer.Option(None, "--smooth",
+                           help="also the answer smoothed along each drive: the mean of its window probabilities "
+                                "since at most this long ago (5s), reported as its own row")
 
 
 @proprio_app.command("evaluate")
@@ -35,22 +40,24 @@ def proprio_evaluate(
                                       "random (windows at random) or borealtc (the published protocol: 5 s "
                                       "partitions in 5 stratified folds)"),
     runs: int = typer.Option(10, "--runs", help="hold-out runs (experiment and random protocols)"),
-    window: int = _opt_window, stride: int = _opt_stride,
+    window: str = _opt_window, stride: str = _opt_stride, smooth: Optional[str] = _opt_smooth,
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs of the nets (default: each net's own)"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of windows; 0 = all"),
     seed: int = typer.Option(0, "--seed"),
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models under a protocol; writes OUT/results.json and figures."""
     from ..studies.proprio import ProprioStudy
 
-    study = ProprioStudy(protocol, window, stride, max_samples or None).evaluate(
+    study = ProprioStudy(protocol, window, stride, max_samples or None, log_mapping(config, map), smooth).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, epochs=epochs, seed=seed,
         precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet)
     print_table(study)
-    published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
-    typer.echo(f"published (BorealTC's own protocol): {published}")
+    if study["dataset"].get("published"):
+        published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
+        typer.echo(f"published (BorealTC's own protocol): {published}")
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
 
@@ -60,16 +67,17 @@ def proprio_fit(
     out: Path = typer.Option(..., "--out", help="model folder to write (model.json + weights; no pickle)"),
     model: str = typer.Option("gbm", "--model"),
     input: str = typer.Option("proprio", "--input", help="proprio or signals"),
-    window: int = _opt_window, stride: int = _opt_stride,
+    window: str = _opt_window, stride: str = _opt_stride,
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     seed: int = typer.Option(0, "--seed"),
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
-    """Train one model on every window and save it with its channels and terrain classes."""
+    """Train one model on every window and save it with its channels, terrain classes and sample rate."""
     from ..studies.proprio import ProprioStudy
 
-    path = ProprioStudy(window=window, stride=stride).fit(data, out, model=model, input=input, epochs=epochs,
+    path = ProprioStudy(window=window, stride=stride, mapping=log_mapping(config, map)).fit(data, out, model=model, input=input, epochs=epochs,
                                                           seed=seed, precision=precision,
                                                           show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")
@@ -79,12 +87,17 @@ def proprio_fit(
 def proprio_score(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra proprio fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP),
+    smooth: Optional[str] = _opt_smooth,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     as_json: bool = OPT_JSON,
 ):
-    """Window accuracy and confusion matrix of a saved model on a labelled folder."""
+    """Window accuracy and confusion matrix of a saved model on labelled logs."""
     from ..studies.proprio import ProprioStudy
 
-    echo_score(ProprioStudy().score(model, data), as_json, "windows")
+    res = ProprioStudy(mapping=log_mapping(config, map), smooth=smooth).score(model, data)
+    echo_score(res, as_json, "windows")
+    if res.get("smoothed") and not as_json:
+        typer.echo(f"smoothed over {res['smoothed']['seconds']:g} s: accuracy {100 * res['smoothed']['accuracy']:.1f} %")
 
 
 @proprio_app.command("predict")
@@ -92,8 +105,10 @@ def proprio_predict(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra proprio fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="CSV: experiment, time, terrain_true, terrain, p_<class>…"),
+    smooth: Optional[str] = _opt_smooth,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
 ):
-    """Terrain and class probabilities per window."""
+    """Terrain and class probabilities per window (terrain labels optional)."""
     from ..studies.proprio import ProprioStudy
 
-    typer.echo(f"wrote {ProprioStudy().predict(model, data, out)}")
+    typer.echo(f"wrote {ProprioStudy(mapping=log_mapping(config, map), smooth=smooth).predict(model, data, out)}")

@@ -9,7 +9,8 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
+from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score,
+                     log_mapping, print_table)
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -18,15 +19,6 @@ app.add_typer(slip_app, name="slip")
 
 DATA_HELP = ("A data set name ('sim': the simulated single-wheel testbed; 'drive' or 'drive-current': the DRIVE "
              "field logs under $DEEPTERRA_DATA), a DRIVE folder, or a CSV/Parquet log file or folder of them")
-MAP_HELP = "ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)"
-
-def _mapping(config: Optional[Path], pairs: list[str]):
-    from ..data.tabular import LogMapping
-
-    if config is None and not pairs:
-        return None
-    base = LogMapping.from_toml(config) if config else LogMapping()
-    return base.with_pairs(pairs) if pairs else base
 
 
 def _settings(thresholds: str, n_w: int, window: int):
@@ -39,8 +31,6 @@ def _settings(thresholds: str, n_w: int, window: int):
     return SlipSettings(thresholds=values, n_w=n_w, window=window)
 
 
-_opt_config = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
-_opt_map = typer.Option([], "--map", help=MAP_HELP)
 _opt_thr = typer.Option("0.3,0.6", "--thresholds", help="slip class boundaries as fractions")
 _opt_nw = typer.Option(10, "--n-w", help="samples in the sliding-variance window N_w (filtered input)")
 _opt_win = typer.Option(32, "--window", help="samples W of history in the 'window' and 'proprio' inputs")
@@ -69,14 +59,14 @@ def slip_evaluate(
     max_samples: int = typer.Option(15000, "--max-samples",
                                     help="random subset of labelled samples (the paper had 15,000); 0 = all"),
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
-    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
     from ..studies.slip import SlipStudy
 
-    study = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target, split, group,
+    study = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target, split, group,
                       max_samples or None).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
                                                     runs=runs, seed=seed, epochs=epochs, precision=precision,
                                                     jobs=jobs, scheduler=scheduler, show_progress=not quiet)
@@ -95,14 +85,14 @@ def slip_fit(
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of labelled samples; 0 = all"),
     target: str = _opt_target,
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
-    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on all labelled samples and save it with its preprocessing and class thresholds."""
     from ..studies.slip import SlipStudy
 
-    path = SlipStudy(_settings(thresholds, n_w, window), _mapping(config, map), target,
+    path = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target,
                      max_samples=max_samples or None).fit(data, out, model=model, input=input, seed=seed,
                                                           epochs=epochs, precision=precision,
                                                           show_progress=not quiet)
@@ -114,12 +104,12 @@ def slip_score(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP),
     as_json: bool = OPT_JSON,
-    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
 ):
     """Accuracy and confusion matrix of a saved model on labelled data."""
     from ..studies.slip import SlipStudy
 
-    res = SlipStudy(mapping=_mapping(config, map)).score(model, data)
+    res = SlipStudy(mapping=log_mapping(config, map)).score(model, data)
     echo_score(res, as_json, "samples", f"; classes {', '.join(res['classes'])}")
     if not as_json:
         for name, row in zip(res["classes"], res["confusion"]):
@@ -131,10 +121,10 @@ def slip_predict(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP + " (slip ground truth optional)"),
     out: Path = typer.Option(..., "--out", help="CSV file: run, time, slip_true, class_true, class, p_<class>…"),
-    config: Optional[Path] = _opt_config, map: list[str] = _opt_map,
+    config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
 ):
     """Per-sample slip class and class probabilities."""
     from ..studies.slip import SlipStudy
 
-    path = SlipStudy(mapping=_mapping(config, map)).predict(model, data, out)
+    path = SlipStudy(mapping=log_mapping(config, map)).predict(model, data, out)
     typer.echo(f"wrote {path}")

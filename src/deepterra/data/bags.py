@@ -181,6 +181,9 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
                               "receive (the bag's receive time)")
     if not mapping.channels:
         raise DataError(path, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
+    if mapping.terrain:
+        raise DataError(path, f"[log] terrain = {mapping.terrain!r}: a label column is for tables; put each bag in a "
+                              "folder named after its terrain (<terrain>/<run>.mcap)")
     specs = [FieldSpec(role, text, path) for role, text in mapping.channels.items()]
     if mapping.slip:
         specs.append(FieldSpec("slip", mapping.slip, path))

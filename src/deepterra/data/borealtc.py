@@ -140,7 +140,8 @@ def load_borealtc(folder: Path, track_width: float = HUSKY_TRACK_WIDTH) -> Signa
         t = t_imu[keep]
         runs.append(Run(run_id=f"{terrain}/{exp}", session=f"{terrain}/{exp}", time=t - t[0], channels=data,
                         slip=np.full(len(t), np.nan), meta={"terrain": terrain, "file": str(imu_path)}))
-    ds = SignalDataset(name=folder.name, runs=runs, source=str(folder), dropped=dropped, sources=sources)
+    ds = SignalDataset(name=folder.name, runs=runs, source=str(folder), dropped=dropped, sources=sources,
+                       layout="borealtc")
     ds.notes.append(f"{len(runs)} experiments on {len(terrains)} terrains ({', '.join(terrains)}); wheel service held "
                     f"causally onto the IMU clock; {dropped['imu_before_first_wheel_sample']} IMU samples before the "
                     "first wheel sample dropped")

@@ -31,7 +31,9 @@ class Run:
     """One continuous recording: ``time`` [s], channels by role, and per-sample slip.
 
     ``slip`` is a fraction (0 = no slip, 1 = wheel spinning in place); NaN marks samples with
-    no valid ground truth. Those samples still serve as history for causal features.
+    no valid ground truth. Those samples still serve as history for causal features. ``labels`` holds per-sample
+    text labels read from a log's label column (``labels["terrain"]``); a run on one terrain says so in
+    ``meta["terrain"]`` instead. Labels are never inputs.
     """
 
     run_id: str
@@ -40,6 +42,7 @@ class Run:
     slip: np.ndarray
     session: str = ""
     meta: dict = field(default_factory=dict)
+    labels: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self):
         n = len(self.time)
@@ -50,10 +53,20 @@ class Run:
                 raise ValueError(f"run {self.run_id}: channel {role} has {len(values)} samples, time has {n}")
         if len(self.slip) != n:
             raise ValueError(f"run {self.run_id}: slip has {len(self.slip)} samples, time has {n}")
+        for name, values in self.labels.items():
+            if len(values) != n:
+                raise ValueError(f"run {self.run_id}: label {name} has {len(values)} samples, time has {n}")
         self.session = self.session or self.run_id
 
     def __len__(self) -> int:
         return len(self.time)
+
+    @property
+    def terrain(self) -> np.ndarray:
+        """The terrain of each sample ("" where none is known): the label column's, or the run's one terrain."""
+        if "terrain" in self.labels:
+            return self.labels["terrain"]
+        return np.full(len(self), self.meta.get("terrain", ""), dtype=object)
 
     @property
     def has_slip(self) -> np.ndarray:
@@ -76,6 +89,7 @@ class SignalDataset:
     dropped: dict[str, int] = field(default_factory=dict)
     sources: dict[str, list[str]] = field(default_factory=dict)
     label_sources: frozenset[str] = frozenset()
+    layout: str = ""  # a public data set's own layout ("borealtc", "drive"); "" for a user's logs
 
     @property
     def roles(self) -> set[str]:

@@ -9,6 +9,8 @@ from ``role=column`` pairs on the command line; columns already named like roles
     run = "trial"          # optional: splits a file into runs (default: one run per file)
     slip = "slip_pct"      # optional ground truth ...
     slip_unit = "percent"  # fraction | percent
+    terrain = "surface"    # optional: a label column naming each sample's terrain (deepterra proprio)
+    rate = 100             # Hz, optional: resample every run onto one clock of this rate (causally)
     delimiter = ","
     wheel_radius = 0.25    # m; with ground_speed + wheel_speed [rad/s] gives slip = 1 - v / (omega r)
     track_width = 0.55     # m; with wheel_radius and wheel_speed_left/right gives the wheel odometry
@@ -40,7 +42,8 @@ _SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
 
 #: The [log] keys of a mapping file and the type each takes.
 LOG_KEYS = {"time": str, "time_unit": str, "run": str, "slip": str, "slip_unit": str, "delimiter": str,
-            "wheel_radius": (int, float), "track_width": (int, float), "clock": str}
+            "wheel_radius": (int, float), "track_width": (int, float), "clock": str, "terrain": str,
+            "rate": (int, float)}
 
 
 @dataclass
@@ -57,6 +60,8 @@ class LogMapping:
     wheel_radius: float | None = None
     track_width: float | None = None
     clock: str | None = None  # bags: the topic that sets the samples
+    terrain: str | None = None  # a label column: each sample's terrain
+    rate: float | None = None  # Hz: every run resampled onto one clock
 
     def __post_init__(self):
         for role in self.channels:
@@ -68,10 +73,10 @@ class LogMapping:
             raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
         if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
             raise DeepterraError(f"log mapping: delimiter {self.delimiter!r}; expected one character such as ',' or ';'")
-        for name in ("wheel_radius", "track_width"):
+        for name, unit in (("wheel_radius", "m"), ("track_width", "m"), ("rate", "Hz")):
             value = getattr(self, name)
             if value is not None and not value > 0:
-                raise DeepterraError(f"log mapping: {name} must be > 0 m, got {value}")
+                raise DeepterraError(f"log mapping: {name} must be > 0 {unit}, got {value}")
         seen = {}
         for role, column in self.channels.items():
             if column in seen:
@@ -96,14 +101,14 @@ class LogMapping:
         return cls(channels=channels, **log)
 
     def with_pairs(self, pairs: list[str]) -> "LogMapping":
-        """Apply ``role=column`` pairs; ``time``, ``run`` and ``slip`` are accepted as roles too."""
+        """Apply ``role=column`` pairs; ``time``, ``run``, ``slip`` and ``terrain`` are accepted as roles too."""
         channels = dict(self.channels)
         fields = {}
         for pair in pairs:
             role, sep, column = pair.partition("=")
             if not sep or not column:
                 raise DeepterraError(f"--map {pair!r}: expected ROLE=COLUMN")
-            if role in ("time", "run", "slip"):
+            if role in ("time", "run", "slip", "terrain"):
                 fields[role] = column
             else:
                 channels[role] = column
@@ -136,6 +141,8 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     for file in files:
         runs += _load_file(file, mapping, dropped, require_slip, sources)
     where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
+    if mapping.terrain:
+        sources["terrain"] = [mapping.terrain]  # a label: never an input (see signal_dataset)
     return signal_dataset(name or path.stem.split(".")[0], runs, path, dropped, sources,
                           slip_source=mapping.slip or "slip", slip_what=f"column {mapping.slip or 'slip'!r}",
                           slip_unit=mapping.slip_unit, require_slip=require_slip, where=where)
@@ -147,7 +154,7 @@ def signal_dataset(name: str, runs: list[Run], source: Path, dropped: dict, sour
     """What a log loader returns: its runs, with the label sources marked (the slip's ``slip_source`` and those
     of every label role), refused where slip is required and none is valid (``slip_what`` names where it came
     from), and a note of the slip :func:`with_derived` dropped."""
-    labels = {c for role, cols in sources.items() if role in LABEL_ROLES for c in cols}
+    labels = {c for role, cols in sources.items() if role in LABEL_ROLES | {"terrain"} for c in cols}
     labels |= {slip_source} if slip_source else set()
     ds = SignalDataset(name=name, runs=runs, source=str(source), dropped=dropped, sources=sources,
                        label_sources=frozenset(labels), notes=list(notes or []))
@@ -321,6 +328,7 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
 
     if m.run and m.run not in df.columns:
         raise DataError(file, f"missing column {m.run!r} for the run id")
+    terrain = _label_column(df, m.terrain, file, row_base) if m.terrain else None
     run_ids = df[m.run].astype(str).to_numpy() if m.run else np.full(len(df), "")
     runs = []
     for rid in pd.unique(run_ids):
@@ -333,5 +341,19 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
                                   f"(previous {tr[k - 1]:g} s); expected strictly increasing time stamps within a run")
         name = f"{file.name}/{rid}" if rid else file.name
         runs.append(Run(run_id=name, session=file.name, time=tr - tr[0],
-                        channels={r: v[idx] for r, v in data.items()}, slip=slip[idx], meta={"file": str(file)}))
+                        channels={r: v[idx] for r, v in data.items()}, slip=slip[idx], meta={"file": str(file)},
+                        labels={} if terrain is None else {"terrain": terrain[idx]}))
     return runs
+
+
+def _label_column(df: pd.DataFrame, column: str, file: Path, row_base: int) -> np.ndarray:
+    """A text label per row (spaces around it dropped), or the one-line error naming the first empty cell."""
+    if column not in df.columns:
+        raise DataError(file, f"missing column {column!r} for the terrain label; columns are "
+                              f"{', '.join(map(str, df.columns[:12]))}")
+    values = df[column].astype("string").str.strip()
+    empty = values.isna() | (values == "")
+    if empty.any():
+        i = int(np.flatnonzero(empty.to_numpy())[0])
+        raise DataError(file, f"row {i + row_base}, column {column!r}: empty, expected the sample's terrain name")
+    return values.to_numpy(dtype=object)

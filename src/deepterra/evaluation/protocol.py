@@ -30,6 +30,7 @@ from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score,
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
 from ..errors import DeepterraError
+from .drives import DriveScores, pool_drives
 from .novelty import NeighbourDistance, feature_space, unknown_score
 from .runner import SERIAL, Runner
 
@@ -169,6 +170,7 @@ class RunRecord:
     test_seconds: float
     history: dict | None = None
     reliability: dict | None = None
+    drives: dict | None = None  # per-drive scores (see .drives), where the study asks for them
 
     @property
     def accuracy(self) -> float:
@@ -177,12 +179,13 @@ class RunRecord:
     def to_dict(self) -> dict:
         return {"accuracy": self.accuracy, "metrics": self.metrics, "baseline": self.baseline,
                 "confusion": np.asarray(self.confusion).tolist(), "reliability": self.reliability,
-                "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history}
+                "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history,
+                "drives": self.drives}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunRecord":
         return cls(np.asarray(d["confusion"]), d["metrics"], d["baseline"], d["train_seconds"], d["test_seconds"],
-                   d["history"], d.get("reliability"))
+                   d["history"], d.get("reliability"), d.get("drives"))
 
 
 def _mean_std(values) -> tuple[float, float]:
@@ -220,6 +223,9 @@ class Evaluation:
             "history": _mean_history(hist) if hist else None,
             **self.extra,
         })
+        drives = [r.drives for r in self.records if r.drives]
+        if drives:
+            out["drives"] = pool_drives(drives)
         return out
 
 
@@ -260,6 +266,7 @@ class RunTask:
     target: np.ndarray | None = None
     classify: Callable[[np.ndarray], np.ndarray] | None = None
     groups: np.ndarray | None = None
+    drives: DriveScores | None = None
 
 
 def fit_and_score(task: RunTask) -> RunRecord:
@@ -272,10 +279,12 @@ def fit_and_score(task: RunTask) -> RunRecord:
     t1 = time.perf_counter()
     values = est.predict(X[te])
     t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
-    rel = None
+    rel = drives = None
     if target is None:
         pred = values
-        rel = reliability(est.predict_proba(X[te]), y[te])
+        proba = est.predict_proba(X[te])
+        rel = reliability(proba, y[te])
+        drives = task.drives(te, y[te], proba, class_metrics) if task.drives else None
     else:
         pred = task.classify(np.clip(values, 0.0, 1.0))
     metrics = class_metrics(y[te], pred)
@@ -285,27 +294,28 @@ def fit_and_score(task: RunTask) -> RunRecord:
         metrics.update(regression_metrics(target[te], values))
     return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
                      baseline=baseline_metrics(y[tr], y[te], task.n_classes), train_seconds=t1 - t0,
-                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel)
+                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel, drives=drives)
 
 
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
              splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, model: str, input: str,
              on_run: Callable[[int], None] | None = None, store: RunStore | None = None,
              target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None,
-             groups: np.ndarray | None = None, runner: Runner = SERIAL) -> Evaluation:
+             groups: np.ndarray | None = None, runner: Runner = SERIAL, drives: DriveScores | None = None) -> Evaluation:
     """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused, the
     others go to ``runner`` (serial, local processes or a cluster) and are stored as each finishes.
 
     With ``target`` (a continuous value per sample) the models are regressors fitted on it; ``classify`` turns
     their predictions into the classes ``y`` counts, so both framings are scored alike. ``groups`` go to each fit
-    with its training side, so a model's inner validation split is leak-free as the protocol's."""
+    with its training side, so a model's inner validation split is leak-free as the protocol's. ``drives`` adds each
+    run's per-drive scores (:class:`.drives.DriveScores`)."""
     ev = Evaluation(model=model, input=input, n_classes=n_classes)
     store = store or RunStore()
     records = {i: store.get(model, input, i) for i in range(len(splits))}
     for i, record in records.items():
         if record is not None and on_run:
             on_run(i)
-    todo = [RunTask(make_model, i, X, y, tr, te, n_classes, target, classify, groups)
+    todo = [RunTask(make_model, i, X, y, tr, te, n_classes, target, classify, groups, drives)
             for i, (tr, te) in enumerate(splits) if records[i] is None]
     for task, record in zip(todo, runner.map(fit_and_score, todo)):
         store.put(model, input, task.run, record)

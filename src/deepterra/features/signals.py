@@ -343,7 +343,8 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
         xs.append(run_inputs(run, kind, choice, channels, n_w, width)[keep])
         slips.append(run.slip[keep])
         times.append(run.time[keep])
-        for lst, value in ((runs, run.run_id), (sessions, run.session), (terrains, run.meta.get("terrain", ""))):
+        terrains.append(run.terrain[keep])
+        for lst, value in ((runs, run.run_id), (sessions, run.session)):
             lst.append(np.full(keep.sum(), value, dtype=object))
     if not xs:
         raise DeepterraError(f"{ds.source}: no sample selected in any run")

@@ -59,6 +59,13 @@ def beyond_table(study: dict) -> list[list[str]]:
                      _pct(r, "balanced_accuracy_mean"), f"{r['macro_f1_mean']:.3f}",
                      f"{100 * r['baseline']['accuracy']:.1f} %",
                      f"{r['ece_mean']:.3f}" if "ece_mean" in r else "—", f"{_mean(r['train_seconds']):.2f}"])
+    for r in study["results"]:  # smoothed along each drive: a different answer, in rows of its own
+        sm = (r.get("drives") or {}).get("smoothed")
+        if sm:
+            rows.append([r["model"].upper(), f"{r['input']}, smoothed over {sm['seconds']:g} s",
+                         f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
+                         f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
+                         f"{100 * r['baseline']['accuracy']:.1f} %", "—", "—"])
     return rows
 
 

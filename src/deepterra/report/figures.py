@@ -162,6 +162,46 @@ def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: 
     return path
 
 
+def drives_figure(result: dict, class_names: list[str], stride_seconds: float, title: str, path: Path) -> Path | None:
+    """One strip per held-out drive, its windows' predicted classes in time order (the first run that held it out),
+    beside a block in its true class; drives sorted by class, then accuracy (over every run that held it out), so
+    the drives that fail stand out."""
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    drives = (result.get("drives") or {}).get("per_group")
+    if not drives:
+        return None
+    order = sorted(drives, key=lambda g: (drives[g]["class"], drives[g]["accuracy"]))
+    colours = [plt.get_cmap("tab10")(i % 10) for i in range(len(class_names))]
+    cmap = ListedColormap(colours)
+    longest = max(len(drives[g]["pred"]) for g in order) * stride_seconds
+    fig, ax = plt.subplots(figsize=(9.0, 1.2 + 0.22 * len(order)), layout="constrained")
+    pad = 0.03 * longest
+    for row, g in enumerate(order):
+        d = drives[g]
+        pred = np.asarray(d["pred"])[None, :]
+        ax.imshow(pred, cmap=cmap, vmin=-0.5, vmax=len(class_names) - 0.5, aspect="auto", interpolation="nearest",
+                  extent=(0, len(d["pred"]) * stride_seconds, row + 0.4, row - 0.4))
+        ax.add_patch(plt.Rectangle((-2.2 * pad, row - 0.4), 1.6 * pad, 0.8, color=colours[d["class"]]))
+        ax.text(longest + pad, row, f"{100 * d['accuracy']:.0f} %", va="center", fontsize=7)
+    ax.set_xlim(-2.4 * pad, longest + 4 * pad)
+    ax.set_ylim(len(order) - 0.5, -0.5)
+    ax.set_yticks(range(len(order)), order, fontsize=7)
+    ax.set_xlabel("time along the drive [s] (block at left: the true terrain; right: accuracy over its runs)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(handles=[Patch(color=c, label=n) for c, n in zip(colours, class_names)], fontsize=7, ncol=len(class_names),
+              loc="upper center", bbox_to_anchor=(0.5, -0.6 / max(len(order), 4) - 0.08), frameon=False)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def best_result(results: list[dict]) -> dict:
+    """The (model, input) with the highest mean accuracy."""
+    return max(results, key=lambda r: r["accuracy_mean"])
+
+
 def study_figures(study: dict, folder: Path) -> list[Path]:
     """Every figure of one study's results object, written into ``folder``."""
     folder = Path(folder)
@@ -179,4 +219,8 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
             folder / f"confusion_{_slug(r['model'], r['input'])}.png"))
     ep = epochs_figure(results, f"Learning curves — {label}", folder / "epochs.png")
     rel = reliability_figure(results, f"Reliability — {label}", folder / "reliability.png")
-    return paths + [p for p in (ep, rel) if p]
+    best = best_result(results)
+    drives = drives_figure(best, names, study["dataset"].get("stride_seconds", 1.0),
+                           f"Per drive: {best['model'].upper()} ({best['input']}), predicted terrain along each held-out "
+                           f"drive — {label}", folder / "drives.png") if best.get("drives") else None
+    return paths + [p for p in (ep, rel, drives) if p]

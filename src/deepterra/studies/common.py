@@ -37,10 +37,12 @@ EVALUATION_PARAMS = {"svm": {"probability": False}}
 def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
              model_params: dict | None = None, store=None, target: np.ndarray | None = None,
-             classify=None, with_open_set: bool = False, precision: str = "fp32", runner: Runner = SERIAL) -> list[dict]:
+             classify=None, with_open_set: bool = False, precision: str = "fp32", runner: Runner = SERIAL,
+             drives=None) -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
-    ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`)."""
+    ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`);
+    ``drives`` each run's per-drive scores (:class:`deepterra.evaluation.drives.DriveScores`)."""
     model_params = model_params or {}
     splits = protocol.splits(y, groups)
     n_runs = len(splits)
@@ -73,7 +75,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
 
         # in-process runs show each epoch; runs sent to other processes take the plain (picklable) factory
         ev = evaluate(make if runner.serial else factory, inputs[kind], y, splits, n_classes, name, kind,
-                      on_run=finished, store=store, target=target, classify=classify, groups=groups, runner=runner)
+                      on_run=finished, store=store, target=target, classify=classify, groups=groups, runner=runner,
+                      drives=drives)
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         net = create(name)
         if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)

@@ -1,12 +1,14 @@
-"""Terrain classification from proprioception (IMU, motor current, wheel odometry): the BorealTC benchmark.
+"""Terrain classification from proprioception (IMU, motor current, wheel odometry): any robot's terrain logs,
+and the BorealTC benchmark.
 
 Python API behind ``deepterra proprio …``. The signal-log model, the window inputs and the protocol are the
-slip study's; what differs is the label — the terrain of the experiment a window was cut from — and which
-windows are cut (every ``stride`` samples, each ``window`` samples long)::
+slip study's; what differs is the label — the terrain a window was driven on (its folder's, or its samples' in a
+label column) — and which windows are cut (every ``stride``, each ``window`` long, in samples or seconds)::
 
     from deepterra.studies.proprio import ProprioStudy
     ProprioStudy().evaluate("borealtc", "out/borealtc", models=["gbm"])                       # by experiment
     ProprioStudy(protocol="borealtc").evaluate("borealtc", "out/b2", models=["gbm"])         # theirs
+    ProprioStudy(window="1.7s", stride="0.1s", smooth="5s").evaluate("my_logs", "out/mine")  # <terrain>/<run>.csv
 """
 
 from __future__ import annotations
@@ -16,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.borealtc import load_borealtc
-from ..data.sources import resolve
 from ..data.signals import SignalDataset
+from ..data.sources import load_terrain_dataset
+from ..data.tabular import LogMapping
+from ..data.timebase import RATE_TOLERANCE, Span, common_rate
 from ..errors import DeepterraError
+from ..evaluation.drives import DriveScores, smooth_proba
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
 from ..paths import atomic_open
@@ -38,18 +42,26 @@ PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
 
 
-def _select(window: int, stride: int, partition: float | None):
-    """Window ends every ``stride`` samples once a whole window exists; with ``partition`` only windows that
-    lie inside one partition of that many seconds (BorealTC cuts windows within its partitions)."""
-    def select(run):
+class WindowSelection:
+    """Window ends every ``stride`` samples once a whole window exists, on one terrain throughout (windows that
+    straddle a change of the label are dropped and counted in ``straddling``); with ``partition`` only windows
+    inside one partition of that many seconds (BorealTC cuts windows within its partitions)."""
+
+    def __init__(self, window: int, stride: int, partition: float | None):
+        self.window, self.stride, self.partition, self.straddling = window, stride, partition, 0
+
+    def __call__(self, run) -> np.ndarray:
         keep = np.zeros(len(run), bool)
-        keep[window - 1::stride] = True
-        if partition:
-            part = np.floor(run.time / partition)
-            start = np.maximum(np.arange(len(run)) - window + 1, 0)
+        keep[self.window - 1::self.stride] = True
+        start = np.maximum(np.arange(len(run)) - self.window + 1, 0)
+        if self.partition:
+            part = np.floor(run.time / self.partition)
             keep &= part == part[start]
-        return keep
-    return select
+        terrain = run.terrain
+        changes = np.concatenate([[0], np.cumsum(terrain[1:] != terrain[:-1])])
+        one = changes == changes[start]
+        self.straddling += int((keep & ~one).sum())
+        return keep & one
 
 
 @register_study
@@ -64,36 +76,60 @@ class ProprioStudy(SignalLogStudy):
     title = "Terrain from proprioception"
     model_params = MODEL_PARAMS
 
-    def __init__(self, protocol: str = "experiment", window: int = 170, stride: int = 10,
-                 max_samples: int | None = None):
+    def __init__(self, protocol: str = "experiment", window: int | str | Span = 170, stride: int | str | Span = 10,
+                 max_samples: int | None = None, mapping: LogMapping | None = None,
+                 smooth: str | Span | None = None, rate_hz: float | None = None):
         if protocol not in PROTOCOLS:
-            raise DeepterraError(f"--protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
-        if window < 2 or stride < 1:
-            raise DeepterraError(f"--window {window} / --stride {stride}: expected a window of at least 2 samples "
-                                 "and a stride of at least 1")
-        self.protocol_name, self.window, self.stride, self.max_samples = protocol, window, stride, max_samples
+            raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+        self.window_span, self.stride_span = Span.parse(window, "window"), Span.parse(stride, "stride")
+        self.smooth = None if smooth is None else Span.parse(smooth, "smooth")
+        if self.smooth is not None and not self.smooth.seconds:
+            raise DeepterraError(f"smooth {smooth!r}: expected seconds (5s): how far back a drive's answers are averaged")
+        self.protocol_name, self.max_samples, self.mapping = protocol, max_samples, mapping
+        self.rate_hz = rate_hz  # a saved model's: new data must be on the same clock
 
     def load(self, data, everything: bool = False) -> SignalDataset:
-        """``"borealtc"`` (under the data root) or a folder in the BorealTC layout."""
-        return load_borealtc(resolve(str(data)))
+        """``"borealtc"`` (under the data root), a folder per terrain, a folder in the BorealTC layout, or logs with
+        a label column (see :func:`deepterra.data.sources.load_terrain_dataset`)."""
+        return load_terrain_dataset(data, self.mapping, require_label=not everything)
+
+    def spans(self, ds) -> tuple[int, int, float]:
+        """(window, stride) in samples and the data's one sample rate [Hz] (refused where runs differ)."""
+        rate = common_rate(ds.runs)
+        if self.rate_hz and abs(rate / self.rate_hz - 1) > RATE_TOLERANCE:
+            raise DeepterraError(f"{ds.source}: samples at {rate:.1f} Hz, the model was trained at {self.rate_hz:.1f} Hz: "
+                                 "expected the same clock (set rate in [log] of the mapping to resample)")
+        window, stride = self.window_span.samples(rate), self.stride_span.samples(rate)
+        if window < 2 or stride < 1:
+            raise DeepterraError(f"window {self.window_span} / stride {self.stride_span}: at {rate:g} Hz, {window} and "
+                                 f"{stride} samples; expected a window of at least 2 samples and a stride of at least 1")
+        return window, stride, rate
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
-        short = [r for r in ds.runs if len(r) < self.window]
+        window, stride, _ = self.spans(ds)
+        short = [r for r in ds.runs if len(r) < window]
         if short:
             raise DeepterraError(f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter "
-                                 f"than one window of {self.window}: expected every experiment to hold at least one window")
+                                 f"than one window of {window}: expected every run to hold at least one window")
         partition = PARTITION if self.protocol_name == "borealtc" else None
-        return build_inputs(ds, kind, width=self.window, select=_select(self.window, self.stride, partition))
+        self.selection = WindowSelection(window, stride, partition)
+        return build_inputs(ds, kind, width=window, select=self.selection)
 
     def classes(self, ds) -> list[str]:
-        return sorted({r.meta["terrain"] for r in ds.runs})
+        found = sorted({str(t) for r in ds.runs for t in np.unique(r.terrain) if t})
+        if len(found) < 2:
+            raise DeepterraError(f"{ds.source}: only terrain {found[0] if found else 'none'!r} labelled: expected at "
+                                 "least two terrains")
+        return found
 
     def labels(self, inp, classes) -> np.ndarray:
-        """The class of each window: its experiment's terrain."""
+        """The class of each window: the terrain it was driven on."""
         index = {c: i for i, c in enumerate(classes)}
-        unknown = sorted(set(inp.terrains) - set(index))
-        if unknown:
-            raise DeepterraError(f"terrain {unknown[0]!r} is not one of the model's classes ({', '.join(classes)})")
+        unknown = np.flatnonzero([t not in index for t in inp.terrains])
+        if len(unknown):
+            i = unknown[0]
+            raise DeepterraError(f"{inp.runs[i]} at {inp.time[i]:.2f} s: terrain {inp.terrains[i]!r} is not one of the "
+                                 f"model's classes ({', '.join(classes)})")
         return np.array([index[t] for t in inp.terrains])
 
     def groups(self, inp) -> np.ndarray:
@@ -110,43 +146,78 @@ class ProprioStudy(SignalLogStudy):
         return {**protocol.to_dict(), "protocol": self.protocol_name,
                 "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[self.protocol_name]}
 
+    def run_options(self, inp, keep) -> dict:
+        return {"drives": DriveScores(inp.runs[keep], inp.time[keep],
+                                      self.smooth.value if self.smooth is not None else None)}
+
     def describe_data(self, ds, inp, keep) -> dict:
-        return {"n_experiments": len(ds.runs), "window_samples": self.window, "stride_samples": self.stride,
-                "published": PUBLISHED}
+        window, stride, rate = self.spans(ds)
+        d = {"n_experiments": len(ds.runs), "window_samples": window, "stride_samples": stride, "rate_hz": rate,
+             "window_seconds": window / rate, "stride_seconds": stride / rate,
+             "window": str(self.window_span), "stride": str(self.stride_span),
+             "straddling_windows_dropped": self.selection.straddling, "signals": inp.signals,
+             "label_sources": sorted(ds.label_sources)}
+        if ds.layout == "borealtc":
+            d["published"] = PUBLISHED
+        return d
 
     def model_meta(self, ds, inp) -> dict:
-        return {"classes": self.classes(ds), "window": self.window, "stride": self.stride}
+        window, stride, rate = self.spans(ds)
+        return {"classes": self.classes(ds), "window": window, "stride": stride, "rate_hz": rate}
 
     def for_model(self, meta) -> "ProprioStudy":
-        return ProprioStudy(window=meta["window"], stride=meta["stride"])
+        return ProprioStudy(window=meta["window"], stride=meta["stride"], mapping=self.mapping, smooth=self.smooth,
+                            rate_hz=meta.get("rate_hz"))
 
     def score(self, model_dir, data) -> dict:
-        """Window accuracy and confusion matrix on a labelled folder; refuses terrains the model does not know."""
+        """Window accuracy and confusion matrix on a labelled folder (``smooth``: and the smoothed answer's);
+        refuses a terrain the model does not know, naming both class sets."""
         est, meta, inp, study = self.model_inputs(model_dir, data)
-        return score_classes(study.labels(inp, meta["classes"]), est.predict_proba(inp.X).argmax(axis=1),
-                             meta["classes"])
+        model_classes = meta["classes"]
+        found = sorted({str(t) for t in np.unique(inp.terrains) if t})
+        if not set(found) <= set(model_classes):
+            raise DeepterraError(f"{data}: terrains {', '.join(found)}; the model knows {', '.join(model_classes)}: "
+                                 "expected the model's classes (or some of them)")
+        proba = est.predict_proba(inp.X)
+        y = study.labels(inp, model_classes)
+        res = score_classes(y, proba.argmax(axis=1), model_classes)
+        if study.smooth is not None:
+            smoothed = smooth_proba(proba, inp.runs, inp.time, study.smooth.value).argmax(axis=1)
+            res["smoothed"] = {"seconds": study.smooth.value, **score_classes(y, smoothed, model_classes)}
+        return res
 
     def predict(self, model_dir, data, out) -> Path:
-        """Terrain and probabilities per window (experiment, end time), written atomically as CSV."""
-        est, meta, inp, _ = self.model_inputs(model_dir, data)
+        """Terrain and probabilities per window (run, end time), written atomically as CSV; ``smooth`` adds the
+        smoothed answer."""
+        est, meta, inp, study = self.model_inputs(model_dir, data, everything=True)
+        classes = meta["classes"]
         proba = est.predict_proba(inp.X)
+        smoothed = None if study.smooth is None else smooth_proba(proba, inp.runs, inp.time, study.smooth.value)
         out = Path(out)
         with atomic_open(out, newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in meta["classes"]]])
+            w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in classes],
+                        *([f"terrain_smoothed_{study.smooth}"] if smoothed is not None else [])])
             for i in range(len(proba)):
-                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], meta["classes"][int(proba[i].argmax())],
-                            *[f"{p:.4f}" for p in proba[i]]])
+                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], classes[int(proba[i].argmax())],
+                            *[f"{p:.4f}" for p in proba[i]],
+                            *([classes[int(smoothed[i].argmax())]] if smoothed is not None else [])])
         return out
 
     def caption(self, doc) -> str:
         ds, pr = doc["dataset"], doc["protocol"]
-        published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
-        return (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
-                f"samples from {ds['n_experiments']} experiments, {len(ds['classes'])} terrains), {pr['runs']} runs "
-                f"split by {pr['group']} (no window of a test experiment seen in training). Published on this data "
-                f"under its authors' own protocol (one drive on both sides of the split): {published}.")
+        text = (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
+                f"samples ({ds.get('window_seconds', float('nan')):.2f} s) from {ds['n_experiments']} runs, "
+                f"{len(ds['classes'])} terrains), {pr['runs']} runs split by {pr['group']}"
+                + (" (no window of a test drive seen in training)." if pr["group"] == "experiment" else "."))
+        if ds.get("published"):
+            published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
+            text += (" Published on this data under its authors' own protocol (one drive on both sides of the "
+                     f"split): {published}.")
+        return text
 
     def report_figures(self, doc, paths):
         accuracy, *rest = super().report_figures(doc, paths)
-        return [accuracy, self.best_confusion(doc, paths), *rest]
+        drives = [(f"{self.title}: the best model's answer along each held-out drive — {doc['dataset']['name']}",
+                   paths["drives.png"])] if "drives.png" in paths else []
+        return [accuracy, self.best_confusion(doc, paths), *drives, *rest]
