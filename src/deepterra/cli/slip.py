@@ -21,7 +21,7 @@ DATA_HELP = ("A data set name ('sim': the simulated single-wheel testbed; 'drive
              "field logs under $DEEPTERRA_DATA), a DRIVE folder, or a CSV/Parquet log file or folder of them")
 
 
-def _settings(thresholds: str, n_w: int, window: int):
+def _settings(thresholds: str, n_w: int, window: str):
     from ..studies.slip import SlipSettings
 
     try:
@@ -33,7 +33,8 @@ def _settings(thresholds: str, n_w: int, window: int):
 
 _opt_thr = typer.Option("0.3,0.6", "--thresholds", help="slip class boundaries as fractions")
 _opt_nw = typer.Option(10, "--n-w", help="samples in the sliding-variance window N_w (filtered input)")
-_opt_win = typer.Option(32, "--window", help="samples W of history in the 'window' and 'proprio' inputs")
+_opt_win = typer.Option("32", "--window", help="history W of the 'window' and 'proprio' inputs: samples (32) or "
+                                               "seconds (1.6s, at the logs' one sample rate)")
 _opt_target = typer.Option("class", "--target", help="class (slip classes) or slip (regression of the slip fraction)")
 SLIP_MODELS_HELP = "svm, mlp, dnn, cnn1d (the paper's), gbm, tcn (the project's)"
 SLIP_INPUTS_HELP = ("filtered (paper's 4 features), raw (4 raw signals), window (last W samples of them), "
@@ -58,7 +59,7 @@ def slip_evaluate(
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNN (default: the paper's 35)"),
     max_samples: int = typer.Option(15000, "--max-samples",
                                     help="random subset of labelled samples (the paper had 15,000); 0 = all"),
-    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
+    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: str = _opt_win,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
@@ -84,7 +85,7 @@ def slip_fit(
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of labelled samples; 0 = all"),
     target: str = _opt_target,
-    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: int = _opt_win,
+    thresholds: str = _opt_thr, n_w: int = _opt_nw, window: str = _opt_win,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION,
     quiet: bool = typer.Option(False, "--quiet"),

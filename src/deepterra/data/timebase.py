@@ -44,7 +44,7 @@ def resample(run: Run, rate: float) -> Run:
     """The run on a clock of ``rate`` Hz from its first sample: each new sample holds the latest recorded one at
     or before it (a causal zero-order hold: nothing is looked up ahead), channels, slip and labels alike."""
     t = np.arange(0.0, run.time[-1] - run.time[0] + 1e-9, 1.0 / rate) + run.time[0]
-    held = np.searchsorted(run.time, t, side="right") - 1
+    held = np.searchsorted(run.time, t + 1e-6 / rate, side="right") - 1  # "at": within a millionth of a step
     labels = {k: v[held] for k, v in run.labels.items()}
     return Run(run_id=run.run_id, time=t, channels={k: v[held] for k, v in run.channels.items()},
                slip=run.slip[held], session=run.session, meta={**run.meta, "resampled_hz": rate}, labels=labels)

@@ -48,7 +48,12 @@ class WindowSelection:
     inside one partition of that many seconds (BorealTC cuts windows within its partitions)."""
 
     def __init__(self, window: int, stride: int, partition: float | None):
-        self.window, self.stride, self.partition, self.straddling = window, stride, partition, 0
+        self.window, self.stride, self.partition = window, stride, partition
+        self._straddling: dict[str, int] = {}  # by run: a run may be asked twice
+
+    @property
+    def straddling(self) -> int:
+        return sum(self._straddling.values())
 
     def __call__(self, run) -> np.ndarray:
         keep = np.zeros(len(run), bool)
@@ -60,7 +65,7 @@ class WindowSelection:
         terrain = run.terrain
         changes = np.concatenate([[0], np.cumsum(terrain[1:] != terrain[:-1])])
         one = changes == changes[start]
-        self.straddling += int((keep & ~one).sum())
+        self._straddling[run.run_id] = int((keep & ~one).sum())
         return keep & one
 
 

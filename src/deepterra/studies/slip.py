@@ -22,6 +22,7 @@ import numpy as np
 from ..data.signals import SignalDataset, SlipClasses
 from ..data.sources import load_signal_dataset
 from ..data.tabular import LogMapping
+from ..data.timebase import Span, common_rate
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
@@ -38,15 +39,22 @@ TARGETS = ("class", "slip")
 
 @dataclass(frozen=True)
 class SlipSettings:
-    """How slip samples become inputs: class thresholds, the variance window N_w and the CNN window W."""
+    """How slip samples become inputs: class thresholds, the variance window N_w (samples) and the window W of the
+    windowed inputs (samples, or seconds such as "1.6s": samples at the data's one sample rate)."""
 
     thresholds: tuple[float, ...] = (0.3, 0.6)
     n_w: int = 10
-    window: int = 32
+    window: int | str = 32
 
     def __post_init__(self):
-        if self.n_w < 1 or self.window < 1:
-            raise DeepterraError(f"window lengths must be >= 1 sample, got --n-w {self.n_w}, --window {self.window}")
+        span = Span.parse(self.window, "window")
+        if self.n_w < 1 or span.value <= 0:
+            raise DeepterraError(f"window lengths must be >= 1 sample, got n_w {self.n_w}, window {self.window}")
+
+    def width(self, ds: SignalDataset) -> int:
+        """W in samples for this data (a span in seconds at its runs' one sample rate)."""
+        span = Span.parse(self.window, "window")
+        return span.samples(common_rate(ds.runs) if span.seconds else None)
 
     @property
     def classes(self) -> SlipClasses:
@@ -113,7 +121,7 @@ class SlipStudy(SignalLogStudy):
         return load_signal_dataset(data, self.mapping, require_slip=not everything)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
-        return build_inputs(ds, kind, self.settings.n_w, self.settings.window,
+        return build_inputs(ds, kind, self.settings.n_w, self.settings.width(ds),
                             select=None if everything else lambda run: run.has_slip)
 
     def classes(self, ds) -> list[str]:
@@ -145,6 +153,9 @@ class SlipStudy(SignalLogStudy):
         d = {"n_labelled_total": int(len(inp.slip)), "thresholds": list(classes.thresholds),
              "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
              "signals": inp.signals, "label_sources": sorted(ds.label_sources)}
+        if Span.parse(self.settings.window, "window").seconds:
+            d.update(window=str(self.settings.window), window_samples=self.settings.width(ds),
+                     rate_hz=common_rate(ds.runs))
         if self.group == "terrain" or ds.runs[0].meta.get("terrain"):
             terr, n = np.unique(inp.terrains[keep], return_counts=True)
             d["terrain_counts"] = {str(t): int(c) for t, c in zip(terr, n)}
@@ -155,7 +166,7 @@ class SlipStudy(SignalLogStudy):
 
     def model_meta(self, ds, inp) -> dict:
         return {"target": self.target, "classes": self.slip_classes.to_dict(), "n_w": self.settings.n_w,
-                "window": self.settings.window, "signals": inp.signals}
+                "window": self.settings.width(ds), "signals": inp.signals}
 
     def for_model(self, meta) -> "SlipStudy":
         settings = SlipSettings(tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"])
