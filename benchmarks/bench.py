@@ -8,6 +8,8 @@
     .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json] ...
                                                          # the pretrained backbone's defaults on colour terrain-11,
                                                          # and maps on AI4Mars (pretrained.py)
+    .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
+                                                         # BorealTC drives: candidates and smoothing (proprio.py)
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import time
 TRAIN = sys.argv[1:2] == ["train"]
 ONNX = sys.argv[1:2] == ["onnx"]
 PRETRAINED = sys.argv[1:2] == ["pretrained"]
-if not TRAIN and not ONNX and not PRETRAINED:
+PROPRIO = sys.argv[1:2] == ["proprio"]
+if not TRAIN and not ONNX and not PRETRAINED and not PROPRIO:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
 import numpy as np  # noqa: E402
@@ -31,7 +34,7 @@ from deepterra.sim.presets import SOILS, WHEELS  # noqa: E402
 from deepterra.sim.terramechanics import WheelTable, solve_sinkage  # noqa: E402
 from deepterra.sim.testbed import Testbed, simulate  # noqa: E402
 
-if not TRAIN and not ONNX and not PRETRAINED:
+if not TRAIN and not ONNX and not PRETRAINED and not PROPRIO:
     torch.set_num_threads(1)
 
 
@@ -113,16 +116,18 @@ def main():
 
 
 if __name__ == "__main__":
-    if TRAIN or ONNX or PRETRAINED:
+    if TRAIN or ONNX or PRETRAINED or PROPRIO:
         sys.path.insert(0, os.path.dirname(__file__))
         from importlib import import_module
 
+        runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 3
         if TRAIN:
             import_module("train").run(as_json="--json" in sys.argv)
+        elif PROPRIO:
+            import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif PRETRAINED:
             stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency", "openset", "maps")) or (
                 "embed", "recipe", "latency")
-            runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 3
             encoders = sys.argv[sys.argv.index("--encoders") + 1].split(",") if "--encoders" in sys.argv else (
                 "dtnet", "lite0")
             epochs = int(sys.argv[sys.argv.index("--epochs") + 1]) if "--epochs" in sys.argv else None
