@@ -17,8 +17,9 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/deepterra reproduce --profile quick --out out/demo
 
+# One worker per core; a test file stays on one worker (its module fixtures are made once).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # Every loader fuzzed with a larger budget than `make test` gives it (tests/test_fuzz.py; minutes).
 fuzz: $(STAMP)

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import os
+
+# `make test` runs one pytest-xdist worker per core: each worker's thread pools get its share of the cores (set before
+# NumPy and torch read it), so that the workers do not fight over them.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _share = max(1, (os.cpu_count() or 1) // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    os.environ.setdefault("OMP_NUM_THREADS", str(_share))
 from pathlib import Path
 
 import numpy as np

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from deepterra.evaluation.novelty import unknown_score
 from deepterra.evaluation.protocol import Protocol, open_set, stratified_group_split
@@ -43,3 +44,14 @@ def test_open_set_finds_a_left_out_class_that_lies_between_the_known_ones():
     assert res["auroc"][0] > 0.9  # between the known classes: unsure of both
     assert all(0 <= a <= 1 for a in res["auroc"]) and all(k > 0.9 for k in res["known_accuracy"])
     np.testing.assert_allclose(unknown_score(np.array([[0.7, 0.2, 0.1]])), [0.3])
+
+
+def test_selective_accuracy_and_aurc_by_hand():
+    from deepterra.evaluation.protocol import selective_metrics
+
+    proba = np.array([[0.3, 0.7], [0.9, 0.1], [0.6, 0.4], [0.2, 0.8]])
+    y = np.array([1, 0, 0, 0])  # most confident first: row 1 (0.9) right, row 3 (0.8) wrong, row 0 right, row 2 right
+    m = selective_metrics(proba, y)
+    assert m["selective_0.5"] == 0.5 and m["selective_0.8"] == 2 / 3 and m["selective_1"] == 0.75
+    # risk of the top k: 0, 1/2, 1/3, 1/4
+    assert m["aurc"] == pytest.approx((0 + 1 / 2 + 1 / 3 + 1 / 4) / 4)

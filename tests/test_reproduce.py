@@ -8,18 +8,30 @@ from cli_helpers import run_cli
 from deepterra.studies import reproduce as rp
 
 
+TINY = dict(slip_runs=2, slip_epochs=1, slip_max_samples=600, terrain_runs=2, terrain_epochs=1, terrain_per_class=None,
+            terrain_raw_size=16, terrain_batch=16, reductions={"test": "tiny"})
+
+
 @pytest.fixture
 def tiny(monkeypatch):
-    prof = rp.Profile("quick", slip_runs=2, slip_epochs=1, slip_max_samples=600, terrain_runs=2, terrain_epochs=1,
-                      terrain_per_class=None, terrain_raw_size=16, terrain_batch=16, reductions={"test": "tiny"})
+    prof = rp.Profile("quick", **TINY)
     monkeypatch.setitem(rp.PROFILES, "quick", prof)
     return prof
 
 
-def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, monkeypatch):
-    out = tmp_path / "rep"
-    code, stdout, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)
-    assert code == 0, err
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted run of the tiny profile, made once for the module: its folder, and its results and stored
+    runs as written (a test that goes on to resume in the folder changes them)."""
+    out = tmp_path_factory.mktemp("reproduce") / "rep"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(rp.PROFILES, "quick", rp.Profile("quick", **TINY))
+        rp.reproduce(out=out, show_progress=False, warn=lambda m: None)
+    return out, (out / "results.json").read_text(), _runs(out)
+
+
+def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, monkeypatch):
+    out = reference[0]
     doc = json.loads((out / "results.json").read_text())
     assert [(s["study"], s["protocol"]["split"]) for s in doc["studies"]] == [
         ("slip", "random"), ("slip", "grouped"), ("terrain", "random"), ("terrain", "grouped")]
@@ -73,12 +85,10 @@ def test_reproduce_writes_report_resumes_and_refuses(tiny, tmp_path, capsys, mon
     assert code == 2 and "profile" in err and "other settings" in err
 
 
-CHILD = """
+CHILD = f"""
 import sys
 from deepterra.studies import reproduce as rp
-rp.PROFILES["quick"] = rp.Profile("quick", slip_runs=2, slip_epochs=1, slip_max_samples=600, terrain_runs=2,
-                                  terrain_epochs=1, terrain_per_class=None, terrain_raw_size=16, terrain_batch=16,
-                                  reductions={"test": "tiny"})
+rp.PROFILES["quick"] = rp.Profile("quick", **{TINY!r})
 rp.reproduce(out=sys.argv[1], show_progress=False, warn=lambda m: None)
 """
 
@@ -106,7 +116,7 @@ def _assert_same(a, b, where: str, path: str = "") -> None:
         assert a == b, f"{where}: {path} {a!r} != {b!r}"
 
 
-def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(reference, tmp_path):
     import random
     import signal
     import subprocess
@@ -117,9 +127,8 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
 
     script = tmp_path / "child.py"
     script.write_text(CHILD)
-    reference, killed = tmp_path / "reference", tmp_path / "killed"
-    subprocess.run([sys.executable, script, reference], check=True, timeout=600)
-    expected = _runs(reference)
+    killed = tmp_path / "killed"
+    folder, reference_results, expected = reference
     kill_after = random.randint(1, len(expected) - 1)  # any moment must do; the message names the one drawn
     child = subprocess.Popen([sys.executable, script, killed])
     while len(_runs(killed)) < kill_after and child.poll() is None:
@@ -130,8 +139,8 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(tmp_path):
     subprocess.run([sys.executable, script, killed], check=True, timeout=600)  # the same --out: resumes
     assert _runs(killed) == expected, f"killed after {kill_after} runs"  # none lost, none counted twice
     # the embedded terrain default is built under each --out: its path is the one difference allowed
-    a, b = (_without_timings(json.loads((d / "results.json").read_text().replace(str(d), "OUT")))
-            for d in (reference, killed))
+    a, b = (_without_timings(json.loads(text.replace(str(d), "OUT")))
+            for d, text in ((folder, reference_results), (killed, (killed / "results.json").read_text())))
     _assert_same(a, b, f"killed after {kill_after} runs")
     assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))
 

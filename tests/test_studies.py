@@ -39,7 +39,7 @@ def test_unknown_study_models_and_inputs_are_refused():
 def test_a_study_is_configured_where_its_samples_are_decided():
     with pytest.raises(DeepterraError, match="--group 'day'"):
         get_study("slip", group="day")
-    with pytest.raises(DeepterraError, match="--protocol 'folds'"):
+    with pytest.raises(DeepterraError, match="protocol 'folds'"):
         get_study("proprio", protocol="folds")
     saved = get_study("proprio").for_model({"window": 50, "stride": 5})  # a saved model's windows, not the defaults
     assert (saved.window, saved.stride) == (50, 5)

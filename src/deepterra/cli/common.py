@@ -55,7 +55,7 @@ def print_table(study: dict) -> None:
                     + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
                     + (f" · nets in {study['precision']}" if study.get("precision") else ""))
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
-    cols += ["MAE", "R²"] if regress else ["ECE"]
+    cols += ["MAE", "R²"] if regress else ["ECE", "acc. on surest 50 %"]
     open_set = any(r.get("open_set") for r in study["results"])
     cols += ["unknown AUROC (1 − max p)", "unknown AUROC (feature distance)"] if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
@@ -64,7 +64,8 @@ def print_table(study: dict) -> None:
         row = [r["model"], r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
                f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
                f"{100 * r['baseline']['accuracy']:.1f} %"]
-        row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [f"{r.get('ece_mean', float('nan')):.3f}"]
+        row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [
+            f"{r.get('ece_mean', float('nan')):.3f}", f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
         if open_set:
             for key in ("auroc_mean", "feature_auroc_mean"):
                 auroc = (r.get("open_set") or {}).get(key)

@@ -69,10 +69,10 @@ def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
         return load_borealtc(path)
     if mapping is None and path.is_dir() and (path / CONFIG_NAME).is_file():
         mapping = LogMapping.from_toml(path / CONFIG_NAME)
-    if (mapping is not None and mapping.terrain) or path.is_file() or find_bags(path) == [path]:
+    if (mapping is not None and mapping.terrain) or path.is_file() or find_bags(path) == [path]:  # labels in the logs
         return _labelled(load_signal_dataset(path, mapping, require_slip=False), require_label)
-    loose = [p for p in path.iterdir() if (p.is_file() and p.name.lower().endswith(LOG_SUFFIXES))
-             or p in find_bags(path)]
+    bags = find_bags(path)
+    loose = [p for p in path.iterdir() if (p.is_file() and p.name.lower().endswith(LOG_SUFFIXES)) or p in bags]
     folders = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".") and p not in loose)
     if loose and (require_label or folders):
         raise DataError(sorted(loose)[0], "has no terrain: put each log in a folder named after its terrain "

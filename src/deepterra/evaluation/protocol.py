@@ -9,8 +9,9 @@ deals whole groups into five class-stratified folds and tests each fold once (Bo
 where the groups are 5-second partitions of the experiments, so one drive sits on both sides).
 
 Every run records accuracy, balanced accuracy and macro-F1 with the majority-class baseline (the training
-side's most frequent class, answered always) beside them; classifiers also the expected calibration error
-and a reliability histogram of their probabilities; regressors (a continuous target) MAE, RMSE and R², and
+side's most frequent class, answered always) beside them; classifiers also the expected calibration error,
+a reliability histogram of their probabilities and their selective accuracy (on the most confident 50 %, 80 %
+and all answers, and the area under the risk-coverage curve); regressors (a continuous target) MAE, RMSE and R², and
 the class metrics of the classes their predictions fall in.
 
 Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
@@ -144,6 +145,26 @@ def reliability(proba: np.ndarray, y: np.ndarray, bins: int = RELIABILITY_BINS) 
             "confidence": np.bincount(b, weights=conf, minlength=bins).tolist()}
 
 
+#: Coverages of the selective accuracy: the most confident half, 80 %, and every answer.
+COVERAGES = (0.5, 0.8, 1.0)
+
+
+def selective_metrics(proba: np.ndarray, y: np.ndarray) -> dict:
+    """Accuracy on the most confident ``c`` of the samples for each coverage c (``selective_<c>``), and the area under
+    the risk-coverage curve (``aurc``: the mean, over k = 1..n, of the error rate of the k most confident answers;
+    lower is better). Ties in confidence keep the samples' order."""
+    order = np.argsort(-proba.max(axis=1), kind="stable")
+    correct = (proba.argmax(axis=1) == y)[order]
+    hits = np.cumsum(correct)
+    k = np.arange(1, len(y) + 1)
+    out = {}
+    for c in COVERAGES:
+        m = max(int(round(c * len(y))), 1)
+        out[f"selective_{c:g}"] = float(hits[m - 1] / m)
+    out["aurc"] = float(np.mean(1 - hits / k))
+    return out
+
+
 def expected_calibration_error(rel: dict) -> float:
     """Sum over bins of (share of samples) x |accuracy - mean confidence|."""
     n = np.asarray(rel["count"], float)
@@ -212,6 +233,8 @@ class Evaluation:
             if key != "accuracy":
                 out[f"{key}_mean"], out[f"{key}_std"] = _mean_std([r.metrics[key] for r in self.records])
         out["baseline"] = {k: _mean_std([r.baseline[k] for r in self.records])[0] for k in self.records[0].baseline}
+        if "aurc" in self.records[0].metrics:
+            out["selective_accuracy"] = {f"{c:.1f}": out[f"selective_{c:g}_mean"] for c in COVERAGES}
         rel = [r.reliability for r in self.records if r.reliability]
         if rel:
             out["reliability"] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
@@ -290,6 +313,7 @@ def fit_and_score(task: RunTask) -> RunRecord:
     metrics = class_metrics(y[te], pred)
     if target is None:
         metrics["ece"] = expected_calibration_error(rel)
+        metrics.update(selective_metrics(proba, y[te]))
     else:
         metrics.update(regression_metrics(target[te], values))
     return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,

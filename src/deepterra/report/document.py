@@ -15,7 +15,7 @@ def _mean(xs) -> float:
 
 
 def _pct(r: dict | None, key: str) -> str:
-    return "—" if r is None else f"{100 * r[key]:.1f} %"
+    return "—" if r is None or r.get(key) is None else f"{100 * r[key]:.1f} %"
 
 
 def results_table(studies: list[dict]) -> list[list[str]]:
@@ -48,7 +48,7 @@ HEADER = ["study", "model", "input", "ours, random split (paper's)", "ours, grou
           "balanced acc. (grouped)", "macro-F1 (grouped)", "majority baseline (grouped)", "paper",
           "train s/run", "test s/run"]
 BEYOND_HEADER = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline", "ECE",
-                 "train s/run"]
+                 "accuracy on the surest 50 %", "train s/run"]
 
 
 def beyond_table(study: dict) -> list[list[str]]:
@@ -58,14 +58,15 @@ def beyond_table(study: dict) -> list[list[str]]:
         rows.append([r["model"].upper(), r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
                      _pct(r, "balanced_accuracy_mean"), f"{r['macro_f1_mean']:.3f}",
                      f"{100 * r['baseline']['accuracy']:.1f} %",
-                     f"{r['ece_mean']:.3f}" if "ece_mean" in r else "—", f"{_mean(r['train_seconds']):.2f}"])
+                     f"{r['ece_mean']:.3f}" if "ece_mean" in r else "—", _pct(r, "selective_0.5_mean"),
+                     f"{_mean(r['train_seconds']):.2f}"])
     for r in study["results"]:  # smoothed along each drive: a different answer, in rows of its own
         sm = (r.get("drives") or {}).get("smoothed")
         if sm:
             rows.append([r["model"].upper(), f"{r['input']}, smoothed over {sm['seconds']:g} s",
                          f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
                          f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
-                         f"{100 * r['baseline']['accuracy']:.1f} %", "—", "—"])
+                         f"{100 * r['baseline']['accuracy']:.1f} %", "—", "—", "—"])
     return rows
 
 

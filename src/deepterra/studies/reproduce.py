@@ -40,6 +40,8 @@ BEYOND_INPUTS = ("filtered", "raw", "proprio")
 PAPER_TERRAIN_INPUTS = ("hog", "raw")
 #: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
+#: The terrain-from-proprioception section also shows the answer smoothed along each drive over this span.
+PROPRIO_SMOOTH = "5s"
 
 
 @dataclass(frozen=True)
@@ -242,7 +244,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
     beyond = [slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond"),
               terrain_study("grouped", terrain.MODELS, terrain.INPUTS)]
     if data is not None and (data / "borealtc").exists():
-        beyond.append(proprio.ProprioStudy(max_samples=prof.proprio_max_samples).run(
+        beyond.append(proprio.ProprioStudy(max_samples=prof.proprio_max_samples, smooth=PROPRIO_SMOOTH).run(
             data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs, store=FileStore(out / "runs" / "proprio"),
             **common))
     doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
