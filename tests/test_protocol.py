@@ -55,3 +55,7 @@ def test_selective_accuracy_and_aurc_by_hand():
     assert m["selective_0.5"] == 0.5 and m["selective_0.8"] == 2 / 3 and m["selective_1"] == 0.75
     # risk of the top k: 0, 1/2, 1/3, 1/4
     assert m["aurc"] == pytest.approx((0 + 1 / 2 + 1 / 3 + 1 / 4) / 4)
+    from deepterra.evaluation.protocol import risk_coverage
+
+    curve = risk_coverage(proba, y)  # coverage 5 %, 10 %, …: the surest 1, 1, …, 2 (at 50 %), …, 4 samples
+    assert len(curve) == 20 and curve[0] == 1.0 and curve[9] == 0.5 and curve[-1] == 0.75

@@ -26,7 +26,7 @@ def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce") / "rep"
     with pytest.MonkeyPatch.context() as mp:
         mp.setitem(rp.PROFILES, "quick", rp.Profile("quick", **TINY))
-        rp.reproduce(out=out, show_progress=False, warn=lambda m: None)
+        rp.reproduce(out=out, show_progress=False, warn=lambda m: None)  # the API's precision: fp32
     return out, (out / "results.json").read_text(), _runs(out)
 
 
@@ -73,7 +73,7 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     record["metrics"]["accuracy"] = 0.123456
     victim.write_text(json.dumps(record))
     stored[1].unlink()
-    code, _, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(["reproduce", "--out", out, "--precision", "fp32", "--quiet"], capsys, monkeypatch)
     assert code == 0, err
     again = json.loads((out / "results.json").read_text())
     assert any(0.123456 in r["accuracies"] for s in again["studies"] + again["beyond"] for r in s["results"])
@@ -81,7 +81,7 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
 
     # other settings in the same folder are refused, naming what differs
     monkeypatch.setitem(rp.PROFILES, "quick", rp.Profile(**{**tiny.__dict__, "slip_epochs": 2}))
-    code, _, err = run_cli(["reproduce", "--out", out, "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(["reproduce", "--out", out, "--precision", "fp32", "--quiet"], capsys, monkeypatch)
     assert code == 2 and "profile" in err and "other settings" in err
 
 

@@ -42,7 +42,7 @@ def test_a_study_is_configured_where_its_samples_are_decided():
     with pytest.raises(DeepterraError, match="protocol 'folds'"):
         get_study("proprio", protocol="folds")
     saved = get_study("proprio").for_model({"window": 50, "stride": 5})  # a saved model's windows, not the defaults
-    assert (saved.window, saved.stride) == (50, 5)
+    assert (saved.window_span.samples(), saved.stride_span.samples()) == (50, 5)
 
 
 def test_the_report_section_comes_from_the_study(tmp_path):

@@ -237,6 +237,19 @@ def test_fit_on_one_folder_score_and_predict_on_another(folders, tmp_path, capsy
     answers = [est.update(run.time[i], {k: v[i] for k, v in run.channels.items()})[0] for i in range(len(run))]
     mine = pred[pred.experiment == run.run_id]
     assert [answers[i] for i in range(59, len(run), 30)] == mine["terrain_smoothed_1s"].tolist()
+    # abstaining: below the asked confidence the answer is "abstain", at or above it the class
+    top = pred[[f"p_{c}" for c in sorted(TERRAINS)]].max(axis=1)
+    for cut, abstains in ((float(top.max()) + 1e-4, True), (float(top.min()) - 1e-4, False)):
+        code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", cut,
+                                "--out", tmp_path / "a.csv"], capsys, monkeypatch)
+        sure = pd.read_csv(tmp_path / "a.csv")
+        assert code == 0 and ((sure.terrain == "abstain") == abstains).all(), err
+        assert abstains or (sure.terrain == pred.terrain).all()
+    unsure = OnlineTerrainEstimator(model, min_confidence=float(top.max()) + 1e-4)
+    assert {unsure.update(run.time[i], {k: v[i] for k, v in run.channels.items()})[0] for i in range(90)} == {"abstain"}
+    code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", "1.5",
+                            "--out", tmp_path / "b.csv"], capsys, monkeypatch)
+    assert code == 2 and "expected a probability in [0, 1]" in err and not (tmp_path / "b.csv").exists()
     (other / "snow").mkdir()
     drive("grass").to_csv(other / "snow" / "run0.csv", index=False)
     code, _, err = run_cli(["proprio", "score", "--model", model, "--data", other], capsys, monkeypatch)

@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from .errors import DeepterraError
 from .features.streaming import StreamingInputs
+from .studies.common import answers
 from .studies.proprio import ProprioStudy
 from .studies.slip import load_slip_model
 
@@ -32,6 +34,7 @@ class _OnlineEstimator:
     """A model and its streaming inputs; subclasses say how a model folder is read and what it answers."""
 
     classes: list[str]
+    min_confidence: float | None = None  # below it the answer is "abstain"
 
     def __init__(self, model, meta: dict):
         self.model, self.meta = model, meta
@@ -50,7 +53,10 @@ class _OnlineEstimator:
 
     def _answer(self, x: np.ndarray) -> tuple[str, np.ndarray]:
         proba = self.model.predict_proba(x)[0]
-        return self.classes[int(proba.argmax())], proba
+        return self._label(proba), proba
+
+    def _label(self, proba: np.ndarray) -> str:
+        return answers(proba[None], self.classes, self.min_confidence)[0]
 
     def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
         """The class and class probabilities after this sample."""
@@ -60,10 +66,16 @@ class _OnlineEstimator:
 
 
 class OnlineSlipEstimator(_OnlineEstimator):
-    def __init__(self, model_dir: Path):
+    """``min_confidence``: answer "abstain" where the top class probability is below it (classifiers)."""
+
+    def __init__(self, model_dir: Path, min_confidence: float | None = None):
         model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1)
         self.classes = list(self.slip_classes.names)
         self.regressor = meta.get("target", "class") == "slip"
+        if min_confidence is not None and self.regressor:
+            raise DeepterraError(f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is "
+                                 "for classifiers")
+        self.min_confidence = min_confidence
         super().__init__(model, meta)
 
     def _answer(self, x):
@@ -77,11 +89,12 @@ class OnlineTerrainEstimator(_OnlineEstimator):
     """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample.
 
     With ``smooth`` (seconds, or "5s") it answers what ``proprio predict --smooth`` does: the mean probabilities of
-    the windows ending every ``stride`` samples since at most ``smooth`` ago — the terrain the robot has been on."""
+    the windows ending every ``stride`` samples since at most ``smooth`` ago — the terrain the robot has been on.
+    ``min_confidence``: answer "abstain" where the (smoothed) top probability is below it."""
 
-    def __init__(self, model_dir: Path, smooth: float | str | None = None):
+    def __init__(self, model_dir: Path, smooth: float | str | None = None, min_confidence: float | None = None):
         model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
-        self.classes = list(meta["classes"])
+        self.classes, self.min_confidence = list(meta["classes"]), min_confidence
         self.smooth = None if smooth is None else float(smooth) if isinstance(smooth, (int, float)) else \
             ProprioStudy(smooth=smooth).smooth.value  # "5s": parsed and checked as the study parses it
         super().__init__(model, meta)
@@ -103,4 +116,4 @@ class OnlineTerrainEstimator(_OnlineEstimator):
         if not self._recent:
             return label, proba
         mean = np.mean([p for _, p in self._recent], axis=0)
-        return self.classes[int(mean.argmax())], mean
+        return self._label(mean), mean

@@ -20,6 +20,9 @@ OPT_PRECISION = typer.Option("auto", "--precision",
                                   "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
                                   "fp32 or bf16")
 
+#: Every signal-log ``predict``'s abstention.
+OPT_MIN_CONFIDENCE = typer.Option(None, "--min-confidence",
+                                  help="answer 'abstain' where the top class probability is below this (0-1)")
 #: The signal-log commands' column mapping: a TOML file and ROLE=COLUMN pairs.
 OPT_CONFIG = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
 OPT_MAP = typer.Option([], "--map", help="ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau "

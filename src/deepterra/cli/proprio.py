@@ -8,8 +8,8 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score,
-                     log_mapping, print_table)
+from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION, OPT_SCHEDULER, csv_list,
+                     echo_score, log_mapping, print_table)
 
 proprio_app = typer.Typer(
     help="Terrain classification from proprioception: IMU, motor current, wheel odometry, from any robot's logs.",
@@ -106,9 +106,11 @@ def proprio_predict(
     data: str = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="CSV: experiment, time, terrain_true, terrain, p_<class>…"),
     smooth: Optional[str] = _opt_smooth,
+    min_confidence: Optional[float] = OPT_MIN_CONFIDENCE,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
 ):
     """Terrain and class probabilities per window (terrain labels optional)."""
     from ..studies.proprio import ProprioStudy
 
-    typer.echo(f"wrote {ProprioStudy(mapping=log_mapping(config, map), smooth=smooth).predict(model, data, out)}")
+    study = ProprioStudy(mapping=log_mapping(config, map), smooth=smooth)
+    typer.echo(f"wrote {study.predict(model, data, out, min_confidence)}")

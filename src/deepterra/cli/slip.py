@@ -9,8 +9,8 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score,
-                     log_mapping, print_table)
+from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION, OPT_SCHEDULER, csv_list,
+                     echo_score, log_mapping, print_table)
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -122,10 +122,11 @@ def slip_predict(
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra slip fit'"),
     data: str = typer.Option(..., "--data", help=DATA_HELP + " (slip ground truth optional)"),
     out: Path = typer.Option(..., "--out", help="CSV file: run, time, slip_true, class_true, class, p_<class>…"),
+    min_confidence: Optional[float] = OPT_MIN_CONFIDENCE,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
 ):
     """Per-sample slip class and class probabilities."""
     from ..studies.slip import SlipStudy
 
-    path = SlipStudy(mapping=log_mapping(config, map)).predict(model, data, out)
+    path = SlipStudy(mapping=log_mapping(config, map)).predict(model, data, out, min_confidence)
     typer.echo(f"wrote {path}")

@@ -147,21 +147,34 @@ def reliability(proba: np.ndarray, y: np.ndarray, bins: int = RELIABILITY_BINS) 
 
 #: Coverages of the selective accuracy: the most confident half, 80 %, and every answer.
 COVERAGES = (0.5, 0.8, 1.0)
+#: Points of the risk-coverage curve each run keeps (coverage 5 %, 10 %, …, 100 %).
+CURVE_POINTS = 20
+
+
+def _surest_first(proba: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Correct answers, the most confident first (ties keep the samples' order)."""
+    order = np.argsort(-proba.max(axis=1), kind="stable")
+    return (proba.argmax(axis=1) == y)[order]
+
+
+def _accuracy_at(hits: np.ndarray, coverage: float) -> float:
+    m = max(int(round(coverage * len(hits))), 1)
+    return float(hits[m - 1] / m)
+
+
+def risk_coverage(proba: np.ndarray, y: np.ndarray) -> list[float]:
+    """Accuracy on the surest 5 %, 10 %, …, 100 % of the samples."""
+    hits = np.cumsum(_surest_first(proba, y))
+    return [_accuracy_at(hits, (i + 1) / CURVE_POINTS) for i in range(CURVE_POINTS)]
 
 
 def selective_metrics(proba: np.ndarray, y: np.ndarray) -> dict:
     """Accuracy on the most confident ``c`` of the samples for each coverage c (``selective_<c>``), and the area under
     the risk-coverage curve (``aurc``: the mean, over k = 1..n, of the error rate of the k most confident answers;
     lower is better). Ties in confidence keep the samples' order."""
-    order = np.argsort(-proba.max(axis=1), kind="stable")
-    correct = (proba.argmax(axis=1) == y)[order]
-    hits = np.cumsum(correct)
-    k = np.arange(1, len(y) + 1)
-    out = {}
-    for c in COVERAGES:
-        m = max(int(round(c * len(y))), 1)
-        out[f"selective_{c:g}"] = float(hits[m - 1] / m)
-    out["aurc"] = float(np.mean(1 - hits / k))
+    hits = np.cumsum(_surest_first(proba, y))
+    out = {f"selective_{c:g}": _accuracy_at(hits, c) for c in COVERAGES}
+    out["aurc"] = float(np.mean(1 - hits / np.arange(1, len(y) + 1)))
     return out
 
 
@@ -192,6 +205,7 @@ class RunRecord:
     history: dict | None = None
     reliability: dict | None = None
     drives: dict | None = None  # per-drive scores (see .drives), where the study asks for them
+    selective: list[float] | None = None  # the risk-coverage curve (classifiers; see risk_coverage)
 
     @property
     def accuracy(self) -> float:
@@ -201,12 +215,12 @@ class RunRecord:
         return {"accuracy": self.accuracy, "metrics": self.metrics, "baseline": self.baseline,
                 "confusion": np.asarray(self.confusion).tolist(), "reliability": self.reliability,
                 "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history,
-                "drives": self.drives}
+                "drives": self.drives, "selective": self.selective}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunRecord":
         return cls(np.asarray(d["confusion"]), d["metrics"], d["baseline"], d["train_seconds"], d["test_seconds"],
-                   d["history"], d.get("reliability"), d.get("drives"))
+                   d["history"], d.get("reliability"), d.get("drives"), d.get("selective"))
 
 
 def _mean_std(values) -> tuple[float, float]:
@@ -235,6 +249,10 @@ class Evaluation:
         out["baseline"] = {k: _mean_std([r.baseline[k] for r in self.records])[0] for k in self.records[0].baseline}
         if "aurc" in self.records[0].metrics:
             out["selective_accuracy"] = {f"{c:.1f}": out[f"selective_{c:g}_mean"] for c in COVERAGES}
+        curves = [r.selective for r in self.records if r.selective]
+        if curves:
+            out["risk_coverage"] = {"coverage": [(i + 1) / CURVE_POINTS for i in range(CURVE_POINTS)],
+                                    "accuracy": np.mean(curves, axis=0).tolist()}
         rel = [r.reliability for r in self.records if r.reliability]
         if rel:
             out["reliability"] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
@@ -302,11 +320,11 @@ def fit_and_score(task: RunTask) -> RunRecord:
     t1 = time.perf_counter()
     values = est.predict(X[te])
     t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
-    rel = drives = None
+    rel = drives = selective = None
     if target is None:
         pred = values
         proba = est.predict_proba(X[te])
-        rel = reliability(proba, y[te])
+        rel, selective = reliability(proba, y[te]), risk_coverage(proba, y[te])
         drives = task.drives(te, y[te], proba, class_metrics) if task.drives else None
     else:
         pred = task.classify(np.clip(values, 0.0, 1.0))
@@ -318,7 +336,8 @@ def fit_and_score(task: RunTask) -> RunRecord:
         metrics.update(regression_metrics(target[te], values))
     return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
                      baseline=baseline_metrics(y[tr], y[te], task.n_classes), train_seconds=t1 - t0,
-                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel, drives=drives)
+                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel, drives=drives,
+                     selective=selective)
 
 
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,

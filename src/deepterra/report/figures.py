@@ -1,5 +1,6 @@
 """Figures of a study's results: the paper's accuracy bars, confusion matrices and accuracy per epoch; beyond
-the paper, accuracy against training time and the reliability of the class probabilities."""
+the paper, accuracy against training time, the reliability of the class probabilities, selective prediction
+(accuracy against coverage) and the answers along each held-out drive."""
 
 from __future__ import annotations
 
@@ -131,6 +132,29 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
     return path
 
 
+def selective_figure(results: list[dict], title: str, path: Path) -> Path | None:
+    """Accuracy of the answers a model is surest of against the share it answers (coverage), the mean over runs:
+    the risk-coverage view of selective prediction; the legend gives the accuracy on the surest half."""
+    curves = [r for r in results if r.get("risk_coverage")]
+    if not curves:
+        return None
+    fig, ax = plt.subplots(figsize=(5.6, 4.6), layout="constrained")
+    for n, r in enumerate(curves):
+        rc = r["risk_coverage"]
+        ax.plot(rc["coverage"], 100 * np.asarray(rc["accuracy"]), marker="o", ms=3,
+                color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
+                label=f"{r['model'].upper()} ({r['input']}), surest 50 %: {100 * r['selective_accuracy']['0.5']:.1f} %")
+    ax.set_xlim(0, 1.02)
+    ax.set_xlabel("coverage (share of the test samples answered, surest first)")
+    ax.set_ylabel("accuracy of the answers given [%] (mean over runs)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: float | None = None) -> Path:
     """Mean accuracy against mean training time per run (log scale), one point per (model, input) with its std as
     error bars — a marker per model, a colour per input: what each point of accuracy costs to train."""
@@ -219,8 +243,9 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
             folder / f"confusion_{_slug(r['model'], r['input'])}.png"))
     ep = epochs_figure(results, f"Learning curves — {label}", folder / "epochs.png")
     rel = reliability_figure(results, f"Reliability — {label}", folder / "reliability.png")
+    selective = selective_figure(results, f"Selective prediction — {label}", folder / "selective.png")
     best = best_result(results)
     drives = drives_figure(best, names, study["dataset"].get("stride_seconds", 1.0),
                            f"Per drive: {best['model'].upper()} ({best['input']}), predicted terrain along each held-out "
                            f"drive — {label}", folder / "drives.png") if best.get("drives") else None
-    return paths + [p for p in (ep, rel, drives) if p]
+    return paths + [p for p in (ep, rel, selective, drives) if p]

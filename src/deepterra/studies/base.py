@@ -79,12 +79,15 @@ class Study:
 
     def report_figures(self, doc: dict, paths: dict[str, Path]) -> list[tuple[str, Path]]:
         """(caption, figure) of this study's "beyond the paper" section, from its figures by file name:
-        accuracy, then reliability."""
+        accuracy, then reliability and selective prediction."""
         where = f"{doc['dataset']['name']}, grouped by {doc['protocol']['group']}"
         figs = [(f"{self.title} — {where}", paths["accuracy.png"])]
         if "reliability.png" in paths:
             figs.append((f"{self.title}: reliability of the class probabilities — {doc['dataset']['name']}",
                          paths["reliability.png"]))
+        if "selective.png" in paths:
+            figs.append((f"{self.title}: accuracy on the answers each model is surest of — {doc['dataset']['name']}",
+                         paths["selective.png"]))
         return figs
 
     def best_confusion(self, doc: dict, paths: dict[str, Path]) -> tuple[str, Path]:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..evaluation.runner import SERIAL, Runner
 from ..models import create
@@ -144,6 +145,19 @@ def subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
     if not max_samples or n <= max_samples:
         return np.arange(n)
     return np.sort(np.random.default_rng(seed).choice(n, max_samples, replace=False))
+
+
+#: What a prediction says where its top probability is below the asked confidence.
+ABSTAIN = "abstain"
+
+
+def answers(proba: np.ndarray, classes, min_confidence: float | None = None) -> list[str]:
+    """The class of each row of probabilities, or :data:`ABSTAIN` where the top one is below ``min_confidence``."""
+    if min_confidence is not None and not 0 <= min_confidence <= 1:
+        raise DeepterraError(f"min_confidence {min_confidence}: expected a probability in [0, 1]")
+    top = proba.argmax(axis=1)
+    sure = np.ones(len(top), bool) if min_confidence is None else proba.max(axis=1) >= min_confidence
+    return [classes[int(k)] if ok else ABSTAIN for k, ok in zip(top, sure)]
 
 
 def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:

@@ -28,7 +28,7 @@ from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
 from ..paths import atomic_open
 from .base import register_study
-from .common import score_classes
+from .common import answers, score_classes
 from .signal_logs import SignalLogStudy
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
@@ -191,22 +191,23 @@ class ProprioStudy(SignalLogStudy):
             res["smoothed"] = {"seconds": study.smooth.value, **score_classes(y, smoothed, model_classes)}
         return res
 
-    def predict(self, model_dir, data, out) -> Path:
+    def predict(self, model_dir, data, out, min_confidence: float | None = None) -> Path:
         """Terrain and probabilities per window (run, end time), written atomically as CSV; ``smooth`` adds the
-        smoothed answer."""
+        smoothed answer; below ``min_confidence`` the terrain is "abstain"."""
         est, meta, inp, study = self.model_inputs(model_dir, data, everything=True)
         classes = meta["classes"]
         proba = est.predict_proba(inp.X)
+        terrain = answers(proba, classes, min_confidence)
         smoothed = None if study.smooth is None else smooth_proba(proba, inp.runs, inp.time, study.smooth.value)
+        smoothed_terrain = None if smoothed is None else answers(smoothed, classes, min_confidence)
         out = Path(out)
         with atomic_open(out, newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in classes],
                         *([f"terrain_smoothed_{study.smooth}"] if smoothed is not None else [])])
             for i in range(len(proba)):
-                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], classes[int(proba[i].argmax())],
-                            *[f"{p:.4f}" for p in proba[i]],
-                            *([classes[int(smoothed[i].argmax())]] if smoothed is not None else [])])
+                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], terrain[i],
+                            *[f"{p:.4f}" for p in proba[i]], *([smoothed_terrain[i]] if smoothed is not None else [])])
         return out
 
     def caption(self, doc) -> str:

@@ -28,7 +28,7 @@ from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
 from ..paths import atomic_open
 from .base import register_study
-from .common import score_classes
+from .common import answers, score_classes
 from .signal_logs import SignalLogStudy
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
@@ -189,11 +189,16 @@ class SlipStudy(SignalLogStudy):
             res.update(regression_metrics(inp.slip, values))
         return res
 
-    def predict(self, model_dir, data, out) -> Path:
-        """Per-sample class and probabilities (or predicted slip) for every sample of every run, written atomically."""
+    def predict(self, model_dir, data, out, min_confidence: float | None = None) -> Path:
+        """Per-sample class and probabilities (or predicted slip) for every sample of every run, written atomically;
+        below ``min_confidence`` the class is "abstain" (classifiers)."""
         est, meta, inp, study = self.model_inputs(model_dir, data, everything=True)
         names = study.slip_classes.names
         pred, proba, values = study._predict(est, inp.X)
+        if min_confidence is not None and proba is None:
+            raise DeepterraError(f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is "
+                                 "for classifiers")
+        classes = answers(proba, names, min_confidence) if proba is not None else [names[int(k)] for k in pred]
         truth_class = np.where(np.isfinite(inp.slip), study.slip_classes.classify(np.nan_to_num(inp.slip)), -1)
         out = Path(out)
         with atomic_open(out, newline="") as fh:
@@ -204,7 +209,7 @@ class SlipStudy(SignalLogStudy):
                 truth = inp.slip[i]
                 cells = [f"{values[i]:.4f}"] if values is not None else [f"{p:.4f}" for p in proba[i]]
                 w.writerow([inp.runs[i], f"{inp.time[i]:.4f}", "" if not np.isfinite(truth) else f"{truth:.4f}",
-                            names[truth_class[i]] if truth_class[i] >= 0 else "", names[int(pred[i])], *cells])
+                            names[truth_class[i]] if truth_class[i] >= 0 else "", classes[i], *cells])
         return out
 
     def caption(self, doc) -> str:
