@@ -124,9 +124,14 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
     ax.set_ylim(0, 1)
     ax.set_xlabel("confidence (probability of the predicted class)")
     ax.set_ylabel("accuracy of those predictions")
+    return _finish(fig, ax, title, path, "upper left")
+
+
+def _finish(fig, ax, title: str, path: Path, legend: str) -> Path:
+    """Title, grid and legend (at ``legend``), written to ``path``."""
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc=legend)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -147,12 +152,7 @@ def selective_figure(results: list[dict], title: str, path: Path) -> Path | None
     ax.set_xlim(0, 1.02)
     ax.set_xlabel("coverage (share of the test samples answered, surest first)")
     ax.set_ylabel("accuracy of the answers given [%] (mean over runs)")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower left")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, title, path, "lower left")
 
 
 def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: float | None = None) -> Path:
