@@ -110,3 +110,39 @@ def test_version_and_what_made_a_result_are_recorded(log_folder, tmp_path, capsy
     for found in (env, saved):
         assert found["deepterra"] == deepterra.__version__ and found["onnxruntime"] == metadata.version("onnxruntime")
         assert found["torch"] == metadata.version("torch") and "git_commit" in found
+
+
+def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from deepterra.data.signals import Run
+    from deepterra.studies.slip import relabel, steps
+
+    slip = np.array([0.1, 0.2, 0.9, np.nan, 0.5, 0.6, 0.7])
+    cmd = np.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 2.0])
+    run = Run("r", np.arange(7) * 0.1, {"cmd_speed": cmd, "torque": np.arange(7.0)}, slip)
+    assert steps(run).tolist() == [0, 0, 0, 1, 1, 1, 1]
+    np.testing.assert_allclose(relabel(slip, run, "step", 3), [0.2] * 3 + [0.6] * 4)
+    # the median of the last 3 valid slips (fewer at the start; NaN left out)
+    np.testing.assert_allclose(relabel(slip, run, "window", 3), [0.1, 0.15, 0.2, 0.55, 0.7, 0.55, 0.6])
+    np.testing.assert_allclose(relabel(slip, run, "sample", 3), slip)
+    # end to end: the results say which label the runs were scored on
+    from conftest import make_log
+
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for k in range(3):
+        df = make_log(seed=k)
+        df["cmd_speed"] = np.repeat([1.0, 2.0, 3.0, 4.0], len(df) // 4)  # half a slip swing each: high, low, …
+        df.to_csv(folder / f"run{k}.csv", index=False)
+    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", tmp_path / "o", "--models", "gbm",
+                            "--inputs", "filtered", "--runs", "2", "--label", "step", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert doc["label"] == "step" and doc["inputs"]["filtered"]["label"] == "step"
+    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", tmp_path / "p", "--label", "run",
+                            "--quiet"], capsys, monkeypatch)
+    assert code == 2 and "--label 'run': expected one of sample, step, window" in err

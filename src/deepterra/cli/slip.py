@@ -36,6 +36,10 @@ _opt_nw = typer.Option(10, "--n-w", help="samples in the sliding-variance window
 _opt_win = typer.Option("32", "--window", help="history W of the 'window' and 'proprio' inputs: samples (32) or "
                                                "seconds (1.6s, at the logs' one sample rate)")
 _opt_target = typer.Option("class", "--target", help="class (slip classes) or slip (regression of the slip fraction)")
+_opt_label = typer.Option("sample", "--label",
+                          help="what labels a sample: sample (its own slip), step (the median slip of its steady "
+                               "command step: a DRIVE calib step, a log's run, or a stretch of constant commanded "
+                               "speed) or window (the median slip of its input window)")
 SLIP_MODELS_HELP = "svm, mlp, dnn, cnn1d (the paper's), gbm, tcn (the project's)"
 SLIP_INPUTS_HELP = ("filtered (paper's 4 features), raw (4 raw signals), window (last W samples of them), "
                     "proprio (last W samples of every proprioceptive channel and derived ones)")
@@ -54,7 +58,7 @@ def slip_evaluate(
     group: str = typer.Option("run", "--group",
                               help="grouping unit of the grouped split: run, session (headline for field logs) "
                                    "or terrain"),
-    target: str = _opt_target,
+    target: str = _opt_target, label: str = _opt_label,
     seed: int = typer.Option(0, "--seed"),
     epochs: Optional[int] = typer.Option(None, "--epochs", help="epochs for DNN/CNN (default: the paper's 35)"),
     max_samples: int = typer.Option(15000, "--max-samples",
@@ -68,7 +72,7 @@ def slip_evaluate(
     from ..studies.slip import SlipStudy
 
     study = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target, split, group,
-                      max_samples or None).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
+                      max_samples or None, label).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
                                                     runs=runs, seed=seed, epochs=epochs, precision=precision,
                                                     jobs=jobs, scheduler=scheduler, show_progress=not quiet)
     print_table(study)
@@ -84,7 +88,7 @@ def slip_fit(
     seed: int = typer.Option(0, "--seed"),
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of labelled samples; 0 = all"),
-    target: str = _opt_target,
+    target: str = _opt_target, label: str = _opt_label,
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: str = _opt_win,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
     precision: str = OPT_PRECISION,
@@ -94,7 +98,7 @@ def slip_fit(
     from ..studies.slip import SlipStudy
 
     path = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target,
-                     max_samples=max_samples or None).fit(data, out, model=model, input=input, seed=seed,
+                     max_samples=max_samples or None, label=label).fit(data, out, model=model, input=input, seed=seed,
                                                           epochs=epochs, precision=precision,
                                                           show_progress=not quiet)
     typer.echo(f"saved {model} ({input}) to {path}")

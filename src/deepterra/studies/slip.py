@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,42 @@ PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
 GROUPS = ("run", "session", "terrain")
 TARGETS = ("class", "slip")
+#: What labels a sample: its own slip, its steady command step's median slip, or its input window's median slip.
+LABELS = ("sample", "step", "window")
+#: Commanded-speed roles whose change starts a new steady step within a run.
+COMMANDS = ("cmd_speed", "cmd_speed_left", "cmd_speed_right")
+
+
+def steps(run) -> np.ndarray:
+    """The steady command step of each sample: a new one wherever a commanded speed changes (the whole run where
+    the log has none: a DRIVE calib step, or a log's ``[log] run``)."""
+    change = np.zeros(len(run), bool)
+    for role in COMMANDS:
+        if role in run.channels:
+            change[1:] |= np.diff(run.channels[role]) != 0
+    return np.cumsum(change)
+
+
+def _median_by(slip: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    out = np.full(len(slip), np.nan)
+    for k in np.unique(segment):
+        at = segment == k
+        if np.isfinite(slip[at]).any():
+            out[at] = np.nanmedian(slip[at])
+    return out
+
+
+def relabel(slip: np.ndarray, run, label: str, width: int) -> np.ndarray:
+    """The slip a study labels each sample of ``run`` with (see :data:`LABELS`); NaN where none is known."""
+    if label == "step":
+        return _median_by(slip, steps(run))
+    if label == "window":  # the last ``width`` samples, fewer at the start
+        padded = np.concatenate([np.full(width - 1, np.nan), slip])
+        windows = padded[np.arange(len(slip))[:, None] + np.arange(width)[None, :]]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a window with no valid slip is NaN: that is the answer
+            return np.nanmedian(windows, axis=1)
+    return slip
 
 
 @dataclass(frozen=True)
@@ -96,12 +133,16 @@ class SlipStudy(SignalLogStudy):
     title = "Slip: paper inputs vs proprio, every model"
 
     def __init__(self, settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None,
-                 target: str = "class", split: str = "grouped", group: str = "run", max_samples: int | None = 15000):
+                 target: str = "class", split: str = "grouped", group: str = "run", max_samples: int | None = 15000,
+                 label: str = "sample"):
         if group not in GROUPS:
             raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
         if target not in TARGETS:
             raise DeepterraError(f"--target {target!r}: expected class (slip classes) or slip (regression)")
+        if label not in LABELS:
+            raise DeepterraError(f"--label {label!r}: expected one of {', '.join(LABELS)}")
         self.settings, self.mapping, self.target, self.split, self.group = settings, mapping, target, split, group
+        self.label = label
         self.max_samples = max_samples
         self.slip_classes = settings.classes
         self.task = "regress" if target == "slip" else "classify"
@@ -121,8 +162,16 @@ class SlipStudy(SignalLogStudy):
         return load_signal_dataset(data, self.mapping, require_slip=not everything)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
-        return build_inputs(ds, kind, self.settings.n_w, self.settings.width(ds),
-                            select=None if everything else lambda run: run.has_slip)
+        """The input over every sample with ground-truth slip (``everything``: every sample), its slip the label
+        ``label`` asks for (the samples stay those with a slip of their own, whatever labels them)."""
+        width = self.settings.width(ds)
+        inp = build_inputs(ds, kind, self.settings.n_w, width, select=None if everything else lambda run: run.has_slip)
+        if self.label != "sample":
+            keep = [np.ones(len(r), bool) if everything else r.has_slip for r in ds.runs]
+            inp.slip = np.concatenate([relabel(r.slip, r, self.label, width)[k] for r, k in zip(ds.runs, keep)
+                                       if k.any()])
+            inp.params["label"] = self.label
+        return inp
 
     def classes(self, ds) -> list[str]:
         return list(self.slip_classes.names)
@@ -162,10 +211,10 @@ class SlipStudy(SignalLogStudy):
         return d
 
     def document_settings(self) -> dict:
-        return {"target": self.target}
+        return {"target": self.target, "label": self.label}
 
     def model_meta(self, ds, inp) -> dict:
-        return {"target": self.target, "classes": self.slip_classes.to_dict(), "n_w": self.settings.n_w,
+        return {"target": self.target, "label": self.label, "classes": self.slip_classes.to_dict(), "n_w": self.settings.n_w,
                 "window": self.settings.width(ds), "signals": inp.signals}
 
     def for_model(self, meta) -> "SlipStudy":
