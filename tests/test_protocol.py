@@ -47,15 +47,13 @@ def test_open_set_finds_a_left_out_class_that_lies_between_the_known_ones():
 
 
 def test_selective_accuracy_and_aurc_by_hand():
-    from deepterra.evaluation.protocol import selective_metrics
+    from deepterra.evaluation.protocol import selective_scores
 
     proba = np.array([[0.3, 0.7], [0.9, 0.1], [0.6, 0.4], [0.2, 0.8]])
     y = np.array([1, 0, 0, 0])  # most confident first: row 1 (0.9) right, row 3 (0.8) wrong, row 0 right, row 2 right
-    m = selective_metrics(proba, y)
+    m, curve = selective_scores(proba, y)
     assert m["selective_0.5"] == 0.5 and m["selective_0.8"] == 2 / 3 and m["selective_1"] == 0.75
     # risk of the top k: 0, 1/2, 1/3, 1/4
     assert m["aurc"] == pytest.approx((0 + 1 / 2 + 1 / 3 + 1 / 4) / 4)
-    from deepterra.evaluation.protocol import risk_coverage
-
-    curve = risk_coverage(proba, y)  # coverage 5 %, 10 %, …: the surest 1, 1, …, 2 (at 50 %), …, 4 samples
+    # the curve at coverage 5 %, 10 %, …: the surest 1, 1, …, 2 (at 50 %), …, 4 samples
     assert len(curve) == 20 and curve[0] == 1.0 and curve[9] == 0.5 and curve[-1] == 0.75

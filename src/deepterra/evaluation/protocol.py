@@ -151,31 +151,21 @@ COVERAGES = (0.5, 0.8, 1.0)
 CURVE_POINTS = 20
 
 
-def _surest_first(proba: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Correct answers, the most confident first (ties keep the samples' order)."""
-    order = np.argsort(-proba.max(axis=1), kind="stable")
-    return (proba.argmax(axis=1) == y)[order]
-
-
 def _accuracy_at(hits: np.ndarray, coverage: float) -> float:
     m = max(int(round(coverage * len(hits))), 1)
     return float(hits[m - 1] / m)
 
 
-def risk_coverage(proba: np.ndarray, y: np.ndarray) -> list[float]:
-    """Accuracy on the surest 5 %, 10 %, …, 100 % of the samples."""
-    hits = np.cumsum(_surest_first(proba, y))
-    return [_accuracy_at(hits, (i + 1) / CURVE_POINTS) for i in range(CURVE_POINTS)]
-
-
-def selective_metrics(proba: np.ndarray, y: np.ndarray) -> dict:
-    """Accuracy on the most confident ``c`` of the samples for each coverage c (``selective_<c>``), and the area under
+def selective_scores(proba: np.ndarray, y: np.ndarray) -> tuple[dict, list[float]]:
+    """Accuracy on the most confident ``c`` of the samples for each coverage c (``selective_<c>``) and the area under
     the risk-coverage curve (``aurc``: the mean, over k = 1..n, of the error rate of the k most confident answers;
-    lower is better). Ties in confidence keep the samples' order."""
-    hits = np.cumsum(_surest_first(proba, y))
-    out = {f"selective_{c:g}": _accuracy_at(hits, c) for c in COVERAGES}
-    out["aurc"] = float(np.mean(1 - hits / np.arange(1, len(y) + 1)))
-    return out
+    lower is better); and the curve itself, the accuracy on the surest 5 %, 10 %, …, 100 %. Ties in confidence keep
+    the samples' order."""
+    order = np.argsort(-proba.max(axis=1), kind="stable")
+    hits = np.cumsum((proba.argmax(axis=1) == y)[order])
+    metrics = {f"selective_{c:g}": _accuracy_at(hits, c) for c in COVERAGES}
+    metrics["aurc"] = float(np.mean(1 - hits / np.arange(1, len(y) + 1)))
+    return metrics, [_accuracy_at(hits, (i + 1) / CURVE_POINTS) for i in range(CURVE_POINTS)]
 
 
 def expected_calibration_error(rel: dict) -> float:
@@ -205,7 +195,7 @@ class RunRecord:
     history: dict | None = None
     reliability: dict | None = None
     drives: dict | None = None  # per-drive scores (see .drives), where the study asks for them
-    selective: list[float] | None = None  # the risk-coverage curve (classifiers; see risk_coverage)
+    selective: list[float] | None = None  # the risk-coverage curve (classifiers; see selective_scores)
 
     @property
     def accuracy(self) -> float:
@@ -324,14 +314,15 @@ def fit_and_score(task: RunTask) -> RunRecord:
     if target is None:
         pred = values
         proba = est.predict_proba(X[te])
-        rel, selective = reliability(proba, y[te]), risk_coverage(proba, y[te])
+        rel = reliability(proba, y[te])
+        selected, selective = selective_scores(proba, y[te])
         drives = task.drives(te, y[te], proba, class_metrics) if task.drives else None
     else:
         pred = task.classify(np.clip(values, 0.0, 1.0))
     metrics = class_metrics(y[te], pred)
     if target is None:
         metrics["ece"] = expected_calibration_error(rel)
-        metrics.update(selective_metrics(proba, y[te]))
+        metrics.update(selected)
     else:
         metrics.update(regression_metrics(target[te], values))
     return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
