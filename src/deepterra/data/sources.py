@@ -47,9 +47,9 @@ def load_signal_dataset(spec: str | Path, mapping: LogMapping | None = None,
     return ds
 
 
-def _holds_logs(folder: Path) -> bool:
-    return bool(find_bags(folder)) or any(p.is_file() and p.name.lower().endswith(LOG_SUFFIXES)
-                                          for p in folder.iterdir())
+def _logs_in(folder: Path) -> list[Path]:
+    """The log files and bags directly in ``folder``."""
+    return [p for p in folder.iterdir() if p.is_file() and p.name.lower().endswith(LOG_SUFFIXES)] + find_bags(folder)
 
 
 def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
@@ -71,8 +71,7 @@ def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
         mapping = LogMapping.from_toml(path / CONFIG_NAME)
     if (mapping is not None and mapping.terrain) or path.is_file() or find_bags(path) == [path]:  # labels in the logs
         return _labelled(load_signal_dataset(path, mapping, require_slip=False), require_label)
-    bags = find_bags(path)
-    loose = [p for p in path.iterdir() if (p.is_file() and p.name.lower().endswith(LOG_SUFFIXES)) or p in bags]
+    loose = _logs_in(path)
     folders = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".") and p not in loose)
     if loose and (require_label or folders):
         raise DataError(sorted(loose)[0], "has no terrain: put each log in a folder named after its terrain "
@@ -84,7 +83,7 @@ def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
                               "BorealTC's <TERRAIN>/imu_NN.csv + pro_NN.csv")
     parts = []
     for folder in folders:
-        if not _holds_logs(folder):
+        if not _logs_in(folder):
             raise DataError(folder, f"holds no log ({', '.join(LOG_SUFFIXES)}, .mcap or a rosbag2 folder): expected "
                                     "the runs on this terrain")
         ds = load_signal_dataset(folder, mapping, require_slip=False)
