@@ -26,7 +26,7 @@ from threadpoolctl import ThreadpoolController
 from .errors import DeepterraError
 from .features.streaming import StreamingInputs
 from .studies.common import answers
-from .studies.proprio import ProprioStudy
+from .studies.proprio import ProprioStudy, smoothing_span
 from .studies.slip import load_slip_model
 
 
@@ -95,8 +95,8 @@ class OnlineTerrainEstimator(_OnlineEstimator):
     def __init__(self, model_dir: Path, smooth: float | str | None = None, min_confidence: float | None = None):
         model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
         self.classes, self.min_confidence = list(meta["classes"]), min_confidence
-        self.smooth = None if smooth is None else float(smooth) if isinstance(smooth, (int, float)) else \
-            ProprioStudy(smooth=smooth).smooth.value  # "5s": parsed and checked as the study parses it
+        span = smoothing_span(smooth)
+        self.smooth = None if span is None else span.value
         super().__init__(model, meta)
 
     def reset(self) -> None:

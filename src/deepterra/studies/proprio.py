@@ -42,6 +42,16 @@ PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
 
 
+def smoothing_span(smooth: str | float | Span | None) -> Span | None:
+    """How far back a drive's answers are averaged: seconds ("5s", or a number of seconds), or None."""
+    if smooth is None:
+        return None
+    span = Span(float(smooth), seconds=True) if isinstance(smooth, (int, float)) else Span.parse(smooth, "smooth")
+    if not span.seconds:
+        raise DeepterraError(f"smooth {smooth!r}: expected seconds (5s): how far back a drive's answers are averaged")
+    return span
+
+
 class WindowSelection:
     """Window ends every ``stride`` samples once a whole window exists, on one terrain throughout (windows that
     straddle a change of the label are dropped and counted in ``straddling``); with ``partition`` only windows
@@ -87,9 +97,7 @@ class ProprioStudy(SignalLogStudy):
         if protocol not in PROTOCOLS:
             raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
         self.window_span, self.stride_span = Span.parse(window, "window"), Span.parse(stride, "stride")
-        self.smooth = None if smooth is None else Span.parse(smooth, "smooth")
-        if self.smooth is not None and not self.smooth.seconds:
-            raise DeepterraError(f"smooth {smooth!r}: expected seconds (5s): how far back a drive's answers are averaged")
+        self.smooth = smoothing_span(smooth)
         self.protocol_name, self.max_samples, self.mapping = protocol, max_samples, mapping
         self.rate_hz = rate_hz  # a saved model's: new data must be on the same clock
 
