@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .figures import best_result
+
 #: (study, model, input) -> accuracy the paper states in its text (Gonzalez & Iagnemma, Results section).
 PAPER_ACCURACY = {
     ("slip", "svm", "filtered"): 0.83,
@@ -55,7 +57,7 @@ def reading(studies: list[dict]) -> list[str]:
                            f"while SVM/MLP lose > 30 points on raw. Here the largest deep-net gap is "
                            f"{100 * deep:.1f} points and the largest SVM/MLP gap {100 * shallow:.1f} points: the "
                            f"claim {verdict} on {slip['dataset']['name']}.")
-            best = max(slip["results"], key=lambda r: r["accuracy_mean"])
+            best = best_result(slip["results"])
             out.append(f"Slip, {split} split: best is {best['model'].upper()} on {best['input']} inputs at "
                        f"{_pct(best['accuracy_mean'])}, against {_pct(majority)} for always answering the most "
                        f"common class{' — barely above it' if best['accuracy_mean'] < majority + 0.05 else ''}.")

@@ -22,6 +22,7 @@ from typing import ClassVar
 from ..errors import DeepterraError
 from ..models.persist import load_model
 from ..paths import claim
+from ..report.figures import best_result
 from .common import write_study
 
 
@@ -91,7 +92,7 @@ class Study:
         return figs
 
     def best_confusion(self, doc: dict, paths: dict[str, Path]) -> tuple[str, Path]:
-        best = max(doc["results"], key=lambda r: r["accuracy_mean"])
+        best = best_result(doc["results"])
         return (f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — "
                 f"{doc['dataset']['name']}", paths[f"confusion_{best['model']}_{best['input']}.png"])
 
