@@ -113,12 +113,7 @@ SIMULATED = "sim"  # the embedded default: the simulated single-wheel testbed, t
 def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses) -> float:
     """Share of samples whose class is that of their run's median slip: how far per-sample labels agree with
     the run they belong to, an upper bound for an estimator that sees each run as one steady condition."""
-    y = classes.classify(slip)
-    agree = 0
-    for run in np.unique(runs):
-        m = runs == run
-        agree += int((y[m] == classes.classify(np.median(slip[m]))).sum())
-    return agree / len(slip)
+    return float((classes.classify(slip) == classes.classify(_median_by(slip, runs))).mean())
 
 
 @register_study
