@@ -10,6 +10,9 @@
                                                          # and maps on AI4Mars (pretrained.py)
     .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
                                                          # BorealTC drives: candidates and smoothing (proprio.py)
+    .venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
+                                                         # none / temperature / isotonic on each study's leak-free
+                                                         # split: the default calibration (calibration.py)
 """
 
 from __future__ import annotations
@@ -22,7 +25,9 @@ TRAIN = sys.argv[1:2] == ["train"]
 ONNX = sys.argv[1:2] == ["onnx"]
 PRETRAINED = sys.argv[1:2] == ["pretrained"]
 PROPRIO = sys.argv[1:2] == ["proprio"]
-if not TRAIN and not ONNX and not PRETRAINED and not PROPRIO:
+CALIBRATION = sys.argv[1:2] == ["calibration"]
+STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION  # every core, in a module of its own
+if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
 import numpy as np  # noqa: E402
@@ -34,7 +39,7 @@ from deepterra.sim.presets import SOILS, WHEELS  # noqa: E402
 from deepterra.sim.terramechanics import WheelTable, solve_sinkage  # noqa: E402
 from deepterra.sim.testbed import Testbed, simulate  # noqa: E402
 
-if not TRAIN and not ONNX and not PRETRAINED and not PROPRIO:
+if not STUDY:
     torch.set_num_threads(1)
 
 
@@ -116,7 +121,7 @@ def main():
 
 
 if __name__ == "__main__":
-    if TRAIN or ONNX or PRETRAINED or PROPRIO:
+    if STUDY:
         sys.path.insert(0, os.path.dirname(__file__))
         from importlib import import_module
 
@@ -125,6 +130,10 @@ if __name__ == "__main__":
             import_module("train").run(as_json="--json" in sys.argv)
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
+        elif CALIBRATION:
+            studies = sys.argv[sys.argv.index("--studies") + 1].split(",") if "--studies" in sys.argv else None
+            import_module("calibration").run(as_json="--json" in sys.argv, runs=runs,
+                                             **({"studies": tuple(studies)} if studies else {}))
         elif PRETRAINED:
             stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency", "openset", "maps")) or (
                 "embed", "recipe", "latency")

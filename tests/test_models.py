@@ -5,7 +5,8 @@ from torch import nn
 
 from deepterra.models import REGISTRY, create
 from deepterra.models import nets
-from deepterra.models.nets import WEIGHTS_FILE, Dropout, fit_temperature, largest_activation, multiply_adds
+from deepterra.models.calibration import fit_temperature
+from deepterra.models.nets import WEIGHTS_FILE, Dropout, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
 
 

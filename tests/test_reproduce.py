@@ -50,14 +50,17 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     assert {(r["model"], r["input"]) for r in beyond["results"]} >= {("gbm", "proprio"), ("tcn", "proprio"),
                                                                      ("svm", "filtered")}
     assert "## Beyond the paper" in md and "| GBM | proprio |" in md and "majority baseline" in md
-    # ... and the terrain study's paper models against texture, the pretrained embedding, dtnet and lite0, on the
-    # paper section's grouped runs
+    # ... and the terrain study's paper models against texture, the pretrained embedding, dtnet and lite0, calibrated
+    # (the paper's comparison is not); a temperature changes no answer, so the paper's models score as they do there
     images = doc["beyond"][1]
     assert images["study"] == "terrain" and images["protocol"]["split"] == "grouped"
     pairs = {(r["model"], r["input"]) for r in images["results"]}
     assert {("dtnet", "raw"), ("svm", "texture"), ("cnn1", "raw"), ("svm", "hog"), ("logreg", "embed"),
             ("lite0", "raw")} <= pairs
     assert images["inputs"]["embed"]["backbone"] == "lite0"
+    assert {r["calibration"] for r in images["results"]} == {"temperature"} and all(
+        "ece_uncalibrated_mean" in r for r in images["results"])
+    assert {r["calibration"] for s in doc["studies"] for r in s["results"]} == {"none"}
     paper = {(r["model"], r["input"]): r["accuracies"] for r in doc["studies"][3]["results"]}
     assert all(r["accuracies"] == paper[(r["model"], r["input"])] for r in images["results"]
                if (r["model"], r["input"]) in paper)
@@ -66,8 +69,8 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     # an interrupted run resumes: finished runs are reused, not recomputed
     stored = sorted((out / "runs").rglob("*.json"))
     # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits, and beyond the paper 6 models x 3 inputs x 2 runs
-    # (slip) and 8 new terrain pairs x 2 runs (the paper's 8 reused)
-    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2 + 8 * 2
+    # (slip) and 16 terrain pairs x 2 runs (the paper's 8 again, calibrated)
+    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2 + 16 * 2
     victim = stored[0]
     record = json.loads(victim.read_text())
     record["metrics"]["accuracy"] = 0.123456

@@ -217,8 +217,10 @@ def test_bad_terrain_logs_are_one_line(tmp_path, capsys, monkeypatch, damage, me
 
 def test_fit_on_one_folder_score_and_predict_on_another(folders, tmp_path, capsys, monkeypatch):
     model = tmp_path / "m"
+    # uncalibrated: on these separable drives a temperature would make every answer certain, leaving no confidence
+    # above them to abstain at
     code, _, err = run_cli(["proprio", "fit", "--data", folders, "--model", "gbm", "--window", "0.6s", "--stride",
-                            "0.3s", "--out", model, "--quiet"], capsys, monkeypatch)
+                            "0.3s", "--out", model, "--calibration", "none", "--quiet"], capsys, monkeypatch)
     assert code == 0, err
     assert json.loads((model / "model.json").read_text())["meta"]["window"] == 60
     other = terrain_folders(tmp_path / "other", runs=2, seed=500)
@@ -239,13 +241,15 @@ def test_fit_on_one_folder_score_and_predict_on_another(folders, tmp_path, capsy
     assert [answers[i] for i in range(59, len(run), 30)] == mine["terrain_smoothed_1s"].tolist()
     # abstaining: below the asked confidence the answer is "abstain", at or above it the class
     top = pred[[f"p_{c}" for c in sorted(TERRAINS)]].max(axis=1)
-    for cut, abstains in ((float(top.max()) + 1e-4, True), (float(top.min()) - 1e-4, False)):
+    above = (float(top.max()) + 1) / 2  # above every answer's confidence, still a probability
+    assert top.max() < above <= 1
+    for cut, abstains in ((above, True), (float(top.min()) - 1e-4, False)):
         code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", cut,
                                 "--out", tmp_path / "a.csv"], capsys, monkeypatch)
         sure = pd.read_csv(tmp_path / "a.csv")
         assert code == 0 and ((sure.terrain == "abstain") == abstains).all(), err
         assert abstains or (sure.terrain == pred.terrain).all()
-    unsure = OnlineTerrainEstimator(model, min_confidence=float(top.max()) + 1e-4)
+    unsure = OnlineTerrainEstimator(model, min_confidence=above)
     assert {unsure.update(run.time[i], {k: v[i] for k, v in run.channels.items()})[0] for i in range(90)} == {"abstain"}
     code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", "1.5",
                             "--out", tmp_path / "b.csv"], capsys, monkeypatch)

@@ -19,6 +19,17 @@ OPT_PRECISION = typer.Option("auto", "--precision",
                              help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
                                   "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
                                   "fp32 or bf16")
+#: Every evaluating and fitting command's ``--calibration``; unset, the studies' measured default (results.json and
+#: model.json record the one used).
+OPT_CALIBRATION = typer.Option(None, "--calibration",
+                               help="how classifiers calibrate their probabilities, fitted on an inner validation "
+                                    "split grouped as the protocol is: none, temperature or isotonic (default: "
+                                    "temperature, measured; see BENCHMARKS.md)")
+
+
+def calibration_option(calibration: str | None) -> dict:
+    """The study's keyword for ``--calibration``: nothing where unset, so the study's default holds."""
+    return {} if calibration is None else {"calibration": calibration}
 
 #: Every signal-log ``predict``'s abstention.
 OPT_MIN_CONFIDENCE = typer.Option(None, "--min-confidence",
@@ -52,13 +63,15 @@ def print_table(study: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    from ..report.document import ece_cell
+
     ds = study["dataset"]
     regress = study.get("target") == "slip"
     t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
                     + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
                     + (f" · nets in {study['precision']}" if study.get("precision") else ""))
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
-    cols += ["MAE", "R²"] if regress else ["ECE", "acc. on surest 50 %"]
+    cols += ["MAE", "R²"] if regress else ["ECE (before calibration)", "acc. on surest 50 %"]
     open_set = any(r.get("open_set") for r in study["results"])
     cols += ["unknown AUROC (1 − max p)", "unknown AUROC (feature distance)"] if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
@@ -68,7 +81,7 @@ def print_table(study: dict) -> None:
                f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
                f"{100 * r['baseline']['accuracy']:.1f} %"]
         row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [
-            f"{r.get('ece_mean', float('nan')):.3f}", f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
+            ece_cell(r), f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
         if open_set:
             for key in ("auroc_mean", "feature_auroc_mean"):
                 auroc = (r.get("open_set") or {}).get(key)

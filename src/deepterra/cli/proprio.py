@@ -8,8 +8,8 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION, OPT_SCHEDULER, csv_list,
-                     echo_score, log_mapping, print_table)
+from .common import (OPT_CALIBRATION, OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION,
+                     OPT_SCHEDULER, calibration_option, csv_list, echo_score, log_mapping, print_table)
 
 proprio_app = typer.Typer(
     help="Terrain classification from proprioception: IMU, motor current, wheel odometry, from any robot's logs.",
@@ -45,7 +45,8 @@ def proprio_evaluate(
     max_samples: int = typer.Option(0, "--max-samples", help="random subset of windows; 0 = all"),
     seed: int = typer.Option(0, "--seed"),
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
-    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
+    jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models under a protocol; writes OUT/results.json and figures."""
@@ -53,7 +54,7 @@ def proprio_evaluate(
 
     study = ProprioStudy(protocol, window, stride, max_samples or None, log_mapping(config, map), smooth).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, epochs=epochs, seed=seed,
-        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet)
+        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet, **calibration_option(calibration))
     print_table(study)
     if study["dataset"].get("published"):
         published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in study["dataset"]["published"].items())
@@ -71,15 +72,15 @@ def proprio_fit(
     epochs: Optional[int] = typer.Option(None, "--epochs"),
     seed: int = typer.Option(0, "--seed"),
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on every window and save it with its channels, terrain classes and sample rate."""
     from ..studies.proprio import ProprioStudy
 
-    path = ProprioStudy(window=window, stride=stride, mapping=log_mapping(config, map)).fit(data, out, model=model, input=input, epochs=epochs,
-                                                          seed=seed, precision=precision,
-                                                          show_progress=not quiet)
+    study = ProprioStudy(window=window, stride=stride, mapping=log_mapping(config, map))
+    path = study.fit(data, out, model=model, input=input, epochs=epochs, seed=seed, precision=precision,
+                     show_progress=not quiet, **calibration_option(calibration))
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

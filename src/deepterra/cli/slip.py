@@ -9,8 +9,8 @@ import typer
 
 from ..errors import DeepterraError
 from . import app
-from .common import (OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION, OPT_SCHEDULER, csv_list,
-                     echo_score, log_mapping, print_table)
+from .common import (OPT_CALIBRATION, OPT_CONFIG, OPT_JOBS, OPT_JSON, OPT_MAP, OPT_MIN_CONFIDENCE, OPT_PRECISION,
+                     OPT_SCHEDULER, calibration_option, csv_list, echo_score, log_mapping, print_table)
 
 slip_app = typer.Typer(
     help="Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs.",
@@ -65,7 +65,8 @@ def slip_evaluate(
                                     help="random subset of labelled samples (the paper had 15,000); 0 = all"),
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: str = _opt_win,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
-    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
+    jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures."""
@@ -74,7 +75,8 @@ def slip_evaluate(
     study = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target, split, group,
                       max_samples or None, label).evaluate(data, out, models=csv_list(models), inputs=csv_list(inputs),
                                                     runs=runs, seed=seed, epochs=epochs, precision=precision,
-                                                    jobs=jobs, scheduler=scheduler, show_progress=not quiet)
+                                                    jobs=jobs, scheduler=scheduler, show_progress=not quiet,
+                                                    **calibration_option(calibration))
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -91,7 +93,7 @@ def slip_fit(
     target: str = _opt_target, label: str = _opt_label,
     thresholds: str = _opt_thr, n_w: int = _opt_nw, window: str = _opt_win,
     config: Optional[Path] = OPT_CONFIG, map: list[str] = OPT_MAP,
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on all labelled samples and save it with its preprocessing and class thresholds."""
@@ -100,7 +102,7 @@ def slip_fit(
     path = SlipStudy(_settings(thresholds, n_w, window), log_mapping(config, map), target,
                      max_samples=max_samples or None, label=label).fit(data, out, model=model, input=input, seed=seed,
                                                           epochs=epochs, precision=precision,
-                                                          show_progress=not quiet)
+                                                          show_progress=not quiet, **calibration_option(calibration))
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

@@ -9,7 +9,8 @@ from typing import Optional
 import typer
 
 from . import app
-from .common import OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, csv_list, echo_score, print_table
+from .common import (OPT_CALIBRATION, OPT_JOBS, OPT_JSON, OPT_PRECISION, OPT_SCHEDULER, calibration_option, csv_list,
+                     echo_score, print_table)
 
 terrain_app = typer.Typer(
     help="Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
@@ -48,7 +49,8 @@ def terrain_evaluate(
                                        "(1 - top probability) finds the left-out terrain (AUROC), and for "
                                        "feature inputs the distance to the nearest known training images"),
     seed: int = typer.Option(0, "--seed"),
-    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
+    jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Compare models on HOG, raw pixels, texture and the pretrained embedding under the paper's protocol; writes OUT/results.json and figures."""
@@ -56,7 +58,7 @@ def terrain_evaluate(
 
     study = TerrainStudy(split, color, raw_size, skip_bad, all_pairs, batch_size, open_set).evaluate(
         data, out, models=csv_list(models), inputs=csv_list(inputs), runs=runs, seed=seed, epochs=epochs,
-        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet)
+        precision=precision, jobs=jobs, scheduler=scheduler, show_progress=not quiet, **calibration_option(calibration))
     print_table(study)
     typer.echo(f"wrote {Path(out) / 'results.json'} and figures ({study['wall_seconds']:.0f} s)")
 
@@ -78,7 +80,7 @@ def terrain_fit(
     encoder: str = typer.Option("dtnet", "--encoder",
                                 help="dtseg's encoder: dtnet (from scratch) or lite0 (ImageNet-pretrained)"),
     seed: int = typer.Option(0, "--seed"),
-    precision: str = OPT_PRECISION,
+    precision: str = OPT_PRECISION, calibration: Optional[str] = OPT_CALIBRATION,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Train one model on every image of the folder and save it (no pickle); dtseg trains on the manifest's
@@ -88,7 +90,7 @@ def terrain_fit(
     path = TerrainStudy(color=color, raw_size=raw_size, skip_bad=skip_bad, batch_size=batch_size,
                         encoder=encoder).fit(
         data, out, model=model, input=input, seed=seed, epochs=epochs, precision=precision,
-        show_progress=not quiet)
+        show_progress=not quiet, **calibration_option(calibration))
     typer.echo(f"saved {model} ({input}) to {path}")
 
 

@@ -10,7 +10,7 @@ where the groups are 5-second partitions of the experiments, so one drive sits o
 
 Every run records accuracy, balanced accuracy and macro-F1 with the majority-class baseline (the training
 side's most frequent class, answered always) beside them; classifiers also the expected calibration error,
-a reliability histogram of their probabilities and their selective accuracy (on the most confident 50 %, 80 %
+a reliability histogram of their probabilities (and both before calibration, where the model calibrates) and their selective accuracy (on the most confident 50 %, 80 %
 and all answers, and the area under the risk-coverage curve); regressors (a continuous target) MAE, RMSE and R², and
 the class metrics of the classes their predictions fall in.
 
@@ -196,6 +196,7 @@ class RunRecord:
     reliability: dict | None = None
     drives: dict | None = None  # per-drive scores (see .drives), where the study asks for them
     selective: list[float] | None = None  # the risk-coverage curve (classifiers; see selective_scores)
+    uncalibrated_reliability: dict | None = None  # the reliability before calibration, where the model calibrates
 
     @property
     def accuracy(self) -> float:
@@ -205,12 +206,14 @@ class RunRecord:
         return {"accuracy": self.accuracy, "metrics": self.metrics, "baseline": self.baseline,
                 "confusion": np.asarray(self.confusion).tolist(), "reliability": self.reliability,
                 "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history,
-                "drives": self.drives, "selective": self.selective}
+                "drives": self.drives, "selective": self.selective,
+                "uncalibrated_reliability": self.uncalibrated_reliability}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunRecord":
         return cls(np.asarray(d["confusion"]), d["metrics"], d["baseline"], d["train_seconds"], d["test_seconds"],
-                   d["history"], d.get("reliability"), d.get("drives"), d.get("selective"))
+                   d["history"], d.get("reliability"), d.get("drives"), d.get("selective"),
+                   d.get("uncalibrated_reliability"))
 
 
 def _mean_std(values) -> tuple[float, float]:
@@ -235,7 +238,7 @@ class Evaluation:
                "accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std()), "accuracies": acc.tolist()}
         for key in self.records[0].metrics:
             if key != "accuracy":
-                out[f"{key}_mean"], out[f"{key}_std"] = _mean_std([r.metrics[key] for r in self.records])
+                out[f"{key}_mean"], out[f"{key}_std"] = _mean_std([r.metrics.get(key, np.nan) for r in self.records])
         out["baseline"] = {k: _mean_std([r.baseline[k] for r in self.records])[0] for k in self.records[0].baseline}
         if "aurc" in self.records[0].metrics:
             out["selective_accuracy"] = {f"{c:.1f}": out[f"selective_{c:g}_mean"] for c in COVERAGES}
@@ -243,9 +246,10 @@ class Evaluation:
         if curves:
             out["risk_coverage"] = {"coverage": [(i + 1) / CURVE_POINTS for i in range(CURVE_POINTS)],
                                     "accuracy": np.mean(curves, axis=0).tolist()}
-        rel = [r.reliability for r in self.records if r.reliability]
-        if rel:
-            out["reliability"] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
+        for key in ("reliability", "uncalibrated_reliability"):
+            rel = [getattr(r, key) for r in self.records if getattr(r, key)]
+            if rel:
+                out[key] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
         out.update({
             "runs": [r.metrics for r in self.records],
             "confusion": np.sum([r.confusion for r in self.records], axis=0).astype(int).tolist(),
@@ -310,11 +314,13 @@ def fit_and_score(task: RunTask) -> RunRecord:
     t1 = time.perf_counter()
     values = est.predict(X[te])
     t2 = time.perf_counter()  # test time: the predictions only (the probabilities below are for calibration)
-    rel = drives = selective = None
+    rel = raw_rel = drives = selective = None
     if target is None:
         pred = values
-        proba = est.predict_proba(X[te])
+        raw = est.raw_proba(X[te])
+        proba = est.calibrated(raw)
         rel = reliability(proba, y[te])
+        raw_rel = None if est.calibrator_ is None else reliability(raw, y[te])
         selected, selective = selective_scores(proba, y[te])
         drives = task.drives(te, y[te], proba, class_metrics) if task.drives else None
     else:
@@ -322,13 +328,15 @@ def fit_and_score(task: RunTask) -> RunRecord:
     metrics = class_metrics(y[te], pred)
     if target is None:
         metrics["ece"] = expected_calibration_error(rel)
+        if raw_rel is not None:
+            metrics["ece_uncalibrated"] = expected_calibration_error(raw_rel)
         metrics.update(selected)
     else:
         metrics.update(regression_metrics(target[te], values))
     return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
                      baseline=baseline_metrics(y[tr], y[te], task.n_classes), train_seconds=t1 - t0,
                      test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel, drives=drives,
-                     selective=selective)
+                     selective=selective, uncalibrated_reliability=raw_rel)
 
 
 def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,

@@ -19,6 +19,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC, SVR
 
 from ..errors import DeepterraError
+from .calibration import CalibratedProbabilities
 from .registry import register
 
 #: Types skops may rebuild beyond its own default trust list (plain optimiser state, no code).
@@ -42,7 +43,7 @@ def check_task(task: str) -> None:
         raise DeepterraError(f"task {task!r}: expected one of {', '.join(TASKS)}")
 
 
-class SklearnModel(ClassifierMixin, BaseEstimator):
+class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     """Features -> (standardise) -> a scikit-learn classifier or regressor. Classes are always
     0..n_classes-1, so a class missing from one training split still gets a (zero) probability column."""
 
@@ -55,7 +56,7 @@ class SklearnModel(ClassifierMixin, BaseEstimator):
     def _features(self, X) -> np.ndarray:
         return _flat(X)
 
-    def fit(self, X, y, eval_set=None, groups=None):
+    def _fit_model(self, X, y, eval_set=None, groups=None):
         """``eval_set`` and ``groups`` are for nets (history, inner validation split); these models need neither."""
         check_task(self.task)
         self.classes_ = np.arange(self.n_classes)
@@ -67,7 +68,7 @@ class SklearnModel(ClassifierMixin, BaseEstimator):
             self.pipeline_.fit(self._features(X), y)
         return self
 
-    def predict_proba(self, X):
+    def raw_proba(self, X):
         if self.task == "regress":
             raise DeepterraError(f"{self.registry_name}: a regressor has no class probabilities")
         seen = self.pipeline_.classes_
@@ -136,9 +137,9 @@ class SVMClassifier(SklearnModel):
                   decision_function_shape="ovr")
         return CalibratedClassifierCV(svc, ensemble=False, cv=3) if self.probability else svc
 
-    def predict_proba(self, X):
+    def raw_proba(self, X):
         if self.probability or self.task == "regress":
-            return super().predict_proba(X)
+            return super().raw_proba(X)
         seen = self.pipeline_.classes_
         d = np.atleast_2d(self.pipeline_.decision_function(_flat(X)))
         if len(seen) == 2:

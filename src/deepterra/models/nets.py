@@ -18,6 +18,7 @@ from safetensors.torch import load_file, save_file
 from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
+from .calibration import CalibratedProbabilities, fit_temperature, inner_split
 from .classical import check_task
 from .compute import heap_allocations, resolve_precision
 from .registry import register
@@ -28,7 +29,7 @@ WEIGHTS_FILE = "weights.safetensors"
 PREDICT_ACTIVATION_BYTES = 64 * 2**20
 
 
-class TorchClassifier(ClassifierMixin, BaseEstimator):
+class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     """Standardise (statistics over samples, and over time/pixels for sequences and images), then a net."""
 
     #: Called after each epoch with (epoch, n_epochs); set by whoever shows progress.
@@ -76,8 +77,10 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     # -- contract ----------------------------------------------------------------------------
     #: Share of the training side held out as an inner validation split (0: none, as the paper trained). With one,
     #: the weights of the epoch with the lowest validation loss are kept, training stops after ``patience``
-    #: epochs without a gain, and a softmax temperature is fitted to the validation logits (calibration).
+    #: epochs without a gain, and the net's calibration (:mod:`.calibration`) is fitted on it.
     validation_fraction = 0.0
+    #: Whether the net fits a softmax temperature of its own on that split (a segmentation net's, per pixel) instead.
+    own_temperature = False
     patience: int | None = None
     label_smoothing = 0.0
 
@@ -97,27 +100,12 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
 
     def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
-        idx = np.arange(len(y))
         if not self.validation_fraction:
+            idx = np.arange(len(y))
             return idx, idx[:0]
-        from sklearn import model_selection as ms
+        return inner_split(y, groups, self.validation_fraction, self.random_state, stratify=self.task != "regress")
 
-        seed, share = self.random_state, self.validation_fraction
-        classes = y if self.task != "regress" and y.ndim == 1 else None  # targets not one class each: unstratified
-        present, counts = np.unique(classes, return_counts=True) if classes is not None else ([], [0])
-        if min(counts) < 2 or share * len(y) < len(present):
-            classes = None  # too few samples to stratify: a class with one, or fewer validation samples than classes
-        if groups is not None and len(np.unique(groups)) >= 2:
-            folds = min(max(2, round(1 / share)), len(np.unique(groups)))
-            if classes is not None:
-                folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
-            kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
-                else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
-            return next(kind.split(idx, classes, groups))
-        kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
-        return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
-
-    def fit(self, X, y, eval_set=None, groups=None):
+    def _fit_model(self, X, y, eval_set=None, groups=None):
         """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
         validation split (nets that have one) leak-free."""
         with heap_allocations():
@@ -130,6 +118,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
         torch.manual_seed(self.random_state)
         gen = torch.Generator().manual_seed(self.random_state)
         train, val = self._validation_split(y, None if groups is None else np.asarray(groups))
+        self.validation_ = val
         self.mean_, self.scale_ = self._standardisation(X[train])
         self.input_shape_ = tuple(X.shape[1:])
         self.classes_ = np.arange(self.n_classes)
@@ -195,7 +184,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
                 break
         if best_state is not None:
             self.net_.load_state_dict(best_state)
-            if not regress:
+            if self.own_temperature:
                 self.temperature_ = fit_temperature(self._logits(Xv, warm=True).cpu(), yv)
         self.history_ = history
         return self
@@ -215,7 +204,7 @@ class TorchClassifier(ClassifierMixin, BaseEstimator):
     def _outputs(self, X) -> np.ndarray:
         return self._logits(self._prepare(X)).cpu().numpy().astype(float)
 
-    def predict_proba(self, X):
+    def raw_proba(self, X):
         if self.task == "regress":
             raise ValueError(f"{self.registry_name}: a regressor has no class probabilities")
         logits = self._outputs(X) / self.temperature_
@@ -313,28 +302,6 @@ class _Answer(nn.Module):
             return out[:, 0]
         proba = torch.softmax(out / self.temperature, dim=1)
         return proba, proba.argmax(1)
-
-
-def fit_temperature(logits: torch.Tensor, y: torch.Tensor) -> float:
-    """The softmax temperature that minimises the negative log-likelihood of held-out logits (Guo et al.,
-    "On Calibration of Modern Neural Networks", ICML 2017); fitted on log T, so T stays positive.
-    Per-pixel logits (n, K, H, W) count every labelled pixel (labels outside 0..K-1 are unlabelled)."""
-    log_t = torch.zeros(1, dtype=torch.float64, requires_grad=True)
-    if logits.ndim > 2:
-        logits, y = logits.movedim(1, -1).reshape(-1, logits.shape[1]), y.reshape(-1)
-        keep = (y >= 0) & (y < logits.shape[1])
-        logits, y = logits[keep], y[keep]
-    logits, y = logits.double(), y.long()
-    opt = torch.optim.LBFGS([log_t], lr=0.1, max_iter=100, line_search_fn="strong_wolfe")
-
-    def nll():
-        opt.zero_grad()
-        loss = nn.functional.cross_entropy(logits / log_t.exp(), y)
-        loss.backward()
-        return loss
-
-    opt.step(nll)
-    return float(log_t.detach().exp().clamp(0.05, 20.0))
 
 
 class _NetParams(TorchClassifier):
@@ -716,7 +683,7 @@ class DTNetClassifier(_ImageNet):
     128 px image, and resolution-free (the pooling makes any input size work). Trained with a modern recipe:
     AdamW with a one-cycle schedule, label smoothing, batch augmentation (random resized crops, flips, brightness,
     contrast and saturation jitter), and an inner validation split of the training side that picks the best epoch,
-    stops after ``patience`` epochs without a gain, and fits a softmax temperature (calibrated probabilities)."""
+    stops after ``patience`` epochs without a gain, and calibrates the probabilities (:mod:`.calibration`)."""
 
     bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (measured 0.76x at 128 px)
 

@@ -6,8 +6,8 @@ The graph's contract, the same for every model:
 - a classifier answers ``probabilities`` (float32 ``(n, K)``; ``(n, K, H, W)`` for a segmentation net) and ``label``
   (int64, the most probable class); a regressor answers ``value`` (float32 ``(n,)``).
 
-What belongs to the model is inside the graph: the standardisation, the softmax temperature, a tree model's window
-statistics, the zero column of a class the training side lacked. What builds the input from a log or an image (the
+What belongs to the model is inside the graph: the standardisation, the calibration of its probabilities, a tree
+model's window statistics, the zero column of a class the training side lacked. What builds the input from a log or an image (the
 streaming slip features, HOG) is named in the metadata and lives in ``deepterra.features``, which needs neither
 PyTorch nor scikit-learn.
 
@@ -229,6 +229,50 @@ def chain(front, body, seen: np.ndarray | None, n_classes: int):
                    helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0)])
     g.output.extend([helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", n_classes]),
                      helper.make_tensor_value_info("label", TensorProto.INT64, ["n"])])
+    return model
+
+
+def calibrated_graph(model, calibrator):
+    """``model``'s graph with its ``probabilities`` mapped through ``calibrator`` (:mod:`.calibration`) inside it, in
+    float32, and ``label`` the most probable calibrated class."""
+    from onnx import helper, numpy_helper
+
+    g = model.graph
+    raw = "uncalibrated_probabilities"
+    for node in g.node:
+        node.input[:] = [raw if n == "probabilities" else n for n in node.input]
+        node.output[:] = [raw if n == "probabilities" else n for n in node.output]
+    answer = [node for node in g.node if "label" in node.output]
+    for node in answer:  # the label is taken again from the calibrated probabilities
+        g.node.remove(node)
+    const = lambda name, a: g.initializer.append(numpy_helper.from_array(np.asarray(a, np.float32), name))  # noqa: E731
+    if calibrator.method == "temperature":
+        const("calibration.temperature", [calibrator.temperature])
+        nodes = [helper.make_node("Log", [raw], ["calibration.log"]),
+                 helper.make_node("Div", ["calibration.log", "calibration.temperature"], ["calibration.z"]),
+                 helper.make_node("Softmax", ["calibration.z"], ["probabilities"], axis=1)]
+    else:
+        from .calibration import ISOTONIC_FLOOR
+
+        for name in ("lower", "upper", "slope", "base"):
+            const(f"calibration.{name}", getattr(calibrator, name))
+        const("calibration.floor", [ISOTONIC_FLOOR])
+        g.initializer.append(numpy_helper.from_array(np.array([2], np.int64), "calibration.axis2"))
+        g.initializer.append(numpy_helper.from_array(np.array([1], np.int64), "calibration.axis1"))
+        nodes = [helper.make_node("Unsqueeze", [raw, "calibration.axis2"], ["calibration.p3"]),
+                 helper.make_node("Max", ["calibration.p3", "calibration.lower"], ["calibration.above"]),
+                 helper.make_node("Min", ["calibration.above", "calibration.upper"], ["calibration.clipped"]),
+                 helper.make_node("Sub", ["calibration.clipped", "calibration.lower"], ["calibration.run"]),
+                 helper.make_node("Mul", ["calibration.run", "calibration.slope"], ["calibration.rise"]),
+                 helper.make_node("ReduceSum", ["calibration.rise", "calibration.axis2"], ["calibration.sum"],
+                                  keepdims=0),
+                 helper.make_node("Add", ["calibration.sum", "calibration.base"], ["calibration.mapped"]),
+                 helper.make_node("Mul", [raw, "calibration.floor"], ["calibration.kept"]),
+                 helper.make_node("Add", ["calibration.mapped", "calibration.kept"], ["calibration.q"]),
+                 helper.make_node("ReduceSum", ["calibration.q", "calibration.axis1"], ["calibration.total"],
+                                  keepdims=1),
+                 helper.make_node("Div", ["calibration.q", "calibration.total"], ["probabilities"])]
+    g.node.extend([*nodes, helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0)])
     return model
 
 

@@ -1,4 +1,4 @@
-"""Saved models: a folder with ``model.json`` (name, parameters, preprocessing, classes) and the
+"""Saved models: a folder with ``model.json`` (name, parameters, preprocessing, classes, calibration) and the
 estimator's own files (safetensors weights or a skops file). Nothing in it runs code on load.
 
 ``model.json`` records the SHA-256 of every estimator file and of its own content, so a folder whose weights or
@@ -15,6 +15,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import DeepterraError
 from ..provenance import versions
+from .calibration import calibrator_from_dict
 from .registry import create
 
 MODEL_JSON = "model.json"
@@ -40,6 +41,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
         model.save_files(stage)
         doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
                "params": model.get_params(), "input_shape": list(model.input_shape_), "meta": meta,
+               "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
                "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}, "versions": versions()}
         doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
         doc["sha256"] = _doc_hash(doc)
@@ -99,4 +101,6 @@ def load_model(folder: Path, threads: int | None = None):
     if "input_shape" in doc:  # a net also reads it from its weights file
         model.input_shape_ = tuple(doc["input_shape"])
     model.load_files(Path(folder))
+    if doc.get("calibration") is not None:
+        model.calibrator_ = calibrator_from_dict(doc["calibration"])
     return model, doc["meta"]

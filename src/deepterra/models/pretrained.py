@@ -43,8 +43,8 @@ class Lite0Classifier(_NetParams):
     one-cycle schedule (its warm-up lets the head settle before the backbone's steps grow), label smoothing, the
     backbone's batch norms kept at their ImageNet statistics (``freeze_bn``; batches of 32 estimate them poorly), the
     batch augmentation dtnet trains with (96 px crops, tested at the full size), and dtnet's inner validation split
-    of the training side (grouped by source image where groups are given), which picks the best epoch and fits a
-    softmax temperature. Grey images are repeated over the three channels the weights expect. A saved model holds
+    of the training side (grouped by source image where groups are given), which picks the best epoch and calibrates
+    the probabilities. Grey images are repeated over the three channels the weights expect. A saved model holds
     all its weights, so it loads without the weights package; only fitting reads the package."""
 
     bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (as dtnet's)

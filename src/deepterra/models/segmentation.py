@@ -101,6 +101,7 @@ class DTSegModel(TorchClassifier):
     learning rate."""
 
     predict_batch = 16
+    own_temperature = True
     onnx_any_size = (1, 2)  # fully convolutional: frames of any size
     bf16_pays = False  # dtnet's encoder: depthwise convolutions (see DTNetClassifier)
 
@@ -127,7 +128,7 @@ class DTSegModel(TorchClassifier):
         share = counts / max(counts.sum(), 1)
         weight = np.where(counts > 0, 1 / np.sqrt(np.maximum(share, 1e-6)), 0.0) if self.balance else (counts > 0) * 1.0
         self.class_weight_ = (weight / max(weight[counts > 0].mean(), 1e-12)).astype(np.float32)
-        return super().fit(X, y, eval_set=eval_set, groups=groups)
+        return self._fit_model(X, y, eval_set=eval_set, groups=groups)  # per-pixel: its own temperature, below
 
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)

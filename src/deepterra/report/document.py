@@ -47,7 +47,8 @@ def results_table(studies: list[dict]) -> list[list[str]]:
 HEADER = ["study", "model", "input", "ours, random split (paper's)", "ours, grouped split (leak-free)",
           "balanced acc. (grouped)", "macro-F1 (grouped)", "majority baseline (grouped)", "paper",
           "train s/run", "test s/run"]
-BEYOND_HEADER = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline", "ECE",
+BEYOND_HEADER = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline",
+                 "ECE (before calibration)",
                  "accuracy on the surest 50 %", "train s/run"]
 
 
@@ -58,7 +59,7 @@ def beyond_table(study: dict) -> list[list[str]]:
         rows.append([r["model"].upper(), r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
                      _pct(r, "balanced_accuracy_mean"), f"{r['macro_f1_mean']:.3f}",
                      f"{100 * r['baseline']['accuracy']:.1f} %",
-                     f"{r['ece_mean']:.3f}" if "ece_mean" in r else "—", _pct(r, "selective_0.5_mean"),
+                     ece_cell(r), _pct(r, "selective_0.5_mean"),
                      f"{_mean(r['train_seconds']):.2f}"])
     for r in study["results"]:  # smoothed along each drive: a different answer, in rows of its own
         sm = (r.get("drives") or {}).get("smoothed")
@@ -68,6 +69,14 @@ def beyond_table(study: dict) -> list[list[str]]:
                          f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
                          f"{100 * r['baseline']['accuracy']:.1f} %", "—", "—", "—"])
     return rows
+
+
+def ece_cell(result: dict) -> str:
+    """A result's expected calibration error, and before calibration where the model calibrated: "0.031 (0.147)"."""
+    if "ece_mean" not in result:
+        return "—"
+    before = result.get("ece_uncalibrated_mean")
+    return f"{result['ece_mean']:.3f}" + ("" if before is None else f" ({before:.3f})")
 
 
 def _md_table(header, rows) -> str:

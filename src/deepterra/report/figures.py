@@ -105,26 +105,38 @@ def epochs_figure(results: list[dict], title: str, path: Path) -> Path | None:
 
 def reliability_figure(results: list[dict], title: str, path: Path) -> Path | None:
     """Accuracy against confidence (the top class's probability) in ten bins, summed over runs; the
-    diagonal is perfect calibration. The legend gives each model's expected calibration error."""
+    diagonal is perfect calibration. A model that calibrates is drawn after (solid) and before (dotted, faint)
+    calibration; the legend gives each expected calibration error."""
     curves = [r for r in results if r.get("reliability")]
     if not curves:
         return None
     fig, ax = plt.subplots(figsize=(5.6, 5.0), layout="constrained")
     ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="perfectly calibrated")
     for n, r in enumerate(curves):
-        rel = r["reliability"]
-        count = np.asarray(rel["count"], float)
-        used = count > 0
-        conf = np.asarray(rel["confidence"])[used] / count[used]
-        acc = np.asarray(rel["correct"])[used] / count[used]
-        ax.plot(conf, acc, marker="o", ms=3 + 5 * np.sqrt(count[used] / count.max()).mean(),
-                color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
-                label=f"{r['model'].upper()} ({r['input']}), ECE {r['ece_mean']:.3f}")
+        colour = _COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None
+        before = r.get("uncalibrated_reliability")
+        name = f"{r['model'].upper()} ({r['input']})"
+        if before:
+            conf, acc, _ = _reliability_curve(before)
+            line, = ax.plot(conf, acc, ls=":", lw=1.2, alpha=0.6, color=colour,
+                            label=f"{name} before calibration, ECE {r['ece_uncalibrated_mean']:.3f}")
+            colour = line.get_color()
+        conf, acc, size = _reliability_curve(r["reliability"])
+        ax.plot(conf, acc, marker="o", ms=size, color=colour,
+                label=f"{name}{', ' + r['calibration'] if before else ''}, ECE {r['ece_mean']:.3f}")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_xlabel("confidence (probability of the predicted class)")
     ax.set_ylabel("accuracy of those predictions")
     return _finish(fig, ax, title, path, "upper left")
+
+
+def _reliability_curve(rel: dict) -> tuple[np.ndarray, np.ndarray, float]:
+    """(mean confidence, accuracy) of each used bin of a pooled reliability histogram, and a marker size."""
+    count = np.asarray(rel["count"], float)
+    used = count > 0
+    conf = np.asarray(rel["confidence"])[used] / count[used]
+    return conf, np.asarray(rel["correct"])[used] / count[used], 3 + 5 * np.sqrt(count[used] / count.max()).mean()
 
 
 def _finish(fig, ax, title: str, path: Path, legend: str) -> Path:

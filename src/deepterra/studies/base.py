@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from ..errors import DeepterraError
+from ..models.calibration import DEFAULT as CALIBRATION
 from ..models.persist import load_model
 from ..paths import claim
 from ..report.figures import best_result
@@ -41,13 +42,14 @@ class Study:
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
             device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
-            scheduler: str | None = None) -> dict:
+            scheduler: str | None = None, calibration: str = CALIBRATION) -> dict:
         """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs
-        (see :mod:`deepterra.evaluation.runner`)."""
+        (see :mod:`deepterra.evaluation.runner`); classifiers calibrate as ``calibration`` says
+        (:mod:`deepterra.models.calibration`)."""
         raise NotImplementedError
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True, precision: str = "fp32") -> Path:
+            show_progress: bool = True, precision: str = "fp32", calibration: str = CALIBRATION) -> Path:
         raise NotImplementedError
 
     def score(self, model_dir, data) -> dict:

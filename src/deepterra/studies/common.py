@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..evaluation.runner import SERIAL, Runner
 from ..models import create
+from ..models.calibration import CALIBRATION_FRACTION, check_method
 from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
 from ..provenance import environment
@@ -19,15 +21,22 @@ from ..report.figures import study_figures
 
 
 def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu",
-                 task: str = "classify", precision: str = "fp32", **params):
-    """Run i gets seed + i; nets get the epoch count, device and training precision when given."""
+                 task: str = "classify", precision: str = "fp32", calibration: str = "none", **params):
+    """Run i gets seed + i; nets get the epoch count, device and training precision when given; classifiers
+    calibrate their probabilities as ``calibration`` says (:mod:`deepterra.models.calibration`)."""
     takes = create(name).get_params()
     extra = dict(params, task=task)
     if epochs is not None and "epochs" in takes:
         extra["epochs"] = epochs
     if "device" in takes:
         extra["device"], extra["precision"] = device, precision
-    return lambda i: create(name, n_classes=n_classes, random_state=seed + i, **extra)
+    return partial(_calibrated_model, name, check_method(calibration), n_classes, seed, extra)
+
+
+def _calibrated_model(name: str, calibration: str, n_classes: int, seed: int, params: dict, run: int):
+    est = create(name, n_classes=n_classes, random_state=seed + run, **params)
+    est.calibration = calibration
+    return est
 
 
 #: Settings the protocol uses instead of a saved model's: the SVM votes as the paper's scikit-learn SVC
@@ -39,7 +48,7 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
              protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
              model_params: dict | None = None, store=None, target: np.ndarray | None = None,
              classify=None, with_open_set: bool = False, precision: str = "fp32", runner: Runner = SERIAL,
-             drives=None) -> list[dict]:
+             drives=None, calibration: str = "none") -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`);
@@ -62,7 +71,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         params = {} if target is not None else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}),
                                                 **model_params.get((name, kind), {})}
         factory = make_factory(name, n_classes, protocol.seed, epochs, device,
-                               task="classify" if target is None else "regress", precision=precision, **params)
+                               task="classify" if target is None else "regress", precision=precision,
+                               calibration=calibration, **params)
 
         def make(i, name=name, kind=kind, factory=factory, what=protocol.split):
             est = factory(i)
@@ -82,6 +92,8 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         net = create(name)
         if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)
             ev.extra["precision"] = resolve_precision(precision, device, net.bf16_pays)
+        if target is None:
+            ev.extra["calibration"] = calibration
         if params:
             ev.extra["settings"] = params  # what this pair ran with beyond the model's defaults
         if held_out:
@@ -113,9 +125,10 @@ SVM_PROBE = 2_000
 
 
 def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, splits,
-                  option: str = "--max-samples") -> float | None:
+                  option: str = "--max-samples", calibration: str = "none") -> float | None:
     """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
-    runs take, scaled with the square of the training side; the estimate in minutes, or None."""
+    runs take, scaled with the square of the training side (and the probe fit a calibration adds); the estimate in
+    minutes, or None."""
     import warnings
 
     from ..errors import DeepterraWarning
@@ -133,6 +146,8 @@ def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y
         t0 = time.perf_counter()
         est.fit(X[probe], y[probe])
         seconds += (time.perf_counter() - t0) * (n_train / SVM_PROBE) ** 2 * len(splits)
+    if calibration != "none":  # the probe fits on the inner training part first
+        seconds *= 1 + (1 - CALIBRATION_FRACTION) ** 2
     minutes = seconds / 60
     warnings.warn(DeepterraWarning(
         f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "

@@ -27,6 +27,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import TEST_FRACTIONS, RunRecord, RunStore
 from ..evaluation.runner import Runner
 from ..models import create
+from ..models.calibration import DEFAULT as CALIBRATION
 from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
 from ..provenance import versions
@@ -38,6 +39,9 @@ from .base import STUDIES, get_study
 SPLITS = ("random", "grouped")
 BEYOND_INPUTS = ("filtered", "raw", "proprio")
 PAPER_TERRAIN_INPUTS = ("hog", "raw")
+#: The paper's comparison runs its models as the paper did, on uncalibrated probabilities; the sections beyond it
+#: calibrate (the studies' default).
+PAPER_CALIBRATION = "none"
 #: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM.
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
 #: The terrain-from-proprioception section also shows the answer smoothed along each drive over this span.
@@ -215,7 +219,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
     provenance[terrain_name] = {"source": str(terrain_data), "sha256": _sha(terrain_data / "manifest.csv")}
 
     settings = {"deepterra": __version__, "profile": prof.__dict__, "device": device, "precision": precision,
-                "data": provenance, "seed": 0}
+                "data": provenance, "seed": 0, "calibration": {"paper": PAPER_CALIBRATION, "beyond": CALIBRATION}}
     settings_file = out / "settings.json"
     if settings_file.exists():
         old = json.loads(settings_file.read_text())
@@ -228,21 +232,23 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
     common = {"device": device, "precision": precision, "show_progress": show_progress, "jobs": jobs,
               "scheduler": scheduler}
 
-    def slip_study(split, group, models, inputs, store):
+    def slip_study(split, group, models, inputs, store, calibration):
         return slip.SlipStudy(split=split, group=group, max_samples=prof.slip_max_samples).run(
             slip_data, models=models, inputs=inputs, runs=prof.slip_runs, epochs=prof.slip_epochs,
-            store=FileStore(out / "runs" / store), **common)
+            store=FileStore(out / "runs" / store), calibration=calibration, **common)
 
-    def terrain_study(split, models, inputs):
+    def terrain_study(split, models, inputs, store, calibration):
         return terrain.TerrainStudy(split=split, raw_size=prof.terrain_raw_size, skip_bad=True, name=terrain_name,
                                     batch_size=prof.terrain_batch).run(
             terrain_data, models=models, inputs=inputs, runs=prof.terrain_runs, epochs=prof.terrain_epochs,
-            store=FileStore(out / "runs" / f"terrain-{split}"), **common)
+            store=FileStore(out / "runs" / store), calibration=calibration, **common)
 
-    studies = [slip_study(split, "run", slip.PAPER_MODELS, ("filtered", "raw"), f"slip-{split}") for split in SPLITS]
-    studies += [terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS) for split in SPLITS]
-    beyond = [slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond"),
-              terrain_study("grouped", terrain.MODELS, terrain.INPUTS)]
+    studies = [slip_study(split, "run", slip.PAPER_MODELS, ("filtered", "raw"), f"slip-{split}", PAPER_CALIBRATION)
+               for split in SPLITS]
+    studies += [terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS, f"terrain-{split}",
+                              PAPER_CALIBRATION) for split in SPLITS]
+    beyond = [slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond", CALIBRATION),
+              terrain_study("grouped", terrain.MODELS, terrain.INPUTS, "terrain-beyond", CALIBRATION)]
     if data is not None and (data / "borealtc").exists():
         beyond.append(proprio.ProprioStudy(max_samples=prof.proprio_max_samples, smooth=PROPRIO_SMOOTH).run(
             data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs, store=FileStore(out / "runs" / "proprio"),

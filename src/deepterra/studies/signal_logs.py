@@ -10,6 +10,7 @@ import numpy as np
 
 from ..data.signals import SignalDataset
 from ..errors import DeepterraError
+from ..models.calibration import DEFAULT as CALIBRATION, check_method
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
 from ..features.signals import SignalInputs
@@ -76,10 +77,11 @@ class SignalLogStudy(Study):
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
             device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
-            scheduler: str | None = None) -> dict:
+            scheduler: str | None = None, calibration: str = CALIBRATION) -> dict:
         """The results document: every (model, input) under this study's protocol, on the same splits."""
         models, inputs = self._choices(models, inputs)
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+        check_method(calibration)
         proto = self.protocol(runs, seed)
         with Timer() as timer, Runner(jobs, scheduler) as runner:
             ds = self.load(data)
@@ -93,10 +95,11 @@ class SignalLogStudy(Study):
                 raise DeepterraError(f"{ds.source}: only class {classes[present[0]]} present; expected at least two")
             groups = self.groups(first)[keep]
             pairs, X = [(m, k) for m in models for k in inputs], {k: b.X[keep] for k, b in built.items()}
-            warn_svm_cost(pairs, X, y, proto.splits(y, groups))
+            warn_svm_cost(pairs, X, y, proto.splits(y, groups), calibration=calibration)
             with progress_bar(show_progress) as bar:
                 results = run_grid(pairs, X, y, groups, proto, len(classes), bar, epochs, device,
                                    model_params=self.model_params, store=store, precision=precision, runner=runner,
+                                   calibration=calibration,
                                    **self.run_options(first, keep))
         counts = np.bincount(y, minlength=len(classes))
         dataset = {"name": ds.name, "source": ds.source, "n_samples": int(len(y)),
@@ -107,23 +110,26 @@ class SignalLogStudy(Study):
                    "dropped": ds.dropped, "notes": ds.notes, **self.describe_data(ds, first, keep)}
         return study_document(self.name, dataset, {**self.describe_protocol(proto), "max_samples": self.max_samples},
                               {k: b.describe() for k, b in built.items()}, results, timer.seconds,
-                              **self.document_settings(), epochs=epochs, device=device, precision=precision)
+                              **self.document_settings(), epochs=epochs, device=device, precision=precision,
+                              calibration=calibration)
 
     def document_settings(self) -> dict:
         """Top-level settings of the results document beyond epochs and device."""
         return {}
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True, precision: str = "fp32") -> Path:
+            show_progress: bool = True, precision: str = "fp32", calibration: str = CALIBRATION) -> Path:
         """Train one model on every sample this study uses and save it with what rebuilds its input."""
         self._choices([model], [input])
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+        check_method(calibration)
         ds = self.load(data)
         classes = self.classes(ds)
         inp = self.build(ds, input)
         keep = subsample(len(inp.time), self.max_samples, seed)
         y = self.labels(inp, classes)[keep]
         est = make_factory(model, len(classes), seed, epochs, device, task=self.task, precision=precision,
+                           calibration=calibration,
                            **self.model_params.get(model, {}))(0)
         fit_with_progress(est, inp.X[keep], self.training_target(inp, keep, y), f"fitting {model} on {input}",
                           show_progress, groups=self.groups(inp)[keep])  # a net's inner validation split: leak-free

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_folder, read_image, square_resize
 from ..errors import DeepterraError
+from ..models.calibration import DEFAULT as CALIBRATION, check_method
 from ..evaluation.novelty import unknown_score
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
@@ -78,11 +79,12 @@ class TerrainStudy(Study):
 
     def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
             device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
-            scheduler: str | None = None) -> dict:
+            scheduler: str | None = None, calibration: str = CALIBRATION) -> dict:
         """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
         result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
         models, inputs = self._choices(models, inputs)
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+        check_method(calibration)
         pairs = self.pairs(models, inputs)
         if not pairs:
             raise DeepterraError("no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
@@ -98,21 +100,24 @@ class TerrainStudy(Study):
                     bar.advance(task)
                 results = run_grid(pairs, X, ds.labels, ds.groups, protocol, len(ds.classes), bar, epochs, device,
                                    model_params=self._model_params(), store=store, with_open_set=self.open_set,
-                                   precision=precision, runner=runner)
+                                   precision=precision, runner=runner,
+                                   calibration=calibration)
         dataset = {"name": self.data_name or Path(data).name, "source": ds.source, "n_samples": int(len(ds.labels)),
                    "n_groups": int(len(set(ds.groups))), "classes": ds.classes, "class_counts": ds.class_counts,
                    "skipped_bad": ds.skipped, "image_size": SIZE, "color": self.color}
         protocol_used = {**protocol.to_dict(), "group": "source image" if self.split == "grouped" else None}
         return study_document("terrain", dataset, protocol_used,
                               {k: input_params(k, self.raw_size, SIZE) for k in X}, results, timer.seconds,
-                              epochs=epochs, batch_size=self.batch_size, device=device, precision=precision)
+                              epochs=epochs, batch_size=self.batch_size, device=device, precision=precision,
+                              calibration=calibration)
 
     def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True, precision: str = "fp32") -> Path:
+            show_progress: bool = True, precision: str = "fp32", calibration: str = CALIBRATION) -> Path:
         """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
         in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
         check_names("--model", [model], (*MODELS, terrain_map.MODEL))
         resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
+        check_method(calibration)
         if model == terrain_map.MODEL:
             return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=self.color, device=device,
                                    show_progress=show_progress, batch_size=self.batch_size, precision=precision,
@@ -121,7 +126,8 @@ class TerrainStudy(Study):
         ds = self.load(data)
         X = image_inputs(ds.images, input, self.raw_size)
         params = self._model_params()
-        est = make_factory(model, len(ds.classes), seed, epochs, device, precision=precision, **params.get(model, {}),
+        est = make_factory(model, len(ds.classes), seed, epochs, device, precision=precision, calibration=calibration,
+                           **params.get(model, {}),
                            **params.get((model, input), {}))(0)
         fit_with_progress(est, X, ds.labels, f"fitting {model} on {input}", show_progress, groups=ds.groups)
         meta = {"study": "terrain", "input": input, "classes": ds.classes, "color": self.color, "image_size": SIZE,

@@ -1,0 +1,143 @@
+"""Calibrated probabilities: which calibration the studies default to, measured on each study's leak-free split.
+
+    python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
+
+For the best classical model of each study, on its headline split (the first N runs):
+
+* **slip**: DRIVE split by session, GBM on ``proprio``, slip labelled per steady command step (``--label step``);
+* **proprio**: BorealTC split by experiment, GBM on ``proprio`` with the study's settings;
+* **terrain**: colour terrain-11 (built from the shared AI4Mars and Deep Pavements folders) split by source image,
+  logistic regression on the frozen ImageNet embedding (``embed``), the best classical row there.
+
+Each run fits the model once on the inner training part (80 % of the training side, whole groups held out, as
+:mod:`deepterra.models.calibration` does) and once on the whole training side. The held-out 20 % fits each
+calibration; each is scored on the test side: none, temperature and isotonic on the refitted model (the studies'
+way), and temperature on the inner model kept as it is (no refit: what the probe alone would give, to show what the
+refit buys). Every row: accuracy, balanced accuracy, macro-F1, the majority baseline, ECE, the negative
+log-likelihood, accuracy on the surest 50 %, and the fit time.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepterra.evaluation.protocol import Protocol
+
+STUDIES = ("slip", "proprio", "terrain")
+RUNS_ANY = 10  # the studies' ten splits, of which the first N run (a split does not depend on how many are drawn)
+
+
+def _slip():
+    from deepterra.studies.slip import SlipStudy
+
+    study = SlipStudy(group="session", label="step", max_samples=None)
+    ds = study.load("drive")
+    inp = study.build(ds, "proprio")
+    y = study.labels(inp, study.classes(ds))
+    return ("DRIVE by session, GBM · proprio, --label step", "gbm", {}, inp.X, y, study.groups(inp),
+            study.protocol(RUNS_ANY, 0).splits)
+
+
+def _proprio():
+    from deepterra.studies.proprio import MODEL_PARAMS, ProprioStudy
+
+    study = ProprioStudy()
+    ds = study.load("borealtc")
+    inp = study.build(ds, "proprio")
+    y = study.labels(inp, study.classes(ds))
+    return ("BorealTC by experiment, GBM · proprio", "gbm", MODEL_PARAMS["gbm"], inp.X, y, study.groups(inp),
+            study.protocol(RUNS_ANY, 0).splits)
+
+
+def _terrain():
+    from deepterra.data.terrain11 import build_terrain11
+    from deepterra.features.images import image_inputs
+    from deepterra.paths import data_root
+    from deepterra.studies.terrain import TerrainStudy
+
+    root = data_root()
+    with tempfile.TemporaryDirectory(prefix="deepterra-bench-") as tmp:
+        folder = Path(tmp) / "t11-rgb"
+        build_terrain11(root / "ai4mars", root / "deep-pavements", folder, per_class=100, seed=0, skip_bad=True,
+                        color="rgb")
+        study = TerrainStudy(color="rgb")
+        ds = study.load(folder)
+        X = image_inputs(ds.images, "embed", None)
+    return ("colour terrain-11 by source image, LOGREG · embed", "logreg", {}, X, np.asarray(ds.labels),
+            np.asarray(ds.groups), Protocol(split="grouped").splits)
+
+
+def _scores(y, proba, majority) -> dict:
+    from deepterra.evaluation.protocol import class_metrics, expected_calibration_error, reliability, selective_scores
+
+    m = class_metrics(y, proba.argmax(1))
+    m["majority"] = majority
+    m["ece"] = expected_calibration_error(reliability(proba, y))
+    m["nll"] = float(-np.log(np.maximum(proba[np.arange(len(y)), y], 1e-12)).mean())
+    m["surest_50"] = selective_scores(proba, y)[0]["selective_0.5"]
+    return m
+
+
+def measure(name: str, runs: int) -> dict:
+    from deepterra.models.calibration import CALIBRATION_FRACTION, Isotonic, Temperature, inner_split
+    from deepterra.studies.common import make_factory
+
+    title, model, params, X, y, groups, splits_of = {"slip": _slip, "proprio": _proprio, "terrain": _terrain}[name]()
+    splits = splits_of(y, groups)[:runs]
+    factory = make_factory(model, int(y.max()) + 1, 0, None, **params)
+    rows = {k: [] for k in ("none", "temperature", "isotonic", "temperature, no refit")}
+    seconds = {"inner fit": [], "refit": []}
+    for i, (tr, te) in enumerate(splits):
+        inner, val = inner_split(y[tr], groups[tr], CALIBRATION_FRACTION, i)
+        t0 = time.perf_counter()
+        probe = factory(i).fit(X[tr][inner], y[tr][inner])
+        t1 = time.perf_counter()
+        final = factory(i).fit(X[tr], y[tr])
+        seconds["inner fit"].append(t1 - t0)
+        seconds["refit"].append(time.perf_counter() - t1)
+        held = probe.raw_proba(X[tr][val]), y[tr][val]
+        raw, raw_probe = final.raw_proba(X[te]), probe.raw_proba(X[te])
+        majority = float(np.mean(y[te] == np.bincount(y[tr]).argmax()))
+        temperature = Temperature().fit(*held)
+        rows["none"].append(_scores(y[te], raw, majority))
+        rows["temperature"].append(_scores(y[te], temperature.transform(raw), majority))
+        rows["isotonic"].append(_scores(y[te], Isotonic().fit(*held).transform(raw), majority))
+        rows["temperature, no refit"].append(_scores(y[te], temperature.transform(raw_probe), majority))
+        print(f"  {name} run {i + 1}/{len(splits)}: T = {temperature.temperature:.2f}", file=sys.stderr)
+    out = {"title": title, "n_samples": int(len(y)), "runs": len(splits), "seconds": {k: float(np.mean(v)) for k, v in seconds.items()},
+           "rows": {}}
+    for label, per_run in rows.items():
+        out["rows"][label] = {k: (float(np.mean([r[k] for r in per_run])), float(np.std([r[k] for r in per_run])))
+                              for k in per_run[0]}
+    return out
+
+
+def _markdown(results: list[dict]) -> str:
+    lines = []
+    for res in results:
+        lines += [f"**{res['title']}** ({res['n_samples']:,} samples, {res['runs']} runs; a fit on the inner 80 % "
+                  f"{res['seconds']['inner fit']:.1f} s, on the whole training side {res['seconds']['refit']:.1f} s)", "",
+                  "| calibration | accuracy % | balanced % | macro-F1 | majority % | ECE | NLL | surest 50 % |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for label, r in res["rows"].items():
+            lines.append(f"| {label} | {100 * r['accuracy'][0]:.1f} ± {100 * r['accuracy'][1]:.1f} | "
+                         f"{100 * r['balanced_accuracy'][0]:.1f} | {r['macro_f1'][0]:.3f} | {100 * r['majority'][0]:.1f} | "
+                         f"{r['ece'][0]:.3f} ± {r['ece'][1]:.3f} | {r['nll'][0]:.3f} | {100 * r['surest_50'][0]:.1f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run(as_json: bool = False, runs: int = 3, studies: tuple[str, ...] = STUDIES):
+    unknown = [s for s in studies if s not in STUDIES]
+    if unknown:
+        raise SystemExit(f"--studies: unknown {', '.join(unknown)}; expected among {', '.join(STUDIES)}")
+    results = []
+    for name in studies:  # each study's table as it finishes: a long run that fails late keeps the others
+        results.append(measure(name, runs))
+        print(json.dumps(results[-1]) if as_json else _markdown(results[-1:]), flush=True)

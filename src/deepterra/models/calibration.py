@@ -1,0 +1,214 @@
+"""Calibrated class probabilities for every classifier, fitted where they cannot leak.
+
+A classifier whose ``calibration`` is not ``"none"`` holds out an inner validation split of its training side,
+grouped as the protocol is (sessions, experiments, source images), and fits a map from its raw probabilities to
+calibrated ones on it:
+
+- ``temperature``: one temperature T over the log-probabilities, ``softmax(log p / T)`` — on a model whose
+  probabilities are a softmax (trees, MLPs, nets, the SVM's decision values) that is temperature scaling of its
+  logits (Guo et al., ICML 2017). It changes no answer, only how sure each answer is.
+- ``isotonic``: a monotone map per class of its one-vs-rest probability (Zadrozny & Elkan, KDD 2002), the result
+  normalised over the classes, as scikit-learn's ``CalibratedClassifierCV`` does; it can change an answer.
+
+A net that holds out its own validation split (early stopping) calibrates on it; any other model is fitted once on
+the inner training part to calibrate (the probe), then again on the whole training side, so its answers are those of
+the uncalibrated model. The map is saved with the model and exported inside its ONNX graph
+(:func:`deepterra.models.onnx.calibration_graph`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import clone
+
+from ..errors import DeepterraError
+
+METHODS = ("none", "temperature", "isotonic")
+#: What the studies calibrate with unless told otherwise: measured by ``python benchmarks/bench.py calibration``
+#: (BENCHMARKS.md, "Calibrated probabilities").
+DEFAULT = "temperature"
+#: Share of the training side the probe leaves out to calibrate on.
+CALIBRATION_FRACTION = 0.2
+#: Probabilities are floored here before their log is taken to fit a temperature (a zero would be an infinite loss).
+TINY = 1e-12
+#: Weight of the raw probabilities added to the isotonic ones before normalising: a row every class map sends to 0
+#: keeps the model's own order instead of dividing by zero.
+ISOTONIC_FLOOR = 1e-9
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise DeepterraError(f"calibration {method!r}: expected one of {', '.join(METHODS)}")
+    return method
+
+
+def inner_split(y: np.ndarray, groups, share: float, seed: int, stratify: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) indices of a training side, ``share`` of it held out; groups (sessions, experiments, source
+    images) stay on one side where there are two or more, class-stratified where every class has samples enough. Of
+    the grouped folds, the one whose validation side holds the most classes, then the nearest to ``share``: with
+    few groups a class (its drives) can miss one fold, and a validation split without it calibrates for the rest."""
+    from sklearn import model_selection as ms
+
+    idx = np.arange(len(y))
+    classes = y if stratify and np.asarray(y).ndim == 1 else None
+    present, counts = np.unique(classes, return_counts=True) if classes is not None else ([], [0])
+    if min(counts) < 2 or share * len(y) < len(present):
+        classes = None  # too few samples to stratify: a class with one, or fewer validation samples than classes
+    if groups is not None and len(np.unique(groups)) >= 2:
+        folds = min(max(2, round(1 / share)), len(np.unique(groups)))
+        if classes is not None:
+            folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
+        kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
+            else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
+        candidates = list(kind.split(idx, classes, groups))
+        if classes is None:
+            return candidates[0]
+        return max(candidates, key=lambda tv: (len(np.unique(classes[tv[1]])), -abs(len(tv[1]) / len(y) - share)))
+    kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
+    return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
+
+
+def fit_temperature(logits, y) -> float:
+    """The softmax temperature that minimises the negative log-likelihood of held-out logits (Guo et al.,
+    "On Calibration of Modern Neural Networks", ICML 2017); fitted on log T, so T stays positive.
+    Per-pixel logits (n, K, H, W) count every labelled pixel (labels outside 0..K-1 are unlabelled)."""
+    import torch
+    from torch import nn
+
+    logits, y = torch.as_tensor(logits), torch.as_tensor(y)
+    log_t = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+    if logits.ndim > 2:
+        logits, y = logits.movedim(1, -1).reshape(-1, logits.shape[1]), y.reshape(-1)
+        keep = (y >= 0) & (y < logits.shape[1])
+        logits, y = logits[keep], y[keep]
+    logits, y = logits.double(), y.long()
+    if not len(y):
+        return 1.0
+    opt = torch.optim.LBFGS([log_t], lr=0.1, max_iter=100, line_search_fn="strong_wolfe")
+
+    def nll():
+        opt.zero_grad()
+        loss = nn.functional.cross_entropy(logits / log_t.exp(), y)
+        loss.backward()
+        return loss
+
+    opt.step(nll)
+    return float(log_t.detach().exp().clamp(0.05, 20.0))
+
+
+class Temperature:
+    """``softmax(log p / T)``; a class the model gives probability 0 (one its training side lacked) keeps 0."""
+
+    method = "temperature"
+
+    def __init__(self, temperature: float = 1.0):
+        self.temperature = float(temperature)
+
+    def fit(self, proba: np.ndarray, y: np.ndarray) -> "Temperature":
+        self.temperature = fit_temperature(np.log(np.maximum(proba, TINY)), y)
+        return self
+
+    def transform(self, proba: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            z = np.log(np.asarray(proba, float)) / self.temperature
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "temperature": self.temperature}
+
+
+class Isotonic:
+    """A non-decreasing piecewise-linear map per class of its probability, fitted to whether the sample is of that
+    class, then normalised over the classes. Kept as segments (``lower``, ``upper``, ``slope``; ``base`` the value
+    below the first), the form the ONNX graph computes: ``base + sum(slope * (clip(p, lower, upper) - lower))``.
+    A class the validation split lacks (or holds alone) keeps its probability (the identity map)."""
+
+    method = "isotonic"
+
+    def __init__(self, base=None, lower=None, upper=None, slope=None):
+        self.base, self.lower, self.upper, self.slope = (None if a is None else np.asarray(a, float)
+                                                         for a in (base, lower, upper, slope))
+
+    def fit(self, proba: np.ndarray, y: np.ndarray) -> "Isotonic":
+        from sklearn.isotonic import IsotonicRegression
+
+        pieces = []
+        for k in range(proba.shape[1]):
+            target = (y == k).astype(float)
+            if 0 < target.sum() < len(target):
+                iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(proba[:, k], target)
+                x, v = iso.X_thresholds_, iso.y_thresholds_
+            else:
+                x, v = np.array([0.0, 1.0]), np.array([0.0, 1.0])
+            pieces.append((v[0], x[:-1], x[1:], np.diff(v) / np.maximum(np.diff(x), TINY)))
+        width = max(1, max(len(p[1]) for p in pieces))
+        pad = lambda a: np.pad(a, (0, width - len(a)))  # noqa: E731  (empty segments: no contribution)
+        self.base = np.array([p[0] for p in pieces])
+        self.lower, self.upper, self.slope = (np.stack([pad(p[i]) for p in pieces]) for i in (1, 2, 3))
+        return self
+
+    def transform(self, proba: np.ndarray) -> np.ndarray:
+        p = np.asarray(proba, float)
+        clipped = np.minimum(np.maximum(p[:, :, None], self.lower), self.upper) - self.lower
+        q = self.base + (clipped * self.slope).sum(axis=2) + ISOTONIC_FLOOR * p
+        return q / q.sum(axis=1, keepdims=True)
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "base": self.base.tolist(), "lower": self.lower.tolist(),
+                "upper": self.upper.tolist(), "slope": self.slope.tolist()}
+
+
+CALIBRATORS = {c.method: c for c in (Temperature, Isotonic)}
+
+
+def calibrator_from_dict(doc: dict):
+    """The calibrator a saved model or results document recorded."""
+    if not isinstance(doc, dict) or doc.get("method") not in CALIBRATORS:
+        raise DeepterraError(f"calibration {doc!r}: expected a method among {', '.join(CALIBRATORS)}")
+    return CALIBRATORS[doc["method"]](**{k: v for k, v in doc.items() if k != "method"})
+
+
+class CalibratedProbabilities:
+    """The fit / predict_proba of a classifier whose probabilities may be calibrated (see the module). A model
+    implements ``_fit_model`` and ``raw_proba``; ``calibration`` is how ``fit`` calibrates (set by the study that
+    makes the model, ``"none"`` on a bare one) and ``calibrator_`` what it fitted."""
+
+    calibration = "none"
+    calibrator_ = None
+
+    def _fit_model(self, X, y, eval_set=None, groups=None):
+        raise NotImplementedError
+
+    def raw_proba(self, X) -> np.ndarray:
+        raise NotImplementedError
+
+    def fit(self, X, y, eval_set=None, groups=None):
+        """Fit on (X, y) (``eval_set`` is scored each epoch for a net's history; ``groups`` keep every inner split
+        leak-free), then calibrate as ``calibration`` says."""
+        method = check_method(self.calibration)
+        self.calibrator_ = None
+        if method == "none" or self.task == "regress":
+            return self._fit_model(X, y, eval_set, groups)
+        X, y = np.asarray(X), np.asarray(y)
+        groups = None if groups is None else np.asarray(groups)
+        own = getattr(self, "validation_fraction", 0)
+        if own:  # a net's own validation split (early stopping) is held out of its training already
+            self._fit_model(X, y, eval_set, groups)
+            val = self.validation_
+            proba = self.raw_proba(X[val])
+        else:
+            train, val = inner_split(y, groups, CALIBRATION_FRACTION, self.random_state)
+            probe = clone(self)._fit_model(X[train], y[train], groups=None if groups is None else groups[train])
+            proba = probe.raw_proba(X[val])
+            self._fit_model(X, y, eval_set, groups)
+        if len(val):
+            self.calibrator_ = CALIBRATORS[method]().fit(proba, y[val])
+        return self
+
+    def calibrated(self, proba: np.ndarray) -> np.ndarray:
+        """Raw probabilities (:meth:`raw_proba`) as this model answers them."""
+        return proba if self.calibrator_ is None else self.calibrator_.transform(proba)
+
+    def predict_proba(self, X) -> np.ndarray:
+        return self.calibrated(self.raw_proba(X))
