@@ -107,17 +107,24 @@ def test_a_model_without_a_split_of_its_own_is_probed_then_refitted(monkeypatch)
     assert len(sizes) == 2 and sizes[1] == len(y) and sizes[0] < 0.9 * len(y)
 
 
-def test_a_net_with_its_own_validation_split_calibrates_on_it_without_a_second_fit(monkeypatch):
+@pytest.mark.parametrize("name,share", [("dtnet", 0.15), ("cnn1", CALIBRATION_FRACTION)])
+def test_a_net_calibrates_on_the_split_it_holds_out_without_a_second_fit(name, share, monkeypatch):
+    """dtnet's own early-stopping split; a paper net, which has none, holds one out only when it calibrates."""
     rng = np.random.default_rng(0)
     X = rng.normal(size=(120, 24, 24)).astype(np.float32)
     y = (X[:, :12].mean((1, 2)) > 0).astype(int)
-    est = create("dtnet", n_classes=2, epochs=2)
+    groups = np.arange(120) // 6
+    if name == "cnn1":  # uncalibrated, it trains on everything, as the paper's
+        assert not len(create(name, n_classes=2, epochs=1).fit(X, y, groups=groups).validation_)
+    est = create(name, n_classes=2, epochs=2)
     est.calibration = "temperature"
     calls = []
     original = type(est)._fit_model
     monkeypatch.setattr(type(est), "_fit_model", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
-    est.fit(X, y, groups=np.arange(120) // 6)
-    assert len(calls) == 1 and est.calibrator_ is not None and len(est.validation_)
+    est.fit(X, y, groups=groups)
+    assert len(calls) == 1 and est.calibrator_ is not None
+    assert len(est.validation_) == pytest.approx(share * len(y), abs=12)
+    assert not set(groups[est.validation_]) & set(np.delete(groups, est.validation_))
     assert est.temperature_ == 1.0  # the calibration holds the temperature, not the net
 
 

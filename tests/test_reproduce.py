@@ -51,7 +51,8 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
                                                                      ("svm", "filtered")}
     assert "## Beyond the paper" in md and "| GBM | proprio |" in md and "majority baseline" in md
     # ... and the terrain study's paper models against texture, the pretrained embedding, dtnet and lite0, calibrated
-    # (the paper's comparison is not); a temperature changes no answer, so the paper's models score as they do there
+    # (the paper's comparison is not); a temperature changes no answer of a refitted classical model, so those score
+    # as they do there (a net holds out its calibration split instead)
     images = doc["beyond"][1]
     assert images["study"] == "terrain" and images["protocol"]["split"] == "grouped"
     pairs = {(r["model"], r["input"]) for r in images["results"]}
@@ -62,8 +63,8 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
         "ece_uncalibrated_mean" in r for r in images["results"])
     assert {r["calibration"] for s in doc["studies"] for r in s["results"]} == {"none"}
     paper = {(r["model"], r["input"]): r["accuracies"] for r in doc["studies"][3]["results"]}
-    assert all(r["accuracies"] == paper[(r["model"], r["input"])] for r in images["results"]
-               if (r["model"], r["input"]) in paper)
+    classical = [r for r in images["results"] if (r["model"], r["input"]) in paper and r["model"] in ("svm", "mlp30")]
+    assert classical and all(r["accuracies"] == paper[(r["model"], r["input"])] for r in classical)
     assert "| DTNET | raw |" in md and "accuracy against training time" in md
 
     # an interrupted run resumes: finished runs are reused, not recomputed

@@ -10,9 +10,10 @@ calibrated ones on it:
 - ``isotonic``: a monotone map per class of its one-vs-rest probability (Zadrozny & Elkan, KDD 2002), the result
   normalised over the classes, as scikit-learn's ``CalibratedClassifierCV`` does; it can change an answer.
 
-A net that holds out its own validation split (early stopping) calibrates on it; any other model is fitted once on
-the inner training part to calibrate (the probe), then again on the whole training side, so its answers are those of
-the uncalibrated model. The map is saved with the model and exported inside its ONNX graph
+A net calibrates on the validation split it holds out of its training: its own where it has one (early stopping),
+else one of :data:`CALIBRATION_FRACTION` (which then also picks its best epoch): training a net twice would double
+the costliest fits. Any other model is fitted once on the inner training part to calibrate (the probe), then again
+on the whole training side, so its answers are those of the uncalibrated model. The map is saved with the model and exported inside its ONNX graph
 (:func:`deepterra.models.onnx.calibration_graph`).
 """
 
@@ -176,6 +177,9 @@ class CalibratedProbabilities:
 
     calibration = "none"
     calibrator_ = None
+    #: Whether the model holds out a validation split inside its own fit (a net, see ``validation_``), which then
+    #: fits the calibration; otherwise a probe is fitted on the inner training part, then the model on everything.
+    holds_out_validation = False
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
         raise NotImplementedError
@@ -192,8 +196,7 @@ class CalibratedProbabilities:
             return self._fit_model(X, y, eval_set, groups)
         X, y = np.asarray(X), np.asarray(y)
         groups = None if groups is None else np.asarray(groups)
-        own = getattr(self, "validation_fraction", 0)
-        if own:  # a net's own validation split (early stopping) is held out of its training already
+        if self.holds_out_validation:  # a net: its validation split is held out of its training already
             self._fit_model(X, y, eval_set, groups)
             val = self.validation_
             proba = self.raw_proba(X[val])

@@ -18,7 +18,7 @@ from safetensors.torch import load_file, save_file
 from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
-from .calibration import CalibratedProbabilities, fit_temperature, inner_split
+from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, fit_temperature, inner_split
 from .classical import check_task
 from .compute import heap_allocations, resolve_precision
 from .registry import register
@@ -75,10 +75,12 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         return (out.argmax(1) == y).sum()
 
     # -- contract ----------------------------------------------------------------------------
-    #: Share of the training side held out as an inner validation split (0: none, as the paper trained). With one,
-    #: the weights of the epoch with the lowest validation loss are kept, training stops after ``patience``
-    #: epochs without a gain, and the net's calibration (:mod:`.calibration`) is fitted on it.
+    #: Share of the training side held out as an inner validation split (0: none, as the paper trained, unless the
+    #: net calibrates: then :data:`.calibration.CALIBRATION_FRACTION`). With one, the weights of the epoch with the
+    #: lowest validation loss are kept, training stops after ``patience`` epochs without a gain, and the net's
+    #: calibration (:mod:`.calibration`) is fitted on it.
     validation_fraction = 0.0
+    holds_out_validation = True
     #: Whether the net fits a softmax temperature of its own on that split (a segmentation net's, per pixel) instead.
     own_temperature = False
     patience: int | None = None
@@ -100,10 +102,12 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
-        if not self.validation_fraction:
+        calibrates = self.calibration != "none" and self.task != "regress"
+        share = self.validation_fraction or (CALIBRATION_FRACTION if calibrates else 0.0)
+        if not share:
             idx = np.arange(len(y))
             return idx, idx[:0]
-        return inner_split(y, groups, self.validation_fraction, self.random_state, stratify=self.task != "regress")
+        return inner_split(y, groups, share, self.random_state, stratify=self.task != "regress")
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
         """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner

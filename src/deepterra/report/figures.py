@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd"]
+_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]
 
 
 def _slug(*parts: str) -> str:
@@ -103,32 +103,43 @@ def epochs_figure(results: list[dict], title: str, path: Path) -> Path | None:
     return path
 
 
+#: Models a reliability figure draws, the most accurate first: more lines than this read as noise (the tables give
+#: every model's ECE).
+RELIABILITY_CURVES = 6
+
+
 def reliability_figure(results: list[dict], title: str, path: Path) -> Path | None:
-    """Accuracy against confidence (the top class's probability) in ten bins, summed over runs; the
-    diagonal is perfect calibration. A model that calibrates is drawn after (solid) and before (dotted, faint)
-    calibration; the legend gives each expected calibration error."""
-    curves = [r for r in results if r.get("reliability")]
+    """Accuracy against confidence (the top class's probability) in ten bins, summed over runs, for the
+    :data:`RELIABILITY_CURVES` most accurate models; the diagonal is perfect calibration. Where the models calibrate,
+    a panel before calibration stands beside the one after; the legends give each expected calibration error."""
+    curves = sorted((r for r in results if r.get("reliability")), key=lambda r: -r["accuracy_mean"])
     if not curves:
         return None
-    fig, ax = plt.subplots(figsize=(5.6, 5.0), layout="constrained")
-    ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="perfectly calibrated")
-    for n, r in enumerate(curves):
-        colour = _COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None
-        before = r.get("uncalibrated_reliability")
-        name = f"{r['model'].upper()} ({r['input']})"
-        if before:
-            conf, acc, _ = _reliability_curve(before)
-            line, = ax.plot(conf, acc, ls=":", lw=1.2, alpha=0.6, color=colour,
-                            label=f"{name} before calibration, ECE {r['ece_uncalibrated_mean']:.3f}")
-            colour = line.get_color()
-        conf, acc, size = _reliability_curve(r["reliability"])
-        ax.plot(conf, acc, marker="o", ms=size, color=colour,
-                label=f"{name}{', ' + r['calibration'] if before else ''}, ECE {r['ece_mean']:.3f}")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    ax.set_xlabel("confidence (probability of the predicted class)")
-    ax.set_ylabel("accuracy of those predictions")
-    return _finish(fig, ax, title, path, "upper left")
+    curves = curves[:RELIABILITY_CURVES]
+    panels = [("after calibration", "reliability", "ece_mean")]
+    if any(r.get("uncalibrated_reliability") for r in curves):
+        panels.insert(0, ("before calibration", "uncalibrated_reliability", "ece_uncalibrated_mean"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.0), layout="constrained", squeeze=False)
+    for ax, (label, key, ece) in zip(axes[0], panels):
+        ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="perfectly calibrated")
+        for n, r in enumerate(curves):
+            rel = r.get(key) or r["reliability"]  # a model that did not calibrate: the same either side
+            conf, acc, size = _reliability_curve(rel)
+            ax.plot(conf, acc, marker="o", ms=size, color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
+                    label=f"{r['model'].upper()} ({r['input']}), ECE {r.get(ece, r['ece_mean']):.3f}")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("confidence (probability of the predicted class)")
+        ax.set_ylabel("accuracy of those predictions")
+        if len(panels) > 1:
+            ax.set_title(label, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(title + (f" — the {len(curves)} most accurate models" if len(results) > len(curves) else ""),
+                 fontsize=10)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _reliability_curve(rel: dict) -> tuple[np.ndarray, np.ndarray, float]:
