@@ -10,9 +10,9 @@ where the groups are 5-second partitions of the experiments, so one drive sits o
 
 Every run records accuracy, balanced accuracy and macro-F1 with the majority-class baseline (the training
 side's most frequent class, answered always) beside them; classifiers also the expected calibration error,
-a reliability histogram of their probabilities (and both before calibration, where the model calibrates) and their selective accuracy (on the most confident 50 %, 80 %
-and all answers, and the area under the risk-coverage curve); regressors (a continuous target) MAE, RMSE and R², and
-the class metrics of the classes their predictions fall in.
+a reliability histogram of their probabilities (and both before calibration, where the model calibrates) and their
+selective accuracy (on the most confident 50 %, 80 % and all answers, and the area under the risk-coverage curve);
+regressors (a continuous target) MAE, RMSE and R², and the class metrics of the classes their predictions fall in.
 
 Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
 unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC); for

@@ -13,8 +13,8 @@ calibrated ones on it:
 A net calibrates on the validation split it holds out of its training: its own where it has one (early stopping),
 else one of :data:`CALIBRATION_FRACTION` (which then also picks its best epoch): training a net twice would double
 the costliest fits. Any other model is fitted once on the inner training part to calibrate (the probe), then again
-on the whole training side, so its answers are those of the uncalibrated model. The map is saved with the model and exported inside its ONNX graph
-(:func:`deepterra.models.onnx.calibration_graph`).
+on the whole training side, so its answers are those of the uncalibrated model. The map is saved with the model and
+is inside its ONNX graph (:func:`deepterra.models.onnx.calibrated_graph`).
 """
 
 from __future__ import annotations
@@ -61,10 +61,10 @@ def inner_split(y: np.ndarray, groups, share: float, seed: int, stratify: bool =
             folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
         kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
             else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
-        candidates = list(kind.split(idx, classes, groups))
+        folds = kind.split(idx, classes, groups)
         if classes is None:
-            return candidates[0]
-        return max(candidates, key=lambda tv: (len(np.unique(classes[tv[1]])), -abs(len(tv[1]) / len(y) - share)))
+            return next(folds)
+        return max(folds, key=lambda tv: (len(np.unique(classes[tv[1]])), -abs(len(tv[1]) / len(y) - share)))
     kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
     return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
 
@@ -187,12 +187,20 @@ class CalibratedProbabilities:
     def raw_proba(self, X) -> np.ndarray:
         raise NotImplementedError
 
+    def _raw_graph(self):
+        """The ONNX graph of :meth:`raw_proba` (and the label), or of a regressor's value."""
+        raise NotImplementedError
+
+    @property
+    def calibrates(self) -> bool:
+        """Whether ``fit`` calibrates: a classifier whose ``calibration`` is not ``"none"``."""
+        return check_method(self.calibration) != "none" and self.task != "regress"
+
     def fit(self, X, y, eval_set=None, groups=None):
         """Fit on (X, y) (``eval_set`` is scored each epoch for a net's history; ``groups`` keep every inner split
         leak-free), then calibrate as ``calibration`` says."""
-        method = check_method(self.calibration)
         self.calibrator_ = None
-        if method == "none" or self.task == "regress":
+        if not self.calibrates:
             return self._fit_model(X, y, eval_set, groups)
         X, y = np.asarray(X), np.asarray(y)
         groups = None if groups is None else np.asarray(groups)
@@ -206,7 +214,7 @@ class CalibratedProbabilities:
             proba = probe.raw_proba(X[val])
             self._fit_model(X, y, eval_set, groups)
         if len(val):
-            self.calibrator_ = CALIBRATORS[method]().fit(proba, y[val])
+            self.calibrator_ = CALIBRATORS[self.calibration]().fit(proba, y[val])
         return self
 
     def calibrated(self, proba: np.ndarray) -> np.ndarray:
@@ -215,3 +223,11 @@ class CalibratedProbabilities:
 
     def predict_proba(self, X) -> np.ndarray:
         return self.calibrated(self.raw_proba(X))
+
+    def to_onnx(self):
+        """One graph from the model's own input to its answer, as :meth:`predict_proba` gives it: the calibration
+        inside (see :mod:`deepterra.models.onnx`)."""
+        from .onnx import calibrated_graph
+
+        graph = self._raw_graph()
+        return graph if self.calibrator_ is None else calibrated_graph(graph, self.calibrator_)

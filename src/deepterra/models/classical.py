@@ -81,8 +81,8 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             return self.pipeline_.predict(self._features(X))
         return self.predict_proba(X).argmax(axis=1)
 
-    def to_onnx(self):
-        """One graph from the model's own input to its answer (see :mod:`deepterra.models.onnx`)."""
+    def _raw_graph(self):
+        """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
         from .onnx import chain
 
         classify = self.task != "regress"

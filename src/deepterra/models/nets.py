@@ -102,8 +102,7 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
-        calibrates = self.calibration != "none" and self.task != "regress"
-        share = self.validation_fraction or (CALIBRATION_FRACTION if calibrates else 0.0)
+        share = self.validation_fraction or (CALIBRATION_FRACTION if self.calibrates else 0.0)
         if not share:
             idx = np.arange(len(y))
             return idx, idx[:0]
@@ -223,8 +222,8 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     #: Input axes beyond the batch that take any size in the exported graph (a segmentation net's frame).
     onnx_any_size: tuple[int, ...] = ()
 
-    def to_onnx(self):
-        """One graph from the model's own input to its answer (see :mod:`deepterra.models.onnx`)."""
+    def _raw_graph(self):
+        """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
         from .onnx import torch_graph
 
         regress = self.task == "regress"

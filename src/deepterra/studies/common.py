@@ -20,6 +20,12 @@ from ..progress import progress_bar
 from ..report.figures import study_figures
 
 
+def check_fit_options(precision: str, device: str, calibration: str) -> None:
+    """What a run or fit is told, refused before any work: bf16 where the hardware lacks it, an unknown calibration."""
+    resolve_precision(precision, device)
+    check_method(calibration)
+
+
 def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu",
                  task: str = "classify", precision: str = "fp32", calibration: str = "none", **params):
     """Run i gets seed + i; nets get the epoch count, device and training precision when given; classifiers

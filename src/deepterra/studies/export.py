@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from ..errors import DeepterraError
-from ..models.onnx import calibrated_graph, write_onnx
+from ..models.onnx import write_onnx
 from ..models.persist import MODEL_JSON, load_model
 
 _SIGNAL_INPUT = ("deepterra.features.streaming.StreamingInputs(meta['input'], meta.get('signals'), meta.get('n_w', 1), "
@@ -49,7 +49,6 @@ def export_model(model_dir: Path, out: Path) -> Path:
            "outputs": ["value"] if regress else ["probabilities", "label"],
            "exported_from": {"folder": str(model_dir),
                              "sha256": json.loads((model_dir / MODEL_JSON).read_text())["sha256"]}}
-    graph = est.to_onnx()
     if est.calibrator_ is not None:
-        graph, doc["calibration"] = calibrated_graph(graph, est.calibrator_), est.calibrator_.to_dict()
-    return write_onnx(graph, json.loads(json.dumps(doc)), out)
+        doc["calibration"] = est.calibrator_.to_dict()
+    return write_onnx(est.to_onnx(), json.loads(json.dumps(doc)), out)

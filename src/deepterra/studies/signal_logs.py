@@ -10,15 +10,15 @@ import numpy as np
 
 from ..data.signals import SignalDataset
 from ..errors import DeepterraError
-from ..models.calibration import DEFAULT as CALIBRATION, check_method
+from ..models.calibration import DEFAULT as CALIBRATION
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
 from ..features.signals import SignalInputs
-from ..models.compute import resolve_precision
 from ..models.persist import save_model
 from ..progress import progress_bar
 from .base import Study
-from .common import Timer, fit_with_progress, make_factory, run_grid, study_document, subsample, warn_svm_cost
+from .common import (Timer, check_fit_options, fit_with_progress, make_factory, run_grid, study_document, subsample,
+                     warn_svm_cost)
 
 
 class SignalLogStudy(Study):
@@ -80,8 +80,7 @@ class SignalLogStudy(Study):
             scheduler: str | None = None, calibration: str = CALIBRATION) -> dict:
         """The results document: every (model, input) under this study's protocol, on the same splits."""
         models, inputs = self._choices(models, inputs)
-        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
-        check_method(calibration)
+        check_fit_options(precision, device, calibration)
         proto = self.protocol(runs, seed)
         with Timer() as timer, Runner(jobs, scheduler) as runner:
             ds = self.load(data)
@@ -121,8 +120,7 @@ class SignalLogStudy(Study):
             show_progress: bool = True, precision: str = "fp32", calibration: str = CALIBRATION) -> Path:
         """Train one model on every sample this study uses and save it with what rebuilds its input."""
         self._choices([model], [input])
-        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
-        check_method(calibration)
+        check_fit_options(precision, device, calibration)
         ds = self.load(data)
         classes = self.classes(ds)
         inp = self.build(ds, input)

@@ -14,17 +14,17 @@ import numpy as np
 
 from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_folder, read_image, square_resize
 from ..errors import DeepterraError
-from ..models.calibration import DEFAULT as CALIBRATION, check_method
+from ..models.calibration import DEFAULT as CALIBRATION
 from ..evaluation.novelty import unknown_score
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
 from ..features.images import INPUTS, image_inputs, input_params
 from ..models.persist import save_model
-from ..models.compute import resolve_precision
 from ..progress import progress_bar
 from . import terrain_map
 from .base import Study, check_names, register_study
-from .common import Timer, fit_with_progress, make_factory, run_grid, score_classes, study_document
+from .common import (Timer, check_fit_options, fit_with_progress, make_factory, run_grid, score_classes,
+                     study_document)
 
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
 MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0")
@@ -83,8 +83,7 @@ class TerrainStudy(Study):
         """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
         result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
         models, inputs = self._choices(models, inputs)
-        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
-        check_method(calibration)
+        check_fit_options(precision, device, calibration)
         pairs = self.pairs(models, inputs)
         if not pairs:
             raise DeepterraError("no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
@@ -116,8 +115,7 @@ class TerrainStudy(Study):
         """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
         in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
         check_names("--model", [model], (*MODELS, terrain_map.MODEL))
-        resolve_precision(precision, device)  # bf16 where the hardware lacks it: refused before any work
-        check_method(calibration)
+        check_fit_options(precision, device, calibration)
         if model == terrain_map.MODEL:
             return terrain_map.fit(data, out, seed=seed, epochs=epochs, color=self.color, device=device,
                                    show_progress=show_progress, batch_size=self.batch_size, precision=precision,
