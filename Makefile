@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/deepterra reproduce --profile quick --out out/demo
+	$(BIN)/deepterra reproduce --profile demo --out out/demo
 
 # One worker per core; a test file stays on one worker (its module fixtures are made once).
 test: $(STAMP)

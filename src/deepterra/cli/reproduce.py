@@ -8,13 +8,12 @@ from typing import Optional
 import typer
 
 from . import app
+from ..studies.profiles import PROFILES
 from .common import OPT_JOBS, OPT_PRECISION, OPT_SCHEDULER
 
 @app.command("reproduce")
 def reproduce_cmd(
-    profile: str = typer.Option("quick", "--profile",
-                                help="quick (every model and input, reduced, minutes on CPU) or paper (exact: hours on "
-                                     "two CPU cores, minutes on a GPU)"),
+    profile: str = typer.Option("quick", "--profile", help="; ".join(f"{p.name} ({p.summary})" for p in PROFILES.values())),
     data: Optional[Path] = typer.Option(None, "--data", help="folder with the public data sets (drive/, ai4mars/, "
                                         "deep-pavements/); default: the simulated testbed and scikit-image textures"),
     out: Path = typer.Option(Path("out/reproduce"), "--out", help="report folder; rerun with the same one to resume"),

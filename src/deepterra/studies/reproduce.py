@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,7 @@ from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
 from . import proprio, slip, terrain
 from .base import STUDIES, get_study
+from .profiles import PROFILES, Profile
 
 SPLITS = ("random", "grouped")
 BEYOND_INPUTS = ("filtered", "raw", "proprio")
@@ -46,38 +46,6 @@ PAPER_CALIBRATION = "none"
 PROPRIO_MODELS = ("svm", "mcs_cnn", "gbm")
 #: The terrain-from-proprioception section also shows the answer smoothed along each drive over this span.
 PROPRIO_SMOOTH = "5s"
-
-
-@dataclass(frozen=True)
-class Profile:
-    name: str
-    slip_runs: int
-    slip_epochs: int
-    slip_max_samples: int
-    terrain_runs: int
-    terrain_epochs: int
-    terrain_per_class: int | None
-    terrain_raw_size: int
-    terrain_batch: int
-    reductions: dict = field(default_factory=dict)
-    proprio_runs: int = 10
-    proprio_max_samples: int | None = None
-
-
-PROFILES = {
-    "paper": Profile("paper", 10, 35, 15000, 10, 35, 100, 128, 100, {"none": "the paper's settings"}),
-    # (beyond the paper, terrain from proprioception: ten runs on every window)
-    "quick": Profile("quick", 10, 15, 4000, 10, 8, 40, 32, 16, {
-        "runs": "10 per study and split, as the paper",
-        "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
-        "terrain": "40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 "
-                   "instead of 128 x 128 (HOG, texture and the embedding still on 128 x 128); batch 16 instead of 100, "
-                   "so that the fewer images still give the nets a few hundred Adadelta steps; dtnet and lite0 in the "
-                   "beyond-the-paper section get the same (their own settings: 128 px, 40 and 12 epochs, batch 64 "
-                   "and 32)",
-        "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
-                   "10 runs on all"}, proprio_runs=3, proprio_max_samples=6000),
-}
 
 
 class FileStore(RunStore):
@@ -258,8 +226,13 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
            "data": provenance, "device": device, "precision": precision, "seed": 0,
            "wall_seconds": time.perf_counter() - t0}
     with staged_dir(out) as stage:
-        figures = _figures(studies, stage / "figures")
-        beyond_figures = _beyond_figures(beyond, stage / "figures")
+        folder = stage / "figures"
+        drawing = _draw_elsewhere([(s, folder / f"{s['study']}-{s['protocol']['split']}") for s in studies]
+                                  + [(s, folder / f"{s['study']}-beyond") for s in beyond])
+        figures = _figures(studies, folder)
+        beyond_figures = _beyond_figures(beyond, [f.result() for f in drawing[len(studies):]])
+        for f in drawing[:len(studies)]:
+            f.result()
         write_json_atomic(stage / "results.json", doc)
         write_report(doc, figures, stage, [(get_study(s["study"]).caption(s), s) for s in beyond], beyond_figures)
     return doc
@@ -293,18 +266,26 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
     p = epochs_figure(curves, "Accuracy vs epochs of the CNNs (raw inputs, random split)", folder / "cnn_epochs.png")
     if p:
         figs.append(("Accuracy vs epochs of the CNNs", p))
-    for s in studies:  # every figure of every study, for the record
-        sub = folder / f"{s['study']}-{s['protocol']['split']}"
-        sub.mkdir(exist_ok=True)
-        study_figures(s, sub)
     return figs
 
 
-def _beyond_figures(beyond: list[dict], folder: Path) -> list[tuple[str, Path]]:
-    """Accuracy bars and reliability of each "beyond the paper" study; the best model's confusion matrix."""
-    figs = []
-    for s in beyond:
-        sub = folder / f"{s['study']}-beyond"
+def _draw_elsewhere(studies: list[tuple[dict, Path]]) -> list:
+    """Every figure of every study (for the record, and the beyond-the-paper section's), each study's into its own
+    folder, drawn in other processes while the caller draws the paper's: matplotlib draws on one core, and a report
+    holds a hundred figures of a few tenths of a second each. Futures of each study's paths. (loky's processes:
+    they start fresh, as the parent holds torch's thread pools, and unlike spawn's they do not rerun the caller's
+    script.)"""
+    from joblib.externals.loky import get_reusable_executor
+
+    for _, sub in studies:
         sub.mkdir(parents=True, exist_ok=True)
-        figs += get_study(s["study"]).report_figures(s, {p.name: p for p in study_figures(s, sub)})
+    pool = get_reusable_executor(max_workers=max(1, min(os.cpu_count() or 1, len(studies))))
+    return [pool.submit(study_figures, s, sub) for s, sub in studies]
+
+
+def _beyond_figures(beyond: list[dict], drawn: list[list[Path]]) -> list[tuple[str, Path]]:
+    """Accuracy bars and reliability of each "beyond the paper" study, from its figures as drawn."""
+    figs = []
+    for s, paths in zip(beyond, drawn):
+        figs += get_study(s["study"]).report_figures(s, {p.name: p for p in paths})
     return figs

@@ -12,7 +12,9 @@ slip into classes (``target="class"``) or keeps it as the regression target (``t
 
 from __future__ import annotations
 
+import copy
 import csv
+import functools
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -110,6 +112,20 @@ def _names(n_thresholds: int) -> tuple[str, ...]:
 SIMULATED = "sim"  # the embedded default: the simulated single-wheel testbed, ten runs, seed 0
 
 
+@functools.cache
+def _simulated() -> SignalDataset:
+    """The embedded default, simulated once a process (``reproduce`` loads it for three sections)."""
+    from ..sim.presets import SOILS, WHEELS
+    from ..sim.testbed import simulate
+
+    with tempfile.TemporaryDirectory(prefix="deepterra-sim-") as tmp:
+        simulate(Path(tmp) / "single-wheel", SOILS["mars-drift"], WHEELS["msl"], runs=10, seed=0)
+        ds = load_signal_dataset(Path(tmp) / "single-wheel")
+    ds.name = "single-wheel-sim"
+    ds.source = "simulated single-wheel testbed (mars-drift, msl wheel, 10 runs, seed 0)"
+    return ds
+
+
 def run_label_agreement(slip: np.ndarray, runs: np.ndarray, classes: SlipClasses) -> float:
     """Share of samples whose class is that of their run's median slip: how far per-sample labels agree with
     the run they belong to, an upper bound for an estimator that sees each run as one steady condition."""
@@ -145,15 +161,7 @@ class SlipStudy(SignalLogStudy):
     def load(self, data, everything: bool = False) -> SignalDataset:
         """A data set by name or path; ``"sim"`` simulates the single-wheel testbed with its defaults."""
         if str(data) == SIMULATED:
-            from ..sim.presets import SOILS, WHEELS
-            from ..sim.testbed import simulate
-
-            with tempfile.TemporaryDirectory(prefix="deepterra-sim-") as tmp:
-                simulate(Path(tmp) / "single-wheel", SOILS["mars-drift"], WHEELS["msl"], runs=10, seed=0)
-                ds = load_signal_dataset(Path(tmp) / "single-wheel")
-            ds.name = "single-wheel-sim"
-            ds.source = "simulated single-wheel testbed (mars-drift, msl wheel, 10 runs, seed 0)"
-            return ds
+            return copy.deepcopy(_simulated())
         return load_signal_dataset(data, self.mapping, require_slip=not everything)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
