@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import run_cli
+from deepterra.evaluation.runner import DASK_PROBABILITY_BOUND, Runner
 from test_determinism import _without_timings
 
 ARGS = ["--models", "svm,dnn", "--inputs", "window", "--runs", "2", "--epochs", "2", "--seed", "3",
@@ -18,21 +19,40 @@ def _results(log_folder, out, capsys, monkeypatch, *extra):
     return _without_timings(json.loads((out / "results.json").read_text()))["results"]
 
 
+def _net_probabilities(seed: int) -> np.ndarray:
+    """A DNN and a CNN-1D fitted on fixed windows in whatever process runs this: their probabilities."""
+    from deepterra.models import create
+
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((400, 4, 32)).astype(np.float32)
+    y = (X[:, 0, :8].mean(1) > 0).astype(int) + (X[:, 1].std(1) > 1)
+    return np.stack([create(name, n_classes=3, epochs=2, random_state=seed).fit(X, y).predict_proba(X)
+                     for name in ("dnn", "cnn1d")])
+
+
 def test_jobs_and_a_dask_cluster_give_the_serial_results(log_folder, tmp_path, capsys, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     serial = _results(log_folder, tmp_path / "serial", capsys, monkeypatch)
     assert _results(log_folder, tmp_path / "jobs", capsys, monkeypatch, "--jobs", "2") == serial
+    probabilities = list(Runner().map(_net_probabilities, range(2)))
+    with Runner(jobs=2) as runner:  # local processes: the same bytes
+        assert all(np.array_equal(a, b) for a, b in zip(runner.map(_net_probabilities, range(2)), probabilities))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         dask = _results(log_folder, tmp_path / "dask", capsys, monkeypatch, "--scheduler", cluster.scheduler_address)
-    # the classical models give the same bytes; a net trained in a Dask worker the same predictions, with
-    # probabilities that can differ in the 7th digit (seen once in CI), so ECE and losses only agree closely
+        with Runner(scheduler=cluster.scheduler_address) as runner:
+            in_workers = list(runner.map(_net_probabilities, range(2)))
+    # a net's probabilities from a Dask worker: within the bound the README gives (equal bytes on most machines)
+    gap = max(float(np.abs(a - b).max()) for a, b in zip(in_workers, probabilities))
+    assert gap <= DASK_PROBABILITY_BOUND, f"a net's probabilities from a Dask worker differ by {gap:.2e}"
+    # the classical models give the same bytes; the nets the same predictions and ECE within the bound
     for mine, theirs in zip(dask, serial):
         if mine["model"] == "svm":
             assert mine == theirs
         else:
             assert mine["accuracies"] == theirs["accuracies"] and mine["confusion"] == theirs["confusion"]
             assert mine["runs"][0].keys() == theirs["runs"][0].keys()
-            assert np.allclose([r["ece"] for r in mine["runs"]], [r["ece"] for r in theirs["runs"]], rtol=1e-5)
+            assert np.allclose([r["ece"] for r in mine["runs"]], [r["ece"] for r in theirs["runs"]], rtol=0,
+                               atol=DASK_PROBABILITY_BOUND)
 
 
 @pytest.mark.parametrize("extra, message", [(["--jobs", "0"], "--jobs 0: expected a whole number"),

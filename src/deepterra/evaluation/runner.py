@@ -1,8 +1,8 @@
 """Where the protocol's runs execute: one after the other, in ``jobs`` local processes (joblib's loky), or on a
 Dask distributed cluster (``scheduler``). The runs are independent and each is seeded by its number, and every
-worker keeps the parent's thread count, so for a fixed seed local processes give the serial run's results; in a
-Dask worker a net's probabilities can differ in the 7th digit (its predictions do not), cause not yet found
-(seen once; not the thread count, a non-main thread, denormal flushing or input alignment, which were tried).
+worker keeps the parent's thread count, so for a fixed seed local processes give the serial run's results, and a
+Dask worker the same answers, with a net's probabilities within :data:`DASK_PROBABILITY_BOUND` of them (README,
+"Processes and clusters": what differs in a Dask worker, and what was ruled out).
 
     with Runner(jobs=2) as runner:                   # or Runner(scheduler="tcp://host:8786")
         for record in runner.map(fit_and_score, tasks):  # in task order, as each finishes
@@ -14,6 +14,10 @@ from __future__ import annotations
 from typing import Callable, Iterable, Iterator
 
 from ..errors import DeepterraError
+
+#: How far a net's class probabilities from a Dask worker may lie from the serial run's (equal bytes on most
+#: machines; once, in CI, the 7th digit); tested against a two-worker ``LocalCluster``.
+DASK_PROBABILITY_BOUND = 1e-5
 
 
 def _in_worker(fn: Callable, task, threads: int):
