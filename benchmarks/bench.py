@@ -13,6 +13,9 @@
     .venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
                                                          # none / temperature / isotonic on each study's leak-free
                                                          # split: the default calibration (calibration.py)
+    .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
+                                                         # from ../shared/data: wall time, and the sets it writes
+                                                         # against the team's copies (fetch.py)
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ ONNX = sys.argv[1:2] == ["onnx"]
 PRETRAINED = sys.argv[1:2] == ["pretrained"]
 PROPRIO = sys.argv[1:2] == ["proprio"]
 CALIBRATION = sys.argv[1:2] == ["calibration"]
-STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION  # every core, in a module of its own
+FETCH = sys.argv[1:2] == ["fetch"]
+STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH  # every core, in a module of its own
 if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
@@ -128,6 +132,8 @@ if __name__ == "__main__":
         runs = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 3
         if TRAIN:
             import_module("train").run(as_json="--json" in sys.argv)
+        elif FETCH:
+            import_module("fetch").run(as_json="--json" in sys.argv)
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif CALIBRATION:

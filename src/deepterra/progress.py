@@ -8,7 +8,8 @@ import time
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (BarColumn, DownloadColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn, TransferSpeedColumn)
 
 
 class _Silent:
@@ -29,17 +30,20 @@ class _Lines(_Silent):
     def __init__(self, stream):
         self.stream, self.tasks, self.t0 = stream, {}, time.perf_counter()
 
-    def add_task(self, description, total=None, **k):
-        self.tasks[len(self.tasks)] = {"description": description, "total": total, "completed": 0.0, "shown": 0}
+    def add_task(self, description, total=None, step=1, **k):
+        """``step``: how much of the task a line stands for (a run; or bytes, a twentieth of a download)."""
+        self.tasks[len(self.tasks)] = {"description": description, "total": total, "completed": 0.0, "shown": 0,
+                                       "step": step}
         return len(self.tasks) - 1
 
     def update(self, task, completed=None, advance=None, description=None, **k):
         t = self.tasks[task]
         t["description"] = description or t["description"]
         t["completed"] = completed if completed is not None else t["completed"] + (advance or 0)
-        done = int(t["completed"] + 1e-9)
-        if done > t["shown"]:
-            t["shown"] = done
+        steps = int(t["completed"] / t["step"] + 1e-9)
+        if steps > t["shown"]:
+            t["shown"] = steps
+            done = int(t["completed"] + 1e-9)
             total = f"/{t['total']:g}" if t["total"] else ""
             print(f"{t['description']}: {done}{total} done ({time.perf_counter() - self.t0:.0f} s)", file=self.stream,
                   flush=True)
@@ -49,9 +53,9 @@ class _Lines(_Silent):
 
 
 @contextmanager
-def progress_bar(enabled: bool = True):
+def progress_bar(enabled: bool = True, transfer: bool = False):
     """A rich Progress on stderr where it is a terminal, finished steps as lines where it is not; a no-op object
-    when disabled."""
+    when disabled. ``transfer``: the tasks count bytes (shown as sizes and a speed)."""
     if not enabled:
         yield _Silent()
         return
@@ -59,6 +63,7 @@ def progress_bar(enabled: bool = True):
         yield _Lines(sys.stderr)
         return
     console = Console(file=sys.stderr)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+    counts = (DownloadColumn(), TransferSpeedColumn()) if transfer else (MofNCompleteColumn(),)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), *counts,
                   TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=console) as bar:
         yield bar

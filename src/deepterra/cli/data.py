@@ -96,3 +96,46 @@ def sim_calibrate(
         typer.echo(f"{wheel}: held-out drawbar pull RMSE {t['drawbar_pull']['rmse']:.2f} N, R² {t['drawbar_pull']['r2']:.2f}; "
                    f"sinkage RMSE {1000 * t['sinkage']['rmse']:.1f} mm, R² {t['sinkage']['r2']:.2f} (n = {r['n_test']})")
     typer.echo(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")
+
+
+@data_app.command("fetch")
+def fetch_cmd(
+    names: list[str] = typer.Argument(..., help="data sets: drive, borealtc, ai4mars, deep-pavements, "
+                                                "cmu-single-wheel, or all"),
+    out: Path = typer.Option(..., "--out", help="data root: each set into OUT/<set>, the upstream files kept in "
+                                                "OUT/.upstream (a rerun fetches only what is missing or corrupt)"),
+    mirror: Optional[str] = typer.Option(None, "--mirror", help="base URL of a mirror in the raw-file layout "
+                                         "(OWNER/REPO/COMMIT/PATH); default $DEEPTERRA_MIRROR, else GitHub's raw files"),
+    workers: int = typer.Option(8, "--workers", help="parallel downloads"),
+    subset: str = typer.Option("all", "--subset", help="all (every file upstream) or team (the fixed draws of "
+                               "../shared/data: 3,600 AI4Mars images, 150 per deep-pavements class, 24 CMU trials, "
+                               "3 in 4 BorealTC experiments; DRIVE whole)"),
+    quiet: bool = typer.Option(False, "--quiet"),
+):
+    """The public data sets from their upstream repositories, each file pinned to a commit and a SHA-256, written
+    in the layout the loaders read (--data OUT/drive, reproduce --data OUT)."""
+    from ..data.fetch import fetch
+    from ..progress import progress_bar
+
+    with progress_bar(not quiet, transfer=True) as bar:
+        summary = fetch(names, out, mirror=mirror, workers=workers, bar=bar, subset=subset)
+    for row in summary:
+        typer.echo(f"{row['folder']}: {row['files']:,} files, {row['bytes'] / 2**20:.1f} MiB "
+                   f"({row['downloaded']:,} of {row['upstream_files']:,} upstream files downloaded); "
+                   f"licence: {row['licence']}")
+
+
+@data_app.command("check")
+def check_cmd(
+    root: Path = typer.Argument(..., help="a data root written by deepterra data fetch"),
+    names: Optional[list[str]] = typer.Argument(None, help="the sets to check (default: every set fetched there)"),
+):
+    """Verify a fetched data root: upstream files against the registry, converted files against what fetch wrote."""
+    from ..data.fetch import check
+
+    problems = check(root, names or None)
+    for line in problems:
+        typer.echo(line, err=True)
+    if problems:
+        raise DeepterraError(f"{root}: {len(problems)} problem(s) found (listed above)")
+    typer.echo(f"{root}: every file intact")
