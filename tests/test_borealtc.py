@@ -169,12 +169,14 @@ def test_the_shared_borealtc_loads_whole(borealtc_dir):
 
 def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_path):
     from deepterra.report.document import write_report
+    from deepterra.report.figures import study_figures
     from deepterra.studies.proprio import ProprioStudy
     from deepterra.studies.reproduce import _beyond_figures
 
     proprio = ProprioStudy(window=100, stride=25)
     study = proprio.run(boreal, models=["gbm"], runs=1, show_progress=False)
-    figures = _beyond_figures([study], tmp_path / "figures")
+    (tmp_path / "figures").mkdir()
+    figures = _beyond_figures([study], [study_figures(study, tmp_path / "figures")])
     assert any("confusion matrix of GBM (proprio)" in cap for cap, _ in figures)
     doc = {"studies": [], "beyond": [study], "profile": {"name": "quick", "reductions": {}},
            "machine": {"cpu": "cpu", "cores": 2, "gpu": None}, "versions": {}, "data": {}, "device": "cpu", "seed": 0,

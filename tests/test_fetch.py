@@ -3,7 +3,6 @@ AI4Mars split (../shared/data/upstream-samples), and small files the test writes
 
 from __future__ import annotations
 
-import csv
 import functools
 import gzip
 import hashlib

@@ -3,6 +3,7 @@ output folder."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -12,6 +13,15 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import DataError, DeepterraError
+
+
+def sha256_file(path: Path) -> str:
+    """The SHA-256 of a file's bytes, read a MiB at a time."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 DATA_ENV = "DEEPTERRA_DATA"
 

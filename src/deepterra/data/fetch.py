@@ -24,7 +24,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import DeepterraError
-from ..paths import atomic_open, staged_dir
+from ..paths import atomic_open, sha256_file, staged_dir
 
 BASE_URL = "https://raw.githubusercontent.com"
 MIRROR_ENV = "DEEPTERRA_MIRROR"
@@ -58,16 +58,8 @@ def registry(names: list[str] | None = None) -> list[Upstream]:
     return [f for f in files if names is None or f.set in names]
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _intact(path: Path, file: Upstream) -> bool:
-    return path.is_file() and path.stat().st_size == file.size and sha256(path) == file.sha256
+    return path.is_file() and path.stat().st_size == file.size and sha256_file(path) == file.sha256
 
 
 class _FileProgress:
@@ -109,7 +101,9 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
                            downloader=pooch.HTTPDownloader(progressbar=progress, timeout=60), progressbar=False)
         except requests.RequestException as exc:
             raise DeepterraError(f"{url}: cannot download ({type(exc).__name__}: {exc})") from None
-        except ValueError as exc:  # pooch: the downloaded file's hash is not the registry's
+        except ValueError as exc:  # pooch: the downloaded file's hash is not the registry's (or a malformed URL)
+            if "hash" not in str(exc):
+                raise DeepterraError(f"{url}: cannot download ({exc})") from None
             raise DeepterraError(f"{url}: the SHA-256 differs from the registry's {file.sha256} ({file.set}); "
                                  "nothing kept") from None
         except OSError as exc:
@@ -366,18 +360,27 @@ def fetch(names: list[str], out: Path, mirror: str | None = None, workers: int =
             files = kind.subset(files, out / UPSTREAM)
         fetched += download(files, out, base, workers, bar)
         target = out / name
-        with staged_dir(target) as stage:
-            SETS[name].convert(out / UPSTREAM, files, stage)
-            written = [(str(p.relative_to(stage)), p.stat().st_size, sha256(p))
-                       for p in sorted(stage.rglob("*")) if p.is_file()]
-            with atomic_open(_record(out, name)) as fh:  # what check verifies: the upstream files, then ours
-                fh.write("where\tpath\tbytes\tsha256\n")
-                fh.writelines(f"upstream\t{f.key}\t{f.size}\t{f.sha256}\n" for f in files)
-                fh.writelines(f"converted\t{rel}\t{size}\t{digest}\n" for rel, size, digest in written)
+        try:
+            written = _convert(kind, files, out, target)
+        except OSError as exc:  # a full disk, a folder not writable: nothing of the set is left half-written
+            raise DeepterraError(f"{exc.filename or target}: cannot write ({exc.strerror or exc})") from None
         summary.append({"set": name, "upstream_files": len(files), "downloaded": fetched,
                         "files": len(written), "bytes": sum(size for _, size, _ in written),
-                        "licence": SETS[name].licence, "folder": str(target)})
+                        "licence": kind.licence, "folder": str(target)})
     return summary
+
+
+def _convert(kind: PublicSet, files: list[Upstream], out: Path, target: Path) -> list[tuple[str, int, str]]:
+    """``kind``'s conversion staged beside ``target`` and moved in whole, with the record check reads."""
+    with staged_dir(target) as stage:
+        kind.convert(out / UPSTREAM, files, stage)
+        written = [(str(p.relative_to(stage)), p.stat().st_size, sha256_file(p))
+                   for p in sorted(stage.rglob("*")) if p.is_file()]
+        with atomic_open(_record(out, kind.name)) as fh:  # what check verifies: the upstream files, then ours
+            fh.write("where\tpath\tbytes\tsha256\n")
+            fh.writelines(f"upstream\t{f.key}\t{f.size}\t{f.sha256}\n" for f in files)
+            fh.writelines(f"converted\t{rel}\t{size}\t{digest}\n" for rel, size, digest in written)
+    return written
 
 
 def check(root: Path, names: list[str] | None = None) -> list[str]:
@@ -410,7 +413,7 @@ def check(root: Path, names: list[str] | None = None) -> list[str]:
         for rel, r in sorted(recorded.items()):
             if rel not in present:
                 problems.append(f"{folder / rel}: missing")
-            elif sha256(folder / rel) != r["sha256"]:
+            elif sha256_file(folder / rel) != r["sha256"]:
                 problems.append(f"{folder / rel}: corrupt (differs from what fetch wrote)")
         problems += [f"{folder / rel}: extra (not written by fetch)" for rel in sorted(present - set(recorded))]
     return problems

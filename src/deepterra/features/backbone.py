@@ -13,7 +13,6 @@ texture; ``models.pretrained`` fine-tunes the same network.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import math
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ import torch
 from torch import nn
 
 from ..errors import DeepterraError
+from ..paths import sha256_file
 
 #: Lite's input scaling, (pixel - 127) / 128 on 0..255, as TensorFlow trained it (ImageNet's channel statistics
 #: also work, less confidently: BENCHMARKS.md).
@@ -173,19 +173,11 @@ def weights_file(name: str) -> Path:
     path = Path(found.origin).parent / spec.file
     if not path.is_file():
         raise DeepterraError(f"{path}: missing from the package {spec.package}; reinstall it")
-    digest = _sha256(path)
+    digest = sha256_file(path)
     if digest != spec.sha256:
         raise DeepterraError(f"{path}: SHA-256 {digest}, expected {spec.sha256} (package {spec.package}); "
                              f"reinstall it")
     return path
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def imagenet_state(name: str = "lite0") -> dict[str, torch.Tensor]:

@@ -14,16 +14,13 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import DeepterraError
+from ..paths import sha256_file
 from ..provenance import versions
 from .calibration import calibrator_from_dict
 from .registry import create
 
 MODEL_JSON = "model.json"
 FORMAT = 2  # 2: content hashes
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _doc_hash(doc: dict) -> str:
@@ -42,7 +39,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
         doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
                "params": model.get_params(), "input_shape": list(model.input_shape_), "meta": meta,
                "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
-               "files": {p.name: _sha256(p) for p in sorted(stage.iterdir()) if p.is_file()}, "versions": versions()}
+               "files": {p.name: sha256_file(p) for p in sorted(stage.iterdir()) if p.is_file()}, "versions": versions()}
         doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
         doc["sha256"] = _doc_hash(doc)
         (stage / MODEL_JSON).write_text(json.dumps(doc, indent=2) + "\n")
@@ -68,7 +65,7 @@ def verify(folder: Path, doc: dict) -> None:
         path = folder / name
         if not path.is_file():
             raise DeepterraError(f"{path}: missing; expected the file model.json records")
-        if _sha256(path) != digest:
+        if sha256_file(path) != digest:
             raise DeepterraError(f"{path}: content differs from the hash in model.json (edited, truncated or swapped "
                                  "for another model's): refit or restore the folder")
 

@@ -28,7 +28,7 @@ from ..evaluation.runner import Runner
 from ..models import create
 from ..models.calibration import DEFAULT as CALIBRATION
 from ..models.compute import resolve_precision
-from ..paths import claim, staged_dir, write_json_atomic
+from ..paths import claim, sha256_file, staged_dir, write_json_atomic
 from ..provenance import versions
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
@@ -63,10 +63,6 @@ class FileStore(RunStore):
 
     def put(self, model, input, run, record):
         write_json_atomic(self._path(model, input, run), record.to_dict())
-
-
-def _sha(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def machine() -> dict:
@@ -168,7 +164,7 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
             if not (data / sub).exists():
                 raise DeepterraError(f"{data}: missing {sub}/ (expected the layout of the public data folder; see README)")
         slip_data = data / "drive"
-        provenance["drive"] = {"source": str(slip_data), "sha256": _sha(slip_data / "manifest.csv")}
+        provenance["drive"] = {"source": str(slip_data), "sha256": sha256_file(slip_data / "manifest.csv")}
         t11 = out / "data" / "terrain11"
         if not (t11 / "manifest.csv").exists():
             from ..data.terrain11 import build_terrain11
@@ -176,15 +172,15 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
             build_terrain11(data / "ai4mars", data / "deep-pavements", t11, per_class=prof.terrain_per_class,
                             seed=0, skip_bad=True)
         terrain_data, terrain_name = t11, "terrain11"
-        provenance["ai4mars"] = {"source": str(data / "ai4mars"), "sha256": _sha(data / "ai4mars" / "manifest.csv")}
+        provenance["ai4mars"] = {"source": str(data / "ai4mars"), "sha256": sha256_file(data / "ai4mars" / "manifest.csv")}
         if (data / "borealtc").exists():
-            provenance["borealtc"] = {"source": str(data / "borealtc"), "sha256": _sha(data / "borealtc" / "manifest.csv")}
+            provenance["borealtc"] = {"source": str(data / "borealtc"), "sha256": sha256_file(data / "borealtc" / "manifest.csv")}
     else:
         slip_data = slip.SIMULATED
         provenance["single-wheel-sim"] = {"source": "deepterra data simulate single-wheel (mars-drift, msl, 10 runs, seed 0)",
                                           "sha256": hashlib.sha256(__version__.encode()).hexdigest()}
         terrain_data, terrain_name = textures_folder(out / "data" / "textures"), "skimage-textures"
-    provenance[terrain_name] = {"source": str(terrain_data), "sha256": _sha(terrain_data / "manifest.csv")}
+    provenance[terrain_name] = {"source": str(terrain_data), "sha256": sha256_file(terrain_data / "manifest.csv")}
 
     settings = {"deepterra": __version__, "profile": prof.__dict__, "device": device, "precision": precision,
                 "data": provenance, "seed": 0, "calibration": {"paper": PAPER_CALIBRATION, "beyond": CALIBRATION}}
