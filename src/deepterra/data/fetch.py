@@ -88,9 +88,12 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
     import pooch
     import requests
 
+    if not isinstance(workers, int) or workers < 1:
+        raise DeepterraError(f"--workers {workers}: expected a whole number of downloads at a time, 1 or more")
     pooch.get_logger().setLevel("WARNING")
     missing = [f for f in files if not _intact(root / UPSTREAM / f.key, f)]
-    task = bar.add_task("downloading", total=sum(f.size for f in missing), step=max(1, sum(f.size for f in missing) // 20)) if bar else None
+    size = sum(f.size for f in missing)
+    task = bar.add_task("downloading", total=size, step=max(1, size // 20)) if bar and missing else None
 
     def one(file: Upstream) -> None:
         target = root / UPSTREAM / file.key
@@ -109,9 +112,14 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
         except OSError as exc:
             raise DeepterraError(f"{target}: cannot write ({exc.strerror or exc})") from None
 
-    with ThreadPoolExecutor(max(1, workers)) as pool:
-        for future in [pool.submit(one, f) for f in missing]:
-            future.result()
+    with ThreadPoolExecutor(workers) as pool:
+        futures = [pool.submit(one, f) for f in missing]
+        try:
+            for future in futures:
+                future.result()
+        except BaseException:  # the first failure ends the fetch: what is still queued is not started
+            pool.shutdown(cancel_futures=True)
+            raise
     return len(missing)
 
 
