@@ -41,7 +41,7 @@ def test_jobs_and_a_dask_cluster_give_the_serial_results(log_folder, tmp_path, c
         dask = _results(log_folder, tmp_path / "dask", capsys, monkeypatch, "--scheduler", cluster.scheduler_address)
         with Runner(scheduler=cluster.scheduler_address) as runner:
             in_workers = list(runner.map(_net_probabilities, range(2)))
-    # a net's probabilities from a Dask worker: within the bound the README gives (equal bytes on most machines)
+    # a net's probabilities from a Dask worker: within the bound the README gives (equal bytes on the machines measured so far)
     gap = max(float(np.abs(a - b).max()) for a, b in zip(in_workers, probabilities))
     assert gap <= DASK_PROBABILITY_BOUND, f"a net's probabilities from a Dask worker differ by {gap:.2e}"
     # the classical models give the same bytes; the nets the same predictions and ECE within the bound

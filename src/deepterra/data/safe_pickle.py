@@ -17,7 +17,11 @@ import pickle
 from pathlib import Path
 
 import numpy as np
-from numpy._core import multiarray, numeric
+
+try:
+    from numpy._core import multiarray, numeric
+except ImportError:  # NumPy 1
+    from numpy.core import multiarray, numeric
 
 from ..errors import DeepterraError
 
