@@ -124,8 +124,8 @@ def fit_with_progress(est, X, y, label: str, show_progress: bool, groups=None):
     return est
 
 
-#: Training sets above this many samples get an up-front estimate of the RBF SVM's time (its fit grows with about
-#: the square of the samples).
+#: Training sets above this many samples get an up-front estimate of the RBF SVM's time: its fit grows with about
+#: the square of the samples, and each answer with its support vectors, which grow with them.
 SVM_ESTIMATE_ABOVE = 10_000
 SVM_PROBE = 2_000
 
@@ -133,8 +133,8 @@ SVM_PROBE = 2_000
 def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, splits,
                   option: str = "--max-samples", calibration: str = "none") -> float | None:
     """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
-    runs take, scaled with the square of the training side (and the probe fit a calibration adds); the estimate in
-    minutes, or None."""
+    runs take: the fit scaled with the square of each run's training side, the answers (test side, and the held-out
+    part a calibration probes) with the training side times their number; the estimate in minutes, or None."""
     import warnings
 
     from ..errors import DeepterraWarning
@@ -144,20 +144,29 @@ def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y
     if not svm or n_train <= SVM_ESTIMATE_ABOVE:
         return None
     rng = np.random.default_rng(0)
-    probe = rng.choice(n_train, SVM_PROBE, replace=False)
+    order = rng.permutation(len(y))
+    probe, others = order[:SVM_PROBE], order[SVM_PROBE:2 * SVM_PROBE]
     seconds = 0.0
     for kind in svm:
         est = create("svm", n_classes=int(y.max()) + 1, **EVALUATION_PARAMS["svm"])
         X = inputs[kind]
         t0 = time.perf_counter()
         est.fit(X[probe], y[probe])
-        seconds += (time.perf_counter() - t0) * (n_train / SVM_PROBE) ** 2 * len(splits)
-    if calibration != "none":  # the probe fits on the inner training part first
-        seconds *= 1 + (1 - CALIBRATION_FRACTION) ** 2
+        fit = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        est.predict_proba(X[others])
+        answer = (time.perf_counter() - t0) / len(others)  # one window, against the probe's support vectors
+        for tr, te in splits:
+            scale = len(tr) / SVM_PROBE
+            seconds += fit * scale ** 2 + answer * scale * len(te)
+            if calibration != "none":  # the probe fits on the inner part first and answers its held-out part
+                inner = 1 - CALIBRATION_FRACTION
+                seconds += fit * (inner * scale) ** 2 + answer * inner * scale * CALIBRATION_FRACTION * len(tr)
     minutes = seconds / 60
     warnings.warn(DeepterraWarning(
         f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "
-        f"{len(splits)} runs (timed on {SVM_PROBE:,}, scaled with the square); {option} bounds it"))
+        f"{len(splits)} runs (timed on {SVM_PROBE:,}: fits scaled with the square, answers with the training side); "
+        f"{option} bounds it"))
     return minutes
 
 
