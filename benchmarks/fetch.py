@@ -70,13 +70,15 @@ def run(as_json: bool = False) -> dict:
     shared = _shared()
     with tempfile.TemporaryDirectory(prefix="deepterra-fetch-bench-") as tmp:
         tmp = Path(tmp)
-        served, left = [], {}
+        served, left, registry_sizes = [], {}, {}
         for name, kind in fx.SETS.items():
             files = fx.registry([name])
             index = [f for f in files if f.path in kind.index]
             for f in index:
                 _place(tmp / "mirror", f, _team_bytes(shared, f))
             team = kind.subset(files, tmp / "mirror") if kind.subset else files
+            registry_sizes[name] = {"all": (len(files), sum(f.size for f in files)),  # what the registry pins
+                                    "team": (len(team), sum(f.size for f in team))}
             for f in team:
                 data = _team_bytes(shared, f)
                 if data is None:
@@ -84,11 +86,7 @@ def run(as_json: bool = False) -> dict:
                     continue
                 _place(tmp / "mirror", f, data)
                 served.append(f)
-        registry = tmp / "registry.tsv.gz"
-        with gzip.open(registry, "wt", encoding="utf-8") as fh:
-            fh.write("set\trepo\tcommit\tpath\tbytes\tsha256\n")
-            fh.writelines(f"{f.set}\t{f.repo}\t{f.commit}\t{f.path}\t{f.size}\t{f.sha256}\n" for f in served)
-        fx.REGISTRY = registry
+        fx.REGISTRY = fx.write_registry(served, tmp / "registry.tsv.gz")
         server = http.server.ThreadingHTTPServer(("127.0.0.1", 0),
                                                  functools.partial(_Quiet, directory=str(tmp / "mirror")))
         threading.Thread(target=server.serve_forever, daemon=True).start()
@@ -105,7 +103,8 @@ def run(as_json: bool = False) -> dict:
             server.shutdown()
         compared = {name: _compare(tmp / "root" / name, shared / name) for name in fx.SETS}
     doc = {"wall_seconds": wall, "rerun_seconds": rerun, "rerun_downloaded": sum(r["downloaded"] for r in again),
-           "sets": summary, "left_out_of_mirror": left, "compared_with_team_copy": compared}
+           "sets": summary, "left_out_of_mirror": left, "compared_with_team_copy": compared,
+           "registry": registry_sizes}
     if as_json:
         print(json.dumps(doc, indent=2))
     else:
@@ -118,6 +117,10 @@ def run(as_json: bool = False) -> dict:
             print(f"| {row['set']} | {row['files']:,} | {row['bytes'] / 2**20:.1f} | {row['upstream_files']:,} "
                   f"({left.get(row['set'], 0):,}) | {c['equal_bytes']:,} | {c['equal_content']:,} | {c['differ']} "
                   f"({', '.join(c['differ_examples'])}) | {c['only_fetched']:,} | {c['only_team']:,} | {row['licence']} |")
+        print("\n| set | registry: team's subset | registry: all |\n|---|---|---|")
+        for name, r in registry_sizes.items():
+            print(f"| {name} | {r['team'][0]:,} files, {r['team'][1] / 2**20:.1f} MiB | "
+                  f"{r['all'][0]:,} files, {r['all'][1] / 2**20:.1f} MiB |")
     return doc
 
 

@@ -4,7 +4,6 @@ AI4Mars split (../shared/data/upstream-samples), and small files the test writes
 from __future__ import annotations
 
 import functools
-import gzip
 import hashlib
 import http.server
 import pickle
@@ -40,13 +39,10 @@ class _Mirror:
         target = self.folder / repo / commit / path
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(data)
-        self.rows.append([set_name, repo, commit, path, str(len(data)), registry_sha or _sha(data)])
+        self.rows.append(fetch_module.Upstream(set_name, repo, commit, path, len(data), registry_sha or _sha(data)))
 
     def registry(self, path: Path) -> Path:
-        with gzip.open(path, "wt", encoding="utf-8") as fh:
-            fh.write("set\trepo\tcommit\tpath\tbytes\tsha256\n")
-            fh.writelines("\t".join(r) + "\n" for r in self.rows)
-        return path
+        return fetch_module.write_registry(self.rows, path)
 
 
 class _QuietHandler(http.server.SimpleHTTPRequestHandler):

@@ -58,6 +58,14 @@ def registry(names: list[str] | None = None) -> list[Upstream]:
     return [f for f in files if names is None or f.set in names]
 
 
+def write_registry(files: list[Upstream], path: Path) -> Path:
+    """``files`` as a registry :func:`registry` reads (a mirror's own, for instance)."""
+    with gzip.open(path, "wt", encoding="utf-8") as fh:
+        fh.write("set\trepo\tcommit\tpath\tbytes\tsha256\n")
+        fh.writelines(f"{f.set}\t{f.repo}\t{f.commit}\t{f.path}\t{f.size}\t{f.sha256}\n" for f in files)
+    return Path(path)
+
+
 def _intact(path: Path, file: Upstream) -> bool:
     return path.is_file() and path.stat().st_size == file.size and sha256_file(path) == file.sha256
 
@@ -182,20 +190,32 @@ def _drive(src: Path, files: list[Upstream], stage: Path) -> None:
 BOREALTC_TERRAINS = ("ASPHALT", "FLOORING", "ICE", "SANDY_LOAM", "SNOW")  # MIXED/ holds no one terrain: no label
 
 
+BOREALTC_README = "data/borealtc/README.md"
+
+
+def _borealtc_stream(f: Upstream) -> tuple[str, str, str] | None:
+    """(terrain, experiment, imu or pro) of a BorealTC stream file, ``data/borealtc/<TERRAIN>/<kind>_<NN>.csv``."""
+    parts = f.path.split("/")
+    if len(parts) == 4 and parts[:2] == ["data", "borealtc"] and parts[3][:4] in ("imu_", "pro_"):
+        return parts[2], parts[3][4:-4], parts[3][:3]
+    return None
+
+
 def _borealtc(src: Path, files: list[Upstream], stage: Path) -> None:
     pairs: dict[tuple[str, str], dict] = {}
     for f in files:
         path = src / f.key
         if f.path == "LICENSE":
             shutil.copyfile(path, stage / "LICENSE")
-        elif f.path.endswith("/README.md"):
+        elif f.path == BOREALTC_README:
             shutil.copyfile(path, stage / "README.upstream.md")
-        elif (parts := f.path.split("/"))[-2] in BOREALTC_TERRAINS and parts[-1][:4] in ("imu_", "pro_"):
-            terrain, name = parts[-2], parts[-1]
+        elif (stream := _borealtc_stream(f)) and stream[0] in BOREALTC_TERRAINS:
+            terrain, experiment, kind = stream
             data = path.read_bytes()
-            _write(stage / terrain / f"{name}.gz", _gzip_bytes(data))
+            name = f"{terrain}/{Path(f.path).name}.gz"
+            _write(stage / name, _gzip_bytes(data))
             rows = max(0, data.count(b"\n") - 1 + (0 if data.endswith(b"\n") else 1))
-            pairs.setdefault((terrain, name[4:-4]), {})[name[:3]] = (f"{terrain}/{name}.gz", rows)
+            pairs.setdefault((terrain, experiment), {})[kind] = (name, rows)
     lines = ["terrain,experiment,imu,pro,imu_rows,pro_rows"]
     for (terrain, exp), kinds in sorted(pairs.items()):
         if {"imu", "pro"} <= set(kinds):
@@ -247,13 +267,13 @@ def _ai4mars(src: Path, files: list[Upstream], stage: Path) -> None:
     if not isinstance(split, dict) or not {"train_ids", "val_ids"} <= set(split):
         raise DeepterraError(f"{split_file}: expected a dict with train_ids and val_ids")
     rows = ["id,image,mask,split"]
+    (stage / "images").mkdir()
+    (stage / "masks").mkdir()
     for part in ("train", "val"):
         for image_id in split[f"{part}_ids"]:
             image, mask = by_path.get(f"data/images_256/{image_id}.jpg"), by_path.get(f"data/masks_256/{image_id}.png")
             if image is None or mask is None:
                 continue
-            (stage / "images").mkdir(exist_ok=True)
-            (stage / "masks").mkdir(exist_ok=True)
             shutil.copyfile(image, stage / "images" / image.name)
             shutil.copyfile(mask, stage / "masks" / mask.name)
             rows.append(f"{image_id},images/{image.name},masks/{mask.name},{part}")
@@ -300,15 +320,13 @@ def _cmu_subset(files, root):
 
 
 def _borealtc_subset(files, root):
-    """Three in four of each terrain's experiments (both files of each)."""
+    """Three in four of each terrain's experiments (both files of each), the licence and the README."""
     experiments: dict[str, set[str]] = {}
-    for f in files:
-        if len(parts := f.path.split("/")) == 4 and parts[1] == "borealtc" and parts[-1][:4] in ("imu_", "pro_"):
-            experiments.setdefault(parts[2], set()).add(parts[-1][4:-4])
-    chosen = set().union(*(_draw([f"{t}/{e}" for e in exps], round(0.75 * len(exps)), "borealtc")
-                           for t, exps in experiments.items()))
-    return _by(files, lambda f: not f.path.startswith("data/") or f"{f.path.split('/')[2]}/{f.path.split('/')[-1][4:-4]}"
-               in chosen or f.path.endswith("README.md"))
+    for stream in filter(None, map(_borealtc_stream, files)):
+        experiments.setdefault(stream[0], set()).add(f"{stream[0]}/{stream[1]}")
+    chosen = set().union(*(_draw(list(exps), round(0.75 * len(exps)), "borealtc") for exps in experiments.values()))
+    return _by(files, lambda f: f"{s[0]}/{s[1]}" in chosen if (s := _borealtc_stream(f))
+               else f.path in ("LICENSE", BOREALTC_README))
 
 
 @dataclass(frozen=True)
