@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test fuzz install clean
+.PHONY: demo test format fuzz install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,9 +17,16 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/deepterra reproduce --profile demo --out out/demo
 
-# One worker per core; a test file stays on one worker (its module fixtures are made once).
+# Lint and format checked first (ruff; `make format` rewrites); then one worker per core, a test file on one
+# worker (its module fixtures are made once).
 test: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix src tests benchmarks
+	$(BIN)/ruff format src tests benchmarks
 
 # Every loader fuzzed with a larger budget than `make test` gives it (tests/test_fuzz.py; minutes).
 fuzz: $(STAMP)

@@ -1,21 +1,21 @@
 """deepterra benchmarks: each figure is a ratio against a baseline measured in the same run.
 
-    .venv/bin/python benchmarks/bench.py                 # one core: simulator, features, on-robot latency (Markdown)
-    .venv/bin/python benchmarks/bench.py train [--json]  # every core: training samples/s of the paper's nets,
-                                                         # against Keras where '.[bench]' is installed
-    .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
-                                                         # latency on one core in ONNX Runtime (export.py)
-    .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json] ...
-                                                         # the pretrained backbone's defaults on colour terrain-11,
-                                                         # and maps on AI4Mars (pretrained.py)
-    .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
-                                                         # BorealTC drives: candidates and smoothing (proprio.py)
-    .venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
-                                                         # none / temperature / isotonic on each study's leak-free
-                                                         # split: the default calibration (calibration.py)
-    .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
-                                                         # from ../shared/data: wall time, and the sets it writes
-                                                         # against the team's copies (fetch.py)
+.venv/bin/python benchmarks/bench.py                 # one core: simulator, features, on-robot latency (Markdown)
+.venv/bin/python benchmarks/bench.py train [--json]  # every core: training samples/s of the paper's nets,
+                                                     # against Keras where '.[bench]' is installed
+.venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
+                                                     # latency on one core in ONNX Runtime (export.py)
+.venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json] ...
+                                                     # the pretrained backbone's defaults on colour terrain-11,
+                                                     # and maps on AI4Mars (pretrained.py)
+.venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
+                                                     # BorealTC drives: candidates and smoothing (proprio.py)
+.venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
+                                                     # none / temperature / isotonic on each study's leak-free
+                                                     # split: the default calibration (calibration.py)
+.venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
+                                                     # from ../shared/data: wall time, and the sets it writes
+                                                     # against the team's copies (fetch.py)
 """
 
 from __future__ import annotations
@@ -71,22 +71,42 @@ def main():
     t_direct = best_of(lambda: solve_sinkage(load, s, soil, wheel), 2) / n  # per sample
     table = WheelTable.build(soil, wheel, load=(110, 1650), slip=(-0.05, 0.99))
     t_table = best_of(lambda: table(np.tile(s, 500), np.tile(load, 500))) / (500 * n)
-    rows.append(("simulate 10 runs x 130 s at 100 Hz (1 kHz inside), one core", f"{t_sim:.2f} s",
-                 f"{1300 / t_sim:.0f}x real time"))
-    rows.append(("terramechanics look-up per sample: table vs direct solve", f"{t_table * 1e9:.0f} ns vs "
-                 f"{t_direct * 1e6:.0f} us", f"{t_direct / t_table:.0f}x faster"))
+    rows.append(
+        (
+            "simulate 10 runs x 130 s at 100 Hz (1 kHz inside), one core",
+            f"{t_sim:.2f} s",
+            f"{1300 / t_sim:.0f}x real time",
+        )
+    )
+    rows.append(
+        (
+            "terramechanics look-up per sample: table vs direct solve",
+            f"{t_table * 1e9:.0f} ns vs {t_direct * 1e6:.0f} us",
+            f"{t_direct / t_table:.0f}x faster",
+        )
+    )
     z, dp, tq, _ = solve_sinkage(load, s, soil, wheel)
     zt, dpt, tt = table(s, load)
-    rows.append(("table error (2,000 random slip/load points), max abs. error / range",
-                 f"torque {np.abs(tt - tq).max() / np.ptp(tq):.1e}, DP {np.abs(dpt - dp).max() / np.ptp(dp):.1e}, "
-                 f"sinkage {np.abs(zt - z).max() / np.ptp(z):.1e}", "—"))
+    rows.append(
+        (
+            "table error (2,000 random slip/load points), max abs. error / range",
+            f"torque {np.abs(tt - tq).max() / np.ptp(tq):.1e}, DP {np.abs(dpt - dp).max() / np.ptp(dp):.1e}, "
+            f"sinkage {np.abs(zt - z).max() / np.ptp(z):.1e}",
+            "—",
+        )
+    )
 
     # 2. Sliding variance: O(n) running sums vs a per-sample window loop.
     x = rng.standard_normal(20000)
     t_fast = best_of(lambda: sliding_variance(x, 50))
-    t_naive = best_of(lambda: np.array([x[max(0, i - 49):i + 1].var() for i in range(len(x))]), 1)
-    rows.append(("sliding variance, 20,000 samples, N_w = 50: running sums vs loop", f"{t_fast * 1e3:.2f} ms vs "
-                 f"{t_naive * 1e3:.0f} ms", f"{t_naive / t_fast:.0f}x faster"))
+    t_naive = best_of(lambda: np.array([x[max(0, i - 49) : i + 1].var() for i in range(len(x))]), 1)
+    rows.append(
+        (
+            "sliding variance, 20,000 samples, N_w = 50: running sums vs loop",
+            f"{t_fast * 1e3:.2f} ms vs {t_naive * 1e3:.0f} ms",
+            f"{t_naive / t_fast:.0f}x faster",
+        )
+    )
 
     # 3. On-robot latency: one sample through a trained model, against the 10 ms period of a 100 Hz log.
     y = rng.integers(0, 3, 3000)
@@ -96,8 +116,13 @@ def main():
         est = create(name, **params).fit(X, y)
         one = X[:1]
         lat = np.median([best_of(lambda: est.predict_proba(one), 1) for _ in range(200)])
-        rows.append((f"latency, one sample, {name} ({'window 32 x 4' if len(shape) > 1 else '4 features'})",
-                     f"{lat * 1e3:.2f} ms", f"{0.010 / lat:.0f}x inside a 10 ms (100 Hz) budget"))
+        rows.append(
+            (
+                f"latency, one sample, {name} ({'window 32 x 4' if len(shape) > 1 else '4 features'})",
+                f"{lat * 1e3:.2f} ms",
+                f"{0.010 / lat:.0f}x inside a 10 ms (100 Hz) budget",
+            )
+        )
 
     # 4. Terrain from images: one 128 px colour frame through dtnet against the paper's CNN1, and a whole 256 x 256
     #    AI4Mars-sized frame mapped by dtseg (weights do not change the cost; each net is fitted for one epoch).
@@ -109,15 +134,26 @@ def main():
         est = create(name, n_classes=11, epochs=1, batch_size=8).fit(frames, labels)
         est.predict_proba(one)
         lat[name] = np.median([best_of(lambda: est.predict_proba(one), 1) for _ in range(30)])
-    rows.append(("latency, one 128 px colour frame, dtnet vs the paper's CNN1, one core",
-                 f"{lat['dtnet'] * 1e3:.2f} ms vs {lat['cnn1'] * 1e3:.1f} ms", f"{lat['cnn1'] / lat['dtnet']:.0f}x faster"))
-    seg = create("dtseg", epochs=1, batch_size=4).fit(rng.random((8, 256, 256)).astype(np.float32),
-                                                      rng.integers(0, 4, (8, 256, 256)).astype(np.uint8))
+    rows.append(
+        (
+            "latency, one 128 px colour frame, dtnet vs the paper's CNN1, one core",
+            f"{lat['dtnet'] * 1e3:.2f} ms vs {lat['cnn1'] * 1e3:.1f} ms",
+            f"{lat['cnn1'] / lat['dtnet']:.0f}x faster",
+        )
+    )
+    seg = create("dtseg", epochs=1, batch_size=4).fit(
+        rng.random((8, 256, 256)).astype(np.float32), rng.integers(0, 4, (8, 256, 256)).astype(np.uint8)
+    )
     frame = rng.random((1, 256, 256)).astype(np.float32)
     seg.predict(frame)
     t_map = np.median([best_of(lambda: seg.predict(frame), 1) for _ in range(20)])
-    rows.append(("latency, one 256 x 256 frame mapped by dtseg (every pixel), one core", f"{t_map * 1e3:.1f} ms",
-                 f"{0.100 / t_map:.1f}x inside a 100 ms budget"))
+    rows.append(
+        (
+            "latency, one 256 x 256 frame mapped by dtseg (every pixel), one core",
+            f"{t_map * 1e3:.1f} ms",
+            f"{0.100 / t_map:.1f}x inside a 100 ms budget",
+        )
+    )
 
     print("| what | measured | ratio |\n|---|---|---|")
     for r in rows:
@@ -138,16 +174,24 @@ if __name__ == "__main__":
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif CALIBRATION:
             studies = sys.argv[sys.argv.index("--studies") + 1].split(",") if "--studies" in sys.argv else None
-            import_module("calibration").run(as_json="--json" in sys.argv, runs=runs,
-                                             **({"studies": tuple(studies)} if studies else {}))
+            import_module("calibration").run(
+                as_json="--json" in sys.argv, runs=runs, **({"studies": tuple(studies)} if studies else {})
+            )
         elif PRETRAINED:
             stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency", "openset", "maps")) or (
-                "embed", "recipe", "latency")
-            encoders = sys.argv[sys.argv.index("--encoders") + 1].split(",") if "--encoders" in sys.argv else (
-                "dtnet", "lite0")
+                "embed",
+                "recipe",
+                "latency",
+            )
+            encoders = (
+                sys.argv[sys.argv.index("--encoders") + 1].split(",")
+                if "--encoders" in sys.argv
+                else ("dtnet", "lite0")
+            )
             epochs = int(sys.argv[sys.argv.index("--epochs") + 1]) if "--epochs" in sys.argv else None
-            import_module("pretrained").run(as_json="--json" in sys.argv, stages=stages, runs=runs, encoders=encoders,
-                                            epochs=epochs)
+            import_module("pretrained").run(
+                as_json="--json" in sys.argv, stages=stages, runs=runs, encoders=encoders, epochs=epochs
+            )
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")
             import_module("export").run(as_json="--json" in sys.argv, stages=stages)

@@ -40,8 +40,15 @@ def _slip():
     ds = study.load("drive")
     inp = study.build(ds, "proprio")
     y = study.labels(inp, study.classes(ds))
-    return ("DRIVE by session, GBM · proprio, --label step", "gbm", {}, inp.X, y, study.groups(inp),
-            study.protocol(RUNS_ANY, 0).splits)
+    return (
+        "DRIVE by session, GBM · proprio, --label step",
+        "gbm",
+        {},
+        inp.X,
+        y,
+        study.groups(inp),
+        study.protocol(RUNS_ANY, 0).splits,
+    )
 
 
 def _proprio():
@@ -51,8 +58,15 @@ def _proprio():
     ds = study.load("borealtc")
     inp = study.build(ds, "proprio")
     y = study.labels(inp, study.classes(ds))
-    return ("BorealTC by experiment, GBM · proprio", "gbm", MODEL_PARAMS["gbm"], inp.X, y, study.groups(inp),
-            study.protocol(RUNS_ANY, 0).splits)
+    return (
+        "BorealTC by experiment, GBM · proprio",
+        "gbm",
+        MODEL_PARAMS["gbm"],
+        inp.X,
+        y,
+        study.groups(inp),
+        study.protocol(RUNS_ANY, 0).splits,
+    )
 
 
 def _terrain():
@@ -64,13 +78,21 @@ def _terrain():
     root = data_root()
     with tempfile.TemporaryDirectory(prefix="deepterra-bench-") as tmp:
         folder = Path(tmp) / "t11-rgb"
-        build_terrain11(root / "ai4mars", root / "deep-pavements", folder, per_class=100, seed=0, skip_bad=True,
-                        color="rgb")
+        build_terrain11(
+            root / "ai4mars", root / "deep-pavements", folder, per_class=100, seed=0, skip_bad=True, color="rgb"
+        )
         study = TerrainStudy(color="rgb")
         ds = study.load(folder)
         X = image_inputs(ds.images, "embed", None)
-    return ("colour terrain-11 by source image, LOGREG · embed", "logreg", {}, X, np.asarray(ds.labels),
-            np.asarray(ds.groups), Protocol(split="grouped").splits)
+    return (
+        "colour terrain-11 by source image, LOGREG · embed",
+        "logreg",
+        {},
+        X,
+        np.asarray(ds.labels),
+        np.asarray(ds.groups),
+        Protocol(split="grouped").splits,
+    )
 
 
 def _scores(y, proba, majority) -> dict:
@@ -110,25 +132,36 @@ def measure(name: str, runs: int) -> dict:
         rows["isotonic"].append(_scores(y[te], Isotonic().fit(*held).transform(raw), majority))
         rows["temperature, no refit"].append(_scores(y[te], temperature.transform(raw_probe), majority))
         print(f"  {name} run {i + 1}/{len(splits)}: T = {temperature.temperature:.2f}", file=sys.stderr)
-    out = {"title": title, "n_samples": int(len(y)), "runs": len(splits), "seconds": {k: float(np.mean(v)) for k, v in seconds.items()},
-           "rows": {}}
+    out = {
+        "title": title,
+        "n_samples": int(len(y)),
+        "runs": len(splits),
+        "seconds": {k: float(np.mean(v)) for k, v in seconds.items()},
+        "rows": {},
+    }
     for label, per_run in rows.items():
-        out["rows"][label] = {k: (float(np.mean([r[k] for r in per_run])), float(np.std([r[k] for r in per_run])))
-                              for k in per_run[0]}
+        out["rows"][label] = {
+            k: (float(np.mean([r[k] for r in per_run])), float(np.std([r[k] for r in per_run]))) for k in per_run[0]
+        }
     return out
 
 
 def _markdown(results: list[dict]) -> str:
     lines = []
     for res in results:
-        lines += [f"**{res['title']}** ({res['n_samples']:,} samples, {res['runs']} runs; a fit on the inner 80 % "
-                  f"{res['seconds']['inner fit']:.1f} s, on the whole training side {res['seconds']['refit']:.1f} s)", "",
-                  "| calibration | accuracy % | balanced % | macro-F1 | majority % | ECE | NLL | surest 50 % |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"**{res['title']}** ({res['n_samples']:,} samples, {res['runs']} runs; a fit on the inner 80 % "
+            f"{res['seconds']['inner fit']:.1f} s, on the whole training side {res['seconds']['refit']:.1f} s)",
+            "",
+            "| calibration | accuracy % | balanced % | macro-F1 | majority % | ECE | NLL | surest 50 % |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for label, r in res["rows"].items():
-            lines.append(f"| {label} | {100 * r['accuracy'][0]:.1f} ± {100 * r['accuracy'][1]:.1f} | "
-                         f"{100 * r['balanced_accuracy'][0]:.1f} | {r['macro_f1'][0]:.3f} | {100 * r['majority'][0]:.1f} | "
-                         f"{r['ece'][0]:.3f} ± {r['ece'][1]:.3f} | {r['nll'][0]:.3f} | {100 * r['surest_50'][0]:.1f} |")
+            lines.append(
+                f"| {label} | {100 * r['accuracy'][0]:.1f} ± {100 * r['accuracy'][1]:.1f} | "
+                f"{100 * r['balanced_accuracy'][0]:.1f} | {r['macro_f1'][0]:.3f} | {100 * r['majority'][0]:.1f} | "
+                f"{r['ece'][0]:.3f} ± {r['ece'][1]:.3f} | {r['nll'][0]:.3f} | {100 * r['surest_50'][0]:.1f} |"
+            )
         lines.append("")
     return "\n".join(lines)
 

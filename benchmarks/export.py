@@ -22,12 +22,25 @@ import numpy as np
 
 from deepterra.paths import data_root
 
-SLIP = (("svm", "filtered"), ("mlp", "filtered"), ("dnn", "filtered"), ("cnn1d", "window"), ("gbm", "proprio"),
-        ("tcn", "proprio"))
+SLIP = (
+    ("svm", "filtered"),
+    ("mlp", "filtered"),
+    ("dnn", "filtered"),
+    ("cnn1d", "window"),
+    ("gbm", "proprio"),
+    ("tcn", "proprio"),
+)
 PROPRIO = ("gbm", "mcs_cnn")
 #: Image nets train one epoch (a CNN1 epoch on the 1,350 photos takes minutes on two cores).
-TERRAIN = (("svm", "hog"), ("mlp30", "hog"), ("mlp15x15", "texture"), ("dnn", "raw"), ("cnn1", "raw"),
-           ("cnn2", "raw"), ("dtnet", "raw"))
+TERRAIN = (
+    ("svm", "hog"),
+    ("mlp30", "hog"),
+    ("mlp15x15", "texture"),
+    ("dnn", "raw"),
+    ("cnn1", "raw"),
+    ("cnn2", "raw"),
+    ("dtnet", "raw"),
+)
 EPOCHS = 2
 
 
@@ -37,7 +50,7 @@ def _compare(folder_model, onnx_model, X, batch: int = 256) -> dict:
     diff, same, over, n = 0.0, 0, 0, len(X)
     regress = folder_model.task == "regress"
     for i in range(0, n, batch):
-        answer = (lambda m: m.predict(X[i:i + batch])) if regress else (lambda m: m.predict_proba(X[i:i + batch]))
+        answer = (lambda m: m.predict(X[i : i + batch])) if regress else (lambda m: m.predict_proba(X[i : i + batch]))
         a, b = answer(folder_model), answer(onnx_model)
         gap = np.abs(a - b).reshape(len(a), -1).max(axis=1)
         diff, over = max(diff, float(gap.max())), over + int((gap > 1e-4).sum())
@@ -63,8 +76,15 @@ def _signal_parity(study, data, cases, tmp: Path, data_name: str) -> list[dict]:
     for model, kind in cases:
         folder, path = _fit_and_export(study, data, model, kind, tmp)
         est, _, inp, _ = study.model_inputs(folder, data)
-        rows.append({"study": study.name, "data": data_name, "model": model, "input": kind,
-                     **_compare(est, load_model(path)[0], inp.X)})
+        rows.append(
+            {
+                "study": study.name,
+                "data": data_name,
+                "model": model,
+                "input": kind,
+                **_compare(est, load_model(path)[0], inp.X),
+            }
+        )
     return rows
 
 
@@ -79,8 +99,15 @@ def _terrain_parity(data: Path, tmp: Path) -> list[dict]:
     for model, kind in TERRAIN:
         folder, path = _fit_and_export(study, data, model, kind, tmp, epochs=1)
         X = image_inputs(images.images, kind)
-        rows.append({"study": "terrain", "data": data.name, "model": model, "input": kind,
-                     **_compare(load_model(folder)[0], load_model(path)[0], X, batch=64)})
+        rows.append(
+            {
+                "study": "terrain",
+                "data": data.name,
+                "model": model,
+                "input": kind,
+                **_compare(load_model(folder)[0], load_model(path)[0], X, batch=64),
+            }
+        )
     return rows
 
 
@@ -103,9 +130,16 @@ def _map_parity(data: Path, tmp: Path) -> dict:
     answers = [(a.predict_proba(f[None]), b.predict_proba(f[None])) for f in frames]  # (1, classes, H, W) each
     gaps = [float(np.abs(pa - pb).max()) for pa, pb in answers]
     same = float(np.mean([(pa.argmax(1) == pb.argmax(1)).mean() for pa, pb in answers]))
-    return {"study": "terrain-map", "data": data.name, "model": "dtseg", "input": "frame",
-            "max_probability_difference": max(gaps), "same_class": same,
-            "over_1e-4": sum(g > 1e-4 for g in gaps), "n": len(frames)}  # frames: same_class is the share of pixels
+    return {
+        "study": "terrain-map",
+        "data": data.name,
+        "model": "dtseg",
+        "input": "frame",
+        "max_probability_difference": max(gaps),
+        "same_class": same,
+        "over_1e-4": sum(g > 1e-4 for g in gaps),
+        "n": len(frames),
+    }  # frames: same_class is the share of pixels
 
 
 def _median_seconds(fn, repeat: int) -> float:
@@ -159,9 +193,11 @@ def _frame_latency() -> list[dict]:
 
     rng = np.random.default_rng(0)
     rows = []
-    cases = (("dtnet", (128, 128, 3), 11, {"study": "terrain", "classes": [f"c{i}" for i in range(11)]}),
-             ("cnn1", (128, 128, 3), 11, {"study": "terrain", "classes": [f"c{i}" for i in range(11)]}),
-             ("dtseg", (256, 256), 4, {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"]}))
+    cases = (
+        ("dtnet", (128, 128, 3), 11, {"study": "terrain", "classes": [f"c{i}" for i in range(11)]}),
+        ("cnn1", (128, 128, 3), 11, {"study": "terrain", "classes": [f"c{i}" for i in range(11)]}),
+        ("dtseg", (256, 256), 4, {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"]}),
+    )
     with tempfile.TemporaryDirectory() as tmp:
         for name, shape, k, meta in cases:
             X = rng.random((16, *shape)).astype(np.float32)
@@ -172,17 +208,24 @@ def _frame_latency() -> list[dict]:
             one = X[:1]
             torch.set_num_threads(1)
             est.predict_proba(one), onnx_model.predict_proba(one)
-            rows.append({"model": name, "frame": "x".join(map(str, shape)),
-                         "pytorch_ms": 1e3 * _median_seconds(lambda: est.predict_proba(one), 30),
-                         "onnx_ms": 1e3 * _median_seconds(lambda: onnx_model.predict_proba(one), 30)})
+            rows.append(
+                {
+                    "model": name,
+                    "frame": "x".join(map(str, shape)),
+                    "pytorch_ms": 1e3 * _median_seconds(lambda: est.predict_proba(one), 30),
+                    "onnx_ms": 1e3 * _median_seconds(lambda: onnx_model.predict_proba(one), 30),
+                }
+            )
     return rows
 
 
 def _parity_row(r: dict) -> str:
     diff = r.get("max_probability_difference", r.get("max_value_difference"))
     same, what = (f"{100 * r['same_class']:.2f} %", "") if "same_class" in r else ("—", " (regressor: slip value)")
-    return (f"| {r['study']} | {r['data']} | {r['model']}{what} | {r['input']} | {diff:.1e} | {r['over_1e-4']:,} | {same} "
-            f"| {r['n']:,} |")
+    return (
+        f"| {r['study']} | {r['data']} | {r['model']}{what} | {r['input']} | {diff:.1e} | {r['over_1e-4']:,} | {same} "
+        f"| {r['n']:,} |"
+    )
 
 
 def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) -> dict:
@@ -194,7 +237,10 @@ def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) 
     from deepterra.studies.slip import SlipStudy
 
     root = data_root()
-    have = (lambda name: root is not None and (root / name).exists())
+
+    def have(name):
+        return root is not None and (root / name).exists()
+
     result = {"parity": [], "slip_latency": [], "frame_latency": []}
     show = (lambda line: None) if as_json else print
     slip_data = "drive" if have("drive") else "sim"
@@ -202,14 +248,26 @@ def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if "parity" in stages:
-            show("| study | data | model | input | largest probability difference | samples over 1e-4 | same class | "
-                 "samples |\n|---|---|---|---|---|---|---|---|")
-            jobs = [lambda: _signal_parity(slip, slip_data, SLIP, tmp, slip_data),
-                    lambda: _signal_parity(SlipStudy(target="slip", max_samples=15000), slip_data,
-                                           [("gbm", "proprio")], tmp / "regress", slip_data)]
+            show(
+                "| study | data | model | input | largest probability difference | samples over 1e-4 | same class | "
+                "samples |\n|---|---|---|---|---|---|---|---|"
+            )
+            jobs = [
+                lambda: _signal_parity(slip, slip_data, SLIP, tmp, slip_data),
+                lambda: _signal_parity(
+                    SlipStudy(target="slip", max_samples=15000),
+                    slip_data,
+                    [("gbm", "proprio")],
+                    tmp / "regress",
+                    slip_data,
+                ),
+            ]
             if have("borealtc"):
-                jobs.append(lambda: _signal_parity(ProprioStudy(max_samples=4000), "borealtc",
-                                                   [(m, "proprio") for m in PROPRIO], tmp, "borealtc"))
+                jobs.append(
+                    lambda: _signal_parity(
+                        ProprioStudy(max_samples=4000), "borealtc", [(m, "proprio") for m in PROPRIO], tmp, "borealtc"
+                    )
+                )
             if have("deep-pavements"):
                 jobs.append(lambda: _terrain_parity(root / "deep-pavements", tmp))
             if have("ai4mars"):
@@ -226,15 +284,21 @@ def run(as_json: bool = False, stages: tuple[str, ...] = ("parity", "latency")) 
             torch.set_num_threads(1)
             result["slip_latency"] = _slip_latency(tmp, slip_data, slip)
             result["frame_latency"] = _frame_latency()
-            show("\n| slip model | input | update, in-process | update, ONNX Runtime | ONNX model call alone |\n"
-                 "|---|---|---|---|---|")
+            show(
+                "\n| slip model | input | update, in-process | update, ONNX Runtime | ONNX model call alone |\n"
+                "|---|---|---|---|---|"
+            )
             for r in result["slip_latency"]:
-                show(f"| {r['model']} | {r['input']} | {r['update_in_process_us']:.0f} µs | {r['update_onnx_us']:.0f} µs "
-                     f"| {r['onnx_model_call_us']:.0f} µs |")
+                show(
+                    f"| {r['model']} | {r['input']} | {r['update_in_process_us']:.0f} µs | {r['update_onnx_us']:.0f} µs "
+                    f"| {r['onnx_model_call_us']:.0f} µs |"
+                )
             show("\n| net | frame | PyTorch | ONNX Runtime | ratio |\n|---|---|---|---|---|")
             for r in result["frame_latency"]:
-                show(f"| {r['model']} | {r['frame']} | {r['pytorch_ms']:.2f} ms | {r['onnx_ms']:.2f} ms | "
-                     f"{r['pytorch_ms'] / r['onnx_ms']:.1f}x |")
+                show(
+                    f"| {r['model']} | {r['frame']} | {r['pytorch_ms']:.2f} ms | {r['onnx_ms']:.2f} ms | "
+                    f"{r['pytorch_ms'] / r['onnx_ms']:.1f}x |"
+                )
     if as_json:
         print(json.dumps(result, indent=1))
     return result

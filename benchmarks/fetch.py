@@ -48,8 +48,11 @@ def _team_bytes(shared: Path, f: fx.Upstream) -> bytes | None:
         candidates.append(shared / "cmu-single-wheel" / f.path)
     elif f.set == "borealtc":
         rel = f.path.removeprefix("data/borealtc/")
-        candidates += [shared / "borealtc" / f"{rel}.gz", shared / "borealtc" / rel,
-                       shared / "borealtc" / "README.upstream.md" if name == "README.md" else shared / "-"]
+        candidates += [
+            shared / "borealtc" / f"{rel}.gz",
+            shared / "borealtc" / rel,
+            shared / "borealtc" / "README.upstream.md" if name == "README.md" else shared / "-",
+        ]
     elif f.set == "drive" and f.path == "LICENSE":
         candidates.append(shared / "drive" / "LICENSE")
     for path in candidates:
@@ -77,8 +80,10 @@ def run(as_json: bool = False) -> dict:
             for f in index:
                 _place(tmp / "mirror", f, _team_bytes(shared, f))
             team = kind.subset(files, tmp / "mirror") if kind.subset else files
-            registry_sizes[name] = {"all": (len(files), sum(f.size for f in files)),  # what the registry pins
-                                    "team": (len(team), sum(f.size for f in team))}
+            registry_sizes[name] = {
+                "all": (len(files), sum(f.size for f in files)),  # what the registry pins
+                "team": (len(team), sum(f.size for f in team)),
+            }
             for f in team:
                 data = _team_bytes(shared, f)
                 if data is None:
@@ -87,40 +92,57 @@ def run(as_json: bool = False) -> dict:
                 _place(tmp / "mirror", f, data)
                 served.append(f)
         fx.REGISTRY = fx.write_registry(served, tmp / "registry.tsv.gz")
-        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0),
-                                                 functools.partial(_Quiet, directory=str(tmp / "mirror")))
+        server = http.server.ThreadingHTTPServer(
+            ("127.0.0.1", 0), functools.partial(_Quiet, directory=str(tmp / "mirror"))
+        )
         threading.Thread(target=server.serve_forever, daemon=True).start()
         try:
             t0 = time.perf_counter()
-            summary = fx.fetch(list(fx.SETS), tmp / "root", mirror=f"http://127.0.0.1:{server.server_address[1]}",
-                               subset="all")
+            summary = fx.fetch(
+                list(fx.SETS), tmp / "root", mirror=f"http://127.0.0.1:{server.server_address[1]}", subset="all"
+            )
             wall = time.perf_counter() - t0
             t0 = time.perf_counter()
-            again = fx.fetch(list(fx.SETS), tmp / "root", mirror=f"http://127.0.0.1:{server.server_address[1]}",
-                             subset="all")
+            again = fx.fetch(
+                list(fx.SETS), tmp / "root", mirror=f"http://127.0.0.1:{server.server_address[1]}", subset="all"
+            )
             rerun = time.perf_counter() - t0
         finally:
             server.shutdown()
         compared = {name: _compare(tmp / "root" / name, shared / name) for name in fx.SETS}
-    doc = {"wall_seconds": wall, "rerun_seconds": rerun, "rerun_downloaded": sum(r["downloaded"] for r in again),
-           "sets": summary, "left_out_of_mirror": left, "compared_with_team_copy": compared,
-           "registry": registry_sizes}
+    doc = {
+        "wall_seconds": wall,
+        "rerun_seconds": rerun,
+        "rerun_downloaded": sum(r["downloaded"] for r in again),
+        "sets": summary,
+        "left_out_of_mirror": left,
+        "compared_with_team_copy": compared,
+        "registry": registry_sizes,
+    }
     if as_json:
         print(json.dumps(doc, indent=2))
     else:
-        print(f"fetch of the team's subset from a loopback mirror: {wall:.1f} s; a rerun {rerun:.1f} s, "
-              f"{doc['rerun_downloaded']} files downloaded again")
-        print("| set | files | MiB | upstream files served (left out: not recoverable from the team's copy) | "
-              "equal bytes | equal content | differ | only fetched | only team's | licence |\n|---|---|---|---|---|---|---|---|---|---|")
+        print(
+            f"fetch of the team's subset from a loopback mirror: {wall:.1f} s; a rerun {rerun:.1f} s, "
+            f"{doc['rerun_downloaded']} files downloaded again"
+        )
+        print(
+            "| set | files | MiB | upstream files served (left out: not recoverable from the team's copy) | "
+            "equal bytes | equal content | differ | only fetched | only team's | licence |\n|---|---|---|---|---|---|---|---|---|---|"
+        )
         for row in summary:
             c = compared[row["set"]]
-            print(f"| {row['set']} | {row['files']:,} | {row['bytes'] / 2**20:.1f} | {row['upstream_files']:,} "
-                  f"({left.get(row['set'], 0):,}) | {c['equal_bytes']:,} | {c['equal_content']:,} | {c['differ']} "
-                  f"({', '.join(c['differ_examples'])}) | {c['only_fetched']:,} | {c['only_team']:,} | {row['licence']} |")
+            print(
+                f"| {row['set']} | {row['files']:,} | {row['bytes'] / 2**20:.1f} | {row['upstream_files']:,} "
+                f"({left.get(row['set'], 0):,}) | {c['equal_bytes']:,} | {c['equal_content']:,} | {c['differ']} "
+                f"({', '.join(c['differ_examples'])}) | {c['only_fetched']:,} | {c['only_team']:,} | {row['licence']} |"
+            )
         print("\n| set | registry: team's subset | registry: all |\n|---|---|---|")
         for name, r in registry_sizes.items():
-            print(f"| {name} | {r['team'][0]:,} files, {r['team'][1] / 2**20:.1f} MiB | "
-                  f"{r['all'][0]:,} files, {r['all'][1] / 2**20:.1f} MiB |")
+            print(
+                f"| {name} | {r['team'][0]:,} files, {r['team'][1] / 2**20:.1f} MiB | "
+                f"{r['all'][0]:,} files, {r['all'][1] / 2**20:.1f} MiB |"
+            )
     return doc
 
 
@@ -143,6 +165,12 @@ def _compare(mine: Path, theirs: Path) -> dict:
             same_content += 1
         else:
             differ.append(rel)
-    return {"equal_bytes": same_bytes, "equal_content": same_content, "differ": len(differ),
-            "differ_examples": differ[:3], "only_fetched": len(a - b), "only_team": len(b - a),
-            "only_team_examples": sorted(b - a)[:3]}
+    return {
+        "equal_bytes": same_bytes,
+        "equal_content": same_content,
+        "differ": len(differ),
+        "differ_examples": differ[:3],
+        "only_fetched": len(a - b),
+        "only_team": len(b - a),
+        "only_team_examples": sorted(b - a)[:3],
+    }

@@ -33,8 +33,12 @@ import numpy as np
 
 from deepterra.paths import data_root
 
-RECIPES = {"defaults": {}, "batch norms learning their statistics": {"freeze_bn": False},
-           "trained on whole 128 px images": {"crop_size": None}, "backbone at the head's rate": {"backbone_rate": 1.0}}
+RECIPES = {
+    "defaults": {},
+    "batch norms learning their statistics": {"freeze_bn": False},
+    "trained on whole 128 px images": {"crop_size": None},
+    "backbone at the head's rate": {"backbone_rate": 1.0},
+}
 
 
 def _terrain11(tmp: Path):
@@ -44,8 +48,9 @@ def _terrain11(tmp: Path):
     root = data_root()
     if root is None or not (root / "ai4mars").exists():
         sys.exit("benchmarks/pretrained.py: needs the public data (set DEEPTERRA_DATA or place it in ../shared/data)")
-    build_terrain11(root / "ai4mars", root / "deep-pavements", tmp / "t11", per_class=100, seed=0, skip_bad=True,
-                    color="rgb")
+    build_terrain11(
+        root / "ai4mars", root / "deep-pavements", tmp / "t11", per_class=100, seed=0, skip_bad=True, color="rgb"
+    )
     ds = load_image_folder(tmp / "t11", size=128, color="rgb", skip_bad=True)
     return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
 
@@ -64,9 +69,13 @@ def _accuracy(make, X, y, splits, groups=None):
         est.fit(X[tr], y[tr], groups=None if groups is None else groups[tr])
         fits.append(time.perf_counter() - t0)
         accs.append(float((est.predict(X[te]) == y[te]).mean()))
-    return {"accuracy_mean": float(np.mean(accs)), "accuracy_std": float(np.std(accs)), "accuracies": accs,
-            "fit_seconds_mean": float(np.mean(fits)), "majority": float(np.mean(
-                [np.mean(y[te] == np.bincount(y[tr]).argmax()) for tr, te in splits]))}
+    return {
+        "accuracy_mean": float(np.mean(accs)),
+        "accuracy_std": float(np.std(accs)),
+        "accuracies": accs,
+        "fit_seconds_mean": float(np.mean(fits)),
+        "majority": float(np.mean([np.mean(y[te] == np.bincount(y[tr]).argmax()) for tr, te in splits])),
+    }
 
 
 def embed_rows(X, y, groups, runs):
@@ -80,8 +89,9 @@ def embed_rows(X, y, groups, runs):
         seconds = time.perf_counter() - t0
         for name, params in (("logreg", {"C": 0.1}), ("logreg", {"C": 1.0}), ("svm", {"probability": False})):
             res = _accuracy(lambda i: create(name, n_classes=11, random_state=i, **params), E, y, splits)
-            rows.append({"stage": "embed", "size": size, "embed_seconds": seconds, "model": name, "params": params,
-                         **res})
+            rows.append(
+                {"stage": "embed", "size": size, "embed_seconds": seconds, "model": name, "params": params, **res}
+            )
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
@@ -122,11 +132,16 @@ def openset_rows(X, y, groups, runs):
 
     splits, rows = _splits(y, groups, runs), []
     for name, F in (("embed", embed_features(X)), ("texture", texture_features(X))):
-        scores = {"logreg: 1 - max probability": lambda tr, te: unknown_score(
-                      create("logreg", n_classes=11).fit(F[tr], y[tr]).predict_proba(F[te])),
-                  "Mahalanobis, nearest class": lambda tr, te: _mahalanobis(F[tr], y[tr], F[te])}
+        scores = {
+            "logreg: 1 - max probability": lambda tr, te: unknown_score(
+                create("logreg", n_classes=11).fit(F[tr], y[tr]).predict_proba(F[te])
+            ),
+            "Mahalanobis, nearest class": lambda tr, te: _mahalanobis(F[tr], y[tr], F[te]),
+        }
         for k in (1, 5, 10, 20, 50):
-            scores[f"cosine distance to neighbour k = {k}"] = lambda tr, te, k=k: NeighbourDistance(k).fit(F[tr]).score(F[te])
+            scores[f"cosine distance to neighbour k = {k}"] = lambda tr, te, k=k: (
+                NeighbourDistance(k).fit(F[tr]).score(F[te])
+            )
         for label, score in scores.items():
             aurocs = []
             for i, (tr, te) in enumerate(splits):
@@ -134,8 +149,16 @@ def openset_rows(X, y, groups, runs):
                 novel = y[te] == i % 11
                 if 0 < novel.sum() < len(novel):
                     aurocs.append(float(roc_auc_score(novel, score(tr, te))))
-            rows.append({"stage": "openset", "input": name, "score": label, "auroc_mean": float(np.mean(aurocs)),
-                         "auroc_std": float(np.std(aurocs)), "aurocs": aurocs})
+            rows.append(
+                {
+                    "stage": "openset",
+                    "input": name,
+                    "score": label,
+                    "auroc_mean": float(np.mean(aurocs)),
+                    "auroc_std": float(np.std(aurocs)),
+                    "aurocs": aurocs,
+                }
+            )
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
@@ -162,8 +185,12 @@ def latency_rows(X, y):
                 model.predict_proba(one)
                 laps.append(time.perf_counter() - t0)
             times[name] = float(np.median(laps))
-    row = {"stage": "latency", "frame": "128 px colour", "pytorch_ms": times["pytorch"] * 1e3,
-           "onnxruntime_ms": times["onnxruntime"] * 1e3}
+    row = {
+        "stage": "latency",
+        "frame": "128 px colour",
+        "pytorch_ms": times["pytorch"] * 1e3,
+        "onnxruntime_ms": times["onnxruntime"] * 1e3,
+    }
     print(json.dumps(row), file=sys.stderr, flush=True)
     return [row]
 
@@ -187,18 +214,38 @@ def map_rows(encoders, epochs=None):
             fit_seconds = time.perf_counter() - t0
             for frames, ids in (("all val", val.ids), ("leak-free val", leak_free)):
                 t0 = time.perf_counter()
-                m = map_frames(model, [root / manifest.loc[i, "image"] for i in ids], Path(tmp) / f"maps-{encoder}",
-                               masks=root / "masks", show_progress=False)
-                rows.append({"stage": "maps", "encoder": encoder, "epochs": epochs, "frames": frames,
-                             "n_frames": m["n_frames"],
-                             "fit_seconds": fit_seconds, "map_seconds": time.perf_counter() - t0,
-                             "pixel_accuracy": m["pixel_accuracy"], "iou": m["iou"], "miou": m["miou"]})
+                m = map_frames(
+                    model,
+                    [root / manifest.loc[i, "image"] for i in ids],
+                    Path(tmp) / f"maps-{encoder}",
+                    masks=root / "masks",
+                    show_progress=False,
+                )
+                rows.append(
+                    {
+                        "stage": "maps",
+                        "encoder": encoder,
+                        "epochs": epochs,
+                        "frames": frames,
+                        "n_frames": m["n_frames"],
+                        "fit_seconds": fit_seconds,
+                        "map_seconds": time.perf_counter() - t0,
+                        "pixel_accuracy": m["pixel_accuracy"],
+                        "iou": m["iou"],
+                        "miou": m["miou"],
+                    }
+                )
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
 
-def run(as_json: bool = False, stages=("embed", "recipe", "latency"), runs: int = 3, encoders=("dtnet", "lite0"),
-        epochs: int | None = None):
+def run(
+    as_json: bool = False,
+    stages=("embed", "recipe", "latency"),
+    runs: int = 3,
+    encoders=("dtnet", "lite0"),
+    epochs: int | None = None,
+):
     rows = []
     if "maps" in stages:
         rows += map_rows(encoders, epochs)
@@ -223,15 +270,23 @@ def run(as_json: bool = False, stages=("embed", "recipe", "latency"), runs: int 
             continue
         if r["stage"] == "maps":
             iou = ", ".join(f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in r["iou"].items())
-            print(f"| maps | dtseg on {r['encoder']}, {r['frames']} ({r['n_frames']} frames) | pixels "
-                  f"{100 * r['pixel_accuracy']:.1f}, mIoU {r['miou']:.3f} ({iou}) | fit {r['fit_seconds']:.0f}, "
-                  f"map {r['map_seconds']:.1f} |")
+            print(
+                f"| maps | dtseg on {r['encoder']}, {r['frames']} ({r['n_frames']} frames) | pixels "
+                f"{100 * r['pixel_accuracy']:.1f}, mIoU {r['miou']:.3f} ({iou}) | fit {r['fit_seconds']:.0f}, "
+                f"map {r['map_seconds']:.1f} |"
+            )
             continue
         if r["stage"] == "latency":
-            print(f"| latency | {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
-                  f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |")
+            print(
+                f"| latency | {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
+                f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |"
+            )
             continue
         setting = r.get("recipe") or f"{r['size']} px, {r['model']} {r['params']}"
-        seconds = f"fit {r['fit_seconds_mean']:.1f}" + (f", embed {r['embed_seconds']:.1f}" if "embed_seconds" in r else "")
-        print(f"| {r['stage']} | {setting} | {100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} "
-              f"({100 * r['majority']:.1f}) | {seconds} |")
+        seconds = f"fit {r['fit_seconds_mean']:.1f}" + (
+            f", embed {r['embed_seconds']:.1f}" if "embed_seconds" in r else ""
+        )
+        print(
+            f"| {r['stage']} | {setting} | {100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} "
+            f"({100 * r['majority']:.1f}) | {seconds} |"
+        )

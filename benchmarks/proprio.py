@@ -25,9 +25,13 @@ import time
 
 import numpy as np
 
-CANDIDATES = {"defaults": ({}, "raw"), "drive-normalised": ({}, "normalised"), "raw + drive-normalised": ({}, "both"),
-              "16 spectral bands": ({"spectral_bands": 16}, "raw"),
-              "shallower trees": ({"max_leaf_nodes": 15, "learning_rate": 0.05, "max_iter": 300}, "raw")}
+CANDIDATES = {
+    "defaults": ({}, "raw"),
+    "drive-normalised": ({}, "normalised"),
+    "raw + drive-normalised": ({}, "both"),
+    "16 spectral bands": ({"spectral_bands": 16}, "raw"),
+    "shallower trees": ({"max_leaf_nodes": 15, "learning_rate": 0.05, "max_iter": 300}, "raw"),
+}
 HORIZONS = (2.0, 5.0, 10.0, 20.0)
 
 
@@ -83,11 +87,18 @@ def run(as_json: bool = False, runs: int = 3):
             if label == "defaults":
                 for h in HORIZONS:
                     smoothed.setdefault(f"{h:g} s", []).append(
-                        _metrics(y[te], smooth_proba(proba, inp.runs[te], inp.time[te], h).argmax(1)))
+                        _metrics(y[te], smooth_proba(proba, inp.runs[te], inp.time[te], h).argmax(1))
+                    )
                 geometric = smooth_proba(np.log(np.clip(proba, 1e-6, 1)), inp.runs[te], inp.time[te], 5.0)
                 smoothed.setdefault("5 s, geometric mean", []).append(_metrics(y[te], geometric.argmax(1)))
-        row = {"candidate": label, "params": params, "view": view, "fit_seconds_mean": float(np.mean(fits)),
-               **_pooled(per_run), "wrong_drives": dict(sorted(wrong.items()))}
+        row = {
+            "candidate": label,
+            "params": params,
+            "view": view,
+            "fit_seconds_mean": float(np.mean(fits)),
+            **_pooled(per_run),
+            "wrong_drives": dict(sorted(wrong.items())),
+        }
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
         for h, ms in smoothed.items():
@@ -97,14 +108,19 @@ def run(as_json: bool = False, runs: int = 3):
         print(json.dumps(rows, indent=1))
         return
     majority = np.mean([m["majority"] for m in rows[0]["runs"]])
-    print(f"GBM on BorealTC by experiment, the first {runs} grouped splits (majority baseline "
-          f"{100 * majority:.1f} %)\n")
-    print("| candidate | accuracy % | balanced % | macro-F1 | drives under 50 % (times) | fit s |\n|---|---|---|---|---|---|")
+    print(
+        f"GBM on BorealTC by experiment, the first {runs} grouped splits (majority baseline {100 * majority:.1f} %)\n"
+    )
+    print(
+        "| candidate | accuracy % | balanced % | macro-F1 | drives under 50 % (times) | fit s |\n|---|---|---|---|---|---|"
+    )
     for r in rows:
         wrong = ", ".join(f"{g} ({n})" for g, n in r.get("wrong_drives", {}).items()) or "—"
         fit = f"{r['fit_seconds_mean']:.0f}" if "fit_seconds_mean" in r else "—"
-        print(f"| {r['candidate']} | {100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} | "
-              f"{100 * r['balanced_accuracy_mean']:.1f} | {r['macro_f1_mean']:.3f} | {wrong} | {fit} |")
+        print(
+            f"| {r['candidate']} | {100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} | "
+            f"{100 * r['balanced_accuracy_mean']:.1f} | {r['macro_f1_mean']:.3f} | {wrong} | {fit} |"
+        )
 
 
 def _pooled(per_run: list[dict]) -> dict:

@@ -27,19 +27,33 @@ def table(study: dict) -> str:
     open_set = any(r.get("open_set") for r in study["results"])
     head += ["unknown AUROC"] if open_set else []
     head += ["train s/run"]
-    lines = [f"**{study['study']} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
-             + (f" by {pr['group']}" if pr.get("group") else "") + f" · {len(study['results'][0]['accuracies'])} runs "
-             f"· {study['wall_seconds']:.0f} s**", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = [
+        f"**{study['study']} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
+        + (f" by {pr['group']}" if pr.get("group") else "")
+        + f" · {len(study['results'][0]['accuracies'])} runs "
+        f"· {study['wall_seconds']:.0f} s**",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for r in sorted(study["results"], key=lambda r: -r["accuracy_mean"]):
-        row = [r["model"], r["input"], _pm(r, "accuracy"), _pm(r, "balanced_accuracy"), _pm(r, "macro_f1", 1, 3),
-               f"{100 * r['baseline']['accuracy']:.1f}"]
+        row = [
+            r["model"],
+            r["input"],
+            _pm(r, "accuracy"),
+            _pm(r, "balanced_accuracy"),
+            _pm(r, "macro_f1", 1, 3),
+            f"{100 * r['baseline']['accuracy']:.1f}",
+        ]
         row += [_pm(r, k, 1, 3) for k in ("mae", "rmse", "r2")] if regress else [_pm(r, "ece", 1, 3)]
         row += [_pm(r["open_set"], "auroc", 1, 3) if r.get("open_set") else "—"] if open_set else []
         row += [f"{sum(r['train_seconds']) / len(r['train_seconds']):.1f}"]
         lines.append("| " + " | ".join(row) + " |")
         for group, m in zip(r.get("held_out", []), r["runs"]):
-            lines.append(f"| | held out: {group} | {100 * m['accuracy']:.1f} | {100 * m['balanced_accuracy']:.1f} | "
-                         f"{m['macro_f1']:.3f} | | | |" + (" | |" if regress else ""))
+            lines.append(
+                f"| | held out: {group} | {100 * m['accuracy']:.1f} | {100 * m['balanced_accuracy']:.1f} | "
+                f"{m['macro_f1']:.3f} | | | |" + (" | |" if regress else "")
+            )
     return "\n".join(lines)
 
 

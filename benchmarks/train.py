@@ -16,8 +16,12 @@ import numpy as np
 
 #: (net, input shape, classes, training samples per epoch): the paper's shapes; enough samples for a
 #: second-long epoch on two cores.
-NETS = (("cnn1", (128, 128), 11, 300), ("cnn2", (128, 128), 11, 600), ("dnn", (16384,), 11, 4000),
-        ("cnn1d", (100, 4), 3, 20000))
+NETS = (
+    ("cnn1", (128, 128), 11, 300),
+    ("cnn2", (128, 128), 11, 600),
+    ("dnn", (16384,), 11, 4000),
+    ("cnn1d", (100, 4), 3, 20000),
+)
 BATCH = 100
 
 
@@ -45,20 +49,46 @@ def keras_rate(net: str, shape, classes: int, n: int, precision: str) -> float:
     keras.mixed_precision.set_global_policy("mixed_bfloat16" if precision == "bf16" else "float32")
     conv = lambda f: layers.Conv2D(f, 3, activation="relu")  # noqa: E731  (Keras' 'valid' default, as the paper)
     body = {
-        "cnn1": lambda: [layers.Reshape((*shape, 1)), conv(32), conv(32), conv(64), conv(64), layers.MaxPooling2D(2),
-                         layers.Dropout(0.25), layers.Flatten(), layers.Dense(100, activation="relu")],
-        "cnn2": lambda: [layers.Reshape((*shape, 1)), conv(32), conv(32), layers.MaxPooling2D(2), conv(64), conv(64),
-                         layers.MaxPooling2D(2), layers.Dropout(0.35), layers.Flatten(),
-                         layers.Dense(100, activation="relu")],
+        "cnn1": lambda: [
+            layers.Reshape((*shape, 1)),
+            conv(32),
+            conv(32),
+            conv(64),
+            conv(64),
+            layers.MaxPooling2D(2),
+            layers.Dropout(0.25),
+            layers.Flatten(),
+            layers.Dense(100, activation="relu"),
+        ],
+        "cnn2": lambda: [
+            layers.Reshape((*shape, 1)),
+            conv(32),
+            conv(32),
+            layers.MaxPooling2D(2),
+            conv(64),
+            conv(64),
+            layers.MaxPooling2D(2),
+            layers.Dropout(0.35),
+            layers.Flatten(),
+            layers.Dense(100, activation="relu"),
+        ],
         "dnn": lambda: [layers.Dense(100, activation="sigmoid")],
-        "cnn1d": lambda: [layers.Conv1D(128, 3, padding="same", activation="relu"),
-                          layers.Conv1D(64, 3, padding="same", activation="relu"),
-                          layers.Conv1D(32, 3, padding="same", activation="relu"), layers.MaxPooling1D(2),
-                          layers.Dropout(0.1), layers.Flatten(), layers.Dense(100, activation="relu")],
+        "cnn1d": lambda: [
+            layers.Conv1D(128, 3, padding="same", activation="relu"),
+            layers.Conv1D(64, 3, padding="same", activation="relu"),
+            layers.Conv1D(32, 3, padding="same", activation="relu"),
+            layers.MaxPooling1D(2),
+            layers.Dropout(0.1),
+            layers.Flatten(),
+            layers.Dense(100, activation="relu"),
+        ],
     }[net]()
     model = keras.Sequential([keras.Input(shape), *body, layers.Dense(classes, activation="softmax", dtype="float32")])
-    model.compile(optimizer=keras.optimizers.Adadelta(learning_rate=1.0, rho=0.95, epsilon=1e-7),
-                  loss="sparse_categorical_crossentropy", metrics=["accuracy"])
+    model.compile(
+        optimizer=keras.optimizers.Adadelta(learning_rate=1.0, rho=0.95, epsilon=1e-7),
+        loss="sparse_categorical_crossentropy",
+        metrics=["accuracy"],
+    )
     X, y = _data(shape, classes, n)
     stamps = []
     timer = keras.callbacks.LambdaCallback(on_epoch_end=lambda e, logs: stamps.append(time.perf_counter()))
@@ -94,8 +124,13 @@ def run(as_json: bool) -> dict:
             rows.append(row)
             if not as_json:
                 print(row, flush=True)
-    doc = {"train": rows, "batch": BATCH, "cpu_bf16": cpu_bf16(), "threads": torch.get_num_threads(),
-           "keras": _versions() if keras_ok else None}
+    doc = {
+        "train": rows,
+        "batch": BATCH,
+        "cpu_bf16": cpu_bf16(),
+        "threads": torch.get_num_threads(),
+        "keras": _versions() if keras_ok else None,
+    }
     if as_json:
         print(json.dumps(doc))
     else:
@@ -113,5 +148,7 @@ def _versions() -> dict:
 def _table(doc: dict) -> None:
     print("\n| net | precision | deepterra samples/s | Keras samples/s | deepterra / Keras |\n|---|---|---|---|---|")
     for r in doc["train"]:
-        print(f"| {r['model']} | {r['precision']} | {r['samples_per_s']:,.1f} | "
-              f"{r.get('keras_samples_per_s', '—')} | {r.get('ratio', '—')} |")
+        print(
+            f"| {r['model']} | {r['precision']} | {r['samples_per_s']:,.1f} | "
+            f"{r.get('keras_samples_per_s', '—')} | {r.get('ratio', '—')} |"
+        )

@@ -21,7 +21,7 @@ settings.register_profile("ci", max_examples=15, deadline=None, derandomize=True
 settings.register_profile("fuzz", max_examples=400, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-from deepterra.paths import data_root
+from deepterra.paths import data_root  # noqa: E402  (after the profiles: hypothesis reads them at import)
 
 
 def make_log(n: int = 400, seed: int = 0, hz: float = 100.0) -> pd.DataFrame:
@@ -30,14 +30,16 @@ def make_log(n: int = 400, seed: int = 0, hz: float = 100.0) -> pd.DataFrame:
     t = np.arange(n) / hz
     slip = np.clip(0.5 + 0.45 * np.sin(2 * np.pi * t / (n / hz / 2)) + 0.02 * rng.standard_normal(n), 0, 1)
     vib = 0.2 + 2.0 * slip
-    return pd.DataFrame({
-        "time": t,
-        "torque": 5 + 20 * slip + rng.standard_normal(n),
-        "accel_x": vib * rng.standard_normal(n),
-        "gyro_y": 0.5 * vib * rng.standard_normal(n),
-        "accel_z": 9.81 + vib * rng.standard_normal(n),
-        "slip": slip,
-    })
+    return pd.DataFrame(
+        {
+            "time": t,
+            "torque": 5 + 20 * slip + rng.standard_normal(n),
+            "accel_x": vib * rng.standard_normal(n),
+            "gyro_y": 0.5 * vib * rng.standard_normal(n),
+            "accel_z": 9.81 + vib * rng.standard_normal(n),
+            "slip": slip,
+        }
+    )
 
 
 @pytest.fixture

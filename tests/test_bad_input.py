@@ -41,9 +41,22 @@ def _cases(tmp_path):
     return d
 
 
-@pytest.mark.parametrize("case", ["missing column", "nan", "inf", "time goes back", "no valid slip",
-                                  "slip in percent", "a column twice", "two columns by case", "empty", "delimiter",
-                                  "garbled gzip"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "missing column",
+        "nan",
+        "inf",
+        "time goes back",
+        "no valid slip",
+        "slip in percent",
+        "a column twice",
+        "two columns by case",
+        "empty",
+        "delimiter",
+        "garbled gzip",
+    ],
+)
 def test_bad_log_is_one_line_exit_2_no_output(case, tmp_path, capsys, monkeypatch):
     folder = tmp_path / "logs"
     folder.mkdir()
@@ -60,8 +73,9 @@ def test_bad_log_is_one_line_exit_2_no_output(case, tmp_path, capsys, monkeypatc
         df, expect = _cases(tmp_path)[case]
         df.to_csv(folder / "run.csv", index=False)
     out = tmp_path / "out"
-    code, stdout, err = run_cli(["slip", "evaluate", "--data", folder, "--out", out, "--runs", "1", "--quiet"],
-                                capsys, monkeypatch)
+    code, stdout, err = run_cli(
+        ["slip", "evaluate", "--data", folder, "--out", out, "--runs", "1", "--quiet"], capsys, monkeypatch
+    )
     assert code == 2
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, err
@@ -78,8 +92,25 @@ def test_slip_partly_outside_0_1_is_dropped_with_a_warning_line(tmp_path, capsys
         log.loc[:39, "slip"] = 1.2  # 40 of 400 samples
         log.to_csv(folder / f"run{k}.csv", index=False)
     out = tmp_path / "out"
-    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", out, "--models", "svm", "--inputs", "raw",
-                            "--runs", "1", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            folder,
+            "--out",
+            out,
+            "--models",
+            "svm",
+            "--inputs",
+            "raw",
+            "--runs",
+            "1",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     warned = [line for line in err.splitlines() if line.startswith("deepterra: warning:")]
     assert len(warned) == 1 and "dropped 120 samples (10.0 %) with slip outside [0, 1]" in warned[0], err
@@ -89,15 +120,19 @@ def test_slip_partly_outside_0_1_is_dropped_with_a_warning_line(tmp_path, capsys
 
 def test_two_roles_mapped_to_one_column_are_refused(log_folder, tmp_path, capsys, monkeypatch):
     (log_folder / "deepterra.toml").write_text('[channels]\ntorque = "torque"\naccel_x = "torque"\n')
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", "--runs", "1",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", "--runs", "1", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "roles torque and accel_x both map to 'torque'" in err and len(err.strip().splitlines()) == 1
 
 
 def test_unknown_model_and_input_are_named(log_folder, tmp_path, capsys, monkeypatch):
     for flag, value in (("--models", "svm,forest"), ("--inputs", "filtered,fft"), ("--split", "kfold")):
-        code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", flag, value],
-                               capsys, monkeypatch)
+        code, _, err = run_cli(
+            ["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", flag, value], capsys, monkeypatch
+        )
         assert code == 2 and value.split(",")[-1] in err
 
 
@@ -111,16 +146,30 @@ def test_a_second_run_on_the_same_out_is_refused_and_an_unwritable_out_reported(
     from deepterra.paths import claim
 
     out = tmp_path / "out"
-    args = ["slip", "evaluate", "--data", "sim", "--out", out, "--models", "svm", "--inputs", "raw", "--runs", "1",
-            "--quiet"]
+    args = [
+        "slip",
+        "evaluate",
+        "--data",
+        "sim",
+        "--out",
+        out,
+        "--models",
+        "svm",
+        "--inputs",
+        "raw",
+        "--runs",
+        "1",
+        "--quiet",
+    ]
     with claim(out):  # another run holds the folder
         code, _, err = run_cli(args, capsys, monkeypatch)
     assert code == 2 and "another deepterra run" in err and not out.exists()
     assert not list(tmp_path.glob(".*.lock"))  # released and removed
     blocked = tmp_path / "a-file"
     blocked.write_text("not a folder")
-    code, _, err = run_cli(["slip", "evaluate", "--data", "sim", "--out", blocked / "o", "--runs", "1", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", "sim", "--out", blocked / "o", "--runs", "1", "--quiet"], capsys, monkeypatch
+    )
     assert code == 2 and "cannot write here" in err and len(err.strip().splitlines()) == 1
 
 

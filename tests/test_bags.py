@@ -37,8 +37,9 @@ LATENCY = 0.004  # s: a message is received this long after its header stamp
 
 def _header(t: float):
     sec = int(np.floor(t))
-    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9))),
-                                    frame_id="base_link")
+    return T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id="base_link"
+    )
 
 
 def _vec(x=0.0, y=0.0, z=0.0):
@@ -55,24 +56,45 @@ def drive(seconds: float = 8.0, seed: int = 0) -> dict[str, list[tuple[float, ob
     imu, joints, odom = [], [], []
     for t in np.arange(0.0, seconds, 1 / 200) + 0.0013:
         vib = 0.2 + 2.0 * slip(t)
-        imu.append((t, T["sensor_msgs/msg/Imu"](
-            header=_header(t), orientation=quat, orientation_covariance=np.zeros(9),
-            angular_velocity=_vec(0, 0.5 * vib * rng.standard_normal(), 0), angular_velocity_covariance=np.zeros(9),
-            linear_acceleration=_vec(vib * rng.standard_normal(), 0, 9.81 + vib * rng.standard_normal()),
-            linear_acceleration_covariance=np.zeros(9))))
+        imu.append(
+            (
+                t,
+                T["sensor_msgs/msg/Imu"](
+                    header=_header(t),
+                    orientation=quat,
+                    orientation_covariance=np.zeros(9),
+                    angular_velocity=_vec(0, 0.5 * vib * rng.standard_normal(), 0),
+                    angular_velocity_covariance=np.zeros(9),
+                    linear_acceleration=_vec(vib * rng.standard_normal(), 0, 9.81 + vib * rng.standard_normal()),
+                    linear_acceleration_covariance=np.zeros(9),
+                ),
+            )
+        )
     for t in np.arange(0.0, seconds, 1 / 50):
-        joints.append((t, T["sensor_msgs/msg/JointState"](
-            header=_header(t), name=["wheel"], position=np.array([omega * t]),
-            velocity=np.array([omega + 0.01 * rng.standard_normal()]),
-            effort=np.array([5 + 20 * slip(t) + rng.standard_normal()]))))
+        joints.append(
+            (
+                t,
+                T["sensor_msgs/msg/JointState"](
+                    header=_header(t),
+                    name=["wheel"],
+                    position=np.array([omega * t]),
+                    velocity=np.array([omega + 0.01 * rng.standard_normal()]),
+                    effort=np.array([5 + 20 * slip(t) + rng.standard_normal()]),
+                ),
+            )
+        )
     pose = T["geometry_msgs/msg/PoseWithCovariance"](
         pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0), orientation=quat),
-        covariance=np.zeros(36))
+        covariance=np.zeros(36),
+    )
     for t in np.arange(0.0, seconds, 1 / 20) + 0.002:
         twist = T["geometry_msgs/msg/TwistWithCovariance"](
             twist=T["geometry_msgs/msg/Twist"](linear=_vec(omega * RADIUS * (1 - slip(t))), angular=_vec()),
-            covariance=np.zeros(36))
-        odom.append((t, T["nav_msgs/msg/Odometry"](header=_header(t), child_frame_id="base_link", pose=pose, twist=twist)))
+            covariance=np.zeros(36),
+        )
+        odom.append(
+            (t, T["nav_msgs/msg/Odometry"](header=_header(t), child_frame_id="base_link", pose=pose, twist=twist))
+        )
     return {"/imu/data": imu, "/wheel/state": joints, "/odom": odom}
 
 
@@ -116,7 +138,7 @@ def test_both_storage_formats_and_a_bare_file_read_on_one_clock(bags):
     odom_t = np.array([t for t, _ in written["/odom"]])
     first = int(np.searchsorted(imu_t, max(joint_t[0], odom_t[0])))  # samples before every topic spoke are dropped
     assert first == 1 and len(run) == len(imu_t) - first
-    kept = imu_t[first:first + len(run)]
+    kept = imu_t[first : first + len(run)]
     held = effort[np.searchsorted(joint_t, kept, side="right") - 1]
     np.testing.assert_allclose(run.channels["torque"], held)
     assert run.has_slip.mean() > 0.9 and np.nanmax(run.slip) > 0.6 and np.nanmin(run.slip) < 0.3
@@ -135,18 +157,50 @@ def test_receive_time_is_the_bags_clock(bags, tmp_path):
 
 def test_fit_on_bags_then_predict_a_bag_with_the_folder_and_its_onnx_export(bags, tmp_path, capsys, monkeypatch):
     model = tmp_path / "m"
-    code, _, err = run_cli(["slip", "fit", "--data", bags, "--model", "gbm", "--input", "proprio", "--window", "16",
-                            "--out", model, "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            bags,
+            "--model",
+            "gbm",
+            "--input",
+            "proprio",
+            "--window",
+            "16",
+            "--out",
+            model,
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
-    code, out, err = run_cli(["slip", "score", "--model", model, "--data", bags / "drive_mcap", "--json"],
-                             capsys, monkeypatch)
+    code, out, err = run_cli(
+        ["slip", "score", "--model", model, "--data", bags / "drive_mcap", "--json"], capsys, monkeypatch
+    )
     assert code == 0, err
     code, _, err = run_cli(["export", model, "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
     assert code == 0, err
     answers = []
     for source in (model, tmp_path / "m.onnx"):
-        code, _, err = run_cli(["slip", "predict", "--model", source, "--data", bags / "drive_sqlite",
-                                "--config", bags / "deepterra.toml", "--out", tmp_path / "p.csv"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            [
+                "slip",
+                "predict",
+                "--model",
+                source,
+                "--data",
+                bags / "drive_sqlite",
+                "--config",
+                bags / "deepterra.toml",
+                "--out",
+                tmp_path / "p.csv",
+            ],
+            capsys,
+            monkeypatch,
+        )
         assert code == 0, err
         answers.append(pd.read_csv(tmp_path / "p.csv"))
     assert answers[0]["class"].tolist() == answers[1]["class"].tolist()
@@ -166,18 +220,21 @@ def _truncate(folder: Path, suffix: str) -> None:
     storage.write_bytes(storage.read_bytes()[: storage.stat().st_size // 3])
 
 
-@pytest.mark.parametrize("case,message", [
-    ("missing topic", "no topic /wheel/status (for torque); the bag has /imu/data (sensor_msgs/msg/Imu)"),
-    ("missing field", "has no field 'linear_accel' (for accel_x); fields are header, orientation"),
-    ("index out of range", "effort has 1 values, expected index 3"),
-    ("not a number", "header.frame_id is 'base_link', expected a finite number"),
-    ("bad spec", "expected TOPIC:FIELD"),
-    ("no header", "has no header stamp: set time = \"receive\""),
-    ("undecodable", "cannot decode a sensor_msgs/msg/JointState message"),
-    ("truncated mcap", "cannot read as a ROS 2 bag"),
-    ("truncated sqlite", "cannot read as a ROS 2 bag"),
-    ("time source", "expected header (message stamps) or receive"),
-])
+@pytest.mark.parametrize(
+    "case,message",
+    [
+        ("missing topic", "no topic /wheel/status (for torque); the bag has /imu/data (sensor_msgs/msg/Imu)"),
+        ("missing field", "has no field 'linear_accel' (for accel_x); fields are header, orientation"),
+        ("index out of range", "effort has 1 values, expected index 3"),
+        ("not a number", "header.frame_id is 'base_link', expected a finite number"),
+        ("bad spec", "expected TOPIC:FIELD"),
+        ("no header", 'has no header stamp: set time = "receive"'),
+        ("undecodable", "cannot decode a sensor_msgs/msg/JointState message"),
+        ("truncated mcap", "cannot read as a ROS 2 bag"),
+        ("truncated sqlite", "cannot read as a ROS 2 bag"),
+        ("time source", "expected header (message stamps) or receive"),
+    ],
+)
 def test_bad_bags_get_one_line_naming_what_was_expected(case, message, tmp_path, capsys, monkeypatch):
     toml, topics, storage, raw = TOML, None, StoragePlugin.MCAP, None
     if case == "missing topic":
@@ -192,7 +249,9 @@ def test_bad_bags_get_one_line_naming_what_was_expected(case, message, tmp_path,
         toml = TOML.replace('"/imu/data:linear_acceleration.z"', '"imu linear_acceleration z"')
     elif case == "no header":
         topics = drive(seconds=2.0)
-        topics["/wheel/torque"] = [(t, T["std_msgs/msg/Float64"](data=float(m.effort[0]))) for t, m in topics["/wheel/state"]]
+        topics["/wheel/torque"] = [
+            (t, T["std_msgs/msg/Float64"](data=float(m.effort[0]))) for t, m in topics["/wheel/state"]
+        ]
         toml = TOML.replace("/wheel/state:effort[0]", "/wheel/torque:data")
     elif case == "undecodable":
         raw = {"/wheel/state": lambda msg: TS.serialize_cdr(msg, msg.__msgtype__)[:10]}
@@ -204,8 +263,9 @@ def test_bad_bags_get_one_line_naming_what_was_expected(case, message, tmp_path,
     if case.startswith("truncated"):
         _truncate(folder, ".mcap" if "mcap" in case else ".db3")
     out = tmp_path / "o"
-    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--models", "svm", "--out", out, "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", folder, "--models", "svm", "--out", out, "--quiet"], capsys, monkeypatch
+    )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 

@@ -17,20 +17,35 @@ from deepterra.online import OnlineTerrainEstimator
 TERRAINS = {"GRAVEL": (9.0, 1.5, 20.0), "ICE": (2.0, 0.3, 8.0), "SNOW": (5.0, 0.8, 30.0)}
 
 
-def write_experiment(folder: Path, terrain: str, exp: str, seconds: float = 12.0, seed: int = 0,
-                     gz: bool = True) -> None:
+def write_experiment(
+    folder: Path, terrain: str, exp: str, seconds: float = 12.0, seed: int = 0, gz: bool = True
+) -> None:
     hz, amp, current = TERRAINS[terrain]
     rng = np.random.default_rng(seed)
     t = np.round(np.arange(0, seconds, 0.01), 4)
     shake = amp * np.sin(2 * np.pi * hz * t + rng.uniform(0, 6)) + 0.2 * rng.standard_normal(len(t))
-    imu = pd.DataFrame({"time": t, "wx": 0.1 * shake, "wy": 0.1 * rng.standard_normal(len(t)),
-                        "wz": 0.2 + 0.05 * rng.standard_normal(len(t)), "ax": 0.3 * shake,
-                        "ay": 0.2 * rng.standard_normal(len(t)), "az": 9.81 + shake})
+    imu = pd.DataFrame(
+        {
+            "time": t,
+            "wx": 0.1 * shake,
+            "wy": 0.1 * rng.standard_normal(len(t)),
+            "wz": 0.2 + 0.05 * rng.standard_normal(len(t)),
+            "ax": 0.3 * shake,
+            "ay": 0.2 * rng.standard_normal(len(t)),
+            "az": 9.81 + shake,
+        }
+    )
     tp = np.cumsum(rng.uniform(0.12, 0.19, int(seconds / 0.12)))
     tp = np.concatenate([[0.0], tp[tp < seconds + 0.3]])
-    pro = pd.DataFrame({"time": tp, "curL": current + rng.standard_normal(len(tp)),
-                        "curR": current + rng.standard_normal(len(tp)),
-                        "velL": 0.5 + 0.02 * rng.standard_normal(len(tp)), "velR": 0.6 + 0.02 * rng.standard_normal(len(tp))})
+    pro = pd.DataFrame(
+        {
+            "time": tp,
+            "curL": current + rng.standard_normal(len(tp)),
+            "curR": current + rng.standard_normal(len(tp)),
+            "velL": 0.5 + 0.02 * rng.standard_normal(len(tp)),
+            "velR": 0.6 + 0.02 * rng.standard_normal(len(tp)),
+        }
+    )
     (folder / terrain).mkdir(parents=True, exist_ok=True)
     suffix = ".csv.gz" if gz else ".csv"
     imu.to_csv(folder / terrain / f"imu_{exp}{suffix}", index=False)
@@ -57,8 +72,9 @@ def test_streams_share_the_imu_clock_without_looking_ahead(boreal):
         latest = pro[pro.time <= t].iloc[-1]
         assert run.channels["current_left"][i] == latest.curL and run.channels["wheel_speed_right"][i] == latest.velR
     np.testing.assert_allclose(run.channels["gyro_x"], imu.wx)
-    np.testing.assert_allclose(run.channels["odom_speed"], (run.channels["wheel_speed_left"]
-                                                            + run.channels["wheel_speed_right"]) / 2)
+    np.testing.assert_allclose(
+        run.channels["odom_speed"], (run.channels["wheel_speed_left"] + run.channels["wheel_speed_right"]) / 2
+    )
 
 
 def test_other_robots_map_their_columns(tmp_path):
@@ -68,30 +84,47 @@ def test_other_robots_map_their_columns(tmp_path):
         for kind in ("imu", "pro"):
             f = folder / terrain / f"{kind}_00.csv"
             pd.read_csv(f).rename(columns={"time": "t", "wz": "yaw_rate", "curL": "iL"}).to_csv(f, index=False)
-    (folder / "deepterra.toml").write_text('[log]\ntime = "t"\n[channels]\ngyro_z = "yaw_rate"\ncurrent_left = "iL"\n'
-                                           'accel_z = "az"\n')
+    (folder / "deepterra.toml").write_text(
+        '[log]\ntime = "t"\n[channels]\ngyro_z = "yaw_rate"\ncurrent_left = "iL"\naccel_z = "az"\n'
+    )
     ds = load_borealtc(folder)
     assert set(ds.runs[0].channels) == {"gyro_z", "current_left", "accel_z"}
 
 
-@pytest.mark.parametrize("damage,message", [
-    (lambda f: (f / "ICE" / "pro_01.csv.gz").unlink(), "imu_01.csv.gz: has no pro_01"),
-    (lambda f: _edit(f / "SNOW" / "imu_02.csv.gz", lambda d: d.assign(time=d.time[::-1].to_numpy())),
-     "imu_02.csv.gz: row 3, column 'time': time"),
-    (lambda f: _edit(f / "GRAVEL" / "pro_00.csv.gz", lambda d: d[d.time < 6]), "pro_00.csv.gz: stops at"),
-    (lambda f: [(f / t).rename(f.parent / f"x{t}") for t in ("ICE", "SNOW")], "only one terrain folder"),
-    (lambda f: _edit(f / "ICE" / "imu_00.csv.gz", lambda d: d.assign(ax=d.ax.astype(object).where(d.index != 5, "abc"))),
-     "imu_00.csv.gz: row 7, column 'ax': 'abc', expected a finite number"),
-    (lambda f: _edit(f / "ICE" / "pro_00.csv.gz", lambda d: d.assign(curL=d.curL.where(d.index != 3))),
-     "pro_00.csv.gz: row 5, column 'curL': empty, NaN or Inf"),
-    (lambda f: _edit(f / "SNOW" / "imu_01.csv.gz", lambda d: d.rename(columns={"wy": "ax"})),
-     "imu_01.csv.gz: column 'ax' appears twice in the header"),
-])
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (lambda f: (f / "ICE" / "pro_01.csv.gz").unlink(), "imu_01.csv.gz: has no pro_01"),
+        (
+            lambda f: _edit(f / "SNOW" / "imu_02.csv.gz", lambda d: d.assign(time=d.time[::-1].to_numpy())),
+            "imu_02.csv.gz: row 3, column 'time': time",
+        ),
+        (lambda f: _edit(f / "GRAVEL" / "pro_00.csv.gz", lambda d: d[d.time < 6]), "pro_00.csv.gz: stops at"),
+        (lambda f: [(f / t).rename(f.parent / f"x{t}") for t in ("ICE", "SNOW")], "only one terrain folder"),
+        (
+            lambda f: _edit(
+                f / "ICE" / "imu_00.csv.gz", lambda d: d.assign(ax=d.ax.astype(object).where(d.index != 5, "abc"))
+            ),
+            "imu_00.csv.gz: row 7, column 'ax': 'abc', expected a finite number",
+        ),
+        (
+            lambda f: _edit(f / "ICE" / "pro_00.csv.gz", lambda d: d.assign(curL=d.curL.where(d.index != 3))),
+            "pro_00.csv.gz: row 5, column 'curL': empty, NaN or Inf",
+        ),
+        (
+            lambda f: _edit(f / "SNOW" / "imu_01.csv.gz", lambda d: d.rename(columns={"wy": "ax"})),
+            "imu_01.csv.gz: column 'ax' appears twice in the header",
+        ),
+    ],
+)
 def test_bad_input_is_one_line_and_writes_nothing(boreal, tmp_path, capsys, monkeypatch, damage, message):
     damage(boreal)
     out = tmp_path / "out"
-    code, _, err = run_cli(["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 
@@ -102,17 +135,41 @@ def _edit(path: Path, change) -> None:
 
 def test_an_experiment_shorter_than_a_window_is_refused(boreal, tmp_path, capsys, monkeypatch):
     write_experiment(boreal, "ICE", "09", seconds=1.0)
-    code, _, err = run_cli(["proprio", "evaluate", "--data", boreal, "--out", tmp_path / "o", "--models", "gbm",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["proprio", "evaluate", "--data", boreal, "--out", tmp_path / "o", "--models", "gbm", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "shorter than one window of 170" in err and "imu_09" in err
 
 
 def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    code, _, err = run_cli(["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm,mcs_cnn,svm",
-                            "--inputs", "proprio,signals", "--runs", "2", "--epochs", "2", "--window", "100",
-                            "--stride", "25", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "evaluate",
+            "--data",
+            boreal,
+            "--out",
+            out,
+            "--models",
+            "gbm,mcs_cnn,svm",
+            "--inputs",
+            "proprio,signals",
+            "--runs",
+            "2",
+            "--epochs",
+            "2",
+            "--window",
+            "100",
+            "--stride",
+            "25",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["study"] == "proprio" and res["protocol"]["group"] == "experiment"
@@ -124,9 +181,27 @@ def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, 
     assert gbm["accuracy_mean"] > 0.8  # each generated terrain has its own vibration; chance is 1/3
     assert (out / "accuracy.png").exists() and (out / "confusion_gbm_proprio.png").exists()
 
-    code, _, err = run_cli(["proprio", "evaluate", "--data", boreal, "--out", tmp_path / "b", "--models", "gbm",
-                            "--protocol", "borealtc", "--window", "100", "--stride", "25", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "evaluate",
+            "--data",
+            boreal,
+            "--out",
+            tmp_path / "b",
+            "--models",
+            "gbm",
+            "--protocol",
+            "borealtc",
+            "--window",
+            "100",
+            "--stride",
+            "25",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((tmp_path / "b" / "results.json").read_text())
     r = res["results"][0]
@@ -136,13 +211,31 @@ def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, 
 
 def test_fit_predict_and_online_agree(boreal, tmp_path, capsys, monkeypatch):
     model = tmp_path / "m"
-    code, _, err = run_cli(["proprio", "fit", "--data", boreal, "--model", "gbm", "--window", "60", "--stride", "30",
-                            "--out", model, "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "fit",
+            "--data",
+            boreal,
+            "--model",
+            "gbm",
+            "--window",
+            "60",
+            "--stride",
+            "30",
+            "--out",
+            model,
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     code, out, err = run_cli(["proprio", "score", "--model", model, "--data", boreal, "--json"], capsys, monkeypatch)
     assert code == 0 and json.loads(out)["accuracy"] > 0.8, err
-    code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", boreal, "--out", tmp_path / "p.csv"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["proprio", "predict", "--model", model, "--data", boreal, "--out", tmp_path / "p.csv"], capsys, monkeypatch
+    )
     assert code == 0, err
     pred = pd.read_csv(tmp_path / "p.csv")
     run = next(r for r in load_borealtc(boreal).runs if r.run_id == "SNOW/02")
@@ -153,6 +246,7 @@ def test_fit_predict_and_online_agree(boreal, tmp_path, capsys, monkeypatch):
     assert [online[i][0] for i in sorted(ends)] == mine.terrain.tolist()
     np.testing.assert_allclose([online[i][1][2] for i in sorted(ends)], mine.p_SNOW, atol=2e-3)
     from deepterra.online import OnlineSlipEstimator
+
     with pytest.raises(DeepterraError, match="a proprio model, not a slip model"):
         OnlineSlipEstimator(model)
 
@@ -178,9 +272,17 @@ def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_pat
     (tmp_path / "figures").mkdir()
     figures = _beyond_figures([study], [study_figures(study, tmp_path / "figures")])
     assert any("confusion matrix of GBM (proprio)" in cap for cap, _ in figures)
-    doc = {"studies": [], "beyond": [study], "profile": {"name": "quick", "reductions": {}},
-           "machine": {"cpu": "cpu", "cores": 2, "gpu": None}, "versions": {}, "data": {}, "device": "cpu", "seed": 0,
-           "wall_seconds": 1.0}
+    doc = {
+        "studies": [],
+        "beyond": [study],
+        "profile": {"name": "quick", "reductions": {}},
+        "machine": {"cpu": "cpu", "cores": 2, "gpu": None},
+        "versions": {},
+        "data": {},
+        "device": "cpu",
+        "seed": 0,
+        "wall_seconds": 1.0,
+    }
     md, _ = write_report(doc, [], tmp_path, [(proprio.caption(study), study)], figures)
     text = md.read_text()
     assert "Terrain from proprioception on boreal" in text and "CNN (spectrogram) 93.96 %" in text

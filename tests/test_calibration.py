@@ -11,8 +11,7 @@ import pytest
 from cli_helpers import run_cli
 from deepterra.evaluation.protocol import Protocol, evaluate, expected_calibration_error, reliability
 from deepterra.models import create
-from deepterra.models.calibration import (CALIBRATION_FRACTION, Isotonic, Temperature, calibrator_from_dict,
-                                          inner_split)
+from deepterra.models.calibration import CALIBRATION_FRACTION, Isotonic, Temperature, calibrator_from_dict, inner_split
 from deepterra.models.persist import load_model
 from deepterra.studies.common import make_factory
 from test_export import _fitted, _round_trip
@@ -128,11 +127,17 @@ def test_a_net_calibrates_on_the_split_it_holds_out_without_a_second_fit(name, s
     assert est.temperature_ == 1.0  # the calibration holds the temperature, not the net
 
 
-@pytest.mark.parametrize("name,shape,params,method", [
-    ("gbm", (32, 4), {}, "temperature"), ("gbm", (32, 4), {}, "isotonic"),
-    ("svm", (4,), {"probability": False}, "isotonic"), ("logreg", (16,), {}, "temperature"),
-    ("dnn", (4,), {}, "isotonic"), ("dtnet", (48, 48), {}, "temperature"),
-])
+@pytest.mark.parametrize(
+    "name,shape,params,method",
+    [
+        ("gbm", (32, 4), {}, "temperature"),
+        ("gbm", (32, 4), {}, "isotonic"),
+        ("svm", (4,), {"probability": False}, "isotonic"),
+        ("logreg", (16,), {}, "temperature"),
+        ("dnn", (4,), {}, "isotonic"),
+        ("dtnet", (48, 48), {}, "temperature"),
+    ],
+)
 def test_a_calibrated_model_answers_the_same_saved_and_exported(name, shape, params, method, tmp_path, monkeypatch):
     from deepterra.models.calibration import CalibratedProbabilities
 
@@ -154,19 +159,48 @@ def test_a_calibrated_model_answers_the_same_saved_and_exported(name, shape, par
 def test_the_protocol_records_the_calibration_before_and_after():
     X, y, groups = _noisy(900)
     splits = Protocol(runs=2).splits(y, groups)
-    doc = evaluate(make_factory("gbm", 3, 0, None, calibration="temperature", max_leaf_nodes=63), X, y, splits, 3,
-                   "gbm", "features", groups=groups).to_dict()
+    doc = evaluate(
+        make_factory("gbm", 3, 0, None, calibration="temperature", max_leaf_nodes=63),
+        X,
+        y,
+        splits,
+        3,
+        "gbm",
+        "features",
+        groups=groups,
+    ).to_dict()
     assert doc["ece_uncalibrated_mean"] > doc["ece_mean"]
-    assert sum(doc["uncalibrated_reliability"]["count"]) == sum(doc["reliability"]["count"]) == sum(
-        len(te) for _, te in splits)
-    plain = evaluate(make_factory("gbm", 3, 0, None, calibration="none"), X, y, splits, 3, "gbm", "features",
-                     groups=groups).to_dict()
+    assert (
+        sum(doc["uncalibrated_reliability"]["count"])
+        == sum(doc["reliability"]["count"])
+        == sum(len(te) for _, te in splits)
+    )
+    plain = evaluate(
+        make_factory("gbm", 3, 0, None, calibration="none"), X, y, splits, 3, "gbm", "features", groups=groups
+    ).to_dict()
     assert "ece_uncalibrated_mean" not in plain and "uncalibrated_reliability" not in plain
 
 
 def test_an_unknown_calibration_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["slip", "evaluate", "--data", "sim", "--out", tmp_path / "o", "--models", "gbm",
-                            "--runs", "1", "--calibration", "platt", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            "sim",
+            "--out",
+            tmp_path / "o",
+            "--models",
+            "gbm",
+            "--runs",
+            "1",
+            "--calibration",
+            "platt",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2
     assert "calibration 'platt': expected one of none, temperature, isotonic" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()

@@ -20,17 +20,58 @@ def test_two_runs_with_one_seed_write_the_same_results(log_folder, tmp_path, cap
     texts = []
     for k in range(2):
         out = tmp_path / f"r{k}"
-        code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--models",
-                                "svm,gbm,dnn,cnn1d,tcn", "--inputs", "filtered,window", "--runs", "2", "--epochs", "2",
-                                "--seed", "7", "--quiet"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            [
+                "slip",
+                "evaluate",
+                "--data",
+                log_folder,
+                "--out",
+                out,
+                "--models",
+                "svm,gbm,dnn,cnn1d,tcn",
+                "--inputs",
+                "filtered,window",
+                "--runs",
+                "2",
+                "--epochs",
+                "2",
+                "--seed",
+                "7",
+                "--quiet",
+            ],
+            capsys,
+            monkeypatch,
+        )
         assert code == 0, err
         texts.append((out / "results.json").read_text())
     a, b = (_without_timings(json.loads(t)) for t in texts)
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     # and a different seed does change the runs (the comparison above can fail)
     out = tmp_path / "other"
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--models", "dnn", "--inputs",
-                            "window", "--runs", "2", "--epochs", "2", "--seed", "8", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            out,
+            "--models",
+            "dnn",
+            "--inputs",
+            "window",
+            "--runs",
+            "2",
+            "--epochs",
+            "2",
+            "--seed",
+            "8",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     other = _without_timings(json.loads((out / "results.json").read_text()))["results"][0]
     mine = next(r for r in a["results"] if r["model"] == "dnn" and r["input"] == "window")

@@ -44,8 +44,18 @@ def test_drive_inputs_name_their_stand_ins_and_never_use_the_icp(drive_dir):
 
 def test_drive_proprio_has_every_channel_and_the_derived_ones(drive_dir):
     inp = build_inputs(load_drive(drive_dir), "proprio", width=16)
-    for name in ("wheel_speed_left", "cmd_speed_right", "gyro_z", "odom_speed", "odom_yaw_rate", "accel_y",
-                 "tracking_error_left", "yaw_rate_ratio", "centripetal_speed_ratio", "dv_gap"):
+    for name in (
+        "wheel_speed_left",
+        "cmd_speed_right",
+        "gyro_z",
+        "odom_speed",
+        "odom_yaw_rate",
+        "accel_y",
+        "tracking_error_left",
+        "yaw_rate_ratio",
+        "centripetal_speed_ratio",
+        "dv_gap",
+    ):
         assert name in inp.channels, name
     assert inp.X.shape[1:] == (16, len(inp.channels)) and np.isfinite(inp.X).all()
     assert set(inp.terrains) == {"asphalt", "grass", "gravel", "ice", "sand"}  # what --group terrain holds out

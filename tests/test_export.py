@@ -24,11 +24,24 @@ from test_terrain import textures  # noqa: F401  (fixture)
 
 #: (model, input shape, classes, parameters): every registered model on the inputs its studies give it.
 CASES = [
-    ("svm", (32, 4), 3, {}), ("svm", (4,), 2, {"probability": False}), ("mlp30", (32, 4), 3, {}),
-    ("mlp15x15", (64,), 3, {}), ("gbm", (32, 4), 3, {}), ("gbm", (120, 6), 4, {"spectral_bands": 8, "max_iter": 30}),
-    ("gbm", (4,), 2, {}), ("dnn", (4,), 3, {}), ("cnn1d", (32, 4), 3, {}), ("tcn", (32, 4), 3, {}),
-    ("mcs_cnn", (120, 6), 4, {}), ("cnn1", (32, 32), 3, {}), ("cnn2", (32, 32), 3, {}), ("dtnet", (48, 48), 3, {}),
-    ("dtseg", (32, 32), 4, {}), ("dtseg", (32, 32, 3), 4, {"encoder": "lite0"}), ("logreg", (16,), 3, {}), ("lite0", (32, 32), 3, {"crop_size": None}),
+    ("svm", (32, 4), 3, {}),
+    ("svm", (4,), 2, {"probability": False}),
+    ("mlp30", (32, 4), 3, {}),
+    ("mlp15x15", (64,), 3, {}),
+    ("gbm", (32, 4), 3, {}),
+    ("gbm", (120, 6), 4, {"spectral_bands": 8, "max_iter": 30}),
+    ("gbm", (4,), 2, {}),
+    ("dnn", (4,), 3, {}),
+    ("cnn1d", (32, 4), 3, {}),
+    ("tcn", (32, 4), 3, {}),
+    ("mcs_cnn", (120, 6), 4, {}),
+    ("cnn1", (32, 32), 3, {}),
+    ("cnn2", (32, 32), 3, {}),
+    ("dtnet", (48, 48), 3, {}),
+    ("dtseg", (32, 32), 4, {}),
+    ("dtseg", (32, 32, 3), 4, {"encoder": "lite0"}),
+    ("logreg", (16,), 3, {}),
+    ("lite0", (32, 32), 3, {"crop_size": None}),
     ("lite0", (32, 32, 3), 3, {"image_size": 48}),
 ]
 REGRESSORS = [("svm", (4,)), ("mlp30", (32, 4)), ("gbm", (32, 4)), ("cnn1d", (32, 4)), ("logreg", (16,))]
@@ -51,8 +64,11 @@ def _fitted(name, shape, k, params, task="classify", n=90, seed=0):
 
 def _round_trip(est, tmp_path, meta=None):
     folder = tmp_path / "model"
-    save_model(est, folder, meta or {"study": "slip", "classes": {"names": ["low", "moderate", "high"],
-                                                                  "thresholds": [0.3, 0.6]}})
+    save_model(
+        est,
+        folder,
+        meta or {"study": "slip", "classes": {"names": ["low", "moderate", "high"], "thresholds": [0.3, 0.6]}},
+    )
     path = export_model(folder, tmp_path / "model.onnx")
     return load_model(folder)[0], load_model(path)[0], path
 
@@ -94,7 +110,7 @@ def test_the_window_statistics_graph_gives_the_same_float32_values(shape, bands)
     from deepterra.models.onnx import window_statistics_graph
 
     rng = np.random.default_rng(0)
-    X = (rng.normal(size=(3000, *shape)) * rng.uniform(0.01, 100, shape[1]) + rng.normal(0, 10, shape[1]))
+    X = rng.normal(size=(3000, *shape)) * rng.uniform(0.01, 100, shape[1]) + rng.normal(0, 10, shape[1])
     X = X.astype(np.float32)
     graph = ort.InferenceSession(window_statistics_graph(*shape, bands).SerializeToString())
     np.testing.assert_array_equal(graph.run(None, {"input": X})[0], window_statistics(X, bands))
@@ -113,8 +129,25 @@ def test_a_class_the_training_side_lacked_keeps_its_zero_column(name, tmp_path):
 
 
 def test_the_metadata_carries_what_rebuilds_the_input(log_folder, tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "svm", "--input", "window", "--window",
-                            "16", "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            log_folder,
+            "--model",
+            "svm",
+            "--input",
+            "window",
+            "--window",
+            "16",
+            "--out",
+            tmp_path / "m",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     code, out, err = run_cli(["export", tmp_path / "m", "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
     assert code == 0 and "m.onnx" in out, err
@@ -131,8 +164,9 @@ def _predict_both(study: str, model, data, tmp_path, capsys, monkeypatch) -> tup
     assert code == 0, err
     frames = []
     for i, source in enumerate((model, tmp_path / "m.onnx")):
-        code, _, err = run_cli([study, "predict", "--model", source, "--data", data, "--out", tmp_path / f"p{i}.csv"],
-                               capsys, monkeypatch)
+        code, _, err = run_cli(
+            [study, "predict", "--model", source, "--data", data, "--out", tmp_path / f"p{i}.csv"], capsys, monkeypatch
+        )
         assert code == 0, err
         frames.append(pd.read_csv(tmp_path / f"p{i}.csv"))
     return frames[0], frames[1]
@@ -146,8 +180,27 @@ def _same_answers(a: pd.DataFrame, b: pd.DataFrame, label: str) -> None:
 
 @pytest.mark.parametrize("model,input", [("gbm", "proprio"), ("cnn1d", "window")])
 def test_slip_predict_takes_the_onnx_file(model, input, log_folder, tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", model, "--input", input, "--window", "16",
-                            "--epochs", "2", "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            log_folder,
+            "--model",
+            model,
+            "--input",
+            input,
+            "--window",
+            "16",
+            "--epochs",
+            "2",
+            "--out",
+            tmp_path / "m",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     a, b = _predict_both("slip", tmp_path / "m", log_folder, tmp_path, capsys, monkeypatch)
     _same_answers(a, b, "class")
@@ -158,35 +211,74 @@ def test_proprio_predict_takes_the_onnx_file(tmp_path, capsys, monkeypatch):
     for k, terrain in enumerate(TERRAINS):
         for e in range(2):
             write_experiment(data, terrain, f"{e:02d}", seconds=6.0, seed=10 * k + e)
-    code, _, err = run_cli(["proprio", "fit", "--data", data, "--model", "gbm", "--window", "60", "--stride", "30",
-                            "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "fit",
+            "--data",
+            data,
+            "--model",
+            "gbm",
+            "--window",
+            "60",
+            "--stride",
+            "30",
+            "--out",
+            tmp_path / "m",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     a, b = _predict_both("proprio", tmp_path / "m", data, tmp_path, capsys, monkeypatch)
     _same_answers(a, b, "terrain")
 
 
 def test_terrain_predict_takes_the_onnx_file(textures, tmp_path, capsys, monkeypatch):  # noqa: F811
-    code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", "svm", "--input", "hog",
-                            "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["terrain", "fit", "--data", textures, "--model", "svm", "--input", "hog", "--out", tmp_path / "m", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     code, _, err = run_cli(["export", tmp_path / "m", "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
     assert code == 0, err
     answers = []
     for source in (tmp_path / "m", tmp_path / "m.onnx"):
-        code, out, err = run_cli(["terrain", "predict", textures / "brick", "--model", source, "--json"],
-                                 capsys, monkeypatch)
+        code, out, err = run_cli(
+            ["terrain", "predict", textures / "brick", "--model", source, "--json"], capsys, monkeypatch
+        )
         assert code == 0, err
         answers.append(json.loads(out))
     assert [r["class"] for r in answers[0]] == [r["class"] for r in answers[1]]
     assert max(abs(a["probability"] - b["probability"]) for a, b in zip(*answers)) <= 1e-4
-    code, _, err = run_cli(["slip", "predict", "--model", tmp_path / "m.onnx", "--data", textures,
-                            "--out", tmp_path / "p.csv"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "predict", "--model", tmp_path / "m.onnx", "--data", textures, "--out", tmp_path / "p.csv"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "a terrain model, not a slip model" in err
 
 
 def test_the_online_estimator_runs_the_onnx_file(log_folder, tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "mlp", "--input", "filtered",
-                            "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            log_folder,
+            "--model",
+            "mlp",
+            "--input",
+            "filtered",
+            "--out",
+            tmp_path / "m",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     export_model(tmp_path / "m", tmp_path / "m.onnx")
     folder, exported = OnlineSlipEstimator(tmp_path / "m"), OnlineSlipEstimator(tmp_path / "m.onnx")
@@ -219,20 +311,26 @@ def _without_our_metadata(path):
     onnx.save(model, path)
 
 
-@pytest.mark.parametrize("damage,message", [
-    (lambda p: p.write_bytes(b"\x08\x07not a protobuf at all" * 5), "not an ONNX file"),
-    (lambda p: p.write_bytes(p.read_bytes()[:200]), "not an ONNX file"),
-    (_without_our_metadata, "without deepterra's metadata"),
-    (lambda p: _edit_metadata(p, lambda v: v.replace('"low"', '"LOW"')), "edited after export"),
-    (_edit_graph, "edited after export"),
-])
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (lambda p: p.write_bytes(b"\x08\x07not a protobuf at all" * 5), "not an ONNX file"),
+        (lambda p: p.write_bytes(p.read_bytes()[:200]), "not an ONNX file"),
+        (_without_our_metadata, "without deepterra's metadata"),
+        (lambda p: _edit_metadata(p, lambda v: v.replace('"low"', '"LOW"')), "edited after export"),
+        (_edit_graph, "edited after export"),
+    ],
+)
 def test_a_file_not_ours_or_edited_is_refused(damage, message, tmp_path, capsys, monkeypatch):
     est, _ = _fitted("svm", (4,), 3, {})
     _, _, path = _round_trip(est, tmp_path)
     damage(path)
     make_log(60).to_csv(tmp_path / "log.csv", index=False)
-    code, _, err = run_cli(["slip", "predict", "--model", path, "--data", tmp_path / "log.csv",
-                            "--out", tmp_path / "p.csv"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "predict", "--model", path, "--data", tmp_path / "log.csv", "--out", tmp_path / "p.csv"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "p.csv").exists()
 
@@ -240,9 +338,11 @@ def test_a_file_not_ours_or_edited_is_refused(damage, message, tmp_path, capsys,
 def test_export_refuses_what_it_cannot_write(tmp_path, capsys, monkeypatch):
     est, _ = _fitted("svm", (4,), 3, {})
     _, _, path = _round_trip(est, tmp_path)
-    for args, message in [([tmp_path / "model", "--out", tmp_path / "x.txt"], "ending in .onnx"),
-                          ([path, "--out", tmp_path / "y.onnx"], "already an ONNX file"),
-                          ([tmp_path, "--out", tmp_path / "z.onnx"], "not a model folder")]:
+    for args, message in [
+        ([tmp_path / "model", "--out", tmp_path / "x.txt"], "ending in .onnx"),
+        ([path, "--out", tmp_path / "y.onnx"], "already an ONNX file"),
+        ([tmp_path, "--out", tmp_path / "z.onnx"], "not a model folder"),
+    ]:
         code, _, err = run_cli(["export", *args], capsys, monkeypatch)
         assert code == 2 and message in err, err
     assert not list(tmp_path.glob("[xyz].*")) and not list(tmp_path.glob(".*.tmp"))
@@ -255,26 +355,52 @@ def test_the_robot_needs_only_onnxruntime_and_the_streaming_features(log_folder,
 
     import onnxruntime as ort
 
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "gbm", "--input", "proprio", "--window",
-                            "12", "--out", tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            log_folder,
+            "--model",
+            "gbm",
+            "--input",
+            "proprio",
+            "--window",
+            "12",
+            "--out",
+            tmp_path / "m",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     export_model(tmp_path / "m", tmp_path / "slip.onnx")
     from deepterra.features.streaming import StreamingInputs
 
     session = ort.InferenceSession(str(tmp_path / "slip.onnx"))
     meta = json.loads(session.get_modelmeta().custom_metadata_map["deepterra"])["meta"]
-    features = StreamingInputs(meta["input"], meta.get("signals"), meta.get("n_w", 1), meta["window"],
-                               channels=meta["channels"])
+    features = StreamingInputs(
+        meta["input"], meta.get("signals"), meta.get("n_w", 1), meta["window"], channels=meta["channels"]
+    )
     online = OnlineSlipEstimator(tmp_path / "m")
     for row in make_log(80, seed=3).itertuples():
         sample = {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")}
         proba, label = session.run(["probabilities", "label"], {"input": features.push(row.time, sample)[None]})
         name, expected = online.update(row.time, sample)
         assert online.classes[int(label[0])] == name and np.abs(proba[0] - expected).max() <= 1e-4
-    loaded = subprocess.run([sys.executable, "-c", "import sys, deepterra.features.streaming, deepterra.features.images, "
-                             "onnxruntime; "
-                             "print(sorted({'torch', 'sklearn', 'skl2onnx', 'pandas'} & set(sys.modules)))"],
-                            capture_output=True, text=True, check=True).stdout.strip()
+    loaded = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, deepterra.features.streaming, deepterra.features.images, "
+            "onnxruntime; "
+            "print(sorted({'torch', 'sklearn', 'skl2onnx', 'pandas'} & set(sys.modules)))",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     assert loaded == "[]"
 
 
@@ -284,16 +410,22 @@ def test_terrain_map_takes_the_onnx_file(tmp_path, capsys, monkeypatch):
     rng = np.random.default_rng(0)
     frames = rng.random((6, 48, 64)).astype(np.float32)
     est = create("dtseg", epochs=1).fit(frames, (frames > 0.5).astype(np.uint8) * 2)
-    save_model(est, tmp_path / "seg", {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"],
-                                       "color": "gray"})
+    save_model(
+        est,
+        tmp_path / "seg",
+        {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"], "color": "gray"},
+    )
     code, _, err = run_cli(["export", tmp_path / "seg", "--out", tmp_path / "seg.onnx"], capsys, monkeypatch)
     assert code == 0, err
     (tmp_path / "in").mkdir()
     Image.fromarray((rng.random((40, 72)) * 255).astype(np.uint8)).save(tmp_path / "in" / "f.png")
     maps = []
     for i, source in enumerate((tmp_path / "seg", tmp_path / "seg.onnx")):
-        code, _, err = run_cli(["terrain", "map", tmp_path / "in", "--model", source, "--out", tmp_path / f"o{i}",
-                                "--quiet"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            ["terrain", "map", tmp_path / "in", "--model", source, "--out", tmp_path / f"o{i}", "--quiet"],
+            capsys,
+            monkeypatch,
+        )
         assert code == 0, err
         maps.append(np.asarray(Image.open(tmp_path / f"o{i}" / "f_labels.png")))
     np.testing.assert_array_equal(maps[0], maps[1])

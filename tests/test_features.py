@@ -9,7 +9,7 @@ from deepterra.features.signals import build_inputs, choose_signals, sliding_var
 def test_sliding_variance_matches_naive_trailing_variance():
     x = np.random.default_rng(1).standard_normal(500) * 3 + 1000  # offset tests conditioning
     for w in (1, 5, 37):
-        naive = np.array([np.var(x[max(0, i - w + 1):i + 1]) for i in range(len(x))])
+        naive = np.array([np.var(x[max(0, i - w + 1) : i + 1]) for i in range(len(x))])
         np.testing.assert_allclose(sliding_variance(x, w), naive, rtol=1e-7, atol=1e-9)
 
 

@@ -64,8 +64,13 @@ def mirror(tmp_path, monkeypatch):
         pro = pd.DataFrame(rng.standard_normal((8, 5)), columns=["time", "curL", "curR", "velL", "velR"])
         imu["time"], pro["time"] = np.arange(50) * 0.01, np.arange(8) * 0.154
         for kind, df in (("imu", imu), ("pro", pro)):
-            m.add("borealtc", "norlab-ulaval/BorealTC", "fe64", f"data/borealtc/{terrain}/{kind}_{exp}.csv",
-                  df.to_csv(index=False).encode())
+            m.add(
+                "borealtc",
+                "norlab-ulaval/BorealTC",
+                "fe64",
+                f"data/borealtc/{terrain}/{kind}_{exp}.csv",
+                df.to_csv(index=False).encode(),
+            )
     handler = functools.partial(_QuietHandler, directory=str(m.folder))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
@@ -123,16 +128,23 @@ def test_a_rerun_fetches_only_what_is_missing_or_corrupt_and_check_names_it(mirr
     code, _, err = run_cli(["data", "check", out], capsys, monkeypatch)
     lines = err.strip().splitlines()
     assert code == 2 and any(str(upstream) in ln and "corrupt" in ln for ln in lines)
-    assert any(converted.name in ln and "corrupt" in ln for ln in lines) and any("stray.csv: extra" in ln for ln in lines)
+    assert any(converted.name in ln and "corrupt" in ln for ln in lines) and any(
+        "stray.csv: extra" in ln for ln in lines
+    )
     code, stdout, _ = _fetch(["drive", "--out", out, "--mirror", mirror.url], capsys, monkeypatch)
     assert code == 0 and "(1 of 3 upstream files downloaded)" in stdout
     assert pd.read_csv(converted).shape == (3300, 26)
 
 
-def test_a_hash_mismatch_or_an_unreachable_mirror_is_one_line_and_leaves_nothing(mirror, tmp_path, capsys,
-                                                                                 monkeypatch):
-    mirror.add("cmu-single-wheel", "robomechanics/3d-terramechanics", "55a6", "license.txt.txt", b"MIT\n",
-               registry_sha="0" * 64)
+def test_a_hash_mismatch_or_an_unreachable_mirror_is_one_line_and_leaves_nothing(mirror, tmp_path, capsys, monkeypatch):
+    mirror.add(
+        "cmu-single-wheel",
+        "robomechanics/3d-terramechanics",
+        "55a6",
+        "license.txt.txt",
+        b"MIT\n",
+        registry_sha="0" * 64,
+    )
     monkeypatch.setattr(fetch_module, "REGISTRY", mirror.registry(tmp_path / "registry.tsv.gz"))
     out = tmp_path / "root"
     code, _, err = _fetch(["cmu-single-wheel", "--out", out, "--mirror", mirror.url], capsys, monkeypatch)
@@ -192,8 +204,9 @@ def _png(size, seed) -> bytes:
     return buf.getvalue()
 
 
-def test_the_team_subset_draws_the_shared_images_and_the_image_sets_get_their_layout(mirror, tmp_path, capsys,
-                                                                                     monkeypatch):
+def test_the_team_subset_draws_the_shared_images_and_the_image_sets_get_their_layout(
+    mirror, tmp_path, capsys, monkeypatch
+):
     repo, commit = "UnDauphin/ai4mars_DL-v3", "5b34ae3189392984602e6515cf3e9f998fbe9693"
     split = (_shared("upstream-samples") / repo / commit / fetch_module.AI4MARS_SPLIT).read_bytes()
     mirror.add("ai4mars", repo, commit, fetch_module.AI4MARS_SPLIT, split)
@@ -212,8 +225,9 @@ def test_the_team_subset_draws_the_shared_images_and_the_image_sets_get_their_la
     mirror.add("deep-pavements", *pave, "dataset/sett/small.png", _png((20, 30), 2))
     monkeypatch.setattr(fetch_module, "REGISTRY", mirror.registry(tmp_path / "registry.tsv.gz"))
     out = tmp_path / "root"
-    code, _, err = _fetch(["ai4mars", "deep-pavements", "--out", out, "--mirror", mirror.url, "--subset", "team"],
-                          capsys, monkeypatch)
+    code, _, err = _fetch(
+        ["ai4mars", "deep-pavements", "--out", out, "--mirror", mirror.url, "--subset", "team"], capsys, monkeypatch
+    )
     assert code == 0, err
     mine = pd.read_csv(out / "ai4mars" / "manifest.csv").set_index("id")
     assert sorted(mine.index) == sorted(inside)  # the team's draw: those in ../shared/data, and no other
@@ -223,8 +237,9 @@ def test_the_team_subset_draws_the_shared_images_and_the_image_sets_get_their_la
 
     with Image.open(out / "deep-pavements" / "gravel" / "big.png") as img:
         assert min(img.size) == fetch_module.PAVEMENT_SIDE
-    assert pd.read_csv(out / "deep-pavements" / "downscaled.csv").values.tolist() == [["gravel/big.png", 400, 300,
-                                                                                         341, 256]]
+    assert pd.read_csv(out / "deep-pavements" / "downscaled.csv").values.tolist() == [
+        ["gravel/big.png", 400, 300, 341, 256]
+    ]
     assert run_cli(["data", "check", out], capsys, monkeypatch)[0] == 0
     code, _, err = _fetch(["ai4mars", "--out", out, "--subset", "some"], capsys, monkeypatch)
     assert code == 2 and "--subset 'some': expected one of all, team" in err

@@ -28,8 +28,8 @@ ODD_DIR = "dätä dir ü"
 
 cells = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.integers(min_value=-10**30, max_value=10**30).map(str),
-    st.sampled_from(["", "nan", "inf", "-inf", "NaN", "1e400", "abc", "1,5", "  ", "\"", "é", "0x10", "True"]),
+    st.integers(min_value=-(10**30), max_value=10**30).map(str),
+    st.sampled_from(["", "nan", "inf", "-inf", "NaN", "1e400", "abc", "1,5", "  ", '"', "é", "0x10", "True"]),
     st.text(max_size=6),
 )
 COLUMNS = ["time", "torque", "accel_x", "gyro_y", "accel_z", "slip", "run", "current", "wheel_speed", "junk", ""]
@@ -50,7 +50,7 @@ def tables(draw, columns=COLUMNS, monotonic_time=True):
         rows.append(row)
     text = "\n".join(delimiter.join(r) for r in [header, *rows])
     if draw(st.booleans()):
-        text = text[:draw(st.integers(0, len(text)))]
+        text = text[: draw(st.integers(0, len(text)))]
     return text
 
 
@@ -72,8 +72,11 @@ def _write(path: Path, data: str | bytes, encoding: str = "utf-8") -> Path:
 
 
 @FUZZ
-@given(text=tables(), encoding=st.sampled_from(["utf-8", "latin-1", "utf-16"]), suffix=st.sampled_from([".csv", ".csv",
-                                                                                                        ".parquet"]))
+@given(
+    text=tables(),
+    encoding=st.sampled_from(["utf-8", "latin-1", "utf-16"]),
+    suffix=st.sampled_from([".csv", ".csv", ".parquet"]),
+)
 def test_signal_logs(text, encoding, suffix):
     from deepterra.data.sources import load_signal_dataset
 
@@ -83,10 +86,26 @@ def test_signal_logs(text, encoding, suffix):
 
 
 @FUZZ
-@given(toml=st.one_of(st.text(max_size=200), st.sampled_from([
-    "log = 3", "channels = 'x'", "[log]\nwheel_radius = 'a'", "[log]\ntime_unit = 5", "[channels]\ntorque = 3",
-    "[log]\ndelimiter = ''", "[log]\nrun = []", "[channels]\nnot_a_role = 'x'", "[log]\nslip_unit = 'percent'\n"
-    "[channels]\ntorque = 'tau'", "\x00\xff"])), text=tables())
+@given(
+    toml=st.one_of(
+        st.text(max_size=200),
+        st.sampled_from(
+            [
+                "log = 3",
+                "channels = 'x'",
+                "[log]\nwheel_radius = 'a'",
+                "[log]\ntime_unit = 5",
+                "[channels]\ntorque = 3",
+                "[log]\ndelimiter = ''",
+                "[log]\nrun = []",
+                "[channels]\nnot_a_role = 'x'",
+                "[log]\nslip_unit = 'percent'\n[channels]\ntorque = 'tau'",
+                "\x00\xff",
+            ]
+        ),
+    ),
+    text=tables(),
+)
 def test_log_mappings(toml, text):
     from deepterra.data.sources import load_signal_dataset
     from deepterra.data.tabular import LogMapping
@@ -100,8 +119,11 @@ def test_log_mappings(toml, text):
 
 
 @FUZZ
-@given(scaled=st.floats(0, 1), factor=st.sampled_from([100.0, 1.0, -1.0]), twice=st.sampled_from([None, "accel_x",
-                                                                                                   " Gyro_Y"]))
+@given(
+    scaled=st.floats(0, 1),
+    factor=st.sampled_from([100.0, 1.0, -1.0]),
+    twice=st.sampled_from([None, "accel_x", " Gyro_Y"]),
+)
 def test_percent_slip_and_repeated_names_are_refused_not_read(scaled, factor, twice):
     """A log whose slip is partly scaled to percent, or whose header repeats a name (also by case and spaces): read
     with the share dropped, or refused in one line that says why, exactly when most of the slip lies outside
@@ -111,7 +133,7 @@ def test_percent_slip_and_repeated_names_are_refused_not_read(scaled, factor, tw
 
     log = make_log(200)
     k = int(scaled * len(log))
-    log.loc[:k - 1, "slip"] *= factor
+    log.loc[: k - 1, "slip"] *= factor
     if twice:
         log = log.rename(columns={"torque": twice})
     outside = ((log.slip < 0) | (log.slip > 1)).sum()
@@ -169,17 +191,25 @@ def _image_bytes(kind: str, size: tuple[int, int], rng) -> bytes:
 
 images = st.builds(
     lambda kind, w, h, cut, seed: (_image_bytes(kind, (w, h), np.random.default_rng(seed)), cut),
-    st.sampled_from(["PNG", "JPEG", "BMP", "16-bit", "palette", "rgba", "float"]), st.integers(1, 80),
-    st.integers(1, 80), st.one_of(st.none(), st.floats(0, 1)), st.integers(0, 2 ** 16))
+    st.sampled_from(["PNG", "JPEG", "BMP", "16-bit", "palette", "rgba", "float"]),
+    st.integers(1, 80),
+    st.integers(1, 80),
+    st.one_of(st.none(), st.floats(0, 1)),
+    st.integers(0, 2**16),
+)
 
 
 def _cut(data: bytes, cut: float | None) -> bytes:
-    return data if cut is None else data[:int(len(data) * cut)]
+    return data if cut is None else data[: int(len(data) * cut)]
 
 
 @FUZZ
-@given(files=st.lists(st.one_of(images, st.binary(max_size=200).map(lambda b: (b, None))), min_size=1, max_size=4),
-       color=st.sampled_from(["gray", "rgb"]), skip_bad=st.booleans(), classes=st.integers(1, 3))
+@given(
+    files=st.lists(st.one_of(images, st.binary(max_size=200).map(lambda b: (b, None))), min_size=1, max_size=4),
+    color=st.sampled_from(["gray", "rgb"]),
+    skip_bad=st.booleans(),
+    classes=st.integers(1, 3),
+)
 def test_image_folders(files, color, skip_bad, classes):
     from deepterra.data.images import load_image_folder
 
@@ -218,10 +248,17 @@ def saved_model(tmp_path_factory):
 
 
 def _mutations():
-    values = st.one_of(st.none(), st.integers(), st.text(max_size=5), st.lists(st.integers(), max_size=2),
-                       st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
+    values = st.one_of(
+        st.none(),
+        st.integers(),
+        st.text(max_size=5),
+        st.lists(st.integers(), max_size=2),
+        st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    )
     return st.one_of(
-        st.tuples(st.just("set"), st.sampled_from(["format", "model", "params", "meta", "files", "sha256", "x"]), values),
+        st.tuples(
+            st.just("set"), st.sampled_from(["format", "model", "params", "meta", "files", "sha256", "x"]), values
+        ),
         st.tuples(st.just("truncate"), st.floats(0, 1), st.none()),
         st.tuples(st.just("bytes"), st.binary(max_size=50), st.none()),
         st.tuples(st.just("weights"), st.floats(0, 1), st.none()),
@@ -246,20 +283,36 @@ def test_model_folders(saved_model, mutation):
             doc_path.write_text(json.dumps(doc))
         elif kind == "truncate":
             text = doc_path.read_bytes()
-            doc_path.write_bytes(text[:int(len(text) * a)])
+            doc_path.write_bytes(text[: int(len(text) * a)])
         elif kind == "bytes":
             doc_path.write_bytes(a)
         else:
             weights = next(p for p in folder.iterdir() if p.name != "model.json")
-            weights.write_bytes(weights.read_bytes()[:int(weights.stat().st_size * a)])
+            weights.write_bytes(weights.read_bytes()[: int(weights.stat().st_size * a)])
         _check(lambda: load_model(folder))
 
 
 @FUZZ
-@given(toml=st.one_of(st.text(max_size=120), st.sampled_from([
-    "soil = 1", "[soil]\nphi_deg = 'steep'", "[soil]\nphi_deg = -400", "[wheel]\nradius = 0", "[wheel]\npreset = 3",
-    "[testbed]\nseconds = 'x'", "[testbed]\nnot_a_setting = 1", "[soil]\npreset = 'nowhere'", "[moon]\nx = 1",
-    "[soil]\nn = 1e400", "[soil]\nk_phi = nan"])))
+@given(
+    toml=st.one_of(
+        st.text(max_size=120),
+        st.sampled_from(
+            [
+                "soil = 1",
+                "[soil]\nphi_deg = 'steep'",
+                "[soil]\nphi_deg = -400",
+                "[wheel]\nradius = 0",
+                "[wheel]\npreset = 3",
+                "[testbed]\nseconds = 'x'",
+                "[testbed]\nnot_a_setting = 1",
+                "[soil]\npreset = 'nowhere'",
+                "[moon]\nx = 1",
+                "[soil]\nn = 1e400",
+                "[soil]\nk_phi = nan",
+            ]
+        ),
+    )
+)
 def test_simulator_configs(toml):
     from deepterra.sim.presets import configured, read_config
     from deepterra.sim.testbed import Testbed
@@ -279,9 +332,22 @@ def test_simulator_configs(toml):
 
 
 @FUZZ
-@given(manifest=st.one_of(tables(["id", "image", "mask", "split", "x"], monotonic_time=False), st.sampled_from([
-    "id,image,mask\nA,../../outside.png,m.png", "id,image,mask\n,f.png,m.png", "id,image,mask\nA,f.png,link.png",
-    "id,image,mask,split\nA,f.png,m.png,train\nB,g.png,m.png,train", "\xff\xfe"])), frame=images, mask=images)
+@given(
+    manifest=st.one_of(
+        tables(["id", "image", "mask", "split", "x"], monotonic_time=False),
+        st.sampled_from(
+            [
+                "id,image,mask\nA,../../outside.png,m.png",
+                "id,image,mask\n,f.png,m.png",
+                "id,image,mask\nA,f.png,link.png",
+                "id,image,mask,split\nA,f.png,m.png,train\nB,g.png,m.png,train",
+                "\xff\xfe",
+            ]
+        ),
+    ),
+    frame=images,
+    mask=images,
+)
 def test_ai4mars_layout(manifest, frame, mask):
     from deepterra.data.ai4mars import load_ai4mars
 
@@ -298,15 +364,30 @@ def test_ai4mars_layout(manifest, frame, mask):
             assert frames.images.shape[:3] == frames.masks.shape
 
 
-DRIVE_BASES = ("idd_vel_x", "icp_vel_x", "imu_acceleration_x", "imu_acceleration_y", "imu_acceleration_z", "imu_yaw",
-               "idd_vel_yaw", "left_wheel_vel", "right_wheel_vel", "cmd_left", "cmd_right")
+DRIVE_BASES = (
+    "idd_vel_x",
+    "icp_vel_x",
+    "imu_acceleration_x",
+    "imu_acceleration_y",
+    "imu_acceleration_z",
+    "imu_yaw",
+    "idd_vel_yaw",
+    "left_wheel_vel",
+    "right_wheel_vel",
+    "cmd_left",
+    "cmd_right",
+)
 
 
 @FUZZ
-@given(rows=st.integers(0, 6), bad=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 445), cells), max_size=3),
-       drop=st.one_of(st.none(), st.sampled_from(["calib_step", "steady_state_mask", "cmd_left_7"])),
-       manifest=st.one_of(st.none(), tables(["session", "terrain", "x"], monotonic_time=False)),
-       cut=st.one_of(st.none(), st.floats(0, 1)), seed=st.integers(0, 2 ** 16))
+@given(
+    rows=st.integers(0, 6),
+    bad=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 445), cells), max_size=3),
+    drop=st.one_of(st.none(), st.sampled_from(["calib_step", "steady_state_mask", "cmd_left_7"])),
+    manifest=st.one_of(st.none(), tables(["session", "terrain", "x"], monotonic_time=False)),
+    cut=st.one_of(st.none(), st.floats(0, 1)),
+    seed=st.integers(0, 2**16),
+)
 def test_drive_layout(rows, bad, drop, manifest, cut, seed):
     import pandas as pd
 
@@ -330,7 +411,7 @@ def test_drive_layout(rows, bad, drop, manifest, cut, seed):
         path = root / f"warthog_wheels_asphalt_1{SLIP_SUFFIX}"
         df.to_csv(path, index=False)
         if cut is not None:
-            path.write_bytes(path.read_bytes()[:int(path.stat().st_size * cut)])
+            path.write_bytes(path.read_bytes()[: int(path.stat().st_size * cut)])
         if manifest is not None:
             _write(root / "manifest.csv", manifest)
         _check(lambda: load_drive(root))
@@ -344,8 +425,11 @@ def exported_model(saved_model, tmp_path_factory):
 
 
 @FUZZ
-@given(cut=st.floats(0, 1), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4),
-       junk=st.one_of(st.none(), st.binary(max_size=80)))
+@given(
+    cut=st.floats(0, 1),
+    flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4),
+    junk=st.one_of(st.none(), st.binary(max_size=80)),
+)
 def test_onnx_files(exported_model, cut, flips, junk):
     from deepterra.models.persist import load_model
 
@@ -354,32 +438,53 @@ def test_onnx_files(exported_model, cut, flips, junk):
         if data:
             data[int(where * (len(data) - 1))] = value
     with tempfile.TemporaryDirectory() as tmp:
-        path = _write(Path(tmp) / ODD_DIR / "m.onnx", bytes(data[:max(1, int(len(data) * cut))] if cut < 1 else data))
+        path = _write(Path(tmp) / ODD_DIR / "m.onnx", bytes(data[: max(1, int(len(data) * cut))] if cut < 1 else data))
         _check(lambda: load_model(path)[0].predict_proba(np.zeros((2, 4), np.float32)))
 
 
 @pytest.fixture(scope="module")
 def small_bag(tmp_path_factory):
-    from test_bags import drive, write_bag
     from rosbags.rosbag2 import StoragePlugin
 
+    from test_bags import drive, write_bag
+
     root = tmp_path_factory.mktemp("bag")
-    return {"sqlite3": write_bag(root / "sqlite", drive(seconds=1.0)),
-            "mcap": write_bag(root / "mcap", drive(seconds=1.0), StoragePlugin.MCAP)}
+    return {
+        "sqlite3": write_bag(root / "sqlite", drive(seconds=1.0)),
+        "mcap": write_bag(root / "mcap", drive(seconds=1.0), StoragePlugin.MCAP),
+    }
 
 
-FIELDS = ["/imu/data:linear_acceleration.x", "/imu/data:angular_velocity.y", "/wheel/state:effort[0]",
-          "/wheel/state:velocity[9]", "/wheel/state:name[0]", "/odom:twist.twist.linear.x", "/odom:pose",
-          "/imu/data:header.stamp.sec", "/nope:x", "/imu/data:", "imu:data", "/imu/data:a..b", "/imu/data:x[-1]"]
+FIELDS = [
+    "/imu/data:linear_acceleration.x",
+    "/imu/data:angular_velocity.y",
+    "/wheel/state:effort[0]",
+    "/wheel/state:velocity[9]",
+    "/wheel/state:name[0]",
+    "/odom:twist.twist.linear.x",
+    "/odom:pose",
+    "/imu/data:header.stamp.sec",
+    "/nope:x",
+    "/imu/data:",
+    "imu:data",
+    "/imu/data:a..b",
+    "/imu/data:x[-1]",
+]
 
 
 @FUZZ
-@given(storage=st.sampled_from(["sqlite3", "mcap"]),
-       channels=st.dictionaries(st.sampled_from(["torque", "accel_x", "gyro_y", "wheel_speed", "ground_speed"]),
-                                st.one_of(st.sampled_from(FIELDS), st.text(max_size=20)), max_size=5),
-       time=st.sampled_from(["header", "receive", "time", "x"]), clock=st.one_of(st.none(), st.sampled_from(FIELDS)),
-       cut=st.one_of(st.none(), st.floats(0, 1)), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)),
-                                                                  max_size=3))
+@given(
+    storage=st.sampled_from(["sqlite3", "mcap"]),
+    channels=st.dictionaries(
+        st.sampled_from(["torque", "accel_x", "gyro_y", "wheel_speed", "ground_speed"]),
+        st.one_of(st.sampled_from(FIELDS), st.text(max_size=20)),
+        max_size=5,
+    ),
+    time=st.sampled_from(["header", "receive", "time", "x"]),
+    clock=st.one_of(st.none(), st.sampled_from(FIELDS)),
+    cut=st.one_of(st.none(), st.floats(0, 1)),
+    flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=3),
+)
 def test_ros2_bags(small_bag, storage, channels, time, clock, cut, flips):
     import shutil
 
@@ -392,7 +497,7 @@ def test_ros2_bags(small_bag, storage, channels, time, clock, cut, flips):
         data = bytearray(body.read_bytes())
         for where, value in flips:
             data[int(where * (len(data) - 1))] = value
-        body.write_bytes(bytes(data[:int(len(data) * cut)] if cut is not None else data))
+        body.write_bytes(bytes(data[: int(len(data) * cut)] if cut is not None else data))
         lines = [f"time = {json.dumps(time)}", "wheel_radius = 0.25"]
         if clock is not None:
             lines.append(f"clock = {json.dumps(clock.split(':')[0])}")

@@ -3,8 +3,7 @@ import pytest
 import torch
 from torch import nn
 
-from deepterra.models import REGISTRY, create
-from deepterra.models import nets
+from deepterra.models import REGISTRY, create, nets
 from deepterra.models.calibration import fit_temperature
 from deepterra.models.nets import WEIGHTS_FILE, Dropout, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
@@ -38,8 +37,11 @@ WINDOW = (64, 3)
 CLASSIFIERS = sorted(set(REGISTRY) - {"dtseg"})
 #: lite0 reads pixels in [0, 1] as ImageNet's photos, not blobs of any level: it learns real textures in
 #: tests/test_pretrained.py instead.
-CASES = [(n, s) for n in sorted(set(CLASSIFIERS) - {"lite0"})
-         for s in ([IMAGE] if n in IMAGE_MODELS else [WINDOW] if n in SPECTRAL_MODELS else [(4,), (12, 4)])]
+CASES = [
+    (n, s)
+    for n in sorted(set(CLASSIFIERS) - {"lite0"})
+    for s in ([IMAGE] if n in IMAGE_MODELS else [WINDOW] if n in SPECTRAL_MODELS else [(4,), (12, 4)])
+]
 
 
 def _shape(name):
@@ -113,7 +115,7 @@ def test_dropout_drops_a_share_p_scales_the_rest_and_is_seeded(p):
     torch.manual_seed(3)
     assert torch.equal(drop(x), out) and not torch.equal(drop(x), out)  # seeded; a new mask each call
     assert torch.equal(drop.eval()(x), x)
-    grad, = torch.autograd.grad(Dropout(p).train()(x.requires_grad_()).sum(), x)
+    (grad,) = torch.autograd.grad(Dropout(p).train()(x.requires_grad_()).sum(), x)
     values = grad.unique()
     assert len(values) == 2 and values[0] == 0 and values[1] == pytest.approx(1 / (1 - p))
 

@@ -13,8 +13,14 @@ from deepterra.online import OnlineSlipEstimator
 
 
 @pytest.mark.parametrize("kind", ["filtered", "raw", "window"])
-@pytest.mark.parametrize("roles", [("torque", "accel_x", "gyro_y", "accel_z"), ("current", "accel_x", "pitch", "accel_z"),
-                                   ("cmd_speed", "wheel_speed", "accel_x", "pitch", "accel_z")])
+@pytest.mark.parametrize(
+    "roles",
+    [
+        ("torque", "accel_x", "gyro_y", "accel_z"),
+        ("current", "accel_x", "pitch", "accel_z"),
+        ("cmd_speed", "wheel_speed", "accel_x", "pitch", "accel_z"),
+    ],
+)
 def test_streaming_equals_batch(kind, roles):
     rng = np.random.default_rng(0)
     n = 120
@@ -29,17 +35,25 @@ def test_streaming_equals_batch(kind, roles):
 
 def test_online_estimator_matches_slip_predict(log_folder, tmp_path, capsys, monkeypatch):
     model = tmp_path / "m"
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "mlp", "--input", "filtered",
-                            "--out", model, "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "fit", "--data", log_folder, "--model", "mlp", "--input", "filtered", "--out", model, "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     log = make_log(150, seed=11)
     log.to_csv(tmp_path / "new.csv", index=False)
-    code, _, err = run_cli(["slip", "predict", "--model", model, "--data", tmp_path / "new.csv",
-                            "--out", tmp_path / "p.csv"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "predict", "--model", model, "--data", tmp_path / "new.csv", "--out", tmp_path / "p.csv"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     batch = pd.read_csv(tmp_path / "p.csv")
     est = OnlineSlipEstimator(model)
-    online = [est.update(row.time, {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")})
-              for row in log.itertuples()]
+    online = [
+        est.update(row.time, {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")})
+        for row in log.itertuples()
+    ]
     assert [c for c, _ in online] == batch["class"].tolist()
     np.testing.assert_allclose([p[0] for _, p in online], batch["p_low"], atol=1e-3)

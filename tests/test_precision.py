@@ -7,8 +7,8 @@ import pytest
 
 from cli_helpers import run_cli
 from deepterra.errors import DeepterraError
-from deepterra.models import create
 from deepterra.models import compute as prec
+from deepterra.models import create
 
 
 @pytest.fixture
@@ -64,15 +64,50 @@ def test_bf16_training_lands_near_fp32(name, shape, cpu_with_amx):
     assert accs["fp32"] > 0.8 and abs(accs["bf16"] - accs["fp32"]) <= 0.05, accs
 
 
-def test_results_record_the_precision_and_bf16_is_refused_before_work(log_folder, tmp_path, capsys, monkeypatch,
-                                                                      cpu_without_bf16):
+def test_results_record_the_precision_and_bf16_is_refused_before_work(
+    log_folder, tmp_path, capsys, monkeypatch, cpu_without_bf16
+):
     out = tmp_path / "r"
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--models", "dnn", "--inputs",
-                            "raw", "--runs", "1", "--epochs", "1", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            out,
+            "--models",
+            "dnn",
+            "--inputs",
+            "raw",
+            "--runs",
+            "1",
+            "--epochs",
+            "1",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     doc = json.loads((out / "results.json").read_text())
     assert doc["precision"] == "auto" and doc["results"][0]["precision"] == "fp32"  # what auto gave on this CPU
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "b", "--models", "dnn",
-                            "--precision", "bf16", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            tmp_path / "b",
+            "--models",
+            "dnn",
+            "--precision",
+            "bf16",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "lacks AMX-BF16" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "b").exists()

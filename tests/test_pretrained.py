@@ -30,7 +30,7 @@ COFFEE = {504, 967, 968}  # coffee mug, espresso, cup
 def _centre_square(img, size=224):
     h, w = img.shape[:2]
     s = min(h, w)
-    crop = img[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s] / 255.0
+    crop = img[(h - s) // 2 : (h - s) // 2 + s, (w - s) // 2 : (w - s) // 2 + s] / 255.0
     return resize(crop, (size, size), anti_aliasing=True).astype(np.float32)
 
 
@@ -60,8 +60,23 @@ def test_fitting_without_the_package_is_one_line_exit_2(textures, tmp_path, caps
     monkeypatch.setitem(backbone.BACKBONES, "lite0", dataclasses.replace(spec, module="no_such_weights_package"))
     for model, inp in (("lite0", "raw"), ("logreg", "embed")):
         backbone._frozen.cache_clear()
-        code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", model, "--input", inp,
-                                "--out", tmp_path / model, "--quiet"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            [
+                "terrain",
+                "fit",
+                "--data",
+                textures,
+                "--model",
+                model,
+                "--input",
+                inp,
+                "--out",
+                tmp_path / model,
+                "--quiet",
+            ],
+            capsys,
+            monkeypatch,
+        )
         assert code == 2 and spec.package in err and "Traceback" not in err, err
         assert len(err.strip().splitlines()) == 1 and not (tmp_path / model).exists()
     backbone._frozen.cache_clear()
@@ -128,20 +143,40 @@ def test_lite0_learns_textures_it_has_not_seen(textures):  # noqa: F811
 
 def test_lite0_fits_predicts_and_exports(textures, tmp_path, capsys, monkeypatch):  # noqa: F811
     model = tmp_path / "lite0"
-    code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", "lite0", "--input", "raw",
-                            "--epochs", "2", "--color", "rgb", "--quiet"] + ["--out", model], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "terrain",
+            "fit",
+            "--data",
+            textures,
+            "--model",
+            "lite0",
+            "--input",
+            "raw",
+            "--epochs",
+            "2",
+            "--color",
+            "rgb",
+            "--quiet",
+        ]
+        + ["--out", model],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     meta = json.loads((model / "model.json").read_text())
     assert meta["model"] == "lite0" and meta["params"]["backbone_rate"] == 0.25 and meta["params"]["freeze_bn"]
-    code, stdout, err = run_cli(["terrain", "predict", "--model", model, textures / "grass", "--json"], capsys,
-                                monkeypatch)
+    code, stdout, err = run_cli(
+        ["terrain", "predict", "--model", model, textures / "grass", "--json"], capsys, monkeypatch
+    )
     assert code == 0, err
     rows = json.loads(stdout)
     assert len(rows) == 12 and all(abs(sum(r["probabilities"].values()) - 1) < 1e-5 for r in rows)
     code, _, err = run_cli(["export", model, "--out", tmp_path / "lite0.onnx"], capsys, monkeypatch)
     assert code == 0, err
-    code, stdout_onnx, err = run_cli(["terrain", "predict", "--model", tmp_path / "lite0.onnx", textures / "grass",
-                                      "--json"], capsys, monkeypatch)
+    code, stdout_onnx, err = run_cli(
+        ["terrain", "predict", "--model", tmp_path / "lite0.onnx", textures / "grass", "--json"], capsys, monkeypatch
+    )
     assert code == 0, err
     for a, b in zip(rows, json.loads(stdout_onnx)):
         assert a["class"] == b["class"] and abs(a["probability"] - b["probability"]) < 1e-4
@@ -150,12 +185,30 @@ def test_lite0_fits_predicts_and_exports(textures, tmp_path, capsys, monkeypatch
 def test_a_saved_lite0_loads_without_the_package(textures, tmp_path, capsys, monkeypatch):  # noqa: F811
     """Its folder holds every weight: only fitting reads the ImageNet file."""
     model = tmp_path / "lite0"
-    code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", "lite0", "--input", "raw",
-                            "--epochs", "1", "--quiet", "--out", model], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "terrain",
+            "fit",
+            "--data",
+            textures,
+            "--model",
+            "lite0",
+            "--input",
+            "raw",
+            "--epochs",
+            "1",
+            "--quiet",
+            "--out",
+            model,
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     spec = backbone.BACKBONES["lite0"]
     monkeypatch.setitem(backbone.BACKBONES, "lite0", dataclasses.replace(spec, module="no_such_weights_package"))
-    code, stdout, err = run_cli(["terrain", "score", "--model", model, "--data", textures, "--json"], capsys,
-                                monkeypatch)
+    code, stdout, err = run_cli(
+        ["terrain", "score", "--model", model, "--data", textures, "--json"], capsys, monkeypatch
+    )
     assert code == 0, err
     assert json.loads(stdout)["n"] == 36

@@ -28,13 +28,23 @@ def skid_steer_log(n: int = 200, seed: int = 0, hz: float = 20.0) -> pd.DataFram
     wr = 4.0 + 0.5 * np.cos(t) + 0.05 * rng.standard_normal(n)
     v_odom, w_odom = R * (wl + wr) / 2, R * (wr - wl) / B
     v, w = (1 - slip) * v_odom, (1 - 0.8 * slip) * w_odom
-    return pd.DataFrame({
-        "time": t, "cmd_l": wl + 0.3 * slip, "cmd_r": wr + 0.3 * slip, "wl": wl, "wr": wr,
-        "ax": np.gradient(v, t) + 0.05 * rng.standard_normal(n), "ay": v * w + 0.05 * rng.standard_normal(n),
-        "az": 9.81 + 0.2 * slip * rng.standard_normal(n), "yaw": np.cumsum(w) / hz,
-        "il": 10 + 20 * slip + rng.standard_normal(n), "ir": 11 + 20 * slip + rng.standard_normal(n),
-        "gps_speed": v, "slip": slip,
-    })
+    return pd.DataFrame(
+        {
+            "time": t,
+            "cmd_l": wl + 0.3 * slip,
+            "cmd_r": wr + 0.3 * slip,
+            "wl": wl,
+            "wr": wr,
+            "ax": np.gradient(v, t) + 0.05 * rng.standard_normal(n),
+            "ay": v * w + 0.05 * rng.standard_normal(n),
+            "az": 9.81 + 0.2 * slip * rng.standard_normal(n),
+            "yaw": np.cumsum(w) / hz,
+            "il": 10 + 20 * slip + rng.standard_normal(n),
+            "ir": 11 + 20 * slip + rng.standard_normal(n),
+            "gps_speed": v,
+            "slip": slip,
+        }
+    )
 
 
 TOML = f"""[log]
@@ -68,8 +78,17 @@ def skid_folder(tmp_path):
 def test_proprio_channels_come_from_the_log_and_its_physics(skid_folder):
     ds = load_logs(skid_folder)
     inp = build_inputs(ds, "proprio", width=8)
-    assert {"wheel_speed_left", "odom_speed", "odom_yaw_rate", "yaw_rate_from_yaw", "tracking_error_left",
-            "yaw_rate_ratio", "centripetal_speed_ratio", "current_difference", "dv_gap"} <= set(inp.channels)
+    assert {
+        "wheel_speed_left",
+        "odom_speed",
+        "odom_yaw_rate",
+        "yaw_rate_from_yaw",
+        "tracking_error_left",
+        "yaw_rate_ratio",
+        "centripetal_speed_ratio",
+        "current_difference",
+        "dv_gap",
+    } <= set(inp.channels)
     assert "ground_speed" not in inp.channels and "yaw" not in inp.channels
     assert inp.X.shape[1:] == (8, len(inp.channels)) and np.isfinite(inp.X).all()
     # the odometry the loader derived is ideal differential drive
@@ -92,18 +111,45 @@ def test_no_input_uses_a_label_source(skid_folder):
 def test_a_ground_truth_channel_is_refused_where_a_loader_marks_it():
     n = 50
     ch = {"accel_x": np.random.default_rng(0).standard_normal(n), "odom_speed": np.ones(n)}
-    ds = SignalDataset("t", [Run("r", np.arange(n) * 0.1, ch, np.full(n, 0.2))],
-                       sources={"accel_x": ["ax"], "odom_speed": ["icp_vel_x"]}, label_sources=frozenset({"icp_vel_x"}))
+    ds = SignalDataset(
+        "t",
+        [Run("r", np.arange(n) * 0.1, ch, np.full(n, 0.2))],
+        sources={"accel_x": ["ax"], "odom_speed": ["icp_vel_x"]},
+        label_sources=frozenset({"icp_vel_x"}),
+    )
     with pytest.raises(DeepterraError, match="ground truth.*icp_vel_x"):
         build_inputs(ds, "proprio")
 
 
-@pytest.mark.parametrize("roles", [
-    ("wheel_speed_left", "wheel_speed_right", "cmd_speed_left", "cmd_speed_right", "accel_x", "accel_y", "gyro_z",
-     "odom_speed", "odom_yaw_rate"),
-    ("wheel_speed", "cmd_speed", "accel_x", "accel_y", "yaw", "odom_speed", "odom_yaw_rate",
-     "current_left", "current_right", "voltage_left", "voltage_right"),
-])
+@pytest.mark.parametrize(
+    "roles",
+    [
+        (
+            "wheel_speed_left",
+            "wheel_speed_right",
+            "cmd_speed_left",
+            "cmd_speed_right",
+            "accel_x",
+            "accel_y",
+            "gyro_z",
+            "odom_speed",
+            "odom_yaw_rate",
+        ),
+        (
+            "wheel_speed",
+            "cmd_speed",
+            "accel_x",
+            "accel_y",
+            "yaw",
+            "odom_speed",
+            "odom_yaw_rate",
+            "current_left",
+            "current_right",
+            "voltage_left",
+            "voltage_right",
+        ),
+    ],
+)
 def test_streaming_proprio_equals_batch(roles):
     rng = np.random.default_rng(1)
     n = 90
@@ -119,31 +165,83 @@ def test_streaming_proprio_equals_batch(roles):
 
 
 def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
-    df = pd.DataFrame({"time": np.arange(40) * 0.1, "torque": np.linspace(1, 2, 40),
-                       "slip": np.linspace(0, 1, 40)})
+    df = pd.DataFrame({"time": np.arange(40) * 0.1, "torque": np.linspace(1, 2, 40), "slip": np.linspace(0, 1, 40)})
     only_ground = tmp_path / "nothing.csv"
     df.assign(ground_speed=np.linspace(0, 1, 40)).drop(columns="torque").to_csv(only_ground, index=False)
-    code, _, err = run_cli(["slip", "evaluate", "--data", only_ground, "--out", tmp_path / "o", "--models", "gbm",
-                            "--inputs", "proprio", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            only_ground,
+            "--out",
+            tmp_path / "o",
+            "--models",
+            "gbm",
+            "--inputs",
+            "proprio",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "input proprio" in err and "no proprioceptive channel" in err
     short = tmp_path / "short.csv"
     df.assign(accel_x=np.sin(np.arange(40))).to_csv(short, index=False)
-    code, _, err = run_cli(["slip", "evaluate", "--data", short, "--out", tmp_path / "o", "--models", "gbm",
-                            "--inputs", "proprio", "--window", "64", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            short,
+            "--out",
+            tmp_path / "o",
+            "--models",
+            "gbm",
+            "--inputs",
+            "proprio",
+            "--window",
+            "64",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "shorter than the window" in err and "--window 64" in err
     constant = tmp_path / "constant.csv"
     df.assign(accel_x=0.0).to_csv(constant, index=False)
-    code, _, err = run_cli(["slip", "evaluate", "--data", constant, "--out", tmp_path / "o", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", constant, "--out", tmp_path / "o", "--quiet"], capsys, monkeypatch
+    )
     assert code == 2 and "constant.csv" in err and "'accel_x'" in err and "constant" in err
     assert not (tmp_path / "o").exists()
 
 
 def test_evaluate_proprio_gbm_tcn_session_split_with_metrics(skid_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm,tcn,svm",
-                            "--inputs", "proprio,filtered", "--group", "session", "--runs", "1", "--epochs", "2",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            skid_folder,
+            "--out",
+            out,
+            "--models",
+            "gbm,tcn,svm",
+            "--inputs",
+            "proprio,filtered",
+            "--group",
+            "session",
+            "--runs",
+            "1",
+            "--epochs",
+            "2",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["protocol"]["group"] == "session" and res["target"] == "class"
@@ -160,9 +258,29 @@ def test_evaluate_proprio_gbm_tcn_session_split_with_metrics(skid_folder, tmp_pa
 
 def test_regression_target_reports_errors_and_derived_classes(skid_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "reg"
-    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm,svm,tcn",
-                            "--inputs", "proprio", "--target", "slip", "--runs", "2", "--epochs", "2", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            skid_folder,
+            "--out",
+            out,
+            "--models",
+            "gbm,svm,tcn",
+            "--inputs",
+            "proprio",
+            "--target",
+            "slip",
+            "--runs",
+            "2",
+            "--epochs",
+            "2",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["target"] == "slip"
@@ -175,25 +293,80 @@ def test_regression_target_reports_errors_and_derived_classes(skid_folder, tmp_p
 
 def test_leave_one_out_holds_out_each_group(skid_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "loo"
-    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm",
-                            "--inputs", "proprio", "--split", "leave-one-out", "--group", "session", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            skid_folder,
+            "--out",
+            out,
+            "--models",
+            "gbm",
+            "--inputs",
+            "proprio",
+            "--split",
+            "leave-one-out",
+            "--group",
+            "session",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     r = res["results"][0]
     assert r["held_out"] == [f"drive{k}.csv" for k in range(4)] and len(r["accuracies"]) == 4
     assert res["protocol"]["runs"] == 4  # the runs made, not --runs
-    code, _, err = run_cli(["slip", "evaluate", "--data", skid_folder, "--out", out, "--models", "gbm",
-                            "--inputs", "proprio", "--group", "terrain", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            skid_folder,
+            "--out",
+            out,
+            "--models",
+            "gbm",
+            "--inputs",
+            "proprio",
+            "--group",
+            "terrain",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "terrain" in err
 
 
 @pytest.mark.parametrize("model,target", [("gbm", "class"), ("tcn", "class"), ("gbm", "slip")])
 def test_online_proprio_model_matches_predict(skid_folder, tmp_path, capsys, monkeypatch, model, target):
     folder = tmp_path / "m"
-    code, _, err = run_cli(["slip", "fit", "--data", skid_folder, "--model", model, "--input", "proprio",
-                            "--window", "12", "--epochs", "2", "--target", target, "--out", folder, "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "fit",
+            "--data",
+            skid_folder,
+            "--model",
+            model,
+            "--input",
+            "proprio",
+            "--window",
+            "12",
+            "--epochs",
+            "2",
+            "--target",
+            target,
+            "--out",
+            folder,
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     assert not list(folder.glob("*.pkl"))
     new = tmp_path / "new"
@@ -201,8 +374,9 @@ def test_online_proprio_model_matches_predict(skid_folder, tmp_path, capsys, mon
     log = skid_steer_log(80, seed=7)
     log.to_csv(new / "drive.csv", index=False)
     (new / "deepterra.toml").write_text(TOML)
-    code, _, err = run_cli(["slip", "predict", "--model", folder, "--data", new, "--out", tmp_path / "p.csv"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "predict", "--model", folder, "--data", new, "--out", tmp_path / "p.csv"], capsys, monkeypatch
+    )
     assert code == 0, err
     batch = pd.read_csv(tmp_path / "p.csv")
     run = load_logs(new).runs[0]

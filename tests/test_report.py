@@ -11,28 +11,62 @@ from deepterra.report.figures import accuracy_bars
 
 
 def _study(name, split, accs):
-    results = [{"model": m, "input": i, "accuracy_mean": a, "accuracy_std": 0.01, "accuracies": [a],
-                "balanced_accuracy_mean": a - 0.05, "macro_f1_mean": a - 0.1, "ece_mean": 0.05,
-                "baseline": {"accuracy": 0.5, "balanced_accuracy": 0.5, "macro_f1": 0.33},
-                "confusion": [[5, 1], [1, 5]], "train_seconds": [1.0], "test_seconds": [0.1], "history": None}
-               for (m, i), a in accs.items()]
-    return {"study": name, "protocol": {"split": split, "runs": 1, "group": "session"}, "results": results,
-            "inputs": {"proprio": {"window": 32}},
-            "dataset": {"name": f"{name}-data", "n_samples": 12, "classes": ["a", "b"],
-                        "class_counts": {"a": 6, "b": 6}, "n_groups": 3}}
+    results = [
+        {
+            "model": m,
+            "input": i,
+            "accuracy_mean": a,
+            "accuracy_std": 0.01,
+            "accuracies": [a],
+            "balanced_accuracy_mean": a - 0.05,
+            "macro_f1_mean": a - 0.1,
+            "ece_mean": 0.05,
+            "baseline": {"accuracy": 0.5, "balanced_accuracy": 0.5, "macro_f1": 0.33},
+            "confusion": [[5, 1], [1, 5]],
+            "train_seconds": [1.0],
+            "test_seconds": [0.1],
+            "history": None,
+        }
+        for (m, i), a in accs.items()
+    ]
+    return {
+        "study": name,
+        "protocol": {"split": split, "runs": 1, "group": "session"},
+        "results": results,
+        "inputs": {"proprio": {"window": 32}},
+        "dataset": {
+            "name": f"{name}-data",
+            "n_samples": 12,
+            "classes": ["a", "b"],
+            "class_counts": {"a": 6, "b": 6},
+            "n_groups": 3,
+        },
+    }
 
 
 @pytest.fixture
 def report(tmp_path):
     slip_accs = {("svm", "filtered"): 0.8, ("svm", "raw"): 0.5, ("cnn1d", "filtered"): 0.85, ("cnn1d", "raw"): 0.84}
     terr_accs = {("svm", "hog"): 0.9, ("svm", "raw"): 0.3, ("cnn1", "raw"): 0.88}
-    studies = [_study("slip", "random", slip_accs), _study("slip", "grouped", {k: v - 0.1 for k, v in slip_accs.items()}),
-               _study("terrain", "random", terr_accs), _study("terrain", "grouped", terr_accs)]
+    studies = [
+        _study("slip", "random", slip_accs),
+        _study("slip", "grouped", {k: v - 0.1 for k, v in slip_accs.items()}),
+        _study("terrain", "random", terr_accs),
+        _study("terrain", "grouped", terr_accs),
+    ]
     fig = accuracy_bars(studies[0]["results"], "test", tmp_path / "acc.png", 0.5)
     beyond = [_study("slip", "grouped", {("gbm", "proprio"): 0.75, ("svm", "filtered"): 0.55})]
-    doc = {"studies": studies, "beyond": beyond, "profile": {"name": "quick", "reductions": {"runs": "1"}},
-           "machine": {"cpu": "test cpu", "cores": 2, "gpu": None}, "versions": {"deepterra": "0"},
-           "data": {"x": {"source": "here", "sha256": "ab" * 32}}, "device": "cpu", "seed": 0, "wall_seconds": 1.0}
+    doc = {
+        "studies": studies,
+        "beyond": beyond,
+        "profile": {"name": "quick", "reductions": {"runs": "1"}},
+        "machine": {"cpu": "test cpu", "cores": 2, "gpu": None},
+        "versions": {"deepterra": "0"},
+        "data": {"x": {"source": "here", "sha256": "ab" * 32}},
+        "device": "cpu",
+        "seed": 0,
+        "wall_seconds": 1.0,
+    }
     return write_report(doc, [("Accuracy", fig)], tmp_path, [("Slip beyond the paper.", beyond[0])])
 
 
@@ -69,6 +103,6 @@ def test_browser_check_catches_a_broken_image(report):
     _, page = report
     text = page.read_text()
     start = text.index("base64,") + len("base64,")
-    page.write_text(text[:start] + base64.b64encode(b"not a png").decode() + text[text.index("'", start):])
+    page.write_text(text[:start] + base64.b64encode(b"not a png").decode() + text[text.index("'", start) :])
     seen = check_in_browser(page)
     assert seen["broken_images"] == 1

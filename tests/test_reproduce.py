@@ -7,9 +7,17 @@ import pytest
 from cli_helpers import run_cli
 from deepterra.studies import reproduce as rp
 
-
-TINY = dict(slip_runs=2, slip_epochs=1, slip_max_samples=600, terrain_runs=2, terrain_epochs=1, terrain_per_class=None,
-            terrain_raw_size=16, terrain_batch=16, reductions={"test": "tiny"})
+TINY = dict(
+    slip_runs=2,
+    slip_epochs=1,
+    slip_max_samples=600,
+    terrain_runs=2,
+    terrain_epochs=1,
+    terrain_per_class=None,
+    terrain_raw_size=16,
+    terrain_batch=16,
+    reductions={"test": "tiny"},
+)
 
 
 @pytest.fixture
@@ -34,7 +42,11 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     out = reference[0]
     doc = json.loads((out / "results.json").read_text())
     assert [(s["study"], s["protocol"]["split"]) for s in doc["studies"]] == [
-        ("slip", "random"), ("slip", "grouped"), ("terrain", "random"), ("terrain", "grouped")]
+        ("slip", "random"),
+        ("slip", "grouped"),
+        ("terrain", "random"),
+        ("terrain", "grouped"),
+    ]
     assert {"profile", "machine", "versions", "data"} <= set(doc)
     assert doc["studies"][0]["dataset"]["name"] == "single-wheel-sim"
     assert doc["studies"][2]["dataset"]["classes"] == ["brick", "grass", "gravel"]
@@ -47,8 +59,11 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     # beyond the paper: the paper's slip inputs against proprio, every model, split by session
     beyond = doc["beyond"][0]
     assert beyond["protocol"]["group"] == "session"
-    assert {(r["model"], r["input"]) for r in beyond["results"]} >= {("gbm", "proprio"), ("tcn", "proprio"),
-                                                                     ("svm", "filtered")}
+    assert {(r["model"], r["input"]) for r in beyond["results"]} >= {
+        ("gbm", "proprio"),
+        ("tcn", "proprio"),
+        ("svm", "filtered"),
+    }
     assert "## Beyond the paper" in md and "| GBM | proprio |" in md and "majority baseline" in md
     # ... and the terrain study's paper models against texture, the pretrained embedding, dtnet and lite0, calibrated
     # (the paper's comparison is not); a temperature changes no answer of a refitted classical model, so those score
@@ -56,11 +71,18 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
     images = doc["beyond"][1]
     assert images["study"] == "terrain" and images["protocol"]["split"] == "grouped"
     pairs = {(r["model"], r["input"]) for r in images["results"]}
-    assert {("dtnet", "raw"), ("svm", "texture"), ("cnn1", "raw"), ("svm", "hog"), ("logreg", "embed"),
-            ("lite0", "raw")} <= pairs
+    assert {
+        ("dtnet", "raw"),
+        ("svm", "texture"),
+        ("cnn1", "raw"),
+        ("svm", "hog"),
+        ("logreg", "embed"),
+        ("lite0", "raw"),
+    } <= pairs
     assert images["inputs"]["embed"]["backbone"] == "lite0"
     assert {r["calibration"] for r in images["results"]} == {"temperature"} and all(
-        "ece_uncalibrated_mean" in r for r in images["results"])
+        "ece_uncalibrated_mean" in r for r in images["results"]
+    )
     assert {r["calibration"] for s in doc["studies"] for r in s["results"]} == {"none"}
     paper = {(r["model"], r["input"]): r["accuracies"] for r in doc["studies"][3]["results"]}
     classical = [r for r in images["results"] if (r["model"], r["input"]) in paper and r["model"] in ("svm", "mlp30")]
@@ -98,7 +120,9 @@ rp.reproduce(out=sys.argv[1], show_progress=False, warn=lambda m: None)
 
 
 def _runs(out):
-    return sorted(p.relative_to(out).as_posix() for p in (out / "runs").rglob("*.json")) if (out / "runs").exists() else []
+    return (
+        sorted(p.relative_to(out).as_posix() for p in (out / "runs").rglob("*.json")) if (out / "runs").exists() else []
+    )
 
 
 def _assert_same(a, b, where: str, path: str = "") -> None:
@@ -143,14 +167,25 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(reference, 
     subprocess.run([sys.executable, script, killed], check=True, timeout=600)  # the same --out: resumes
     assert _runs(killed) == expected, f"killed after {kill_after} runs"  # none lost, none counted twice
     # the embedded terrain default is built under each --out: its path is the one difference allowed
-    a, b = (_without_timings(json.loads(text.replace(str(d), "OUT")))
-            for d, text in ((folder, reference_results), (killed, (killed / "results.json").read_text())))
+    a, b = (
+        _without_timings(json.loads(text.replace(str(d), "OUT")))
+        for d, text in ((folder, reference_results), (killed, (killed / "results.json").read_text()))
+    )
     _assert_same(a, b, f"killed after {kill_after} runs")
     assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))
 
 
 def test_the_cpu_estimate_times_the_image_cnns_on_the_profiles_shapes():
-    tiny = rp.Profile("tiny", slip_runs=1, slip_epochs=1, slip_max_samples=10, terrain_runs=1, terrain_epochs=2,
-                      terrain_per_class=2, terrain_raw_size=16, terrain_batch=4)
+    tiny = rp.Profile(
+        "tiny",
+        slip_runs=1,
+        slip_epochs=1,
+        slip_max_samples=10,
+        terrain_runs=1,
+        terrain_epochs=2,
+        terrain_per_class=2,
+        terrain_raw_size=16,
+        terrain_batch=4,
+    )
     hours = rp.estimate_hours(tiny, "fp32")
     assert 0 < hours < 0.01  # two tiny CNN runs per split: seconds, not hours

@@ -9,8 +9,7 @@ from cli_helpers import run_cli
 from deepterra.evaluation.runner import DASK_PROBABILITY_BOUND, Runner
 from test_determinism import _without_timings
 
-ARGS = ["--models", "svm,dnn", "--inputs", "window", "--runs", "2", "--epochs", "2", "--seed", "3",
-        "--quiet"]
+ARGS = ["--models", "svm,dnn", "--inputs", "window", "--runs", "2", "--epochs", "2", "--seed", "3", "--quiet"]
 
 
 def _results(log_folder, out, capsys, monkeypatch, *extra):
@@ -26,8 +25,9 @@ def _net_probabilities(seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     X = rng.standard_normal((400, 4, 32)).astype(np.float32)
     y = (X[:, 0, :8].mean(1) > 0).astype(int) + (X[:, 1].std(1) > 1)
-    return np.stack([create(name, n_classes=3, epochs=2, random_state=seed).fit(X, y).predict_proba(X)
-                     for name in ("dnn", "cnn1d")])
+    return np.stack(
+        [create(name, n_classes=3, epochs=2, random_state=seed).fit(X, y).predict_proba(X) for name in ("dnn", "cnn1d")]
+    )
 
 
 def test_jobs_and_a_dask_cluster_give_the_serial_results(log_folder, tmp_path, capsys, monkeypatch):
@@ -51,17 +51,28 @@ def test_jobs_and_a_dask_cluster_give_the_serial_results(log_folder, tmp_path, c
         else:
             assert mine["accuracies"] == theirs["accuracies"] and mine["confusion"] == theirs["confusion"]
             assert mine["runs"][0].keys() == theirs["runs"][0].keys()
-            assert np.allclose([r["ece"] for r in mine["runs"]], [r["ece"] for r in theirs["runs"]], rtol=0,
-                               atol=DASK_PROBABILITY_BOUND)
+            assert np.allclose(
+                [r["ece"] for r in mine["runs"]],
+                [r["ece"] for r in theirs["runs"]],
+                rtol=0,
+                atol=DASK_PROBABILITY_BOUND,
+            )
 
 
-@pytest.mark.parametrize("extra, message", [(["--jobs", "0"], "--jobs 0: expected a whole number"),
-                                            (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler")])
-def test_bad_jobs_and_unreachable_schedulers_are_refused_before_work(extra, message, log_folder, tmp_path, capsys,
-                                                                     monkeypatch):
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--jobs", "0"], "--jobs 0: expected a whole number"),
+        (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    ],
+)
+def test_bad_jobs_and_unreachable_schedulers_are_refused_before_work(
+    extra, message, log_folder, tmp_path, capsys, monkeypatch
+):
     if "--scheduler" in extra:
         pytest.importorskip("dask.distributed")
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", *ARGS, *extra],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "o", *ARGS, *extra], capsys, monkeypatch
+    )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()

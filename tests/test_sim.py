@@ -82,27 +82,32 @@ def test_vibration_and_torque_grow_with_slip(tmp_path):
     assert tq[high].mean() > tq[low].mean()
 
 
-@pytest.mark.parametrize("make, name", [
-    (lambda: replace(SOILS["dry-sand"], k_phi=-1.0), "k_phi"),
-    (lambda: replace(SOILS["dry-sand"], phi_deg=95.0), "phi_deg"),
-    (lambda: replace(WHEELS["msl"], width=0.0), "width"),
-    (lambda: replace(WHEELS["msl"], spokes=3), "spokes"),
-    (lambda: Testbed(slip_max=1.2), "slip sweep"),
-    (lambda: Testbed(slip_min=-0.3), "slip sweep"),
-])
+@pytest.mark.parametrize(
+    "make, name",
+    [
+        (lambda: replace(SOILS["dry-sand"], k_phi=-1.0), "k_phi"),
+        (lambda: replace(SOILS["dry-sand"], phi_deg=95.0), "phi_deg"),
+        (lambda: replace(WHEELS["msl"], width=0.0), "width"),
+        (lambda: replace(WHEELS["msl"], spokes=3), "spokes"),
+        (lambda: Testbed(slip_max=1.2), "slip sweep"),
+        (lambda: Testbed(slip_min=-0.3), "slip sweep"),
+    ],
+)
 def test_impossible_parameters_are_named(make, name):
     with pytest.raises(DeepterraError, match=name):
         make()
 
 
 def test_cli_rejects_bad_preset_and_config(tmp_path, capsys, monkeypatch):
-    code, _, err = run_cli(["data", "simulate", "single-wheel", "--out", tmp_path / "o", "--soil", "cheese"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["data", "simulate", "single-wheel", "--out", tmp_path / "o", "--soil", "cheese"], capsys, monkeypatch
+    )
     assert code == 2 and "cheese" in err and "dry-sand" in err
     cfg = tmp_path / "c.toml"
     cfg.write_text("[soil]\nK = -0.01\n")
-    code, _, err = run_cli(["data", "simulate", "single-wheel", "--out", tmp_path / "o", "--config", cfg],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["data", "simulate", "single-wheel", "--out", tmp_path / "o", "--config", cfg], capsys, monkeypatch
+    )
     assert code == 2 and "K" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 

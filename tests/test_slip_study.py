@@ -14,9 +14,27 @@ def test_evaluate_writes_results_and_figures(log_folder, tmp_path, capsys, monke
     out = tmp_path / "ev"
     (out).mkdir()
     (out / "keep.txt").write_text("mine")
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--runs", "3", "--epochs", "2",
-                            "--models", "svm,mlp,dnn,cnn1d", "--inputs", "filtered,raw,window", "--quiet"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            out,
+            "--runs",
+            "3",
+            "--epochs",
+            "2",
+            "--models",
+            "svm,mlp,dnn,cnn1d",
+            "--inputs",
+            "filtered,raw,window",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["study"] == "slip"
@@ -24,8 +42,17 @@ def test_evaluate_writes_results_and_figures(log_folder, tmp_path, capsys, monke
     assert res["protocol"]["split"] == "grouped" and res["protocol"]["test_fractions"] == [0.3, 0.4, 0.5]
     assert len(res["results"]) == 12
     for r in res["results"]:
-        assert set(r) >= {"model", "input", "accuracy_mean", "accuracy_std", "accuracies", "confusion",
-                          "train_seconds", "test_seconds", "history"}
+        assert set(r) >= {
+            "model",
+            "input",
+            "accuracy_mean",
+            "accuracy_std",
+            "accuracies",
+            "confusion",
+            "train_seconds",
+            "test_seconds",
+            "history",
+        }
         assert len(r["accuracies"]) == 3 and np.isclose(r["accuracy_mean"], np.mean(r["accuracies"]))
         assert np.array(r["confusion"]).sum() == sum(r["n_test"])
         assert (r["history"] is not None) == (r["model"] in ("dnn", "cnn1d"))
@@ -37,8 +64,25 @@ def test_evaluate_writes_results_and_figures(log_folder, tmp_path, capsys, monke
 
 def test_random_split_is_the_papers(log_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", out, "--runs", "2", "--models", "svm",
-                            "--split", "random", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            out,
+            "--runs",
+            "2",
+            "--models",
+            "svm",
+            "--split",
+            "random",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     assert json.loads((out / "results.json").read_text())["protocol"]["split"] == "random"
 
@@ -46,11 +90,30 @@ def test_random_split_is_the_papers(log_folder, tmp_path, capsys, monkeypatch):
 def test_fit_score_predict_round_trip(log_folder, tmp_path, capsys, monkeypatch):
     model = tmp_path / "model"
     for name, inp in (("svm", "filtered"), ("cnn1d", "window")):
-        code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", name, "--input", inp,
-                                "--epochs", "3", "--out", model, "--quiet"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            [
+                "slip",
+                "fit",
+                "--data",
+                log_folder,
+                "--model",
+                name,
+                "--input",
+                inp,
+                "--epochs",
+                "3",
+                "--out",
+                model,
+                "--quiet",
+            ],
+            capsys,
+            monkeypatch,
+        )
         assert code == 0, err
         assert (model / "model.json").exists() and not list(model.glob("*.pkl"))
-        code, out, err = run_cli(["slip", "score", "--model", model, "--data", log_folder, "--json"], capsys, monkeypatch)
+        code, out, err = run_cli(
+            ["slip", "score", "--model", model, "--data", log_folder, "--json"], capsys, monkeypatch
+        )
         assert code == 0, err
         res = json.loads(out)
         assert set(res) == {"accuracy", "confusion", "classes", "n"}
@@ -60,8 +123,9 @@ def test_fit_score_predict_round_trip(log_folder, tmp_path, capsys, monkeypatch)
     unlabelled = tmp_path / "unlabelled.csv"
     make_log(120, seed=9).drop(columns=["slip"]).to_csv(unlabelled, index=False)
     pred_file = tmp_path / "pred.csv"
-    code, _, err = run_cli(["slip", "predict", "--model", model, "--data", unlabelled, "--out", pred_file],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "predict", "--model", model, "--data", unlabelled, "--out", pred_file], capsys, monkeypatch
+    )
     assert code == 0, err
     pred = pd.read_csv(pred_file)
     assert len(pred) == 120 and set(pred["class"]) <= {"low", "moderate", "high"}
@@ -79,7 +143,8 @@ def test_column_mapping_from_toml_and_parquet(tmp_path):
     df.to_parquet(folder / "rig.parquet")
     (folder / "deepterra.toml").write_text(
         '[log]\ntime = "t_ms"\ntime_unit = "ms"\nrun = "trial"\nslip = "slip_pct"\nslip_unit = "percent"\n'
-        '[channels]\ntorque = "tau"\naccel_x = "accel_x"\ngyro_y = "gyro_y"\naccel_z = "accel_z"\n')
+        '[channels]\ntorque = "tau"\naccel_x = "accel_x"\ngyro_y = "gyro_y"\naccel_z = "accel_z"\n'
+    )
     ds = load_logs(folder)
     assert [len(r) for r in ds.runs] == [40, 40]
     assert ds.runs[1].time[0] == 0 and np.isclose(ds.runs[0].time[1], 0.01)
@@ -99,12 +164,32 @@ def test_version_and_what_made_a_result_are_recorded(log_folder, tmp_path, capsy
     assert stdout.startswith(f"deepterra {deepterra.__version__}")
     for package in ("torch", "scikit-learn", "numpy", "onnxruntime"):
         assert f"{package} {metadata.version(package)}" in stdout
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "ev", "--runs", "1",
-                            "--models", "svm", "--inputs", "raw", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            tmp_path / "ev",
+            "--runs",
+            "1",
+            "--models",
+            "svm",
+            "--inputs",
+            "raw",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     env = json.loads((tmp_path / "ev" / "results.json").read_text())["environment"]
-    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--model", "svm", "--input", "raw", "--out",
-                            tmp_path / "m", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "fit", "--data", log_folder, "--model", "svm", "--input", "raw", "--out", tmp_path / "m", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     saved = json.loads((tmp_path / "m" / "model.json").read_text())["versions"]
     for found in (env, saved):
@@ -116,7 +201,6 @@ def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
     import json
 
     import numpy as np
-    import pandas as pd
 
     from deepterra.data.signals import Run
     from deepterra.studies.slip import relabel, steps
@@ -138,11 +222,33 @@ def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
         df = make_log(seed=k)
         df["cmd_speed"] = np.repeat([1.0, 2.0, 3.0, 4.0], len(df) // 4)  # half a slip swing each: high, low, …
         df.to_csv(folder / f"run{k}.csv", index=False)
-    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", tmp_path / "o", "--models", "gbm",
-                            "--inputs", "filtered", "--runs", "2", "--label", "step", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            folder,
+            "--out",
+            tmp_path / "o",
+            "--models",
+            "gbm",
+            "--inputs",
+            "filtered",
+            "--runs",
+            "2",
+            "--label",
+            "step",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert doc["label"] == "step" and doc["inputs"]["filtered"]["label"] == "step"
-    code, _, err = run_cli(["slip", "evaluate", "--data", folder, "--out", tmp_path / "p", "--label", "run",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["slip", "evaluate", "--data", folder, "--out", tmp_path / "p", "--label", "run", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "--label 'run': expected one of sample, step, window" in err

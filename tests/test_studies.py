@@ -48,18 +48,43 @@ def test_a_study_is_configured_where_its_samples_are_decided():
 def test_the_report_section_comes_from_the_study(tmp_path):
     from deepterra.report.figures import study_figures
 
-    doc = {"study": "proprio", "protocol": {"split": "grouped", "runs": 1, "group": "experiment"}, "inputs": {},
-           "dataset": {"name": "b", "n_samples": 4, "window_samples": 10, "n_experiments": 2, "classes": ["a", "c"],
-                       "class_counts": {"a": 2, "c": 2}, "published": {"CNN": 0.94}},
-           "results": [{"model": "gbm", "input": "proprio", "accuracy_mean": 0.5, "accuracy_std": 0.0,
-                        "accuracies": [0.5], "balanced_accuracy_mean": 0.5, "macro_f1_mean": 0.5,
-                        "baseline": {"accuracy": 0.5}, "confusion": [[1, 1], [1, 1]], "train_seconds": [1.0],
-                        "test_seconds": [0.1], "history": None}]}
+    doc = {
+        "study": "proprio",
+        "protocol": {"split": "grouped", "runs": 1, "group": "experiment"},
+        "inputs": {},
+        "dataset": {
+            "name": "b",
+            "n_samples": 4,
+            "window_samples": 10,
+            "n_experiments": 2,
+            "classes": ["a", "c"],
+            "class_counts": {"a": 2, "c": 2},
+            "published": {"CNN": 0.94},
+        },
+        "results": [
+            {
+                "model": "gbm",
+                "input": "proprio",
+                "accuracy_mean": 0.5,
+                "accuracy_std": 0.0,
+                "accuracies": [0.5],
+                "balanced_accuracy_mean": 0.5,
+                "macro_f1_mean": 0.5,
+                "baseline": {"accuracy": 0.5},
+                "confusion": [[1, 1], [1, 1]],
+                "train_seconds": [1.0],
+                "test_seconds": [0.1],
+                "history": None,
+            }
+        ],
+    }
     study = get_study("proprio")
     assert "CNN 94.00 %" in study.caption(doc)
     figures = study.report_figures(doc, {p.name: p for p in study_figures(doc, tmp_path)})
     assert [cap.split(" — ")[0] for cap, _ in figures][:2] == [
-        "Terrain from proprioception", "Terrain from proprioception: confusion matrix of GBM (proprio)"]
+        "Terrain from proprioception",
+        "Terrain from proprioception: confusion matrix of GBM (proprio)",
+    ]
     assert all(p.exists() for _, p in figures) and np.all([p.suffix == ".png" for _, p in figures])
 
 
@@ -92,8 +117,26 @@ def test_a_log_that_is_not_a_terminal_gets_a_line_per_finished_run(log_folder, t
     """rich redraws its bar in place, which a file or a CI log never shows: there each finished run is a line."""
     from cli_helpers import run_cli
 
-    code, _, err = run_cli(["slip", "evaluate", "--data", log_folder, "--out", tmp_path / "ev", "--runs", "3",
-                            "--models", "svm,dnn", "--inputs", "raw", "--epochs", "2"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            log_folder,
+            "--out",
+            tmp_path / "ev",
+            "--runs",
+            "3",
+            "--models",
+            "svm,dnn",
+            "--inputs",
+            "raw",
+            "--epochs",
+            "2",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     runs = [line for line in err.splitlines() if " · run " in line and " done (" in line]
     assert [line.split(": ")[-1].split(" done")[0] for line in runs] == [f"{k}/6" for k in range(1, 7)], err

@@ -17,7 +17,7 @@ from deepterra.data.terrain11 import CLASSES, build_terrain11
 
 def _patches(img, size=64, n=12):
     step = (img.shape[0] - size) // 3
-    return [img[r * step:r * step + size, c * step:c * step + size] for r in range(4) for c in range(4)][:n]
+    return [img[r * step : r * step + size, c * step : c * step + size] for r in range(4) for c in range(4)][:n]
 
 
 @pytest.fixture(scope="module")
@@ -53,14 +53,43 @@ def test_every_format_reads_as_the_same_gray_image(tmp_path):
 
 def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    code, _, err = run_cli(["terrain", "evaluate", "--data", textures, "--out", out, "--runs", "3", "--epochs", "2",
-                            "--models", "svm,mlp30,dnn,cnn2,dtnet", "--raw-size", "32", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "terrain",
+            "evaluate",
+            "--data",
+            textures,
+            "--out",
+            out,
+            "--runs",
+            "3",
+            "--epochs",
+            "2",
+            "--models",
+            "svm,mlp30,dnn,cnn2,dtnet",
+            "--raw-size",
+            "32",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())
     assert res["study"] == "terrain" and res["dataset"]["classes"] == ["brick", "grass", "gravel"]
     assert {(r["model"], r["input"]) for r in res["results"]} == {
-        ("svm", "hog"), ("svm", "raw"), ("mlp30", "hog"), ("dnn", "hog"), ("dnn", "raw"), ("cnn2", "raw"),
-        ("svm", "texture"), ("mlp30", "texture"), ("dnn", "texture"), ("dtnet", "raw"), ("svm", "embed")}
+        ("svm", "hog"),
+        ("svm", "raw"),
+        ("mlp30", "hog"),
+        ("dnn", "hog"),
+        ("dnn", "raw"),
+        ("cnn2", "raw"),
+        ("svm", "texture"),
+        ("mlp30", "texture"),
+        ("dnn", "texture"),
+        ("dtnet", "raw"),
+        ("svm", "embed"),
+    }
     dtnet = next(r for r in res["results"] if r["model"] == "dtnet")
     assert "val_loss" in dtnet["history"] and 0 <= dtnet["ece_mean"] <= 1
     assert (out / "accuracy_vs_training_time.png").exists() and (out / "reliability.png").exists()
@@ -74,27 +103,49 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     assert svm_hog["settings"] == {"probability": False}  # the paper's C = 1
 
     model = tmp_path / "m"
-    code, _, err = run_cli(["terrain", "fit", "--data", textures, "--model", "svm", "--input", "hog", "--out", model,
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["terrain", "fit", "--data", textures, "--model", "svm", "--input", "hog", "--out", model, "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
-    code, stdout, err = run_cli(["terrain", "score", "--model", model, "--data", textures, "--json"], capsys, monkeypatch)
+    code, stdout, err = run_cli(
+        ["terrain", "score", "--model", model, "--data", textures, "--json"], capsys, monkeypatch
+    )
     assert code == 0, err
     score = json.loads(stdout)
     assert score["n"] == 36 and np.array(score["confusion"]).sum() == 36
-    code, stdout, err = run_cli(["terrain", "predict", "--model", model, textures / "grass" / "3.png",
-                                 textures / "brick", "--json"], capsys, monkeypatch)
+    code, stdout, err = run_cli(
+        ["terrain", "predict", "--model", model, textures / "grass" / "3.png", textures / "brick", "--json"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     rows = json.loads(stdout)
     assert len(rows) == 13 and all(0 < r["probability"] <= 1 for r in rows)
     assert all(abs(r["unknown_score"] - (1 - r["probability"])) < 1e-9 and r["class"] != "unknown" for r in rows)
     cut = sorted(r["unknown_score"] for r in rows)[6]
-    code, stdout, err = run_cli(["terrain", "predict", "--model", model, textures / "grass" / "3.png",
-                                 textures / "brick", "--unknown-above", str(cut), "--json"], capsys, monkeypatch)
+    code, stdout, err = run_cli(
+        [
+            "terrain",
+            "predict",
+            "--model",
+            model,
+            textures / "grass" / "3.png",
+            textures / "brick",
+            "--unknown-above",
+            str(cut),
+            "--json",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     answered = json.loads(stdout)
     assert [a["class"] == "unknown" for a in answered] == [r["unknown_score"] > cut for r in rows]
-    code, _, err = run_cli(["terrain", "predict", "--model", model, textures / "brick", "--unknown-above", "1.5"],
-                           capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["terrain", "predict", "--model", model, textures / "brick", "--unknown-above", "1.5"], capsys, monkeypatch
+    )
     assert code == 2 and "--unknown-above" in err
 
     other = tmp_path / "other"
@@ -106,8 +157,25 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
 
 def test_open_set_runs_leave_one_class_out(textures, tmp_path, capsys, monkeypatch):
     out = tmp_path / "open"
-    code, _, err = run_cli(["terrain", "evaluate", "--data", textures, "--out", out, "--runs", "3", "--models", "svm",
-                            "--inputs", "texture", "--open-set"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "terrain",
+            "evaluate",
+            "--data",
+            textures,
+            "--out",
+            out,
+            "--runs",
+            "3",
+            "--models",
+            "svm",
+            "--inputs",
+            "texture",
+            "--open-set",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     res = json.loads((out / "results.json").read_text())["results"][0]
     assert res["open_set"]["held_out_class"] == [0, 1, 2] and len(res["open_set"]["auroc"]) == 3
@@ -122,8 +190,21 @@ def test_an_empty_class_folder_or_a_single_class_is_refused(textures, tmp_path, 
         for f in sorted((textures / name).iterdir())[:3]:
             (root / name / f.name).write_bytes(f.read_bytes())
     (root / "sand").mkdir()
-    args = ["terrain", "evaluate", "--data", root, "--out", tmp_path / "out", "--models", "svm", "--inputs", "hog",
-            "--runs", "1", "--quiet"]
+    args = [
+        "terrain",
+        "evaluate",
+        "--data",
+        root,
+        "--out",
+        tmp_path / "out",
+        "--models",
+        "svm",
+        "--inputs",
+        "hog",
+        "--runs",
+        "1",
+        "--quiet",
+    ]
     code, _, err = run_cli(args, capsys, monkeypatch)
     assert code == 2 and "sand" in err and "without images" in err and not (tmp_path / "out").exists()
     (root / "sand").rmdir()
@@ -145,8 +226,21 @@ def test_bad_images_are_all_listed_or_skipped(textures, tmp_path, capsys, monkey
     (root / "grass" / "cut.png").write_bytes(good[: len(good) // 2])
     Image.fromarray(np.zeros((8, 8), np.uint8)).save(root / "grass" / "tiny.png")
     out = tmp_path / "o"
-    args = ["terrain", "evaluate", "--data", root, "--out", out, "--runs", "1", "--models", "svm", "--inputs", "hog",
-            "--quiet"]
+    args = [
+        "terrain",
+        "evaluate",
+        "--data",
+        root,
+        "--out",
+        out,
+        "--runs",
+        "1",
+        "--models",
+        "svm",
+        "--inputs",
+        "hog",
+        "--quiet",
+    ]
     code, _, err = run_cli(args, capsys, monkeypatch)
     assert code == 2 and not out.exists()
     for name, why in (("empty.png", "zero-byte"), ("cut.png", "unreadable"), ("tiny.png", "tiny")):
@@ -165,21 +259,24 @@ def _fake_sources(root):
     for k in range(4):
         img_id = f"NLA_3976815{k:02d}EDR"
         mask = np.full((64, 64), 255, np.uint8)
-        mask[:32, :32] = 2            # quadrant 0: sand
-        mask[:32, 32:] = 0            # quadrant 1: soil
+        mask[:32, :32] = 2  # quadrant 0: sand
+        mask[:32, 32:] = 0  # quadrant 1: soil
         mask[32:, :32] = [1, 3][k % 2]  # quadrant 2: bedrock or big rock
-        mask[32:, 32:48] = 0          # quadrant 3: half labelled -> dropped
+        mask[32:, 32:48] = 0  # quadrant 3: half labelled -> dropped
         Image.fromarray(mask).save(mars / "masks" / f"{img_id}.png")
-        Image.fromarray(skdata.gravel()[:64, k * 64:(k + 1) * 64]).convert("RGB").save(mars / "images" / f"{img_id}.jpg")
+        Image.fromarray(skdata.gravel()[:64, k * 64 : (k + 1) * 64]).convert("RGB").save(
+            mars / "images" / f"{img_id}.jpg"
+        )
         rows.append({"id": img_id, "image": f"images/{img_id}.jpg", "mask": f"masks/{img_id}.png", "split": "train"})
     pd.DataFrame(rows).to_csv(mars / "manifest.csv", index=False)
     pav = root / "pavements"
     tex = skdata.brick()
-    for c, folder in enumerate(("asphalt", "cobblestone", "compacted", "grass", "gravel", "ground",
-                                "paving stones", "sett")):
+    for c, folder in enumerate(
+        ("asphalt", "cobblestone", "compacted", "grass", "gravel", "ground", "paving stones", "sett")
+    ):
         (pav / folder).mkdir(parents=True)
         for i in range(3):
-            patch = tex[i * 40:i * 40 + 80, c * 40:c * 40 + 100]
+            patch = tex[i * 40 : i * 40 + 80, c * 40 : c * 40 + 100]
             if folder == "grass":  # a colour photo: green
                 patch = np.dstack([patch // 3, patch, patch // 2])
             Image.fromarray(patch).save(pav / folder / f"{i}.png")
@@ -199,8 +296,10 @@ def test_terrain11_rules_manifest_and_determinism(tmp_path):
     ds = load_image_folder(tmp_path / "a")
     assert ds.images.shape[1:] == (128, 128) and len(set(ds.groups)) < len(ds.groups)  # quadrants share groups
     build_terrain11(mars, pav, tmp_path / "b", per_class=None, seed=1)
-    digest = lambda d: {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
-                        for p in sorted(d.rglob("*")) if p.is_file()}
+
+    def digest(d):
+        return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in d.rglob("*") if p.is_file()}
+
     assert digest(tmp_path / "a") == digest(tmp_path / "b")
     small = build_terrain11(mars, pav, tmp_path / "c", per_class=2, seed=1)
     assert set(small["class_counts"].values()) == {2}
@@ -211,8 +310,10 @@ def test_terrain11_in_colour_keeps_the_earth_photos_colour_and_the_draw(tmp_path
     build_terrain11(mars, pav, tmp_path / "grey", per_class=None, seed=1)
     info = build_terrain11(mars, pav, tmp_path / "rgb", per_class=None, seed=1, color="rgb")
     assert info["color"] == "rgb"
-    assert (pd.read_csv(tmp_path / "rgb" / "manifest.csv")["file"].tolist()
-            == pd.read_csv(tmp_path / "grey" / "manifest.csv")["file"].tolist())
+    assert (
+        pd.read_csv(tmp_path / "rgb" / "manifest.csv")["file"].tolist()
+        == pd.read_csv(tmp_path / "grey" / "manifest.csv")["file"].tolist()
+    )
     grass = np.asarray(Image.open(next((tmp_path / "rgb" / "grass").iterdir())))
     assert grass.shape == (128, 128, 3) and grass[..., 1].mean() > grass[..., 0].mean() + 20
     sand = np.asarray(Image.open(next((tmp_path / "rgb" / "mars-sand").iterdir())).convert("RGB")).astype(int)
@@ -226,7 +327,8 @@ def test_terrain11_in_colour_keeps_the_earth_photos_colour_and_the_draw(tmp_path
 def test_terrain11_from_the_public_data(tmp_path):
     root = _shared("ai4mars").parent
     _shared("deep-pavements")
-    info = build_terrain11(root / "ai4mars", root / "deep-pavements", tmp_path / "t", per_class=3, seed=0,
-                           skip_bad=True)
+    info = build_terrain11(
+        root / "ai4mars", root / "deep-pavements", tmp_path / "t", per_class=3, seed=0, skip_bad=True
+    )
     assert info["class_counts"] == {c: 3 for c in CLASSES}
     assert (tmp_path / "t" / "contact_sheet.png").stat().st_size > 10_000

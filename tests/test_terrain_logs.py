@@ -41,9 +41,16 @@ def drive(terrain: str, seconds: float = 8.0, hz: float = 100.0, seed: int = 0) 
     rng = np.random.default_rng(seed)
     t = np.arange(0, seconds, 1 / hz)
     shake = amp * np.sin(2 * np.pi * shake_hz * t + rng.uniform(0, 6)) + 0.2 * rng.standard_normal(len(t))
-    return pd.DataFrame({"t_ms": np.round(1000 * t, 3), "imu_ax": 0.3 * shake, "imu_az": 9.81 + shake,
-                         "imu_gy": 0.1 * rng.standard_normal(len(t)),
-                         "motor_l": amps + rng.standard_normal(len(t)), "motor_r": amps + rng.standard_normal(len(t))})
+    return pd.DataFrame(
+        {
+            "t_ms": np.round(1000 * t, 3),
+            "imu_ax": 0.3 * shake,
+            "imu_az": 9.81 + shake,
+            "imu_gy": 0.1 * rng.standard_normal(len(t)),
+            "motor_l": amps + rng.standard_normal(len(t)),
+            "motor_r": amps + rng.standard_normal(len(t)),
+        }
+    )
 
 
 def terrain_folders(root: Path, fmt: str = "csv", runs: int = 3, seed: int = 0) -> Path:
@@ -77,8 +84,29 @@ def test_a_folder_per_terrain_reads_csv_and_parquet_alike(folders, tmp_path):
 def test_evaluate_in_seconds_smoothed_with_a_strip_per_drive(folders, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     monkeypatch.setenv("COLUMNS", "220")  # the table on one line a row
-    code, _, err = run_cli(["proprio", "evaluate", "--data", folders, "--out", out, "--models", "gbm", "--runs", "2",
-                            "--window", "1s", "--stride", "0.25s", "--smooth", "2s", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "evaluate",
+            "--data",
+            folders,
+            "--out",
+            out,
+            "--models",
+            "gbm",
+            "--runs",
+            "2",
+            "--window",
+            "1s",
+            "--stride",
+            "0.25s",
+            "--smooth",
+            "2s",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     doc = json.loads((out / "results.json").read_text())
     ds = doc["dataset"]
@@ -95,7 +123,10 @@ def test_evaluate_in_seconds_smoothed_with_a_strip_per_drive(folders, tmp_path, 
 
 def test_bags_in_terrain_folders(tmp_path):
     from rosbags.rosbag2 import StoragePlugin
-    from test_bags import TOML as BAG_TOML, drive as bag_drive, write_bag
+
+    from test_bags import TOML as BAG_TOML
+    from test_bags import drive as bag_drive
+    from test_bags import write_bag
 
     root = tmp_path / "bags"
     for k, terrain in enumerate(("sand", "rock")):
@@ -132,8 +163,13 @@ def test_a_label_column_labels_each_sample_and_windows_across_a_change_are_dropp
 
 def test_window_selection_by_hand():
     n = 1000
-    run = Run("r", np.arange(n) / 100.0, {"accel_x": np.random.default_rng(0).normal(size=n)}, np.full(n, np.nan),
-              labels={"terrain": np.array(["a"] * 500 + ["b"] * 500, dtype=object)})
+    run = Run(
+        "r",
+        np.arange(n) / 100.0,
+        {"accel_x": np.random.default_rng(0).normal(size=n)},
+        np.full(n, np.nan),
+        labels={"terrain": np.array(["a"] * 500 + ["b"] * 500, dtype=object)},
+    )
     sel = WindowSelection(100, 50, None)
     keep = sel(run)
     assert sel.straddling == 1 and keep.sum() == 18 and not keep[549] and keep[499] and keep[599]
@@ -161,8 +197,23 @@ def test_smoothing_is_causal_and_per_drive_by_hand():
 def test_mixed_sample_rates_are_refused_or_resampled(folders, tmp_path, capsys, monkeypatch):
     slow = drive("grass", hz=50.0, seed=99)
     slow.to_csv(folders / "grass" / "slow.csv", index=False)
-    code, _, err = run_cli(["proprio", "evaluate", "--data", folders, "--out", tmp_path / "o", "--models", "gbm",
-                            "--runs", "1", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "evaluate",
+            "--data",
+            folders,
+            "--out",
+            tmp_path / "o",
+            "--models",
+            "gbm",
+            "--runs",
+            "1",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "slow.csv" in err and "50.0 Hz" in err and "rate = 100" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
     (folders / "deepterra.toml").write_text(TOML.replace('time_unit = "ms"', 'time_unit = "ms"\nrate = 100'))
@@ -181,12 +232,15 @@ def test_resample_holds_the_latest_sample():
     np.testing.assert_array_equal(out.channels["accel_x"], [1, 1, 2, 3, 3, 4])
 
 
-@pytest.mark.parametrize("damage, message", [
-    ("empty_label", "row 7, column 'surface': empty, expected the sample's terrain name"),
-    ("empty_folder", "holds no log"),
-    ("loose_log", "has no terrain: put each log in a folder named after its terrain"),
-    ("one_terrain", "only terrain 'grass' labelled"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        ("empty_label", "row 7, column 'surface': empty, expected the sample's terrain name"),
+        ("empty_folder", "holds no log"),
+        ("loose_log", "has no terrain: put each log in a folder named after its terrain"),
+        ("one_terrain", "only terrain 'grass' labelled"),
+    ],
+)
 def test_bad_terrain_logs_are_one_line(tmp_path, capsys, monkeypatch, damage, message):
     root = tmp_path / "bad"
     if damage == "empty_label":
@@ -209,8 +263,11 @@ def test_bad_terrain_logs_are_one_line(tmp_path, capsys, monkeypatch, damage, me
                     f.unlink()
                 (root / t).rmdir()
     out = tmp_path / "o"
-    code, _, err = run_cli(["proprio", "evaluate", "--data", root, "--out", out, "--models", "gbm", "--runs", "1",
-                            "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["proprio", "evaluate", "--data", root, "--out", out, "--models", "gbm", "--runs", "1", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and message in err, err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
@@ -219,17 +276,40 @@ def test_fit_on_one_folder_score_and_predict_on_another(folders, tmp_path, capsy
     model = tmp_path / "m"
     # uncalibrated: on these separable drives a temperature would make every answer certain, leaving no confidence
     # above them to abstain at
-    code, _, err = run_cli(["proprio", "fit", "--data", folders, "--model", "gbm", "--window", "0.6s", "--stride",
-                            "0.3s", "--out", model, "--calibration", "none", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "fit",
+            "--data",
+            folders,
+            "--model",
+            "gbm",
+            "--window",
+            "0.6s",
+            "--stride",
+            "0.3s",
+            "--out",
+            model,
+            "--calibration",
+            "none",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     assert json.loads((model / "model.json").read_text())["meta"]["window"] == 60
     other = terrain_folders(tmp_path / "other", runs=2, seed=500)
-    code, out, err = run_cli(["proprio", "score", "--model", model, "--data", other, "--smooth", "1s", "--json"],
-                             capsys, monkeypatch)
+    code, out, err = run_cli(
+        ["proprio", "score", "--model", model, "--data", other, "--smooth", "1s", "--json"], capsys, monkeypatch
+    )
     res = json.loads(out)
     assert code == 0 and res["classes"] == sorted(TERRAINS) and res["smoothed"]["seconds"] == 1.0, err
-    code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--smooth", "1s",
-                            "--out", tmp_path / "p.csv"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["proprio", "predict", "--model", model, "--data", other, "--smooth", "1s", "--out", tmp_path / "p.csv"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     pred = pd.read_csv(tmp_path / "p.csv")
     from deepterra.online import OnlineTerrainEstimator
@@ -244,15 +324,43 @@ def test_fit_on_one_folder_score_and_predict_on_another(folders, tmp_path, capsy
     above = (float(top.max()) + 1) / 2  # above every answer's confidence, still a probability
     assert top.max() < above <= 1
     for cut, abstains in ((above, True), (float(top.min()) - 1e-4, False)):
-        code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", cut,
-                                "--out", tmp_path / "a.csv"], capsys, monkeypatch)
+        code, _, err = run_cli(
+            [
+                "proprio",
+                "predict",
+                "--model",
+                model,
+                "--data",
+                other,
+                "--min-confidence",
+                cut,
+                "--out",
+                tmp_path / "a.csv",
+            ],
+            capsys,
+            monkeypatch,
+        )
         sure = pd.read_csv(tmp_path / "a.csv")
         assert code == 0 and ((sure.terrain == "abstain") == abstains).all(), err
         assert abstains or (sure.terrain == pred.terrain).all()
     unsure = OnlineTerrainEstimator(model, min_confidence=above)
     assert {unsure.update(run.time[i], {k: v[i] for k, v in run.channels.items()})[0] for i in range(90)} == {"abstain"}
-    code, _, err = run_cli(["proprio", "predict", "--model", model, "--data", other, "--min-confidence", "1.5",
-                            "--out", tmp_path / "b.csv"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "proprio",
+            "predict",
+            "--model",
+            model,
+            "--data",
+            other,
+            "--min-confidence",
+            "1.5",
+            "--out",
+            tmp_path / "b.csv",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and "expected a probability in [0, 1]" in err and not (tmp_path / "b.csv").exists()
     (other / "snow").mkdir()
     drive("grass").to_csv(other / "snow" / "run0.csv", index=False)

@@ -24,7 +24,7 @@ def _frame(k: int):
     brick, gravel = skdata.brick(), skdata.gravel()
     cut = 20 + (k * 7) % 24
     r, c = (k * 37) % 400, (k * 53) % 400
-    img = np.concatenate([brick[r:r + SIDE, c:c + cut], gravel[r:r + SIDE, c + cut:c + SIDE]], axis=1)
+    img = np.concatenate([brick[r : r + SIDE, c : c + cut], gravel[r : r + SIDE, c + cut : c + SIDE]], axis=1)
     mask = np.zeros((SIDE, SIDE), np.uint8)
     mask[:, cut:] = 1
     mask[:6] = 255
@@ -42,8 +42,14 @@ def frames(tmp_path_factory):
         fid = f"NLA_{397681000 + 4000 * k}EDR_F00"
         Image.fromarray(img).convert("RGB").save(root / "images" / f"{fid}.jpg", quality=95)
         Image.fromarray(mask).save(root / "masks" / f"{fid}.png")
-        rows.append({"id": fid, "image": f"images/{fid}.jpg", "mask": f"masks/{fid}.png",
-                     "split": "val" if k >= 30 else "train"})
+        rows.append(
+            {
+                "id": fid,
+                "image": f"images/{fid}.jpg",
+                "mask": f"masks/{fid}.png",
+                "split": "val" if k >= 30 else "train",
+            }
+        )
     pd.DataFrame(rows).to_csv(root / "manifest.csv", index=False)
     return root
 
@@ -56,8 +62,25 @@ def test_loader_reads_the_train_rows_with_their_clock_groups(frames):
 
 def test_fit_then_map_and_score_against_masks(frames, tmp_path, capsys, monkeypatch):
     model = tmp_path / "seg"
-    code, _, err = run_cli(["terrain", "fit", "--data", frames, "--model", "dtseg", "--out", model, "--epochs", "10",
-                            "--batch-size", "4", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        [
+            "terrain",
+            "fit",
+            "--data",
+            frames,
+            "--model",
+            "dtseg",
+            "--out",
+            model,
+            "--epochs",
+            "10",
+            "--batch-size",
+            "4",
+            "--quiet",
+        ],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     meta = json.loads((model / "model.json").read_text())["meta"]
     assert meta["trained_on"]["n_frames"] == 30 and meta["study"] == "terrain-map"
@@ -65,10 +88,14 @@ def test_fit_then_map_and_score_against_masks(frames, tmp_path, capsys, monkeypa
     val.mkdir()
     for k in range(30, 36):
         (val / f"NLA_{397681000 + 4000 * k}EDR_F00.jpg").write_bytes(
-            (frames / "images" / f"NLA_{397681000 + 4000 * k}EDR_F00.jpg").read_bytes())
+            (frames / "images" / f"NLA_{397681000 + 4000 * k}EDR_F00.jpg").read_bytes()
+        )
     out = tmp_path / "maps"
-    code, stdout, err = run_cli(["terrain", "map", val, "--model", model, "--out", out, "--masks", frames / "masks",
-                                 "--quiet"], capsys, monkeypatch)
+    code, stdout, err = run_cli(
+        ["terrain", "map", val, "--model", model, "--out", out, "--masks", frames / "masks", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 0, err
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["n_frames"] == 6 and metrics["labelled_pixels"] == 6 * (SIDE - 6) * SIDE
@@ -97,16 +124,20 @@ def test_dtseg_is_small_and_maps_any_frame_size():
         assert create("dtseg")._network(shape)(__import__("torch").zeros(1, *shape)).shape[-2:] == shape[:2]
 
 
-@pytest.mark.parametrize("case, expected", [("size", "expected the same size"), ("value", "unknown class value"),
-                                            ("small", "tiny"), ("missing", "no mask")])
+@pytest.mark.parametrize(
+    "case, expected",
+    [("size", "expected the same size"), ("value", "unknown class value"), ("small", "tiny"), ("missing", "no mask")],
+)
 def test_bad_frames_and_masks_are_refused_naming_the_file(frames, tmp_path, capsys, monkeypatch, case, expected):
     model = tmp_path / "seg"
     est = create("dtseg", epochs=1)
     fs = load_ai4mars(frames, "train")
     from deepterra.models.persist import save_model
+
     est.fit(fs.images[:4], fs.masks[:4])
-    save_model(est, model, {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"],
-                            "color": "gray"})
+    save_model(
+        est, model, {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"], "color": "gray"}
+    )
     img, mask = _frame(0)
     (tmp_path / "in").mkdir()
     (tmp_path / "masks").mkdir()
@@ -120,8 +151,11 @@ def test_bad_frames_and_masks_are_refused_naming_the_file(frames, tmp_path, caps
     if case != "missing":
         Image.fromarray(mask).save(tmp_path / "masks" / "f.png")
     out = tmp_path / "out"
-    code, _, err = run_cli(["terrain", "map", tmp_path / "in", "--model", model, "--out", out, "--masks",
-                            tmp_path / "masks", "--quiet"], capsys, monkeypatch)
+    code, _, err = run_cli(
+        ["terrain", "map", tmp_path / "in", "--model", model, "--out", out, "--masks", tmp_path / "masks", "--quiet"],
+        capsys,
+        monkeypatch,
+    )
     assert code == 2 and expected in err and "f.png" in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 
@@ -155,8 +189,10 @@ def test_dtseg_on_the_pretrained_encoder_starts_from_imagenet(tmp_path):
     est = create("dtseg", epochs=1, crop_size=32, encoder="lite0", learning_rate=0.0)
     est.fit(X, y)
     lite = pretrained("lite0")
-    torch.testing.assert_close(est.net_.encoder.blocks[3]._depthwise_conv.weight.detach(),
-                               lite._blocks[3]._depthwise_conv.weight.contiguous(memory_format=torch.channels_last))
+    torch.testing.assert_close(
+        est.net_.encoder.blocks[3]._depthwise_conv.weight.detach(),
+        lite._blocks[3]._depthwise_conv.weight.contiguous(memory_format=torch.channels_last),
+    )
     assert len(est.net_.encoder.blocks) == lite.strides[16] + 1  # the 1/32 blocks are left out
     with pytest.raises(DeepterraError, match="encoder 'resnet'"):
         create("dtseg", encoder="resnet").fit(X, y)

@@ -41,15 +41,17 @@ class _OnlineEstimator:
         # One sample is too little work to share: a thread pool's wake-up (OpenMP in gradient boosting, BLAS)
         # would cost more than the model itself, and the control loop owns the other cores. An ONNX model was
         # opened on one thread already (it says so); limiting the pools again would cost it ~10 us per sample.
-        self._one_thread = nullcontext if getattr(model, "threads_set", False) else partial(
-            ThreadpoolController().limit, limits=1)
+        self._one_thread = (
+            nullcontext if getattr(model, "threads_set", False) else partial(ThreadpoolController().limit, limits=1)
+        )
         self.reset()
 
     def reset(self) -> None:
         """Start a new recording: the causal features restart here."""
         m = self.meta  # the paper's inputs name their signals (and N_w); channel inputs name their channels
-        self.inputs = StreamingInputs(m["input"], m.get("signals"), m.get("n_w", 1), m["window"],
-                                      channels=m.get("channels"))
+        self.inputs = StreamingInputs(
+            m["input"], m.get("signals"), m.get("n_w", 1), m["window"], channels=m.get("channels")
+        )
 
     def _answer(self, x: np.ndarray) -> tuple[str, np.ndarray]:
         proba = self.model.predict_proba(x)[0]
@@ -73,8 +75,9 @@ class OnlineSlipEstimator(_OnlineEstimator):
         self.classes = list(self.slip_classes.names)
         self.regressor = meta.get("target", "class") == "slip"
         if min_confidence is not None and self.regressor:
-            raise DeepterraError(f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is "
-                                 "for classifiers")
+            raise DeepterraError(
+                f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is for classifiers"
+            )
         self.min_confidence = min_confidence
         super().__init__(model, meta)
 

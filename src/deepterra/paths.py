@@ -23,6 +23,7 @@ def sha256_file(path: Path) -> str:
             digest.update(block)
     return digest.hexdigest()
 
+
 DATA_ENV = "DEEPTERRA_DATA"
 
 
@@ -83,8 +84,9 @@ def claim(out: Path):
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise DeepterraError(f"{out}: another deepterra run is writing to this folder; wait for it to finish "
-                                 "or use another --out") from None
+            raise DeepterraError(
+                f"{out}: another deepterra run is writing to this folder; wait for it to finish or use another --out"
+            ) from None
         remove_leftovers(out)
         try:
             yield out
@@ -134,7 +136,9 @@ def read_toml(path: Path, what: str) -> dict:
     try:
         return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise DataError(path, f"cannot read the {what} ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        raise DataError(
+            path, f"cannot read the {what} ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
 
 
 def toml_table(cfg: dict, key: str, path: Path) -> dict:

@@ -8,8 +8,16 @@ import time
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import (BarColumn, DownloadColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                           TimeRemainingColumn, TransferSpeedColumn)
+from rich.progress import (
+    BarColumn,
+    DownloadColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+    TransferSpeedColumn,
+)
 
 
 class _Silent:
@@ -32,8 +40,13 @@ class _Lines(_Silent):
 
     def add_task(self, description, total=None, step=1, **k):
         """``step``: how much of the task a line stands for (a run; or bytes, a twentieth of a download)."""
-        self.tasks[len(self.tasks)] = {"description": description, "total": total, "completed": 0.0, "shown": 0,
-                                       "step": step}
+        self.tasks[len(self.tasks)] = {
+            "description": description,
+            "total": total,
+            "completed": 0.0,
+            "shown": 0,
+            "step": step,
+        }
         return len(self.tasks) - 1
 
     def update(self, task, completed=None, advance=None, description=None, **k):
@@ -45,8 +58,11 @@ class _Lines(_Silent):
             t["shown"] = steps
             done = int(t["completed"] + 1e-9)
             total = f"/{t['total']:g}" if t["total"] else ""
-            print(f"{t['description']}: {done}{total} done ({time.perf_counter() - self.t0:.0f} s)", file=self.stream,
-                  flush=True)
+            print(
+                f"{t['description']}: {done}{total} done ({time.perf_counter() - self.t0:.0f} s)",
+                file=self.stream,
+                flush=True,
+            )
 
     def advance(self, task, advance=1):
         self.update(task, advance=advance)
@@ -64,6 +80,13 @@ def progress_bar(enabled: bool = True, transfer: bool = False):
         return
     console = Console(file=sys.stderr)
     counts = (DownloadColumn(), TransferSpeedColumn()) if transfer else (MofNCompleteColumn(),)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), *counts,
-                  TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        *counts,
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
         yield bar

@@ -12,8 +12,12 @@ from ..errors import DeepterraError, DeepterraWarning
 
 app = typer.Typer(
     help="Terrain classification and wheel-slip estimation for ground robots, after Gonzalez & Iagnemma, "
-         "'DeepTerramechanics'. Each study has its own command group; every command has --help.",
-    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+    "'DeepTerramechanics'. Each study has its own command group; every command has --help.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
 
 def _version(value: bool) -> None:
     if value:
@@ -21,18 +25,27 @@ def _version(value: bool) -> None:
 
         found = versions()
         commit = f" (git {found['git_commit']})" if found["git_commit"] else ""
-        typer.echo(f"deepterra {found['deepterra']}{commit}; " + ", ".join(
-            f"{k} {v or 'not installed'}" for k, v in found.items() if k not in ("deepterra", "git_commit")))
+        typer.echo(
+            f"deepterra {found['deepterra']}{commit}; "
+            + ", ".join(f"{k} {v or 'not installed'}" for k, v in found.items() if k not in ("deepterra", "git_commit"))
+        )
         raise typer.Exit()
 
 
 @app.callback()
-def _options(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                          help="print the version, git commit and the package versions, and exit")):
+def _options(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        callback=_version,
+        is_eager=True,
+        help="print the version, git commit and the package versions, and exit",
+    ),
+):
     """Terrain classification and wheel-slip estimation for ground robots."""
 
 
-from . import data, export, proprio, reproduce, slip, terrain  # noqa: E402  (each adds its commands to app)
+from . import data, export, proprio, reproduce, slip, terrain  # noqa: E402, F401  (each adds its commands to app)
 
 
 def _show_data_warning(message, category, filename, lineno, file=None, line=None):

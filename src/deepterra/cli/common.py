@@ -11,33 +11,45 @@ import typer
 OPT_JSON = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON")
 #: Every evaluating command's ``--jobs`` and ``--scheduler``: where the protocol's runs execute.
 OPT_JOBS = typer.Option(1, "--jobs", help="run the protocol's runs in N local processes (same results as serial)")
-OPT_SCHEDULER = typer.Option(None, "--scheduler",
-                             help="address of a Dask distributed scheduler (tcp://host:8786) to run the protocol's "
-                                  "runs on; needs pip install 'dask[distributed]'")
+OPT_SCHEDULER = typer.Option(
+    None,
+    "--scheduler",
+    help="address of a Dask distributed scheduler (tcp://host:8786) to run the protocol's "
+    "runs on; needs pip install 'dask[distributed]'",
+)
 #: Every training command's ``--precision``.
-OPT_PRECISION = typer.Option("auto", "--precision",
-                             help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
-                                  "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
-                                  "fp32 or bf16")
+OPT_PRECISION = typer.Option(
+    "auto",
+    "--precision",
+    help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
+    "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
+    "fp32 or bf16",
+)
 #: Every evaluating and fitting command's ``--calibration``; unset, the studies' measured default (results.json and
 #: model.json record the one used).
-OPT_CALIBRATION = typer.Option(None, "--calibration",
-                               help="how classifiers calibrate their probabilities, fitted on an inner validation "
-                                    "split grouped as the protocol is: none, temperature or isotonic (default: "
-                                    "temperature, measured; see BENCHMARKS.md)")
+OPT_CALIBRATION = typer.Option(
+    None,
+    "--calibration",
+    help="how classifiers calibrate their probabilities, fitted on an inner validation "
+    "split grouped as the protocol is: none, temperature or isotonic (default: "
+    "temperature, measured; see BENCHMARKS.md)",
+)
 
 
 def calibration_option(calibration: str | None) -> dict:
     """The study's keyword for ``--calibration``: nothing where unset, so the study's default holds."""
     return {} if calibration is None else {"calibration": calibration}
 
+
 #: Every signal-log ``predict``'s abstention.
-OPT_MIN_CONFIDENCE = typer.Option(None, "--min-confidence",
-                                  help="answer 'abstain' where the top class probability is below this (0-1)")
+OPT_MIN_CONFIDENCE = typer.Option(
+    None, "--min-confidence", help="answer 'abstain' where the top class probability is below this (0-1)"
+)
 #: The signal-log commands' column mapping: a TOML file and ROLE=COLUMN pairs.
 OPT_CONFIG = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
-OPT_MAP = typer.Option([], "--map", help="ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau "
-                                         "(repeatable)")
+OPT_MAP = typer.Option(
+    [], "--map", help="ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)"
+)
 
 
 def log_mapping(config, pairs: list[str]):
@@ -67,9 +79,11 @@ def print_table(study: dict) -> None:
 
     ds = study["dataset"]
     regress = study.get("target") == "slip"
-    t = Table(title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
-                    + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
-                    + (f" · nets in {study['precision']}" if study.get("precision") else ""))
+    t = Table(
+        title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
+        + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
+        + (f" · nets in {study['precision']}" if study.get("precision") else "")
+    )
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE (before calibration)", "acc. on surest 50 %"]
     open_set = any(r.get("open_set") for r in study["results"])
@@ -77,22 +91,38 @@ def print_table(study: dict) -> None:
     for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
     for r in study["results"]:
-        row = [r["model"], r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
-               f"{100 * r['balanced_accuracy_mean']:.1f} %", f"{r['macro_f1_mean']:.3f}",
-               f"{100 * r['baseline']['accuracy']:.1f} %"]
-        row += [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"] if regress else [
-            ece_cell(r), f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
+        row = [
+            r["model"],
+            r["input"],
+            f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
+            f"{100 * r['balanced_accuracy_mean']:.1f} %",
+            f"{r['macro_f1_mean']:.3f}",
+            f"{100 * r['baseline']['accuracy']:.1f} %",
+        ]
+        row += (
+            [f"{r['mae_mean']:.3f}", f"{r['r2_mean']:.2f}"]
+            if regress
+            else [ece_cell(r), f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
+        )
         if open_set:
             for key in ("auroc_mean", "feature_auroc_mean"):
                 auroc = (r.get("open_set") or {}).get(key)
                 row.append("—" if auroc is None else f"{auroc:.3f}")
-        t.add_row(*row, f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
-                  f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}")
+        t.add_row(
+            *row,
+            f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
+            f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}",
+        )
     for r in study["results"]:  # the answer smoothed along each drive: its own rows, never the window figures'
         sm = (r.get("drives") or {}).get("smoothed")
         if sm:
-            t.add_row(r["model"], f"{r['input']} · smoothed {sm['seconds']:g} s",
-                      f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
-                      f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
-                      f"{100 * r['baseline']['accuracy']:.1f} %", *["—"] * (len(cols) - 4))
+            t.add_row(
+                r["model"],
+                f"{r['input']} · smoothed {sm['seconds']:g} s",
+                f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
+                f"{100 * sm['balanced_accuracy_mean']:.1f} %",
+                f"{sm['macro_f1_mean']:.3f}",
+                f"{100 * r['baseline']['accuracy']:.1f} %",
+                *["—"] * (len(cols) - 4),
+            )
     Console(file=sys.stderr).print(t)

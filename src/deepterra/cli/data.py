@@ -3,20 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from ..errors import DeepterraError
 from . import app
 
-data_app = typer.Typer(help="Make data sets: the terrain-11 benchmark, the simulated single-wheel testbed.",
-                       no_args_is_help=True)
+data_app = typer.Typer(
+    help="Make data sets: the terrain-11 benchmark, the simulated single-wheel testbed.", no_args_is_help=True
+)
 app.add_typer(data_app, name="data")
 simulate_app = typer.Typer(help="Simulated data sets.", no_args_is_help=True)
 data_app.add_typer(simulate_app, name="simulate")
-sim_app = typer.Typer(help="The single-wheel terramechanics simulator: calibrate it against a real rig.",
-                      no_args_is_help=True)
+sim_app = typer.Typer(
+    help="The single-wheel terramechanics simulator: calibrate it against a real rig.", no_args_is_help=True
+)
 app.add_typer(sim_app, name="sim")
 
 build_app = typer.Typer(help="Build benchmark data sets from public sources.", no_args_is_help=True)
@@ -30,13 +31,15 @@ def build_terrain11(
     out: Path = typer.Option(..., "--out", help="output folder: <class>/*.png, manifest.csv, contact_sheet.png"),
     per_class: str = typer.Option("100", "--per-class", help="images per class, or 'all'"),
     seed: int = typer.Option(0, "--seed"),
-    color: str = typer.Option("gray", "--color",
-                              help="gray (the paper's) or rgb (Earth photos keep colour; NAVCAM frames stay grey)"),
+    color: str = typer.Option(
+        "gray", "--color", help="gray (the paper's) or rgb (Earth photos keep colour; NAVCAM frames stay grey)"
+    ),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable, truncated or tiny images"),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """The paper-scale eleven-class benchmark: 3 Mars classes from AI4Mars, 8 Earth classes from deep-pavements."""
-    from ..data.terrain11 import CLASSES, build_terrain11 as build
+    from ..data.terrain11 import CLASSES
+    from ..data.terrain11 import build_terrain11 as build
     from ..progress import progress_bar
 
     if per_class != "all" and not per_class.isdigit():
@@ -44,10 +47,20 @@ def build_terrain11(
     n = None if per_class == "all" else int(per_class)
     with progress_bar(not quiet) as bar:
         task = bar.add_task("building terrain11", total=(n or 0) * len(CLASSES) or None)
-        info = build(ai4mars, pavements, out, per_class=n, seed=seed, skip_bad=skip_bad,
-                     on_image=lambda: bar.advance(task), color=color)
-    typer.echo(f"wrote {info['n_images']} images to {out} ({info['skipped_bad']} bad skipped): "
-               + ", ".join(f"{k} {v}" for k, v in info["class_counts"].items()))
+        info = build(
+            ai4mars,
+            pavements,
+            out,
+            per_class=n,
+            seed=seed,
+            skip_bad=skip_bad,
+            on_image=lambda: bar.advance(task),
+            color=color,
+        )
+    typer.echo(
+        f"wrote {info['n_images']} images to {out} ({info['skipped_bad']} bad skipped): "
+        + ", ".join(f"{k} {v}" for k, v in info["class_counts"].items())
+    )
 
 
 @simulate_app.command("single-wheel")
@@ -60,7 +73,7 @@ def simulate_single_wheel(
     load: float = typer.Option(550.0, "--load", help="vertical wheel load [N]"),
     skid: bool = typer.Option(False, "--skid", help="also sweep skid (negative slip, wheel slower than carriage)"),
     seed: int = typer.Option(0, "--seed"),
-    config: Optional[Path] = typer.Option(None, "--config", help="TOML with [soil], [wheel], [testbed] overrides"),
+    config: Path | None = typer.Option(None, "--config", help="TOML with [soil], [wheel], [testbed] overrides"),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """Simulate single-wheel testbed runs (torque, IMU, encoders at 100 Hz) with ground-truth slip."""
@@ -84,8 +97,9 @@ def simulate_single_wheel(
 def sim_calibrate(
     data: Path = typer.Option(..., "--data", help="the CMU single-wheel rig folder (raw-data-processing/*.mat)"),
     out: Path = typer.Option(..., "--out", help="folder for calibration.json and calibration.png"),
-    test_repetition: int = typer.Option(2, "--test-repetition",
-                                        help="which repeat of each condition is held out (0-based; default the third)"),
+    test_repetition: int = typer.Option(
+        2, "--test-repetition", help="which repeat of each condition is held out (0-based; default the third)"
+    ),
 ):
     """Fit the soil to part of a real rig's trials; report RMSE and R² on the trials left out."""
     from ..sim.calibrate import calibrate
@@ -93,23 +107,38 @@ def sim_calibrate(
     rep = calibrate(data, out, test_repetition=test_repetition)
     for wheel, r in rep["wheels"].items():
         t = r["test"]
-        typer.echo(f"{wheel}: held-out drawbar pull RMSE {t['drawbar_pull']['rmse']:.2f} N, R² {t['drawbar_pull']['r2']:.2f}; "
-                   f"sinkage RMSE {1000 * t['sinkage']['rmse']:.1f} mm, R² {t['sinkage']['r2']:.2f} (n = {r['n_test']})")
+        typer.echo(
+            f"{wheel}: held-out drawbar pull RMSE {t['drawbar_pull']['rmse']:.2f} N, R² {t['drawbar_pull']['r2']:.2f}; "
+            f"sinkage RMSE {1000 * t['sinkage']['rmse']:.1f} mm, R² {t['sinkage']['r2']:.2f} (n = {r['n_test']})"
+        )
     typer.echo(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")
 
 
 @data_app.command("fetch")
 def fetch_cmd(
-    names: list[str] = typer.Argument(..., help="data sets: drive, borealtc, ai4mars, deep-pavements, "
-                                                "cmu-single-wheel, or all"),
-    out: Path = typer.Option(..., "--out", help="data root: each set into OUT/<set>, the upstream files kept in "
-                                                "OUT/.upstream (a rerun fetches only what is missing or corrupt)"),
-    mirror: Optional[str] = typer.Option(None, "--mirror", help="base URL of a mirror in the raw-file layout "
-                                         "(OWNER/REPO/COMMIT/PATH); default $DEEPTERRA_MIRROR, else GitHub's raw files"),
+    names: list[str] = typer.Argument(
+        ..., help="data sets: drive, borealtc, ai4mars, deep-pavements, cmu-single-wheel, or all"
+    ),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="data root: each set into OUT/<set>, the upstream files kept in "
+        "OUT/.upstream (a rerun fetches only what is missing or corrupt)",
+    ),
+    mirror: str | None = typer.Option(
+        None,
+        "--mirror",
+        help="base URL of a mirror in the raw-file layout "
+        "(OWNER/REPO/COMMIT/PATH); default $DEEPTERRA_MIRROR, else GitHub's raw files",
+    ),
     workers: int = typer.Option(8, "--workers", help="parallel downloads"),
-    subset: str = typer.Option("all", "--subset", help="all (every file upstream) or team (the fixed draws of "
-                               "../shared/data: 3,600 AI4Mars images, 150 per deep-pavements class, 24 CMU trials, "
-                               "3 in 4 BorealTC experiments; DRIVE whole)"),
+    subset: str = typer.Option(
+        "all",
+        "--subset",
+        help="all (every file upstream) or team (the fixed draws of "
+        "../shared/data: 3,600 AI4Mars images, 150 per deep-pavements class, 24 CMU trials, "
+        "3 in 4 BorealTC experiments; DRIVE whole)",
+    ),
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """The public data sets from their upstream repositories, each file pinned to a commit and a SHA-256, written
@@ -120,15 +149,17 @@ def fetch_cmd(
     with progress_bar(not quiet, transfer=True) as bar:
         summary = fetch(names, out, mirror=mirror, workers=workers, bar=bar, subset=subset)
     for row in summary:
-        typer.echo(f"{row['folder']}: {row['files']:,} files, {row['bytes'] / 2**20:.1f} MiB "
-                   f"({row['downloaded']:,} of {row['upstream_files']:,} upstream files downloaded); "
-                   f"licence: {row['licence']}")
+        typer.echo(
+            f"{row['folder']}: {row['files']:,} files, {row['bytes'] / 2**20:.1f} MiB "
+            f"({row['downloaded']:,} of {row['upstream_files']:,} upstream files downloaded); "
+            f"licence: {row['licence']}"
+        )
 
 
 @data_app.command("check")
 def check_cmd(
     root: Path = typer.Argument(..., help="a data root written by deepterra data fetch"),
-    names: Optional[list[str]] = typer.Argument(None, help="the sets to check (default: every set fetched there)"),
+    names: list[str] | None = typer.Argument(None, help="the sets to check (default: every set fetched there)"),
 ):
     """Verify a fetched data root: upstream files against the registry, converted files against what fetch wrote."""
     from ..data.fetch import check

@@ -3,29 +3,46 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from . import app
 from ..studies.profiles import PROFILES
+from . import app
 from .common import OPT_JOBS, OPT_PRECISION, OPT_SCHEDULER
+
 
 @app.command("reproduce")
 def reproduce_cmd(
-    profile: str = typer.Option("quick", "--profile", help="; ".join(f"{p.name} ({p.summary})" for p in PROFILES.values())),
-    data: Optional[Path] = typer.Option(None, "--data", help="folder with the public data sets (drive/, ai4mars/, "
-                                        "deep-pavements/); default: the simulated testbed and scikit-image textures"),
+    profile: str = typer.Option(
+        "quick", "--profile", help="; ".join(f"{p.name} ({p.summary})" for p in PROFILES.values())
+    ),
+    data: Path | None = typer.Option(
+        None,
+        "--data",
+        help="folder with the public data sets (drive/, ai4mars/, "
+        "deep-pavements/); default: the simulated testbed and scikit-image textures",
+    ),
     out: Path = typer.Option(Path("out/reproduce"), "--out", help="report folder; rerun with the same one to resume"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
-    precision: str = OPT_PRECISION, jobs: int = OPT_JOBS, scheduler: Optional[str] = OPT_SCHEDULER,
+    precision: str = OPT_PRECISION,
+    jobs: int = OPT_JOBS,
+    scheduler: str | None = OPT_SCHEDULER,
     quiet: bool = typer.Option(False, "--quiet"),
 ):
     """The whole paper: both studies, both splits, one report (report.html, report.md, results.json)."""
     from ..studies.reproduce import reproduce
 
-    doc = reproduce(profile=profile, data=data, out=out, device=device, precision=precision, jobs=jobs,
-                    scheduler=scheduler, show_progress=not quiet,
-                    warn=lambda m: typer.echo(m, err=True))
-    typer.echo(f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} "
-               f"({doc['wall_seconds']:.0f} s)")
+    doc = reproduce(
+        profile=profile,
+        data=data,
+        out=out,
+        device=device,
+        precision=precision,
+        jobs=jobs,
+        scheduler=scheduler,
+        show_progress=not quiet,
+        warn=lambda m: typer.echo(m, err=True),
+    )
+    typer.echo(
+        f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} ({doc['wall_seconds']:.0f} s)"
+    )

@@ -40,12 +40,16 @@ def read_mask(path: Path, shape: tuple[int, int], n_classes: int = len(CLASSES))
     except (OSError, UnidentifiedImageError, ValueError) as exc:
         raise DataError(path, f"unreadable mask ({type(exc).__name__})") from None
     if mask.shape != tuple(shape):
-        raise DataError(path, f"mask is {mask.shape[1]}x{mask.shape[0]} px, its image {shape[1]}x{shape[0]}: "
-                              "expected the same size")
+        raise DataError(
+            path, f"mask is {mask.shape[1]}x{mask.shape[0]} px, its image {shape[1]}x{shape[0]}: expected the same size"
+        )
     bad = np.setdiff1d(np.unique(mask), [*range(n_classes), UNLABELLED])
     if bad.size:
-        raise DataError(path, f"unknown class value(s) {', '.join(map(str, bad[:5]))}: expected 0..{n_classes - 1} "
-                              f"({', '.join(CLASSES[:n_classes])}) or {UNLABELLED} (unlabelled)")
+        raise DataError(
+            path,
+            f"unknown class value(s) {', '.join(map(str, bad[:5]))}: expected 0..{n_classes - 1} "
+            f"({', '.join(CLASSES[:n_classes])}) or {UNLABELLED} (unlabelled)",
+        )
     return mask.astype(np.uint8)
 
 
@@ -87,8 +91,10 @@ def load_ai4mars(root: Path, split: str | None = "train", color: str = "gray") -
             if not value.strip():
                 raise DataError(manifest, f"row {k}, column {col!r}: empty; expected a value")
             if col != "id" and not (root / value).resolve().is_relative_to(inside):
-                raise DataError(manifest, f"row {k}, column {col!r}: {value!r} lies outside {root}; expected a "
-                                          "path inside the data folder")
+                raise DataError(
+                    manifest,
+                    f"row {k}, column {col!r}: {value!r} lies outside {root}; expected a path inside the data folder",
+                )
     if split is not None and "split" in m.columns:
         m = m[m["split"] == split]
     if m.empty:
@@ -97,10 +103,18 @@ def load_ai4mars(root: Path, split: str | None = "train", color: str = "gray") -
     for row in m.itertuples():
         img = read_frame(root / row.image, color)
         if images and img.shape != images[0].shape:
-            raise DataError(root / row.image, f"frame is {img.shape[1]}x{img.shape[0]} px: expected every frame "
-                                              f"the size of the first, {images[0].shape[1]}x{images[0].shape[0]}")
+            raise DataError(
+                root / row.image,
+                f"frame is {img.shape[1]}x{img.shape[0]} px: expected every frame "
+                f"the size of the first, {images[0].shape[1]}x{images[0].shape[0]}",
+            )
         images.append(img)
         masks.append(read_mask(root / row.mask, img.shape[:2]))
-    return FrameSet(np.stack(images), np.stack(masks), m["id"].tolist(),
-                    np.array([mars_group(i) for i in m["id"]], dtype=object), str(root),
-                    split if "split" in m.columns else None)
+    return FrameSet(
+        np.stack(images),
+        np.stack(masks),
+        m["id"].tolist(),
+        np.array([mars_group(i) for i in m["id"]], dtype=object),
+        str(root),
+        split if "split" in m.columns else None,
+    )

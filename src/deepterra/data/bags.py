@@ -39,7 +39,9 @@ _SEGMENT = re.compile(r"^([A-Za-z_]\w*)(?:\[(\d+)\])?$")
 
 def _is_bag(path: Path) -> bool:
     """A rosbag2 folder (with its metadata.yaml) or a bare storage file."""
-    return (path.is_dir() and (path / "metadata.yaml").is_file()) or (path.is_file() and path.suffix.lower() in BAG_FILES)
+    return (path.is_dir() and (path / "metadata.yaml").is_file()) or (
+        path.is_file() and path.suffix.lower() in BAG_FILES
+    )
 
 
 def find_bags(path: Path) -> list[Path]:
@@ -65,8 +67,11 @@ class FieldSpec:
                 break
             self.steps.append((m.group(1), None if m.group(2) is None else int(m.group(2))))
         if not sep or not topic.startswith("/") or not path or len(self.steps) != len(path.split(".")):
-            raise DataError(where, f"[channels] {role} = {text!r}: expected TOPIC:FIELD such as "
-                                   "'/imu/data:linear_acceleration.x' or '/wheel/state:effort[0]'")
+            raise DataError(
+                where,
+                f"[channels] {role} = {text!r}: expected TOPIC:FIELD such as "
+                "'/imu/data:linear_acceleration.x' or '/wheel/state:effort[0]'",
+            )
 
     def value(self, msg, where, index: int) -> float:
         """The number this field holds in ``msg`` (the ``index``-th message of the topic, for errors)."""
@@ -75,26 +80,35 @@ class FieldSpec:
             if not hasattr(obj, name):
                 fields = [f for f in getattr(obj, "__dataclass_fields__", {}) if f != "__msgtype__"]
                 at = ".".join(done) or "the message"
-                raise DataError(where, f"topic {self.topic} ({msg.__msgtype__}): {at} has no field {name!r} "
-                                       f"(for {self.role}); fields are {', '.join(fields) or 'none'}")
+                raise DataError(
+                    where,
+                    f"topic {self.topic} ({msg.__msgtype__}): {at} has no field {name!r} "
+                    f"(for {self.role}); fields are {', '.join(fields) or 'none'}",
+                )
             obj = getattr(obj, name)
             done.append(name)
             if item is not None:
                 if len(obj) <= item:
-                    raise DataError(where, f"topic {self.topic}, message {index + 1}: {'.'.join(done)} has {len(obj)} "
-                                           f"values, expected index {item} (for {self.role})")
+                    raise DataError(
+                        where,
+                        f"topic {self.topic}, message {index + 1}: {'.'.join(done)} has {len(obj)} "
+                        f"values, expected index {item} (for {self.role})",
+                    )
                 obj = obj[item]
                 done[-1] += f"[{item}]"
         if isinstance(obj, (bool, str, bytes)) or not np.isscalar(obj) or not np.isfinite(float(obj)):
-            raise DataError(where, f"topic {self.topic}, message {index + 1}: {'.'.join(done)} is {obj!r:.40}, "
-                                   f"expected a finite number (for {self.role})")
+            raise DataError(
+                where,
+                f"topic {self.topic}, message {index + 1}: {'.'.join(done)} is {obj!r:.40}, "
+                f"expected a finite number (for {self.role})",
+            )
         return float(obj)
 
 
 def _stamp(msg, topic: str, where) -> float:
     header = getattr(msg, "header", None)
     if header is None:
-        raise DataError(where, f"topic {topic} ({msg.__msgtype__}) has no header stamp: set time = \"receive\" in [log]")
+        raise DataError(where, f'topic {topic} ({msg.__msgtype__}) has no header stamp: set time = "receive" in [log]')
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
@@ -120,8 +134,11 @@ def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tupl
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # rosbags' own error types, and struct errors of broken data
-                    raise DataError(bag, f"topic {conn.topic}: cannot decode a {conn.msgtype} message "
-                                         f"({type(exc).__name__}: {str(exc)[:80]})") from None
+                    raise DataError(
+                        bag,
+                        f"topic {conn.topic}: cannot decode a {conn.msgtype} message "
+                        f"({type(exc).__name__}: {str(exc)[:80]})",
+                    ) from None
                 times, fields = out[conn.topic]
                 n = len(times)
                 times.append(received * 1e-9 if time_source == "receive" else _stamp(msg, conn.topic, bag))
@@ -130,7 +147,10 @@ def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tupl
     except DeepterraError:
         raise
     except Exception as exc:  # a truncated or foreign file: SQLite, MCAP and YAML errors of several types
-        raise DataError(bag, f"cannot read as a ROS 2 bag ({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else 'no detail'})") from None
+        raise DataError(
+            bag,
+            f"cannot read as a ROS 2 bag ({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else 'no detail'})",
+        ) from None
     return {t: (np.asarray(ts, float), {r: np.asarray(v, float) for r, v in f.items()}) for t, (ts, f) in out.items()}
 
 
@@ -143,8 +163,11 @@ def _on_one_clock(bag: Path, topics: dict, clock: str) -> tuple[np.ndarray, dict
     step = np.diff(t)
     if (step <= 0).any():
         k = int(np.flatnonzero(step <= 0)[0]) + 1
-        raise DataError(bag, f"clock topic {clock}, message {k + 1}: time {t[k]:.6f} s does not increase (previous "
-                             f"{t[k - 1]:.6f} s); expected strictly increasing stamps (or set time = \"receive\")")
+        raise DataError(
+            bag,
+            f"clock topic {clock}, message {k + 1}: time {t[k]:.6f} s does not increase (previous "
+            f'{t[k - 1]:.6f} s); expected strictly increasing stamps (or set time = "receive")',
+        )
     data, first = dict(own), 0
     for topic, (times, fields) in topics.items():
         if topic == clock:
@@ -172,18 +195,27 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         places = ([path / CONFIG_NAME] if path.is_dir() else []) + [path.parent / CONFIG_NAME]
         config = next((p for p in places if p.is_file()), None)
         if config is None:
-            raise DataError(path, f"a ROS 2 bag needs a mapping of topics to roles: put a {CONFIG_NAME} with [channels] "
-                                  "such as torque = \"/wheel/state:effort[0]\" beside it, or pass --config")
+            raise DataError(
+                path,
+                f"a ROS 2 bag needs a mapping of topics to roles: put a {CONFIG_NAME} with [channels] "
+                'such as torque = "/wheel/state:effort[0]" beside it, or pass --config',
+            )
         mapping = LogMapping.from_toml(config)
     time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
     if time_source not in TIME_SOURCES:
-        raise DataError(path, f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
-                              "receive (the bag's receive time)")
+        raise DataError(
+            path,
+            f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
+            "receive (the bag's receive time)",
+        )
     if not mapping.channels:
         raise DataError(path, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
     if mapping.terrain:
-        raise DataError(path, f"[log] terrain = {mapping.terrain!r}: a label column is for tables; put each bag in a "
-                              "folder named after its terrain (<terrain>/<run>.mcap)")
+        raise DataError(
+            path,
+            f"[log] terrain = {mapping.terrain!r}: a label column is for tables; put each bag in a "
+            "folder named after its terrain (<terrain>/<run>.mcap)",
+        )
     specs = [FieldSpec(role, text, path) for role, text in mapping.channels.items()]
     if mapping.slip:
         specs.append(FieldSpec("slip", mapping.slip, path))
@@ -203,14 +235,38 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         dropped["before_every_topic"] += early
         given = data.pop("slip", None)
         slip = with_derived(bag, data, names, given, mapping, dropped, sources)
-        runs.append(Run(run_id=bag.name, session=bag.name, time=t - t[0], channels=data, slip=slip,
-                        meta={"file": str(bag), "time": time_source, "clock": busiest}))
+        runs.append(
+            Run(
+                run_id=bag.name,
+                session=bag.name,
+                time=t - t[0],
+                channels=data,
+                slip=slip,
+                meta={"file": str(bag), "time": time_source, "clock": busiest},
+            )
+        )
         clocks[busiest] = clocks.get(busiest, []) + [(len(t) - 1) / (t[-1] - t[0])]
     stamps = "message header stamps" if time_source == "header" else "the bags' receive times"
-    notes = [f"{len(bags)} ROS 2 bag(s); times from {stamps}; samples on "
-             + ", ".join(f"{c} ({min(r):.0f}-{max(r):.0f} Hz)" for c, r in clocks.items())
-             + (f"; dropped {dropped['before_every_topic']} samples before every topic had a message"
-                if dropped["before_every_topic"] else "")]
+    notes = [
+        f"{len(bags)} ROS 2 bag(s); times from {stamps}; samples on "
+        + ", ".join(f"{c} ({min(r):.0f}-{max(r):.0f} Hz)" for c, r in clocks.items())
+        + (
+            f"; dropped {dropped['before_every_topic']} samples before every topic had a message"
+            if dropped["before_every_topic"]
+            else ""
+        )
+    ]
     what = f"field {mapping.slip!r}" if mapping.slip else "derived from ground_speed and wheel_speed"
-    return signal_dataset(path.stem, runs, path, dropped, sources, slip_source=mapping.slip, slip_what=what,
-                          slip_unit=mapping.slip_unit, require_slip=require_slip, where=path, notes=notes)
+    return signal_dataset(
+        path.stem,
+        runs,
+        path,
+        dropped,
+        sources,
+        slip_source=mapping.slip,
+        slip_what=what,
+        slip_unit=mapping.slip_unit,
+        require_slip=require_slip,
+        where=path,
+        notes=notes,
+    )

@@ -29,8 +29,8 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataError
-from .signals import ROLES, Run, SignalDataset
 from ..paths import read_toml, toml_table
+from .signals import ROLES, Run, SignalDataset
 from .tabular import check_unique_columns, header_names, numeric_column
 
 #: BorealTC's columns, by role. ``wheel_speed_*`` are the sides' linear speeds [m/s] here.
@@ -57,7 +57,9 @@ def _mapping(folder: Path) -> tuple[str, dict[str, str]]:
     unknown = [r for r in mapped if r not in ROLES]
     if unknown:
         raise DataError(cfg_path, f"[channels] unknown role {unknown[0]!r}; expected one of {', '.join(ROLES)}")
-    bad = next(((k, v) for k, v in [*mapped.items(), ("time", log.get("time", "time"))] if not isinstance(v, str)), None)
+    bad = next(
+        ((k, v) for k, v in [*mapped.items(), ("time", log.get("time", "time"))] if not isinstance(v, str)), None
+    )
     if bad:
         raise DataError(cfg_path, f"{bad[0]} = {bad[1]!r}: expected a column name (text)")
     return log.get("time", "time"), mapped or channels
@@ -68,18 +70,25 @@ def _read(path: Path, time_col: str) -> tuple[pd.DataFrame, np.ndarray]:
     try:
         df = pd.read_csv(path)
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
-        raise DataError(path, f"cannot read as CSV ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+        raise DataError(
+            path, f"cannot read as CSV ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     check_unique_columns(header_names(path), path)
     if time_col not in df.columns:
-        raise DataError(path, f"missing column {time_col!r} (time stamps); columns are {', '.join(map(str, df.columns))}")
+        raise DataError(
+            path, f"missing column {time_col!r} (time stamps); columns are {', '.join(map(str, df.columns))}"
+        )
     if df.empty:
         raise DataError(path, "no data rows: expected a header row and data rows")
     t = numeric_column(df, time_col, path)
     back = np.flatnonzero(np.diff(t) <= 0)
     if len(back):
         k = int(back[0]) + 1
-        raise DataError(path, f"row {k + 2}, column {time_col!r}: time {t[k]:g} s does not increase "
-                              f"(previous {t[k - 1]:g} s); expected strictly increasing time stamps")
+        raise DataError(
+            path,
+            f"row {k + 2}, column {time_col!r}: time {t[k]:g} s does not increase "
+            f"(previous {t[k - 1]:g} s); expected strictly increasing time stamps",
+        )
     return df, t
 
 
@@ -95,8 +104,11 @@ def experiments(folder: Path) -> list[tuple[str, str, Path, Path]]:
         for exp, kinds in files.items():
             for have, need in (("imu", "pro"), ("pro", "imu")):
                 if have in kinds and need not in kinds:
-                    raise DataError(kinds[have], f"has no {need}_{exp}.csv[.gz] beside it: expected both streams "
-                                                 "of an experiment (imu_NN and pro_NN)")
+                    raise DataError(
+                        kinds[have],
+                        f"has no {need}_{exp}.csv[.gz] beside it: expected both streams "
+                        "of an experiment (imu_NN and pro_NN)",
+                    )
             pairs.append((terrain_dir.name, exp, kinds["imu"], kinds["pro"]))
     return pairs
 
@@ -118,8 +130,11 @@ def load_borealtc(folder: Path, track_width: float = HUSKY_TRACK_WIDTH) -> Signa
         (imu, t_imu), (pro, t_pro) = _read(imu_path, time_col), _read(pro_path, time_col)
         if t_pro[-1] < t_imu[-1] - MAX_STALE or t_imu[-1] < t_pro[-1] - MAX_STALE:
             short, other = (pro_path, imu_path) if t_pro[-1] < t_imu[-1] else (imu_path, pro_path)
-            raise DataError(short, f"stops at {min(t_pro[-1], t_imu[-1]):.2f} s while {other.name} runs to "
-                                   f"{max(t_pro[-1], t_imu[-1]):.2f} s: expected both streams to cover the experiment")
+            raise DataError(
+                short,
+                f"stops at {min(t_pro[-1], t_imu[-1]):.2f} s while {other.name} runs to "
+                f"{max(t_pro[-1], t_imu[-1]):.2f} s: expected both streams to cover the experiment",
+            )
         held = np.searchsorted(t_pro, t_imu, side="right") - 1  # the latest wheel sample at or before each IMU one
         keep = held >= 0
         dropped["imu_before_first_wheel_sample"] += int((~keep).sum())
@@ -130,19 +145,35 @@ def load_borealtc(folder: Path, track_width: float = HUSKY_TRACK_WIDTH) -> Signa
             elif col in pro.columns:
                 data[role] = numeric_column(pro, col, pro_path)[held[keep]]
             else:
-                raise DataError(imu_path, f"missing column {col!r} for role {role} (in neither {imu_path.name} "
-                                          f"nor {pro_path.name}); columns are {', '.join(map(str, imu.columns))}")
+                raise DataError(
+                    imu_path,
+                    f"missing column {col!r} for role {role} (in neither {imu_path.name} "
+                    f"nor {pro_path.name}); columns are {', '.join(map(str, imu.columns))}",
+                )
             sources[role] = [col]
         if {"wheel_speed_left", "wheel_speed_right"} <= set(data):
             data["odom_speed"] = (data["wheel_speed_left"] + data["wheel_speed_right"]) / 2
             data["odom_yaw_rate"] = (data["wheel_speed_right"] - data["wheel_speed_left"]) / track_width
-            sources["odom_speed"] = sources["odom_yaw_rate"] = sources["wheel_speed_left"] + sources["wheel_speed_right"]
+            sources["odom_speed"] = sources["odom_yaw_rate"] = (
+                sources["wheel_speed_left"] + sources["wheel_speed_right"]
+            )
         t = t_imu[keep]
-        runs.append(Run(run_id=f"{terrain}/{exp}", session=f"{terrain}/{exp}", time=t - t[0], channels=data,
-                        slip=np.full(len(t), np.nan), meta={"terrain": terrain, "file": str(imu_path)}))
-    ds = SignalDataset(name=folder.name, runs=runs, source=str(folder), dropped=dropped, sources=sources,
-                       layout="borealtc")
-    ds.notes.append(f"{len(runs)} experiments on {len(terrains)} terrains ({', '.join(terrains)}); wheel service held "
-                    f"causally onto the IMU clock; {dropped['imu_before_first_wheel_sample']} IMU samples before the "
-                    "first wheel sample dropped")
+        runs.append(
+            Run(
+                run_id=f"{terrain}/{exp}",
+                session=f"{terrain}/{exp}",
+                time=t - t[0],
+                channels=data,
+                slip=np.full(len(t), np.nan),
+                meta={"terrain": terrain, "file": str(imu_path)},
+            )
+        )
+    ds = SignalDataset(
+        name=folder.name, runs=runs, source=str(folder), dropped=dropped, sources=sources, layout="borealtc"
+    )
+    ds.notes.append(
+        f"{len(runs)} experiments on {len(terrains)} terrains ({', '.join(terrains)}); wheel service held "
+        f"causally onto the IMU clock; {dropped['imu_before_first_wheel_sample']} IMU samples before the "
+        "first wheel sample dropped"
+    )
     return ds

@@ -39,10 +39,20 @@ def load_cmu_trials(folder: Path) -> pd.DataFrame:
             raise DataError(path, "no variable 'all_results'")
         for r in np.atleast_1d(mat["all_results"]):
             try:
-                rows.append({"wheel": wheel, "vry": float(r.Vry), "beta": float(r.beta), "trial": int(r.trial_num),
-                             "slip": float(r.slip), "drawbar_pull": -float(r.avg_Fy), "drawbar_pull_std": float(r.std_Fy),
-                             "load": -float(r.avg_Fz), "sinkage": -float(r.avg_Z) / 1000.0,
-                             "sinkage_std": float(r.std_Z) / 1000.0})
+                rows.append(
+                    {
+                        "wheel": wheel,
+                        "vry": float(r.Vry),
+                        "beta": float(r.beta),
+                        "trial": int(r.trial_num),
+                        "slip": float(r.slip),
+                        "drawbar_pull": -float(r.avg_Fy),
+                        "drawbar_pull_std": float(r.std_Fy),
+                        "load": -float(r.avg_Fz),
+                        "sinkage": -float(r.avg_Z) / 1000.0,
+                        "sinkage_std": float(r.std_Z) / 1000.0,
+                    }
+                )
             except AttributeError as exc:
                 raise DataError(path, f"trial struct lacks a field ({exc})") from None
     df = pd.DataFrame(rows)

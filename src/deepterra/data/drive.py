@@ -39,27 +39,70 @@ MIN_SPEED = 0.3  # m/s, below it the slip ratio is ill-conditioned
 SLIP_SUFFIX = "__slip_dataset_all.csv.gz"
 RAW_SUFFIX = "__raw_dataframe.csv.gz"
 
-_REQUIRED = ("calib_step", "steady_state_mask", "idd_vel_x", "icp_vel_x", "imu_acceleration_x",
-             "imu_acceleration_y", "imu_acceleration_z", "imu_yaw", "idd_vel_yaw",
-             "left_wheel_vel", "right_wheel_vel", "cmd_left", "cmd_right")
+_REQUIRED = (
+    "calib_step",
+    "steady_state_mask",
+    "idd_vel_x",
+    "icp_vel_x",
+    "imu_acceleration_x",
+    "imu_acceleration_y",
+    "imu_acceleration_z",
+    "imu_yaw",
+    "idd_vel_yaw",
+    "left_wheel_vel",
+    "right_wheel_vel",
+    "cmd_left",
+    "cmd_right",
+)
 
 #: File columns behind each role (per-window blocks ``<column>_0 … _39``; raw-log columns for the extra ones).
 SOURCES = {
-    "accel_x": ["imu_acceleration_x"], "accel_y": ["imu_acceleration_y"], "accel_z": ["imu_acceleration_z"],
-    "gyro_z": ["imu_yaw"], "wheel_speed": ["left_wheel_vel", "right_wheel_vel"],
-    "cmd_speed": ["cmd_left", "cmd_right"], "wheel_speed_left": ["left_wheel_vel"],
-    "wheel_speed_right": ["right_wheel_vel"], "cmd_speed_left": ["cmd_left"], "cmd_speed_right": ["cmd_right"],
-    "odom_speed": ["idd_vel_x"], "odom_yaw_rate": ["idd_vel_yaw"],
+    "accel_x": ["imu_acceleration_x"],
+    "accel_y": ["imu_acceleration_y"],
+    "accel_z": ["imu_acceleration_z"],
+    "gyro_z": ["imu_yaw"],
+    "wheel_speed": ["left_wheel_vel", "right_wheel_vel"],
+    "cmd_speed": ["cmd_left", "cmd_right"],
+    "wheel_speed_left": ["left_wheel_vel"],
+    "wheel_speed_right": ["right_wheel_vel"],
+    "cmd_speed_left": ["cmd_left"],
+    "cmd_speed_right": ["cmd_right"],
+    "odom_speed": ["idd_vel_x"],
+    "odom_yaw_rate": ["idd_vel_yaw"],
 }
 RAW_SOURCES = {
-    "current": ["left_wheel_current", "right_wheel_current"], "current_left": ["left_wheel_current"],
-    "current_right": ["right_wheel_current"], "voltage_left": ["left_wheel_voltage"],
-    "voltage_right": ["right_wheel_voltage"], "gyro_x": ["imu_x"], "gyro_y": ["imu_y"],
+    "current": ["left_wheel_current", "right_wheel_current"],
+    "current_left": ["left_wheel_current"],
+    "current_right": ["right_wheel_current"],
+    "voltage_left": ["left_wheel_voltage"],
+    "voltage_right": ["right_wheel_voltage"],
+    "gyro_x": ["imu_x"],
+    "gyro_y": ["imu_y"],
 }
 #: The ICP (lidar) localisation: ground truth, it defines the slip label.
-LABEL_SOURCES = frozenset({"icp_vel_x", "icp_vel_y", "icp_vel_yaw", "icp_x", "icp_y", "icp_z", "icp_roll",
-                           "icp_pitch", "icp_yaw", "icp_vx", "icp_vy", "icp_omega", "icp_pos_x", "icp_pos_y",
-                           "icp_pos_z", "icp_quat_x", "icp_quat_y", "icp_quat_z", "icp_quat_w"})
+LABEL_SOURCES = frozenset(
+    {
+        "icp_vel_x",
+        "icp_vel_y",
+        "icp_vel_yaw",
+        "icp_x",
+        "icp_y",
+        "icp_z",
+        "icp_roll",
+        "icp_pitch",
+        "icp_yaw",
+        "icp_vx",
+        "icp_vy",
+        "icp_omega",
+        "icp_pos_x",
+        "icp_pos_y",
+        "icp_pos_z",
+        "icp_quat_x",
+        "icp_quat_y",
+        "icp_quat_z",
+        "icp_quat_w",
+    }
+)
 
 
 def is_drive_folder(path: Path) -> bool:
@@ -75,8 +118,9 @@ def _block(df: pd.DataFrame, base: str, path: Path) -> np.ndarray:
     bad = ~np.isfinite(block)
     if bad.any():
         row, col = (int(v) for v in np.argwhere(bad)[0])
-        raise DataError(path, f"row {row + 2}, column {cols[col]!r}: {df[cols[col]].iloc[row]!r}, expected a finite "
-                              "number")
+        raise DataError(
+            path, f"row {row + 2}, column {cols[col]!r}: {df[cols[col]].iloc[row]!r}, expected a finite number"
+        )
     return block
 
 
@@ -108,15 +152,21 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
         runs += _session_runs(path, session, terrain, dropped, raw if with_current else None)
     if not runs:
         raise DataError(folder, f"no session matches terrains {terrains}" if terrains else "no session with raw logs")
-    ds = SignalDataset(name="drive-current" if with_current else "drive", runs=runs, source=str(folder),
-                       dropped=dropped, sources={**SOURCES, **(RAW_SOURCES if with_current else {})},
-                       label_sources=LABEL_SOURCES)
+    ds = SignalDataset(
+        name="drive-current" if with_current else "drive",
+        runs=runs,
+        source=str(folder),
+        dropped=dropped,
+        sources={**SOURCES, **(RAW_SOURCES if with_current else {})},
+        label_sources=LABEL_SOURCES,
+    )
     if ds.n_with_slip == 0:
         raise DataError(folder, "no sample with valid slip (steady state, |idd_vel_x| > 0.3 m/s, 0 <= s <= 1)")
     ds.notes.append(
         f"DRIVE: {len(files)} sessions' slip windows, 20 Hz; steady-state samples with |idd_vel_x| > {MIN_SPEED} m/s "
         f"labelled; dropped: {dropped['slip_outside_0_1']} with slip outside [0, 1], "
-        f"{dropped['speed_below_0.3']} below {MIN_SPEED} m/s, {dropped['transitory']} transitory")
+        f"{dropped['speed_below_0.3']} below {MIN_SPEED} m/s, {dropped['transitory']} transitory"
+    )
     return ds
 
 
@@ -142,10 +192,10 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
     for row, w in enumerate(accel_x):
         k = np.round(w[:3], 9)
         start = index.get((k[0], k[1], k[2]))
-        if start is None or start + len(w) > len(ax) or not np.allclose(ax[start:start + len(w)], w, atol=1e-9):
+        if start is None or start + len(w) > len(ax) or not np.allclose(ax[start : start + len(w)], w, atol=1e-9):
             continue
         for role, values in series.items():
-            out[role][row] = values[start:start + len(w)]
+            out[role][row] = values[start : start + len(w)]
     return out
 
 
@@ -175,7 +225,9 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
     extra = _raw_signals(raw_path, b["imu_acceleration_x"]) if raw_path is not None else {}
     if extra:
         unmatched = ~np.isfinite(extra["current"]).all(axis=1)
-        dropped["window_not_in_raw_log"] = dropped.get("window_not_in_raw_log", 0) + int(np.isfinite(slip[unmatched]).sum())
+        dropped["window_not_in_raw_log"] = dropped.get("window_not_in_raw_log", 0) + int(
+            np.isfinite(slip[unmatched]).sum()
+        )
         slip[unmatched] = np.nan
         for v in extra.values():
             v[unmatched] = 0.0  # history only; these samples carry no label
@@ -187,7 +239,14 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
         n = len(rows) * SAMPLES_PER_WINDOW
         channels = {role: cat(sum(b[c] for c in cols) / len(cols)) for role, cols in SOURCES.items()}
         channels.update({role: cat(v) for role, v in extra.items()})
-        runs.append(Run(run_id=f"{session}/step{int(step)}", session=session, time=np.arange(n) * DT,
-                        channels=channels, slip=cat(slip), meta={"terrain": terrain}))
+        runs.append(
+            Run(
+                run_id=f"{session}/step{int(step)}",
+                session=session,
+                time=np.arange(n) * DT,
+                channels=channels,
+                slip=cat(slip),
+                meta={"terrain": terrain},
+            )
+        )
     return runs
-

@@ -16,10 +16,10 @@ import hashlib
 import io
 import os
 import shutil
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -108,15 +108,22 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
         url = f"{base.rstrip('/')}/{file.key}"
         progress = _FileProgress(bar, task) if bar else False
         try:
-            pooch.retrieve(url, known_hash=f"sha256:{file.sha256}", fname=target.name, path=target.parent,
-                           downloader=pooch.HTTPDownloader(progressbar=progress, timeout=60), progressbar=False)
+            pooch.retrieve(
+                url,
+                known_hash=f"sha256:{file.sha256}",
+                fname=target.name,
+                path=target.parent,
+                downloader=pooch.HTTPDownloader(progressbar=progress, timeout=60),
+                progressbar=False,
+            )
         except requests.RequestException as exc:
             raise DeepterraError(f"{url}: cannot download ({type(exc).__name__}: {exc})") from None
         except ValueError as exc:  # pooch: the downloaded file's hash is not the registry's (or a malformed URL)
             if "hash" not in str(exc):
                 raise DeepterraError(f"{url}: cannot download ({exc})") from None
-            raise DeepterraError(f"{url}: the SHA-256 differs from the registry's {file.sha256} ({file.set}); "
-                                 "nothing kept") from None
+            raise DeepterraError(
+                f"{url}: the SHA-256 differs from the registry's {file.sha256} ({file.set}); nothing kept"
+            ) from None
         except OSError as exc:
             raise DeepterraError(f"{target}: cannot write ({exc.strerror or exc})") from None
 
@@ -182,8 +189,10 @@ def _drive(src: Path, files: list[Upstream], stage: Path) -> None:
         df = drive_table(load_dataframe(path))
         name = f"{session}__{kind}.csv.gz"
         _write(stage / name, _gzip_bytes(df.to_csv(index=False).encode()))
-        manifest.append(f"{name},{_git_blob(path.read_bytes())[:8]},{session},{terrain},{kind},{len(df)},"
-                        f"{len(df.columns)},{'left_wheel_current' in df.columns}")
+        manifest.append(
+            f"{name},{_git_blob(path.read_bytes())[:8]},{session},{terrain},{kind},{len(df)},"
+            f"{len(df.columns)},{'left_wheel_current' in df.columns}"
+        )
     _write(stage / "manifest.csv", ("\n".join(manifest) + "\n").encode())
 
 
@@ -225,11 +234,13 @@ def _borealtc(src: Path, files: list[Upstream], stage: Path) -> None:
 
 def _native(strip: str = "") -> Callable:
     """Files as the repository holds them, below ``strip``."""
+
     def convert(src: Path, files: list[Upstream], stage: Path) -> None:
         for f in files:
-            rel = f.path[len(strip):] if strip and f.path.startswith(strip) else f.path
+            rel = f.path[len(strip) :] if strip and f.path.startswith(strip) else f.path
             (stage / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src / f.key, stage / rel)
+
     return convert
 
 
@@ -242,7 +253,7 @@ def _deep_pavements(src: Path, files: list[Upstream], stage: Path) -> None:
     scaled = ["file,orig_width,orig_height,width,height"]
     _native("dataset/")(src, files, stage)
     for f in files:
-        rel = f.path[len("dataset/"):]
+        rel = f.path[len("dataset/") :]
         if not f.path.startswith("dataset/") or not rel.lower().endswith(".png"):
             continue
         with Image.open(stage / rel) as img:
@@ -325,8 +336,10 @@ def _borealtc_subset(files, root):
     for stream in filter(None, map(_borealtc_stream, files)):
         experiments.setdefault(stream[0], set()).add(f"{stream[0]}/{stream[1]}")
     chosen = set().union(*(_draw(list(exps), round(0.75 * len(exps)), "borealtc") for exps in experiments.values()))
-    return _by(files, lambda f: f"{s[0]}/{s[1]}" in chosen if (s := _borealtc_stream(f))
-               else f.path in ("LICENSE", BOREALTC_README))
+    return _by(
+        files,
+        lambda f: f"{s[0]}/{s[1]}" in chosen if (s := _borealtc_stream(f)) else f.path in ("LICENSE", BOREALTC_README),
+    )
 
 
 @dataclass(frozen=True)
@@ -342,15 +355,27 @@ class PublicSet:
 AI4MARS_SPLIT = "processed/split_indices_msl6k.pkl"
 SUBSETS = ("all", "team")
 
-SETS = {s.name: s for s in (
-    PublicSet("drive", "BSD-3-Clause (norlab-ulaval/DRIVE)", _drive),
-    PublicSet("borealtc", "CC0 1.0 (norlab-ulaval/BorealTC)", _borealtc, _borealtc_subset),
-    PublicSet("ai4mars", "no licence file in the source repository (UnDauphin/ai4mars_DL-v3; AI4Mars, NASA/JPL)",
-              _ai4mars, _ai4mars_subset, (AI4MARS_SPLIT,)),
-    PublicSet("deep-pavements", "MIT (kauevestena/deep_pavements_dataset; images CC-compatible per its README)",
-              _deep_pavements, _pavements_subset),
-    PublicSet("cmu-single-wheel", "MIT (robomechanics/3d-terramechanics)", _native(), _cmu_subset),
-)}
+SETS = {
+    s.name: s
+    for s in (
+        PublicSet("drive", "BSD-3-Clause (norlab-ulaval/DRIVE)", _drive),
+        PublicSet("borealtc", "CC0 1.0 (norlab-ulaval/BorealTC)", _borealtc, _borealtc_subset),
+        PublicSet(
+            "ai4mars",
+            "no licence file in the source repository (UnDauphin/ai4mars_DL-v3; AI4Mars, NASA/JPL)",
+            _ai4mars,
+            _ai4mars_subset,
+            (AI4MARS_SPLIT,),
+        ),
+        PublicSet(
+            "deep-pavements",
+            "MIT (kauevestena/deep_pavements_dataset; images CC-compatible per its README)",
+            _deep_pavements,
+            _pavements_subset,
+        ),
+        PublicSet("cmu-single-wheel", "MIT (robomechanics/3d-terramechanics)", _native(), _cmu_subset),
+    )
+}
 
 
 def set_names(names: list[str]) -> list[str]:
@@ -371,8 +396,9 @@ def _record(root: Path, name: str) -> Path:
     return root / RECORDS / f"{name}.tsv"
 
 
-def fetch(names: list[str], out: Path, mirror: str | None = None, workers: int = 8, bar=None,
-          subset: str = "all") -> list[dict]:
+def fetch(
+    names: list[str], out: Path, mirror: str | None = None, workers: int = 8, bar=None, subset: str = "all"
+) -> list[dict]:
     """Download (what is missing or corrupt) and convert each set into ``out/<set>``; a summary row per set.
     ``subset="team"``: only the files of the team's copies (``../shared/data``; drive has no subset)."""
     if subset not in SUBSETS:
@@ -390,9 +416,17 @@ def fetch(names: list[str], out: Path, mirror: str | None = None, workers: int =
             written = _convert(kind, files, out, target)
         except OSError as exc:  # a full disk, a folder not writable: nothing of the set is left half-written
             raise DeepterraError(f"{exc.filename or target}: cannot write ({exc.strerror or exc})") from None
-        summary.append({"set": name, "upstream_files": len(files), "downloaded": fetched,
-                        "files": len(written), "bytes": sum(size for _, size, _ in written),
-                        "licence": kind.licence, "folder": str(target)})
+        summary.append(
+            {
+                "set": name,
+                "upstream_files": len(files),
+                "downloaded": fetched,
+                "files": len(written),
+                "bytes": sum(size for _, size, _ in written),
+                "licence": kind.licence,
+                "folder": str(target),
+            }
+        )
     return summary
 
 
@@ -400,8 +434,11 @@ def _convert(kind: PublicSet, files: list[Upstream], out: Path, target: Path) ->
     """``kind``'s conversion staged beside ``target`` and moved in whole, with the record check reads."""
     with staged_dir(target) as stage:
         kind.convert(out / UPSTREAM, files, stage)
-        written = [(str(p.relative_to(stage)), p.stat().st_size, sha256_file(p))
-                   for p in sorted(stage.rglob("*")) if p.is_file()]
+        written = [
+            (str(p.relative_to(stage)), p.stat().st_size, sha256_file(p))
+            for p in sorted(stage.rglob("*"))
+            if p.is_file()
+        ]
         with atomic_open(_record(out, kind.name)) as fh:  # what check verifies: the upstream files, then ours
             fh.write("where\tpath\tbytes\tsha256\n")
             fh.writelines(f"upstream\t{f.key}\t{f.size}\t{f.sha256}\n" for f in files)
@@ -415,7 +452,9 @@ def check(root: Path, names: list[str] | None = None) -> list[str]:
     root = Path(root)
     names = set_names(names) if names else [n for n in SETS if _record(root, n).exists()]
     if not names:
-        raise DeepterraError(f"{root}: no fetched data sets here (expected {RECORDS}/<set>.tsv; run deepterra data fetch)")
+        raise DeepterraError(
+            f"{root}: no fetched data sets here (expected {RECORDS}/<set>.tsv; run deepterra data fetch)"
+        )
     problems = []
     for name in names:
         record = _record(root, name)

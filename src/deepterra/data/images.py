@@ -40,7 +40,9 @@ def read_image(path: Path, color: str = "gray", min_side: int = MIN_SIDE) -> np.
     except BadImage:
         raise
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise BadImage(f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})") from None
+        raise BadImage(
+            f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})"
+        ) from None
     return arr
 
 
@@ -65,7 +67,7 @@ def square_resize(img: np.ndarray, size: int) -> np.ndarray:
     h, w = img.shape[:2]
     side = min(h, w)
     top, left = (h - side) // 2, (w - side) // 2
-    crop = img[top:top + side, left:left + side]
+    crop = img[top : top + side, left : left + side]
     if side == size:
         return crop
     return resize(crop, (size, size) + crop.shape[2:], anti_aliasing=side > size, preserve_range=True)
@@ -109,8 +111,14 @@ def report_bad(bad: list[tuple[Path, str]], skip_bad: bool, where: Path) -> None
         raise DeepterraError(f"{where}: {len(bad)} bad image(s) (use --skip-bad to skip them): {named}{more}")
 
 
-def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad: bool = False,
-                      classes: list[str] | None = None, min_side: int = MIN_SIDE) -> ImageDataset:
+def load_image_folder(
+    root: Path,
+    size: int = 128,
+    color: str = "gray",
+    skip_bad: bool = False,
+    classes: list[str] | None = None,
+    min_side: int = MIN_SIDE,
+) -> ImageDataset:
     """Every image under ``root/<class>/``; ``classes`` fixes the class order (e.g. a model's)."""
     root = Path(root)
     if not root.is_dir():
@@ -121,15 +129,20 @@ def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad
     empty = [p.name for p in folders if not image_files(p)]
     if empty and len(empty) < len(folders):
         more = f" (and {len(empty) - 1} more)" if len(empty) > 1 else ""
-        raise DataError(root / empty[0], f"class folder without images (.png, .jpg, .tif){more}: expected at least "
-                                         "one image per class, or remove the folder")
+        raise DataError(
+            root / empty[0],
+            f"class folder without images (.png, .jpg, .tif){more}: expected at least "
+            "one image per class, or remove the folder",
+        )
     found = [p.name for p in folders if p.name not in empty]
     if not found:
         raise DataError(root, "no class folders with images (.png, .jpg, .tif) inside")
     names = list(classes) if classes else found
     unknown = [c for c in found if c not in names]
     if unknown:
-        raise DataError(root, f"class folder(s) {', '.join(unknown)} unknown to the model, which knows {', '.join(names)}")
+        raise DataError(
+            root, f"class folder(s) {', '.join(unknown)} unknown to the model, which knows {', '.join(names)}"
+        )
     groups_of = {}
     manifest = root / "manifest.csv"
     if manifest.exists():
@@ -152,5 +165,12 @@ def load_image_folder(root: Path, size: int = 128, color: str = "gray", skip_bad
     report_bad(bad, skip_bad, root)
     if not images:
         raise DataError(root, "no readable images")
-    return ImageDataset(np.stack(images), np.array(labels), names, np.array(groups, dtype=object), paths,
-                        source=str(root), skipped=len(bad))
+    return ImageDataset(
+        np.stack(images),
+        np.array(labels),
+        names,
+        np.array(groups, dtype=object),
+        paths,
+        source=str(root),
+        skipped=len(bad),
+    )

@@ -67,8 +67,11 @@ ALLOWED = {
     ("numpy", "ndarray"): np.ndarray,
     ("numpy", "dtype"): np.dtype,
     # NumPy's own array constructors, under NumPy 1's module names as well as 2's
-    **{(f"numpy.{core}.multiarray", name): getattr(multiarray, name) for core in ("core", "_core")
-       for name in ("_reconstruct", "scalar")},
+    **{
+        (f"numpy.{core}.multiarray", name): getattr(multiarray, name)
+        for core in ("core", "_core")
+        for name in ("_reconstruct", "scalar")
+    },
     **{(f"numpy.{core}.numeric", "_frombuffer"): numeric._frombuffer for core in ("core", "_core")},
     ("builtins", "slice"): slice,
     ("functools", "partial"): functools.partial,
@@ -107,8 +110,11 @@ def load_dataframe(path: Path):
         if not isinstance(block, _Block):
             raise DeepterraError(f"{path}: a DataFrame block of an unknown kind")
         placement = block.placement
-        positions = (range(*placement.indices(len(columns))) if isinstance(placement, slice)
-                     else np.asarray(placement).ravel().tolist())
+        positions = (
+            range(*placement.indices(len(columns)))
+            if isinstance(placement, slice)
+            else np.asarray(placement).ravel().tolist()
+        )
         values = np.asarray(block.values)
         values = values.reshape(1, -1) if values.ndim == 1 else values
         for row, position in enumerate(positions):

@@ -12,13 +12,28 @@ import numpy as np
 #: ``odom_speed`` [m/s] and ``odom_yaw_rate`` [rad/s] the body motion wheel odometry implies;
 #: ``ground_speed`` the true speed over ground (a label source, never an input).
 ROLES = (
-    "torque", "current", "current_left", "current_right", "voltage_left", "voltage_right",
-    "accel_x", "accel_y", "accel_z",
-    "gyro_x", "gyro_y", "gyro_z",
-    "pitch", "yaw",
-    "wheel_speed", "cmd_speed",
-    "wheel_speed_left", "wheel_speed_right", "cmd_speed_left", "cmd_speed_right",
-    "odom_speed", "odom_yaw_rate",
+    "torque",
+    "current",
+    "current_left",
+    "current_right",
+    "voltage_left",
+    "voltage_right",
+    "accel_x",
+    "accel_y",
+    "accel_z",
+    "gyro_x",
+    "gyro_y",
+    "gyro_z",
+    "pitch",
+    "yaw",
+    "wheel_speed",
+    "cmd_speed",
+    "wheel_speed_left",
+    "wheel_speed_right",
+    "cmd_speed_left",
+    "cmd_speed_right",
+    "odom_speed",
+    "odom_yaw_rate",
     "ground_speed",
 )
 
@@ -48,7 +63,9 @@ class Run:
         n = len(self.time)
         for role, values in self.channels.items():
             if role not in ROLES:
-                raise ValueError(f"run {self.run_id}: unknown channel role {role!r}; expected one of {', '.join(ROLES)}")
+                raise ValueError(
+                    f"run {self.run_id}: unknown channel role {role!r}; expected one of {', '.join(ROLES)}"
+                )
             if len(values) != n:
                 raise ValueError(f"run {self.run_id}: channel {role} has {len(values)} samples, time has {n}")
         if len(self.slip) != n:
@@ -111,7 +128,9 @@ class SlipClasses:
 
     def __post_init__(self):
         if len(self.names) != len(self.thresholds) + 1:
-            raise ValueError(f"slip classes: {len(self.thresholds)} thresholds need {len(self.thresholds) + 1} names, got {len(self.names)}")
+            raise ValueError(
+                f"slip classes: {len(self.thresholds)} thresholds need {len(self.thresholds) + 1} names, got {len(self.names)}"
+            )
         if list(self.thresholds) != sorted(self.thresholds) or not all(0 < t < 1 for t in self.thresholds):
             raise ValueError(f"slip classes: thresholds must be increasing and inside (0, 1), got {self.thresholds}")
 

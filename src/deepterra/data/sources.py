@@ -24,13 +24,15 @@ def resolve(spec: str) -> Path:
         if root is None or not (root / NAMED[spec]).exists():
             raise DeepterraError(
                 f"data set {spec!r} not found: set {DATA_ENV} to the folder holding {NAMED[spec]}/ "
-                f"(see README, 'Data') or pass a path")
+                f"(see README, 'Data') or pass a path"
+            )
         return root / NAMED[spec]
     return Path(spec)
 
 
-def load_signal_dataset(spec: str | Path, mapping: LogMapping | None = None,
-                        require_slip: bool = True) -> SignalDataset:
+def load_signal_dataset(
+    spec: str | Path, mapping: LogMapping | None = None, require_slip: bool = True
+) -> SignalDataset:
     """DRIVE folders are recognised by their file names and ROS 2 bags by their layout; anything else goes through
     the generic log loader. ``require_slip=False`` (prediction, terrain) accepts logs without ground truth. A
     mapping's ``rate`` puts every run on one clock."""
@@ -52,8 +54,9 @@ def _logs_in(folder: Path) -> list[Path]:
     return [p for p in folder.iterdir() if p.is_file() and p.name.lower().endswith(LOG_SUFFIXES)] + find_bags(folder)
 
 
-def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
-                         require_label: bool = True) -> SignalDataset:
+def load_terrain_dataset(
+    spec: str | Path, mapping: LogMapping | None = None, require_label: bool = True
+) -> SignalDataset:
     """Terrain-labelled signal logs in any layout the slip study reads:
 
     * BorealTC's ``<TERRAIN>/imu_NN.csv + pro_NN.csv`` pairs;
@@ -74,18 +77,27 @@ def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
     loose = _logs_in(path)
     folders = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".") and p not in loose)
     if loose and (require_label or folders):
-        raise DataError(sorted(loose)[0], "has no terrain: put each log in a folder named after its terrain "
-                                          "(<terrain>/<run>.csv) or map a label column ([log] terrain = \"...\")")
+        raise DataError(
+            sorted(loose)[0],
+            "has no terrain: put each log in a folder named after its terrain "
+            '(<terrain>/<run>.csv) or map a label column ([log] terrain = "...")',
+        )
     if loose:
         return load_signal_dataset(path, mapping, require_slip=False)
     if not folders:
-        raise DataError(path, "no logs: expected a folder per terrain (<terrain>/<run>.csv|.parquet|.mcap) or "
-                              "BorealTC's <TERRAIN>/imu_NN.csv + pro_NN.csv")
+        raise DataError(
+            path,
+            "no logs: expected a folder per terrain (<terrain>/<run>.csv|.parquet|.mcap) or "
+            "BorealTC's <TERRAIN>/imu_NN.csv + pro_NN.csv",
+        )
     parts = []
     for folder in folders:
         if not _logs_in(folder):
-            raise DataError(folder, f"holds no log ({', '.join(LOG_SUFFIXES)}, .mcap or a rosbag2 folder): expected "
-                                    "the runs on this terrain")
+            raise DataError(
+                folder,
+                f"holds no log ({', '.join(LOG_SUFFIXES)}, .mcap or a rosbag2 folder): expected "
+                "the runs on this terrain",
+            )
         ds = load_signal_dataset(folder, mapping, require_slip=False)
         for run in ds.runs:
             run.run_id, run.session = f"{folder.name}/{run.run_id}", f"{folder.name}/{run.session}"
@@ -96,8 +108,11 @@ def load_terrain_dataset(spec: str | Path, mapping: LogMapping | None = None,
 
 def _labelled(ds: SignalDataset, require_label: bool) -> SignalDataset:
     if require_label and not any(r.terrain.any() for r in ds.runs):
-        raise DataError(ds.source, "no terrain label: map a label column ([log] terrain = \"...\") or put each log "
-                                   "in a folder named after its terrain")
+        raise DataError(
+            ds.source,
+            'no terrain label: map a label column ([log] terrain = "...") or put each log '
+            "in a folder named after its terrain",
+        )
     return ds
 
 
@@ -113,6 +128,12 @@ def _merged(path: Path, parts: list[SignalDataset]) -> SignalDataset:
     terrains = [Path(ds.source).name for ds in parts]
     notes = [f"{sum(len(ds.runs) for ds in parts)} runs in {len(parts)} terrain folders ({', '.join(terrains)})"]
     notes += sorted({n for ds in parts for n in ds.notes})
-    return SignalDataset(name=path.name, runs=[r for ds in parts for r in ds.runs], source=str(path), notes=notes,
-                         dropped=dropped, sources=sources,
-                         label_sources=frozenset().union(*(ds.label_sources for ds in parts)))
+    return SignalDataset(
+        name=path.name,
+        runs=[r for ds in parts for r in ds.runs],
+        source=str(path),
+        notes=notes,
+        dropped=dropped,
+        sources=sources,
+        label_sources=frozenset().union(*(ds.label_sources for ds in parts)),
+    )

@@ -41,9 +41,19 @@ _SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
 
 
 #: The [log] keys of a mapping file and the type each takes.
-LOG_KEYS = {"time": str, "time_unit": str, "run": str, "slip": str, "slip_unit": str, "delimiter": str,
-            "wheel_radius": (int, float), "track_width": (int, float), "clock": str, "terrain": str,
-            "rate": (int, float)}
+LOG_KEYS = {
+    "time": str,
+    "time_unit": str,
+    "run": str,
+    "slip": str,
+    "slip_unit": str,
+    "delimiter": str,
+    "wheel_radius": (int, float),
+    "track_width": (int, float),
+    "clock": str,
+    "terrain": str,
+    "rate": (int, float),
+}
 
 
 @dataclass
@@ -71,8 +81,10 @@ class LogMapping:
             raise DeepterraError(f"log mapping: time_unit {self.time_unit!r}; expected one of {', '.join(_TIME_SCALE)}")
         if self.slip_unit not in _SLIP_SCALE:
             raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
-        if len(self.delimiter) != 1 or self.delimiter in "\r\n\"":
-            raise DeepterraError(f"log mapping: delimiter {self.delimiter!r}; expected one character such as ',' or ';'")
+        if len(self.delimiter) != 1 or self.delimiter in '\r\n"':
+            raise DeepterraError(
+                f"log mapping: delimiter {self.delimiter!r}; expected one character such as ',' or ';'"
+            )
         for name, unit in (("wheel_radius", "m"), ("track_width", "m"), ("rate", "Hz")):
             value = getattr(self, name)
             if value is not None and not value > 0:
@@ -80,17 +92,21 @@ class LogMapping:
         seen = {}
         for role, column in self.channels.items():
             if column in seen:
-                raise DeepterraError(f"log mapping: roles {seen[column]} and {role} both map to {column!r}: expected "
-                                     "one column (or bag field) per role")
+                raise DeepterraError(
+                    f"log mapping: roles {seen[column]} and {role} both map to {column!r}: expected "
+                    "one column (or bag field) per role"
+                )
             seen[column] = role
 
     @classmethod
-    def from_toml(cls, path: Path) -> "LogMapping":
+    def from_toml(cls, path: Path) -> LogMapping:
         cfg = read_toml(path, "log mapping")
         log, channels = toml_table(cfg, "log", path), toml_table(cfg, "channels", path)
         unknown = set(log) - set(LOG_KEYS)
         if unknown:
-            raise DataError(path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(LOG_KEYS))}")
+            raise DataError(
+                path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(LOG_KEYS))}"
+            )
         for key, value in log.items():
             kind = LOG_KEYS[key]
             if isinstance(value, bool) or not isinstance(value, kind):
@@ -100,7 +116,7 @@ class LogMapping:
                 raise DataError(path, f"[channels] {role} = {column!r}: expected a column name (text)")
         return cls(channels=channels, **log)
 
-    def with_pairs(self, pairs: list[str]) -> "LogMapping":
+    def with_pairs(self, pairs: list[str]) -> LogMapping:
         """Apply ``role=column`` pairs; ``time``, ``run``, ``slip`` and ``terrain`` are accepted as roles too."""
         channels = dict(self.channels)
         fields = {}
@@ -125,8 +141,9 @@ def find_logs(path: Path) -> list[Path]:
     return files
 
 
-def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = None,
-              require_slip: bool = True) -> SignalDataset:
+def load_logs(
+    path: Path, mapping: LogMapping | None = None, name: str | None = None, require_slip: bool = True
+) -> SignalDataset:
     """Load one log file or a folder of them. Without a mapping, ``deepterra.toml`` beside the logs is used."""
     path = Path(path)
     if not path.exists():
@@ -143,23 +160,51 @@ def load_logs(path: Path, mapping: LogMapping | None = None, name: str | None = 
     where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
     if mapping.terrain:
         sources["terrain"] = [mapping.terrain]  # a label: never an input (see signal_dataset)
-    return signal_dataset(name or path.stem.split(".")[0], runs, path, dropped, sources,
-                          slip_source=mapping.slip or "slip", slip_what=f"column {mapping.slip or 'slip'!r}",
-                          slip_unit=mapping.slip_unit, require_slip=require_slip, where=where)
+    return signal_dataset(
+        name or path.stem.split(".")[0],
+        runs,
+        path,
+        dropped,
+        sources,
+        slip_source=mapping.slip or "slip",
+        slip_what=f"column {mapping.slip or 'slip'!r}",
+        slip_unit=mapping.slip_unit,
+        require_slip=require_slip,
+        where=where,
+    )
 
 
-def signal_dataset(name: str, runs: list[Run], source: Path, dropped: dict, sources: dict[str, list[str]],
-                   slip_source: str | None, slip_what: str, slip_unit: str, require_slip: bool, where,
-                   notes: list[str] | None = None) -> SignalDataset:
+def signal_dataset(
+    name: str,
+    runs: list[Run],
+    source: Path,
+    dropped: dict,
+    sources: dict[str, list[str]],
+    slip_source: str | None,
+    slip_what: str,
+    slip_unit: str,
+    require_slip: bool,
+    where,
+    notes: list[str] | None = None,
+) -> SignalDataset:
     """What a log loader returns: its runs, with the label sources marked (the slip's ``slip_source`` and those
     of every label role), refused where slip is required and none is valid (``slip_what`` names where it came
     from), and a note of the slip :func:`with_derived` dropped."""
     labels = {c for role, cols in sources.items() if role in LABEL_ROLES | {"terrain"} for c in cols}
     labels |= {slip_source} if slip_source else set()
-    ds = SignalDataset(name=name, runs=runs, source=str(source), dropped=dropped, sources=sources,
-                       label_sources=frozenset(labels), notes=list(notes or []))
+    ds = SignalDataset(
+        name=name,
+        runs=runs,
+        source=str(source),
+        dropped=dropped,
+        sources=sources,
+        label_sources=frozenset(labels),
+        notes=list(notes or []),
+    )
     if require_slip and ds.n_with_slip == 0:
-        raise DataError(where, f"no sample with valid slip ({slip_what}, expected values within [0, 1] as a {slip_unit})")
+        raise DataError(
+            where, f"no sample with valid slip ({slip_what}, expected values within [0, 1] as a {slip_unit})"
+        )
     if dropped["slip_outside_0_1"]:
         share = dropped["slip_outside_0_1"] / (ds.n_with_slip + dropped["slip_outside_0_1"])
         note = f"dropped {dropped['slip_outside_0_1']} samples ({100 * share:.1f} %) with slip outside [0, 1]"
@@ -183,8 +228,11 @@ def check_unique_columns(names, file: Path) -> None:
     for name in map(str, names):
         key = name.strip().casefold()
         if key in seen:
-            same = f"column {name!r} appears twice" if seen[key] == name else \
-                f"columns {seen[key]!r} and {name!r} differ only in case or spaces"
+            same = (
+                f"column {name!r} appears twice"
+                if seen[key] == name
+                else f"columns {seen[key]!r} and {name!r} differ only in case or spaces"
+            )
             raise DataError(file, f"{same} in the header: expected each column once (rename or drop one)")
         seen[key] = name
 
@@ -223,8 +271,11 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
         header = str(df.columns[0])
         for other in (";", "\t", "|", ","):
             if other != delimiter and other in header:
-                raise DataError(file, f"header has one column {header[:40]!r}: expected {delimiter!r}-delimited columns, "
-                                      f"found {other!r} (set delimiter in {CONFIG_NAME})")
+                raise DataError(
+                    file,
+                    f"header has one column {header[:40]!r}: expected {delimiter!r}-delimited columns, "
+                    f"found {other!r} (set delimiter in {CONFIG_NAME})",
+                )
     if df.empty:
         raise DataError(file, "no data rows: expected a header row and data rows")
     check_unique_columns(header_names(file, delimiter), file)
@@ -257,16 +308,26 @@ def _odometry(data: dict[str, np.ndarray], m: LogMapping, sources: dict[str, lis
     sources["odom_speed"] = sources["odom_yaw_rate"] = both
 
 
-def with_derived(where, data: dict[str, np.ndarray], names: dict[str, str], slip: np.ndarray | None, m: LogMapping,
-                 dropped: dict, sources: dict[str, list[str]]) -> np.ndarray:
+def with_derived(
+    where,
+    data: dict[str, np.ndarray],
+    names: dict[str, str],
+    slip: np.ndarray | None,
+    m: LogMapping,
+    dropped: dict,
+    sources: dict[str, list[str]],
+) -> np.ndarray:
     """What every log loader does once its channels are numbers (``names``: the column or field behind each role):
     refuse a constant channel, add the wheel odometry, take the slip (``slip``, in the mapping's unit) or derive
     it from ground and wheel speed; slip outside [0, 1] becomes NaN and is counted in ``dropped``."""
     for role, name in names.items():
         values = data[role]
         if len(values) > 1 and (values == values[0]).all():
-            raise DataError(where, f"{name!r} ({role}) is constant ({values[0]:g}) in all {len(values)} samples: "
-                                   "expected a logged signal (unplugged sensor? leave it out of the mapping)")
+            raise DataError(
+                where,
+                f"{name!r} ({role}) is constant ({values[0]:g}) in all {len(values)} samples: "
+                "expected a logged signal (unplugged sensor? leave it out of the mapping)",
+            )
     sources.update({role: [name] for role, name in names.items()})
     _odometry(data, m, sources)
     n = len(next(iter(data.values())))
@@ -296,14 +357,18 @@ def _refuse_slip_unit(where, values: np.ndarray, outside: int, given: bool, m: L
     (otherwise the samples are dropped as any others outside [0, 1])."""
     share = f"{outside} of {len(values)} slip values lie outside [0, 1]"
     if given and m.slip_unit == "fraction" and values.min() >= 0 and values.max() <= 100:
-        raise DataError(where, f"{share}, all within [0, 100]: percent? set slip_unit = \"percent\" in [log]")
+        raise DataError(where, f'{share}, all within [0, 100]: percent? set slip_unit = "percent" in [log]')
     if not given:
-        raise DataError(where, f"{share} (derived as 1 - ground_speed / (wheel_speed x wheel_radius)): expected "
-                               "wheel_speed in rad/s (not rpm), ground_speed in m/s and wheel_radius in m")
+        raise DataError(
+            where,
+            f"{share} (derived as 1 - ground_speed / (wheel_speed x wheel_radius)): expected "
+            "wheel_speed in rad/s (not rpm), ground_speed in m/s and wheel_radius in m",
+        )
 
 
-def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = True,
-               sources: dict[str, list[str]] | None = None) -> list[Run]:
+def _load_file(
+    file: Path, m: LogMapping, dropped: dict, require_slip: bool = True, sources: dict[str, list[str]] | None = None
+) -> list[Run]:
     if m.clock:
         raise DataError(file, f"[log] clock = {m.clock!r} is for ROS 2 bags; a table has one clock, its time column")
     df = _read_table(file, m.delimiter)
@@ -317,7 +382,9 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
         raise DataError(file, "no slip ground truth: map a slip column, or ground_speed and wheel_speed")
     for role, col in needed.items():
         if col not in df.columns:
-            raise DataError(file, f"missing column {col!r} for role {role}; columns are {', '.join(map(str, df.columns[:12]))}")
+            raise DataError(
+                file, f"missing column {col!r} for role {role}; columns are {', '.join(map(str, df.columns[:12]))}"
+            )
     if len(channels) == 0:
         raise DataError(file, f"no channel columns: name columns after roles ({', '.join(ROLES)}) or give a mapping")
 
@@ -337,20 +404,32 @@ def _load_file(file: Path, m: LogMapping, dropped: dict, require_slip: bool = Tr
         step = np.diff(tr)
         if (step <= 0).any():
             k = int(np.flatnonzero(step <= 0)[0]) + 1
-            raise DataError(file, f"row {idx[k] + row_base}, column {m.time!r}: time {tr[k]:g} s does not increase "
-                                  f"(previous {tr[k - 1]:g} s); expected strictly increasing time stamps within a run")
+            raise DataError(
+                file,
+                f"row {idx[k] + row_base}, column {m.time!r}: time {tr[k]:g} s does not increase "
+                f"(previous {tr[k - 1]:g} s); expected strictly increasing time stamps within a run",
+            )
         name = f"{file.name}/{rid}" if rid else file.name
-        runs.append(Run(run_id=name, session=file.name, time=tr - tr[0],
-                        channels={r: v[idx] for r, v in data.items()}, slip=slip[idx], meta={"file": str(file)},
-                        labels={} if terrain is None else {"terrain": terrain[idx]}))
+        runs.append(
+            Run(
+                run_id=name,
+                session=file.name,
+                time=tr - tr[0],
+                channels={r: v[idx] for r, v in data.items()},
+                slip=slip[idx],
+                meta={"file": str(file)},
+                labels={} if terrain is None else {"terrain": terrain[idx]},
+            )
+        )
     return runs
 
 
 def _label_column(df: pd.DataFrame, column: str, file: Path, row_base: int) -> np.ndarray:
     """A text label per row (spaces around it dropped), or the one-line error naming the first empty cell."""
     if column not in df.columns:
-        raise DataError(file, f"missing column {column!r} for the terrain label; columns are "
-                              f"{', '.join(map(str, df.columns[:12]))}")
+        raise DataError(
+            file, f"missing column {column!r} for the terrain label; columns are {', '.join(map(str, df.columns[:12]))}"
+        )
     values = df[column].astype("string").str.strip()
     empty = values.isna() | (values == "")
     if empty.any():

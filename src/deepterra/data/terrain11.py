@@ -26,8 +26,16 @@ from .ai4mars import UNLABELLED, mars_group
 from .images import COLORS, BadImage, image_files, read_image, report_bad, square_resize, to_uint8
 
 MARS_CLASSES = {"mars-sand": (2,), "mars-soil": (0,), "mars-bedrock": (1, 3)}
-EARTH_CLASSES = {"asphalt": "asphalt", "cobblestone": "cobblestone", "compacted": "compacted", "grass": "grass",
-                 "gravel": "gravel", "ground": "ground", "paving-stones": "paving stones", "sett": "sett"}
+EARTH_CLASSES = {
+    "asphalt": "asphalt",
+    "cobblestone": "cobblestone",
+    "compacted": "compacted",
+    "grass": "grass",
+    "gravel": "gravel",
+    "ground": "ground",
+    "paving-stones": "paving stones",
+    "sett": "sett",
+}
 CLASSES = list(MARS_CLASSES) + list(EARTH_CLASSES)
 MIN_LABELLED = 0.70
 PURITY = 0.90
@@ -54,17 +62,28 @@ def mars_candidates(ai4mars: Path, bad: list) -> list[dict]:
             continue
         h, w = mask.shape
         for q, (top, left) in enumerate(((0, 0), (0, w // 2), (h // 2, 0), (h // 2, w // 2))):
-            crop = mask[top:top + h // 2, left:left + w // 2]
+            crop = mask[top : top + h // 2, left : left + w // 2]
             labelled = crop != UNLABELLED
             if labelled.mean() < MIN_LABELLED:
                 continue
             frac = {k: float((crop[labelled] == k).mean()) for k in range(4)}
             for name, codes in MARS_CLASSES.items():
                 if sum(frac[c] for c in codes) >= PURITY:
-                    out.append({"class": name, "source": f"ai4mars/{row.image}", "path": Path(ai4mars) / row.image,
-                                "box": (left, top, left + w // 2, top + h // 2), "group": mars_group(row.id),
-                                "soil": frac[0], "bedrock": frac[1], "sand": frac[2], "big_rock": frac[3],
-                                "labelled": float(labelled.mean()), "stem": f"{row.id}_q{q}"})
+                    out.append(
+                        {
+                            "class": name,
+                            "source": f"ai4mars/{row.image}",
+                            "path": Path(ai4mars) / row.image,
+                            "box": (left, top, left + w // 2, top + h // 2),
+                            "group": mars_group(row.id),
+                            "soil": frac[0],
+                            "bedrock": frac[1],
+                            "sand": frac[2],
+                            "big_rock": frac[3],
+                            "labelled": float(labelled.mean()),
+                            "stem": f"{row.id}_q{q}",
+                        }
+                    )
     return out
 
 
@@ -75,22 +94,40 @@ def earth_candidates(pavements: Path) -> list[dict]:
         if not d.is_dir():
             raise DataError(d, f"missing: expected deep-pavements class folder {folder!r}")
         for p in image_files(d):
-            out.append({"class": name, "source": f"deep-pavements/{folder}/{p.name}", "path": p, "box": None,
-                        "group": f"pavements/{folder}/{p.stem}", "stem": p.stem})
+            out.append(
+                {
+                    "class": name,
+                    "source": f"deep-pavements/{folder}/{p.name}",
+                    "path": p,
+                    "box": None,
+                    "group": f"pavements/{folder}/{p.stem}",
+                    "stem": p.stem,
+                }
+            )
     return out
 
 
 def _pool(cands: list[dict], name: str, seed: int) -> list[dict]:
     """A class's candidates in a seeded hash order: the draw does not depend on file-system order."""
-    pool = sorted((c for c in cands if c["class"] == name),
-                  key=lambda c: hashlib.sha256(f"{seed}:{c['source']}:{c['box']}".encode()).hexdigest())
+    pool = sorted(
+        (c for c in cands if c["class"] == name),
+        key=lambda c: hashlib.sha256(f"{seed}:{c['source']}:{c['box']}".encode()).hexdigest(),
+    )
     if not pool:
         raise DeepterraError(f"terrain11: no candidate images for class {name}")
     return pool
 
 
-def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | None = 100, seed: int = 0,
-                    skip_bad: bool = False, on_image=None, color: str = "gray") -> dict:
+def build_terrain11(
+    ai4mars: Path,
+    pavements: Path,
+    out: Path,
+    per_class: int | None = 100,
+    seed: int = 0,
+    skip_bad: bool = False,
+    on_image=None,
+    color: str = "gray",
+) -> dict:
     """Write ``out/<class>/*.png`` (128 px, grayscale as the paper, or ``color="rgb"``: the Earth photos keep
     their colour, the grey NAVCAM frames become three equal channels), ``manifest.csv`` and ``contact_sheet.png``.
 
@@ -115,9 +152,16 @@ def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | 
                 left, top, right, bottom = c["box"]
                 img = img[top:bottom, left:right]
             images[(name, c["stem"])] = to_uint8(square_resize(img, SIZE))
-            rows.append({"file": f"{name}/{c['stem']}.png", "class": name, "source": c["source"],
-                         "crop_box": "" if c["box"] is None else " ".join(map(str, c["box"])), "group": c["group"],
-                         **{k: round(c[k], 4) for k in ("labelled", "soil", "bedrock", "sand", "big_rock") if k in c}})
+            rows.append(
+                {
+                    "file": f"{name}/{c['stem']}.png",
+                    "class": name,
+                    "source": c["source"],
+                    "crop_box": "" if c["box"] is None else " ".join(map(str, c["box"])),
+                    "group": c["group"],
+                    **{k: round(c[k], 4) for k in ("labelled", "soil", "bedrock", "sand", "big_rock") if k in c},
+                }
+            )
             taken += 1
             if on_image:
                 on_image()
@@ -130,8 +174,14 @@ def build_terrain11(ai4mars: Path, pavements: Path, out: Path, per_class: int | 
         manifest.to_csv(stage / "manifest.csv", index=False, float_format="%.4f")
         contact_sheet(images, stage / "contact_sheet.png")
     counts = manifest["class"].value_counts().reindex(CLASSES, fill_value=0).to_dict()
-    return {"n_images": len(manifest), "class_counts": {k: int(v) for k, v in counts.items()},
-            "skipped_bad": len(bad), "seed": seed, "per_class": per_class, "color": color}
+    return {
+        "n_images": len(manifest),
+        "class_counts": {k: int(v) for k, v in counts.items()},
+        "skipped_bad": len(bad),
+        "seed": seed,
+        "per_class": per_class,
+        "color": color,
+    }
 
 
 def contact_sheet(images: dict, path: Path, per_row: int = 8, thumb: int = 64) -> None:

@@ -33,10 +33,12 @@ def common_rate(runs: list[Run]) -> float:
     worst = int(np.argmax(np.abs(rates / rate - 1)))
     if abs(rates[worst] / rate - 1) > RATE_TOLERANCE:
         run = runs[worst]
-        raise DataError(run.meta.get("file", run.run_id),
-                        f"run {run.run_id} samples at {rates[worst]:.1f} Hz, the others at {rate:.1f} Hz: expected one "
-                        f"rate (within {100 * RATE_TOLERANCE:.0f} %); set rate = {rate:g} in [log] of the mapping to "
-                        "resample every run onto one clock (causally)")
+        raise DataError(
+            run.meta.get("file", run.run_id),
+            f"run {run.run_id} samples at {rates[worst]:.1f} Hz, the others at {rate:.1f} Hz: expected one "
+            f"rate (within {100 * RATE_TOLERANCE:.0f} %); set rate = {rate:g} in [log] of the mapping to "
+            "resample every run onto one clock (causally)",
+        )
     return rate
 
 
@@ -46,8 +48,15 @@ def resample(run: Run, rate: float) -> Run:
     t = np.arange(0.0, run.time[-1] - run.time[0] + 1e-9, 1.0 / rate) + run.time[0]
     held = np.searchsorted(run.time, t + 1e-6 / rate, side="right") - 1  # "at": within a millionth of a step
     labels = {k: v[held] for k, v in run.labels.items()}
-    return Run(run_id=run.run_id, time=t, channels={k: v[held] for k, v in run.channels.items()},
-               slip=run.slip[held], session=run.session, meta={**run.meta, "resampled_hz": rate}, labels=labels)
+    return Run(
+        run_id=run.run_id,
+        time=t,
+        channels={k: v[held] for k, v in run.channels.items()},
+        slip=run.slip[held],
+        session=run.session,
+        meta={**run.meta, "resampled_hz": rate},
+        labels=labels,
+    )
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,7 @@ class Span:
     seconds: bool = False
 
     @classmethod
-    def parse(cls, text, what: str) -> "Span":
+    def parse(cls, text, what: str) -> Span:
         """``what`` names the parameter in the error (``window``)."""
         if isinstance(text, Span):
             return text

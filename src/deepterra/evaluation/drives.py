@@ -47,8 +47,12 @@ class DriveScores:
         for g in np.unique(groups):
             idx = np.flatnonzero(groups == g)
             idx = idx[np.argsort(time[idx], kind="stable")]
-            per_group[str(g)] = {"class": int(np.bincount(y[idx]).argmax()), "n": int(len(idx)),
-                                 "accuracy": float((pred[idx] == y[idx]).mean()), "pred": pred[idx].tolist()}
+            per_group[str(g)] = {
+                "class": int(np.bincount(y[idx]).argmax()),
+                "n": int(len(idx)),
+                "accuracy": float((pred[idx] == y[idx]).mean()),
+                "pred": pred[idx].tolist(),
+            }
         out = {"per_group": per_group, "smooth_seconds": self.smooth_seconds}
         if self.smooth_seconds:
             smoothed = smooth_proba(proba, groups, time, self.smooth_seconds).argmax(axis=1)
@@ -66,13 +70,21 @@ def pool_drives(records: list[dict]) -> dict:
             entry["runs"] += 1
             entry["n"] += d["n"]
             entry["correct"] += d["accuracy"] * d["n"]
-    per_group = {g: {"class": e["class"], "runs": e["runs"], "accuracy": e["correct"] / e["n"], "pred": e["pred"]}
-                 for g, e in sorted(groups.items())}
+    per_group = {
+        g: {"class": e["class"], "runs": e["runs"], "accuracy": e["correct"] / e["n"], "pred": e["pred"]}
+        for g, e in sorted(groups.items())
+    }
     out = {"per_group": per_group}
     smooth_seconds = records[0].get("smooth_seconds")
     if smooth_seconds:
         runs = [rec["smoothed"] for rec in records]
-        out["smoothed"] = {"seconds": smooth_seconds, "runs": runs,
-                           **{f"{k}_{stat}": float(fn([r[k] for r in runs]))
-                              for k in runs[0] for stat, fn in (("mean", np.mean), ("std", np.std))}}
+        out["smoothed"] = {
+            "seconds": smooth_seconds,
+            "runs": runs,
+            **{
+                f"{k}_{stat}": float(fn([r[k] for r in runs]))
+                for k in runs[0]
+                for stat, fn in (("mean", np.mean), ("std", np.std))
+            },
+        }
     return out

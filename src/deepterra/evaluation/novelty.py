@@ -33,14 +33,16 @@ class NeighbourDistance:
     def __init__(self, k: int = 10):
         self.k = k
 
-    def fit(self, X: np.ndarray) -> "NeighbourDistance":
+    def fit(self, X: np.ndarray) -> NeighbourDistance:
         self.train_ = _unit(X)
         return self
 
     def score(self, X: np.ndarray, chunk: int = 2048) -> np.ndarray:
         k = min(self.k, len(self.train_))
-        out = [1.0 - np.partition(_unit(X[i:i + chunk]) @ self.train_.T, -k, axis=1)[:, -k]
-               for i in range(0, len(X), chunk)]
+        out = [
+            1.0 - np.partition(_unit(X[i : i + chunk]) @ self.train_.T, -k, axis=1)[:, -k]
+            for i in range(0, len(X), chunk)
+        ]
         return np.concatenate(out) if out else np.zeros(0)
 
 

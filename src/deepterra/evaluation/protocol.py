@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score, roc_auc_score
@@ -88,8 +88,9 @@ class Protocol:
         return out
 
 
-def stratified_group_split(y: np.ndarray, groups: np.ndarray, test_fraction: float, seed: int,
-                           candidates: int = 50) -> tuple[np.ndarray, np.ndarray]:
+def stratified_group_split(
+    y: np.ndarray, groups: np.ndarray, test_fraction: float, seed: int, candidates: int = 50
+) -> tuple[np.ndarray, np.ndarray]:
     """Whole groups to the test side until it holds ``test_fraction`` of the samples; of
     ``candidates`` random group orders, keep the one whose class mix best matches the whole."""
     uniq, inverse = np.unique(groups, return_inverse=True)
@@ -125,8 +126,11 @@ def class_metrics(y: np.ndarray, pred: np.ndarray) -> dict:
     with warnings.catch_warnings():  # a held-out group may lack a class the model predicts: that is the point
         warnings.simplefilter("ignore", UserWarning)
         balanced = float(balanced_accuracy_score(y, pred)) if len(np.unique(y)) > 1 else float((pred == y).mean())
-    return {"accuracy": float((pred == y).mean()), "balanced_accuracy": balanced,
-            "macro_f1": float(f1_score(y, pred, labels=labels, average="macro", zero_division=0))}
+    return {
+        "accuracy": float((pred == y).mean()),
+        "balanced_accuracy": balanced,
+        "macro_f1": float(f1_score(y, pred, labels=labels, average="macro", zero_division=0)),
+    }
 
 
 def baseline_metrics(y_train: np.ndarray, y_test: np.ndarray, n_classes: int) -> dict:
@@ -140,9 +144,11 @@ def reliability(proba: np.ndarray, y: np.ndarray, bins: int = RELIABILITY_BINS) 
     conf = proba.max(axis=1)
     correct = proba.argmax(axis=1) == y
     b = np.minimum((conf * bins).astype(int), bins - 1)
-    return {"count": np.bincount(b, minlength=bins).tolist(),
-            "correct": np.bincount(b, weights=correct, minlength=bins).tolist(),
-            "confidence": np.bincount(b, weights=conf, minlength=bins).tolist()}
+    return {
+        "count": np.bincount(b, minlength=bins).tolist(),
+        "correct": np.bincount(b, weights=correct, minlength=bins).tolist(),
+        "confidence": np.bincount(b, weights=conf, minlength=bins).tolist(),
+    }
 
 
 #: Coverages of the selective accuracy: the most confident half, 80 %, and every answer.
@@ -178,8 +184,11 @@ def expected_calibration_error(rel: dict) -> float:
 def regression_metrics(truth: np.ndarray, pred: np.ndarray) -> dict:
     err = pred - truth
     ss = float(((truth - truth.mean()) ** 2).sum())
-    return {"mae": float(np.abs(err).mean()), "rmse": float(np.sqrt((err ** 2).mean())),
-            "r2": float(1 - (err ** 2).sum() / ss) if ss > 0 else float("nan")}
+    return {
+        "mae": float(np.abs(err).mean()),
+        "rmse": float(np.sqrt((err**2).mean())),
+        "r2": float(1 - (err**2).sum() / ss) if ss > 0 else float("nan"),
+    }
 
 
 @dataclass
@@ -203,17 +212,34 @@ class RunRecord:
         return self.metrics["accuracy"]
 
     def to_dict(self) -> dict:
-        return {"accuracy": self.accuracy, "metrics": self.metrics, "baseline": self.baseline,
-                "confusion": np.asarray(self.confusion).tolist(), "reliability": self.reliability,
-                "train_seconds": self.train_seconds, "test_seconds": self.test_seconds, "history": self.history,
-                "drives": self.drives, "selective": self.selective,
-                "uncalibrated_reliability": self.uncalibrated_reliability}
+        return {
+            "accuracy": self.accuracy,
+            "metrics": self.metrics,
+            "baseline": self.baseline,
+            "confusion": np.asarray(self.confusion).tolist(),
+            "reliability": self.reliability,
+            "train_seconds": self.train_seconds,
+            "test_seconds": self.test_seconds,
+            "history": self.history,
+            "drives": self.drives,
+            "selective": self.selective,
+            "uncalibrated_reliability": self.uncalibrated_reliability,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RunRecord":
-        return cls(np.asarray(d["confusion"]), d["metrics"], d["baseline"], d["train_seconds"], d["test_seconds"],
-                   d["history"], d.get("reliability"), d.get("drives"), d.get("selective"),
-                   d.get("uncalibrated_reliability"))
+    def from_dict(cls, d: dict) -> RunRecord:
+        return cls(
+            np.asarray(d["confusion"]),
+            d["metrics"],
+            d["baseline"],
+            d["train_seconds"],
+            d["test_seconds"],
+            d["history"],
+            d.get("reliability"),
+            d.get("drives"),
+            d.get("selective"),
+            d.get("uncalibrated_reliability"),
+        )
 
 
 def _mean_std(values) -> tuple[float, float]:
@@ -234,8 +260,13 @@ class Evaluation:
     def to_dict(self) -> dict:
         acc = np.array([r.accuracy for r in self.records])
         hist = [r.history for r in self.records if r.history]
-        out = {"model": self.model, "input": self.input,
-               "accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std()), "accuracies": acc.tolist()}
+        out = {
+            "model": self.model,
+            "input": self.input,
+            "accuracy_mean": float(acc.mean()),
+            "accuracy_std": float(acc.std()),
+            "accuracies": acc.tolist(),
+        }
         for key in self.records[0].metrics:
             if key != "accuracy":
                 out[f"{key}_mean"], out[f"{key}_std"] = _mean_std([r.metrics.get(key, np.nan) for r in self.records])
@@ -244,20 +275,24 @@ class Evaluation:
             out["selective_accuracy"] = {f"{c:.1f}": out[f"selective_{c:g}_mean"] for c in COVERAGES}
         curves = [r.selective for r in self.records if r.selective]
         if curves:
-            out["risk_coverage"] = {"coverage": [(i + 1) / CURVE_POINTS for i in range(CURVE_POINTS)],
-                                    "accuracy": np.mean(curves, axis=0).tolist()}
+            out["risk_coverage"] = {
+                "coverage": [(i + 1) / CURVE_POINTS for i in range(CURVE_POINTS)],
+                "accuracy": np.mean(curves, axis=0).tolist(),
+            }
         for key in ("reliability", "uncalibrated_reliability"):
             rel = [getattr(r, key) for r in self.records if getattr(r, key)]
             if rel:
                 out[key] = {k: np.sum([r[k] for r in rel], axis=0).tolist() for k in rel[0]}
-        out.update({
-            "runs": [r.metrics for r in self.records],
-            "confusion": np.sum([r.confusion for r in self.records], axis=0).astype(int).tolist(),
-            "train_seconds": [r.train_seconds for r in self.records],
-            "test_seconds": [r.test_seconds for r in self.records],
-            "history": _mean_history(hist) if hist else None,
-            **self.extra,
-        })
+        out.update(
+            {
+                "runs": [r.metrics for r in self.records],
+                "confusion": np.sum([r.confusion for r in self.records], axis=0).astype(int).tolist(),
+                "train_seconds": [r.train_seconds for r in self.records],
+                "test_seconds": [r.test_seconds for r in self.records],
+                "history": _mean_history(hist) if hist else None,
+                **self.extra,
+            }
+        )
         drives = [r.drives for r in self.records if r.drives]
         if drives:
             out["drives"] = pool_drives(drives)
@@ -271,8 +306,8 @@ def _mean_history(hist: list[dict]) -> dict:
         if key == "epoch":
             continue
         arr = np.full((len(hist), len(out["epoch"])), np.nan)  # a run that stopped early has a shorter curve:
-        for row, h in zip(arr, hist):                          # later epochs average the runs that reached them
-            row[:len(h[key])] = h[key]
+        for row, h in zip(arr, hist):  # later epochs average the runs that reached them
+            row[: len(h[key])] = h[key]
         out[key], out[f"{key}_std"] = np.nanmean(arr, 0).tolist(), np.nanstd(arr, 0).tolist()
     return out
 
@@ -333,17 +368,36 @@ def fit_and_score(task: RunTask) -> RunRecord:
         metrics.update(selected)
     else:
         metrics.update(regression_metrics(target[te], values))
-    return RunRecord(confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)), metrics=metrics,
-                     baseline=baseline_metrics(y[tr], y[te], task.n_classes), train_seconds=t1 - t0,
-                     test_seconds=t2 - t1, history=getattr(est, "history_", None), reliability=rel, drives=drives,
-                     selective=selective, uncalibrated_reliability=raw_rel)
+    return RunRecord(
+        confusion=confusion_matrix(y[te], pred, labels=np.arange(task.n_classes)),
+        metrics=metrics,
+        baseline=baseline_metrics(y[tr], y[te], task.n_classes),
+        train_seconds=t1 - t0,
+        test_seconds=t2 - t1,
+        history=getattr(est, "history_", None),
+        reliability=rel,
+        drives=drives,
+        selective=selective,
+        uncalibrated_reliability=raw_rel,
+    )
 
 
-def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
-             splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, model: str, input: str,
-             on_run: Callable[[int], None] | None = None, store: RunStore | None = None,
-             target: np.ndarray | None = None, classify: Callable[[np.ndarray], np.ndarray] | None = None,
-             groups: np.ndarray | None = None, runner: Runner = SERIAL, drives: DriveScores | None = None) -> Evaluation:
+def evaluate(
+    make_model: Callable[[int], object],
+    X: np.ndarray,
+    y: np.ndarray,
+    splits: list[tuple[np.ndarray, np.ndarray]],
+    n_classes: int,
+    model: str,
+    input: str,
+    on_run: Callable[[int], None] | None = None,
+    store: RunStore | None = None,
+    target: np.ndarray | None = None,
+    classify: Callable[[np.ndarray], np.ndarray] | None = None,
+    groups: np.ndarray | None = None,
+    runner: Runner = SERIAL,
+    drives: DriveScores | None = None,
+) -> Evaluation:
     """Fit and score a fresh model (seeded by run number) on every split; runs in ``store`` are reused, the
     others go to ``runner`` (serial, local processes or a cluster) and are stored as each finishes.
 
@@ -357,8 +411,11 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
     for i, record in records.items():
         if record is not None and on_run:
             on_run(i)
-    todo = [RunTask(make_model, i, X, y, tr, te, n_classes, target, classify, groups, drives)
-            for i, (tr, te) in enumerate(splits) if records[i] is None]
+    todo = [
+        RunTask(make_model, i, X, y, tr, te, n_classes, target, classify, groups, drives)
+        for i, (tr, te) in enumerate(splits)
+        if records[i] is None
+    ]
     for task, record in zip(todo, runner.map(fit_and_score, todo)):
         store.put(model, input, task.run, record)
         records[task.run] = record
@@ -368,9 +425,15 @@ def evaluate(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
     return ev
 
 
-def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
-             splits: list[tuple[np.ndarray, np.ndarray]], n_classes: int, on_run: Callable[[int], None] | None = None,
-             groups: np.ndarray | None = None) -> dict:
+def open_set(
+    make_model: Callable[[int], object],
+    X: np.ndarray,
+    y: np.ndarray,
+    splits: list[tuple[np.ndarray, np.ndarray]],
+    n_classes: int,
+    on_run: Callable[[int], None] | None = None,
+    groups: np.ndarray | None = None,
+) -> dict:
     """Leave one class out: run i fits a fresh model on its training side without class i mod K, then scores
     :func:`unknown_score` on the whole test side; the AUROC of that score for "is the left-out class" (0.5 is
     chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`NeighbourDistance`
@@ -394,15 +457,27 @@ def open_set(make_model: Callable[[int], object], X: np.ndarray, y: np.ndarray,
         known.append(float((proba[~novel].argmax(1) == y[te][~novel]).mean()) if (~novel).any() else None)
         if on_run:
             on_run(i)
-    out = {"score": "1 - max probability", "held_out_class": held, "auroc": aurocs, **_mean_std_valid("auroc", aurocs),
-           "known_accuracy": known}
+    out = {
+        "score": "1 - max probability",
+        "held_out_class": held,
+        "auroc": aurocs,
+        **_mean_std_valid("auroc", aurocs),
+        "known_accuracy": known,
+    }
     if with_features:
-        out.update({"feature_score": NeighbourDistance.name, "feature_auroc": feature_aurocs,
-                    **_mean_std_valid("feature_auroc", feature_aurocs)})
+        out.update(
+            {
+                "feature_score": NeighbourDistance.name,
+                "feature_auroc": feature_aurocs,
+                **_mean_std_valid("feature_auroc", feature_aurocs),
+            }
+        )
     return out
 
 
 def _mean_std_valid(key: str, values: list) -> dict:
     valid = [v for v in values if v is not None]
-    return {f"{key}_mean": float(np.mean(valid)) if valid else None,
-            f"{key}_std": float(np.std(valid)) if valid else None}
+    return {
+        f"{key}_mean": float(np.mean(valid)) if valid else None,
+        f"{key}_std": float(np.std(valid)) if valid else None,
+    }

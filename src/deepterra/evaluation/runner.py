@@ -11,7 +11,7 @@ Dask worker the same answers, with a net's probabilities within :data:`DASK_PROB
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from ..errors import DeepterraError
 
@@ -42,12 +42,14 @@ class Runner:
     def serial(self) -> bool:
         return self.jobs == 1 and self.scheduler is None
 
-    def __enter__(self) -> "Runner":
+    def __enter__(self) -> Runner:
         if self.scheduler is not None:
             try:
                 from dask.distributed import Client
             except ImportError:
-                raise DeepterraError("--scheduler: needs Dask's distributed scheduler (pip install 'dask[distributed]')") from None
+                raise DeepterraError(
+                    "--scheduler: needs Dask's distributed scheduler (pip install 'dask[distributed]')"
+                ) from None
             try:
                 self._client = Client(self.scheduler, timeout="10s", set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:

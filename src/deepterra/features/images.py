@@ -29,13 +29,17 @@ def hog_features(images: np.ndarray) -> np.ndarray:
 #: The ``texture`` descriptor's settings, stated in every results file (136 values per image).
 TEXTURE = {
     # uniform rotation-invariant LBP histograms (Ojala et al. 2002), (points, radius), at full and half scale
-    "lbp": [[8, 1], [16, 2], [24, 3]], "lbp_half_scale": [[8, 1], [16, 2]],
+    "lbp": [[8, 1], [16, 2], [24, 3]],
+    "lbp_half_scale": [[8, 1], [16, 2]],
     # grey-level co-occurrence (Haralick 1973) on 32 levels, averaged over 4 directions, per distance
-    "glcm_levels": 32, "glcm_distances": [1, 2, 4, 8],
+    "glcm_levels": 32,
+    "glcm_distances": [1, 2, 4, 8],
     "glcm_properties": ["contrast", "dissimilarity", "homogeneity", "energy", "correlation"],
-    "grey_percentiles": [5, 25, 50, 75, 95], "gradient_percentiles": [50, 90],
+    "grey_percentiles": [5, 25, 50, 75, 95],
+    "gradient_percentiles": [50, 90],
     "colour": "mean and std of R, G, B and of H, S, V (grey images: three equal channels)",
-    "orientations": 9, "orientation_cell": 32,
+    "orientations": 9,
+    "orientation_cell": 32,
 }
 
 
@@ -57,15 +61,24 @@ def _texture_vector(image: np.ndarray) -> np.ndarray:
     m = np.hypot(gx, gy).ravel()
     parts.append([m.mean(), m.std(), *np.percentile(m, TEXTURE["gradient_percentiles"])])
     levels = TEXTURE["glcm_levels"]
-    glcm = graycomatrix(grey8 // (256 // levels), TEXTURE["glcm_distances"], [0, np.pi / 4, np.pi / 2, 3 * np.pi / 4],
-                        levels=levels, symmetric=True, normed=True)
+    glcm = graycomatrix(
+        grey8 // (256 // levels),
+        TEXTURE["glcm_distances"],
+        [0, np.pi / 4, np.pi / 2, 3 * np.pi / 4],
+        levels=levels,
+        symmetric=True,
+        normed=True,
+    )
     parts += [graycoprops(glcm, prop).mean(axis=1) for prop in TEXTURE["glcm_properties"]]
     for space in (rgb, rgb2hsv(rgb)):
         flat = space.reshape(-1, 3)
         parts += [flat.mean(0), flat.std(0)]
     cell = TEXTURE["orientation_cell"]
-    parts.append(hog(grey, orientations=TEXTURE["orientations"], pixels_per_cell=(cell, cell), cells_per_block=(1, 1))
-                 .reshape(-1, TEXTURE["orientations"]).mean(0))
+    parts.append(
+        hog(grey, orientations=TEXTURE["orientations"], pixels_per_cell=(cell, cell), cells_per_block=(1, 1))
+        .reshape(-1, TEXTURE["orientations"])
+        .mean(0)
+    )
     return np.concatenate([np.ravel(np.asarray(p, dtype=np.float64)) for p in parts])
 
 

@@ -16,8 +16,8 @@ role that measures the true motion (``LABEL_ROLES``) or a column the loader mark
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -58,22 +58,39 @@ def derive(option: Derived, channels: dict[str, np.ndarray], t: np.ndarray) -> n
 
 #: For each paper signal, in order of preference, a role or a derivation that may stand in for it.
 STAND_INS = {
-    "torque": ["torque", "current",
-               Derived("(current_left + current_right) / 2 (mean motor current)", ("current_left", "current_right"),
-                       lambda c: (c["current_left"] + c["current_right"]) / 2),
-               Derived("cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
-                       ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"]),
-               Derived("mean over sides of cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
-                       ("cmd_speed_left", "cmd_speed_right", "wheel_speed_left", "wheel_speed_right"),
-                       lambda c: (c["cmd_speed_left"] - c["wheel_speed_left"]
-                                  + c["cmd_speed_right"] - c["wheel_speed_right"]) / 2)],
+    "torque": [
+        "torque",
+        "current",
+        Derived(
+            "(current_left + current_right) / 2 (mean motor current)",
+            ("current_left", "current_right"),
+            lambda c: (c["current_left"] + c["current_right"]) / 2,
+        ),
+        Derived(
+            "cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
+            ("cmd_speed", "wheel_speed"),
+            lambda c: c["cmd_speed"] - c["wheel_speed"],
+        ),
+        Derived(
+            "mean over sides of cmd_speed - wheel_speed (velocity-tracking error, a motor-effort proxy)",
+            ("cmd_speed_left", "cmd_speed_right", "wheel_speed_left", "wheel_speed_right"),
+            lambda c: (c["cmd_speed_left"] - c["wheel_speed_left"] + c["cmd_speed_right"] - c["wheel_speed_right"]) / 2,
+        ),
+    ],
     "accel_x": ["accel_x"],
-    "gyro_y": ["gyro_y",
-               Derived("d(pitch)/dt (backward difference of the IMU pitch angle)", ("pitch",),
-                       lambda c: c["pitch"], rate=True),
-               "gyro_x",
-               Derived("d/dt atan2(accel_x, accel_z) (pitch rate of the accelerometer's tilt)",
-                       ("accel_x", "accel_z"), lambda c: np.arctan2(c["accel_x"], c["accel_z"]), rate=True)],
+    "gyro_y": [
+        "gyro_y",
+        Derived(
+            "d(pitch)/dt (backward difference of the IMU pitch angle)", ("pitch",), lambda c: c["pitch"], rate=True
+        ),
+        "gyro_x",
+        Derived(
+            "d/dt atan2(accel_x, accel_z) (pitch rate of the accelerometer's tilt)",
+            ("accel_x", "accel_z"),
+            lambda c: np.arctan2(c["accel_x"], c["accel_z"]),
+            rate=True,
+        ),
+    ],
     "accel_z": ["accel_z"],
 }
 
@@ -127,21 +144,34 @@ def _ratio(num, den, floor: float, limit: float = 3.0):
 #: Each is computed only where the log has what it needs.
 PROPRIO_DERIVED = (
     Derived("tracking_error", ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"]),
-    Derived("tracking_error_left", ("cmd_speed_left", "wheel_speed_left"),
-            lambda c: c["cmd_speed_left"] - c["wheel_speed_left"]),
-    Derived("tracking_error_right", ("cmd_speed_right", "wheel_speed_right"),
-            lambda c: c["cmd_speed_right"] - c["wheel_speed_right"]),
-    Derived("wheel_speed_difference", ("wheel_speed_left", "wheel_speed_right"),
-            lambda c: c["wheel_speed_right"] - c["wheel_speed_left"]),
-    Derived("yaw_rate_ratio", ("gyro_z", "odom_yaw_rate"),
-            lambda c: _ratio(c["gyro_z"], c["odom_yaw_rate"], 0.1)),
+    Derived(
+        "tracking_error_left",
+        ("cmd_speed_left", "wheel_speed_left"),
+        lambda c: c["cmd_speed_left"] - c["wheel_speed_left"],
+    ),
+    Derived(
+        "tracking_error_right",
+        ("cmd_speed_right", "wheel_speed_right"),
+        lambda c: c["cmd_speed_right"] - c["wheel_speed_right"],
+    ),
+    Derived(
+        "wheel_speed_difference",
+        ("wheel_speed_left", "wheel_speed_right"),
+        lambda c: c["wheel_speed_right"] - c["wheel_speed_left"],
+    ),
+    Derived("yaw_rate_ratio", ("gyro_z", "odom_yaw_rate"), lambda c: _ratio(c["gyro_z"], c["odom_yaw_rate"], 0.1)),
     Derived("yaw_rate_deficit", ("gyro_z", "odom_yaw_rate"), lambda c: c["odom_yaw_rate"] - c["gyro_z"]),
-    Derived("centripetal_speed_ratio", ("accel_y", "gyro_z", "odom_speed"),
-            lambda c: _ratio(c["accel_y"], np.asarray(c["gyro_z"]) * c["odom_speed"], 0.05)),
-    Derived("electrical_power", ("current_left", "current_right", "voltage_left", "voltage_right"),
-            lambda c: c["current_left"] * c["voltage_left"] + c["current_right"] * c["voltage_right"]),
-    Derived("current_difference", ("current_left", "current_right"),
-            lambda c: c["current_right"] - c["current_left"]),
+    Derived(
+        "centripetal_speed_ratio",
+        ("accel_y", "gyro_z", "odom_speed"),
+        lambda c: _ratio(c["accel_y"], np.asarray(c["gyro_z"]) * c["odom_speed"], 0.05),
+    ),
+    Derived(
+        "electrical_power",
+        ("current_left", "current_right", "voltage_left", "voltage_right"),
+        lambda c: c["current_left"] * c["voltage_left"] + c["current_right"] * c["voltage_right"],
+    ),
+    Derived("current_difference", ("current_left", "current_right"), lambda c: c["current_right"] - c["current_left"]),
 )
 
 DERIVED_BY_LABEL = {d.label: d for d in PROPRIO_DERIVED}
@@ -160,8 +190,10 @@ def proprio_channels(roles: set[str], derived: bool = True) -> list[str]:
     keeps the measured ones (the ``signals`` input)."""
     names = [r for r in PROPRIO_MEASURED if r in roles]
     if not names:
-        raise DeepterraError(f"no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
-                             f", expected any of {', '.join(PROPRIO_MEASURED)}")
+        raise DeepterraError(
+            f"no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
+            f", expected any of {', '.join(PROPRIO_MEASURED)}"
+        )
     if not derived:
         return names
     if "yaw" in roles and "gyro_z" not in roles:
@@ -232,6 +264,7 @@ def proprio_roles(names: list[str], roles: set[str]) -> set[str]:
 
 # -- windows and sliding statistics -------------------------------------------------------------------------
 
+
 def sliding_variance(x: np.ndarray, window: int) -> np.ndarray:
     """Population variance of the last ``window`` samples (fewer at the start), O(n) by running sums."""
     if window < 1:
@@ -254,8 +287,9 @@ def trailing_windows(x: np.ndarray, width: int) -> np.ndarray:
     return padded[idx]
 
 
-def run_inputs(run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int,
-               width: int) -> np.ndarray:
+def run_inputs(
+    run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int, width: int
+) -> np.ndarray:
     """Per-sample inputs of one run (all samples; label selection happens later)."""
     if kind in CHANNEL_INPUTS:
         return trailing_windows(proprio_series(run, channels, width), width)
@@ -309,8 +343,9 @@ def channel_choice(kind: str, roles: set[str]) -> tuple[dict[str, str], list[str
     return choose_signals(roles), list(SIGNALS)
 
 
-def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
-                 select: Callable[[Run], np.ndarray] | None = None) -> SignalInputs:
+def build_inputs(
+    ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32, select: Callable[[Run], np.ndarray] | None = None
+) -> SignalInputs:
     """Compute inputs on whole runs, then keep every sample, or those ``select(run)`` marks: the study says
     which samples it wants (the slip study those with valid slip, the proprio study one window every stride)."""
     if kind not in INPUTS:
@@ -333,8 +368,10 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
         wanted = [r for r in ds.runs if select is None or select(r).any()]
         short = [r for r in wanted if len(r) < width]
         if short and len(short) == len(wanted):
-            raise DeepterraError(f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
-                                 f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)")
+            raise DeepterraError(
+                f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
+                f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)"
+            )
     xs, slips, runs, sessions, times, terrains = [], [], [], [], [], []
     for run in ds.runs:
         keep = select(run) if select else np.ones(len(run), bool)
@@ -349,7 +386,16 @@ def build_inputs(ds: SignalDataset, kind: str, n_w: int = 10, width: int = 32,
     if not xs:
         raise DeepterraError(f"{ds.source}: no sample selected in any run")
     params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in WINDOWED else {}
-    return SignalInputs(X=np.concatenate(xs).astype(np.float32), slip=np.concatenate(slips),
-                        time=np.concatenate(times), runs=np.concatenate(runs), sessions=np.concatenate(sessions),
-                        terrains=np.concatenate(terrains), kind=kind, signals=choice, channels=channels,
-                        sources=sources, params=params)
+    return SignalInputs(
+        X=np.concatenate(xs).astype(np.float32),
+        slip=np.concatenate(slips),
+        time=np.concatenate(times),
+        runs=np.concatenate(runs),
+        sessions=np.concatenate(sessions),
+        terrains=np.concatenate(terrains),
+        kind=kind,
+        signals=choice,
+        channels=channels,
+        sources=sources,
+        params=params,
+    )

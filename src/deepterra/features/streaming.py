@@ -8,8 +8,17 @@ from collections import deque
 
 import numpy as np
 
-from .signals import (CHANNEL_INPUTS, DERIVED_BY_LABEL, PROPRIO_MEASURED, SIGNALS, WINDOW_DERIVED, WINDOWED,
-                      YAW_RATE_FROM_YAW, Derived, stand_in)
+from .signals import (
+    CHANNEL_INPUTS,
+    DERIVED_BY_LABEL,
+    PROPRIO_MEASURED,
+    SIGNALS,
+    WINDOW_DERIVED,
+    WINDOWED,
+    YAW_RATE_FROM_YAW,
+    Derived,
+    stand_in,
+)
 
 
 class _RunningVariance:
@@ -69,8 +78,14 @@ class StreamingInputs:
     ``signals`` is the paper-signal choice a model was trained with (its ``meta["signals"]``);
     ``channels`` the proprio channel names (its ``meta["channels"]``) for ``kind="proprio"``."""
 
-    def __init__(self, kind: str, signals: dict[str, str] | None = None, n_w: int = 10, width: int = 32,
-                 channels: list[str] | None = None):
+    def __init__(
+        self,
+        kind: str,
+        signals: dict[str, str] | None = None,
+        n_w: int = 10,
+        width: int = 32,
+        channels: list[str] | None = None,
+    ):
         self.kind, self.signals, self.width, self.channels = kind, signals or {}, width, channels or []
         self.var = [_RunningVariance(n_w) for _ in range(3)]
         self.window: deque = deque(maxlen=width)

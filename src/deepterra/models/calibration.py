@@ -59,8 +59,11 @@ def inner_split(y: np.ndarray, groups, share: float, seed: int, stratify: bool =
         folds = min(max(2, round(1 / share)), len(np.unique(groups)))
         if classes is not None:
             folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
-        kind = ms.GroupKFold(folds, shuffle=True, random_state=seed) if classes is None \
+        kind = (
+            ms.GroupKFold(folds, shuffle=True, random_state=seed)
+            if classes is None
             else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
+        )
         folds = kind.split(idx, classes, groups)
         if classes is None:
             return next(folds)
@@ -105,7 +108,7 @@ class Temperature:
     def __init__(self, temperature: float = 1.0):
         self.temperature = float(temperature)
 
-    def fit(self, proba: np.ndarray, y: np.ndarray) -> "Temperature":
+    def fit(self, proba: np.ndarray, y: np.ndarray) -> Temperature:
         self.temperature = fit_temperature(np.log(np.maximum(proba, TINY)), y)
         return self
 
@@ -128,10 +131,11 @@ class Isotonic:
     method = "isotonic"
 
     def __init__(self, base=None, lower=None, upper=None, slope=None):
-        self.base, self.lower, self.upper, self.slope = (None if a is None else np.asarray(a, float)
-                                                         for a in (base, lower, upper, slope))
+        self.base, self.lower, self.upper, self.slope = (
+            None if a is None else np.asarray(a, float) for a in (base, lower, upper, slope)
+        )
 
-    def fit(self, proba: np.ndarray, y: np.ndarray) -> "Isotonic":
+    def fit(self, proba: np.ndarray, y: np.ndarray) -> Isotonic:
         from sklearn.isotonic import IsotonicRegression
 
         pieces = []
@@ -156,8 +160,13 @@ class Isotonic:
         return q / q.sum(axis=1, keepdims=True)
 
     def to_dict(self) -> dict:
-        return {"method": self.method, "base": self.base.tolist(), "lower": self.lower.tolist(),
-                "upper": self.upper.tolist(), "slope": self.slope.tolist()}
+        return {
+            "method": self.method,
+            "base": self.base.tolist(),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "slope": self.slope.tolist(),
+        }
 
 
 CALIBRATORS = {c.method: c for c in (Temperature, Isotonic)}

@@ -23,17 +23,25 @@ from .calibration import CalibratedProbabilities
 from .registry import register
 
 #: Types skops may rebuild beyond its own default trust list (plain optimiser state, no code).
-_TRUSTED = {"sklearn.neural_network._stochastic_optimizers.AdamOptimizer",
-            "sklearn.neural_network._stochastic_optimizers.SGDOptimizer",
-            "sklearn.calibration._CalibratedClassifier", "sklearn.calibration._SigmoidCalibration",
-            # histogram gradient boosting: its bin edges, trees as arrays, and loss objects
-            "sklearn.ensemble._hist_gradient_boosting.binning._BinMapper",
-            "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
-            "sklearn._loss.link.Interval", "sklearn._loss.link.IdentityLink", "sklearn._loss.link.MultinomialLogit",
-            "sklearn._loss.link.LogitLink",
-            "sklearn._loss.loss.HalfMultinomialLoss", "sklearn._loss.loss.HalfSquaredError",
-            "sklearn._loss.loss.HalfBinomialLoss", "sklearn._loss._loss.CyHalfMultinomialLoss",
-            "sklearn._loss._loss.CyHalfSquaredError", "sklearn._loss._loss.CyHalfBinomialLoss"}
+_TRUSTED = {
+    "sklearn.neural_network._stochastic_optimizers.AdamOptimizer",
+    "sklearn.neural_network._stochastic_optimizers.SGDOptimizer",
+    "sklearn.calibration._CalibratedClassifier",
+    "sklearn.calibration._SigmoidCalibration",
+    # histogram gradient boosting: its bin edges, trees as arrays, and loss objects
+    "sklearn.ensemble._hist_gradient_boosting.binning._BinMapper",
+    "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
+    "sklearn._loss.link.Interval",
+    "sklearn._loss.link.IdentityLink",
+    "sklearn._loss.link.MultinomialLogit",
+    "sklearn._loss.link.LogitLink",
+    "sklearn._loss.loss.HalfMultinomialLoss",
+    "sklearn._loss.loss.HalfSquaredError",
+    "sklearn._loss.loss.HalfBinomialLoss",
+    "sklearn._loss._loss.CyHalfMultinomialLoss",
+    "sklearn._loss._loss.CyHalfSquaredError",
+    "sklearn._loss._loss.CyHalfBinomialLoss",
+}
 ESTIMATOR_FILE = "estimator.skops"
 TASKS = ("classify", "regress")
 
@@ -125,16 +133,24 @@ class SVMClassifier(SklearnModel):
     SVM fits. ``probability=False`` (the protocol's, as the paper's scikit-learn SVC): one fit, classes by
     one-vs-one vote, and ``predict_proba`` gives a softmax of the one-vs-rest decision values, uncalibrated."""
 
-    def __init__(self, n_classes: int = 3, C: float = 1.0, gamma: str | float = "scale", probability: bool = True,
-                 random_state: int = 0, task: str = "classify"):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        C: float = 1.0,
+        gamma: str | float = "scale",
+        probability: bool = True,
+        random_state: int = 0,
+        task: str = "classify",
+    ):
         self.n_classes, self.C, self.gamma, self.random_state = n_classes, C, gamma, random_state
         self.probability, self.task = probability, task
 
     def _estimator(self):
         if self.task == "regress":
             return SVR(kernel="rbf", C=self.C, gamma=self.gamma)
-        svc = SVC(kernel="rbf", C=self.C, gamma=self.gamma, random_state=self.random_state,
-                  decision_function_shape="ovr")
+        svc = SVC(
+            kernel="rbf", C=self.C, gamma=self.gamma, random_state=self.random_state, decision_function_shape="ovr"
+        )
         return CalibratedClassifierCV(svc, ensemble=False, cv=3) if self.probability else svc
 
     def raw_proba(self, X):
@@ -165,23 +181,41 @@ class MLPModel(SklearnModel):
     """Multi-layer perceptron: one hidden layer of 30 by default, learning rate 0.01 (the paper's).
     Registered also as ``mlp``, the slip study's name for it."""
 
-    def __init__(self, n_classes: int = 3, hidden: tuple[int, ...] = (30,), learning_rate: float = 0.01,
-                 max_iter: int = 200, random_state: int = 0, task: str = "classify"):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        hidden: tuple[int, ...] = (30,),
+        learning_rate: float = 0.01,
+        max_iter: int = 200,
+        random_state: int = 0,
+        task: str = "classify",
+    ):
         self.n_classes, self.hidden, self.learning_rate = n_classes, tuple(hidden), learning_rate
         self.max_iter, self.random_state, self.task = max_iter, random_state, task
 
     def _estimator(self):
         kind = MLPRegressor if self.task == "regress" else MLPClassifier
-        return kind(hidden_layer_sizes=self.hidden, learning_rate_init=self.learning_rate,
-                    max_iter=self.max_iter, random_state=self.random_state)
+        return kind(
+            hidden_layer_sizes=self.hidden,
+            learning_rate_init=self.learning_rate,
+            max_iter=self.max_iter,
+            random_state=self.random_state,
+        )
 
 
 @register("mlp15x15")
 class MLP15x15Model(MLPModel):
     """The paper's second image MLP: two hidden layers of 15, learning rate 0.01."""
 
-    def __init__(self, n_classes: int = 3, hidden: tuple[int, ...] = (15, 15), learning_rate: float = 0.01,
-                 max_iter: int = 200, random_state: int = 0, task: str = "classify"):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        hidden: tuple[int, ...] = (15, 15),
+        learning_rate: float = 0.01,
+        max_iter: int = 200,
+        random_state: int = 0,
+        task: str = "classify",
+    ):
         super().__init__(n_classes, hidden, learning_rate, max_iter, random_state, task)
 
 
@@ -190,8 +224,9 @@ class LogisticModel(SklearnModel):
     """Multinomial logistic regression (L2-penalised, L-BFGS) on standardised features: the linear probe that reads
     a frozen embedding (``embed``); with ``task="regress"``, ridge regression with penalty 1 / ``C``."""
 
-    def __init__(self, n_classes: int = 3, C: float = 1.0, max_iter: int = 2000, random_state: int = 0,
-                 task: str = "classify"):
+    def __init__(
+        self, n_classes: int = 3, C: float = 1.0, max_iter: int = 2000, random_state: int = 0, task: str = "classify"
+    ):
         self.n_classes, self.C, self.max_iter, self.random_state, self.task = n_classes, C, max_iter, random_state, task
 
     def _estimator(self):
@@ -220,7 +255,7 @@ def window_statistics(X, spectral_bands: int = 0) -> np.ndarray:
         taper = np.hanning(X.shape[1])[None, :, None]
         power = np.abs(np.fft.rfft((X - mean[:, None]) * taper, axis=1)) ** 2
         edges = np.linspace(1, power.shape[1], spectral_bands + 1).astype(int)  # skip the DC bin
-        feats += [np.log1p(power[:, a:max(b, a + 1)].sum(1)) for a, b in zip(edges[:-1], edges[1:])]
+        feats += [np.log1p(power[:, a : max(b, a + 1)].sum(1)) for a, b in zip(edges[:-1], edges[1:])]
     return np.concatenate(feats, axis=1).astype(np.float32)
 
 
@@ -231,9 +266,17 @@ class GBMModel(SklearnModel):
 
     scale = False
 
-    def __init__(self, n_classes: int = 3, max_iter: int = 300, learning_rate: float = 0.1, max_leaf_nodes: int = 31,
-                 l2_regularization: float = 1.0, spectral_bands: int = 0, random_state: int = 0,
-                 task: str = "classify"):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        max_iter: int = 300,
+        learning_rate: float = 0.1,
+        max_leaf_nodes: int = 31,
+        l2_regularization: float = 1.0,
+        spectral_bands: int = 0,
+        random_state: int = 0,
+        task: str = "classify",
+    ):
         self.n_classes, self.max_iter, self.learning_rate = n_classes, max_iter, learning_rate
         self.max_leaf_nodes, self.l2_regularization = max_leaf_nodes, l2_regularization
         self.spectral_bands, self.random_state, self.task = spectral_bands, random_state, task
@@ -255,5 +298,11 @@ class GBMModel(SklearnModel):
 
     def _estimator(self):
         kind = HistGradientBoostingRegressor if self.task == "regress" else HistGradientBoostingClassifier
-        return kind(max_iter=self.max_iter, learning_rate=self.learning_rate, max_leaf_nodes=self.max_leaf_nodes,
-                    l2_regularization=self.l2_regularization, early_stopping=False, random_state=self.random_state)
+        return kind(
+            max_iter=self.max_iter,
+            learning_rate=self.learning_rate,
+            max_leaf_nodes=self.max_leaf_nodes,
+            l2_regularization=self.l2_regularization,
+            early_stopping=False,
+            random_state=self.random_state,
+        )

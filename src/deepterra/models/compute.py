@@ -48,12 +48,17 @@ def resolve_precision(precision: str, device: str = "cpu", pays: bool = True) ->
 
         native, missing = torch.cuda.is_available() and torch.cuda.is_bf16_supported(), "a GPU with bf16 support"
     else:
-        native, missing = cpu_bf16() is not None, "AMX-BF16 or AVX512-BF16 (no amx_bf16 or avx512_bf16 flag in /proc/cpuinfo)"
+        native, missing = (
+            cpu_bf16() is not None,
+            "AMX-BF16 or AVX512-BF16 (no amx_bf16 or avx512_bf16 flag in /proc/cpuinfo)",
+        )
     if precision == "auto":
         return "bf16" if native and pays else "fp32"
     if not native:
-        raise DeepterraError(f"--precision bf16: this {'GPU' if device == 'cuda' else 'CPU'} lacks {missing}; "
-                             "use --precision fp32 (or auto)")
+        raise DeepterraError(
+            f"--precision bf16: this {'GPU' if device == 'cuda' else 'CPU'} lacks {missing}; "
+            "use --precision fp32 (or auto)"
+        )
     return precision
 
 
@@ -88,7 +93,7 @@ def heap_allocations():
         yield
         return
     libc.mallopt(_M_MMAP_MAX, 0)
-    libc.mallopt(_M_TRIM_THRESHOLD, 2 ** 31 - 1)
+    libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
     try:
         yield
     finally:

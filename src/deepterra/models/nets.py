@@ -9,8 +9,8 @@ one output trained on squared error. ``history_`` holds accuracy (classes) or me
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -150,7 +150,7 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             order = torch.randperm(len(Xt), generator=gen)
             correct = total_loss = torch.zeros((), device=self.device)
             for start in range(0, len(order), self.batch_size):
-                idx = order[start:start + self.batch_size]
+                idx = order[start : start + self.batch_size]
                 # index_select: row gathers at 3.6x the speed of Xt[idx] (1.2 ms of the DNN's 10 ms step)
                 xb, yb = self._augment(Xt.index_select(0, idx), yt.index_select(0, idx), gen)
                 xb, yb = xb.to(self.device), yb.to(self.device)
@@ -179,8 +179,9 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
                     since_best += 1
             if eval_set is not None:  # in the training precision: a curve, not the final score (always fp32)
                 out = self._logits(Xe, bf16, warm=True).float().cpu().numpy()
-                history[f"test_{metric}"].append(float(np.abs(out[:, 0] - ye).mean() if regress
-                                                       else (out.argmax(1) == ye).mean()))
+                history[f"test_{metric}"].append(
+                    float(np.abs(out[:, 0] - ye).mean() if regress else (out.argmax(1) == ye).mean())
+                )
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
             if self.patience is not None and since_best > self.patience:
@@ -202,7 +203,7 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         per_sample = self.activation_size_ * (2 if bf16 else 4)  # bytes of the largest activation
         step = self.predict_batch if warm else max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))
         with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
-            return torch.cat([self.net_(Xt[i:i + step].to(self.device)) for i in range(0, len(Xt), step)])
+            return torch.cat([self.net_(Xt[i : i + step].to(self.device)) for i in range(0, len(Xt), step)])
 
     def _outputs(self, X) -> np.ndarray:
         return self._logits(self._prepare(X)).cpu().numpy().astype(float)
@@ -228,8 +229,9 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
         regress = self.task == "regress"
         answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress)
-        return torch_graph(answer, self.input_shape_, ["value"] if regress else ["probabilities", "label"],
-                           self.onnx_any_size)
+        return torch_graph(
+            answer, self.input_shape_, ["value"] if regress else ["probabilities", "label"], self.onnx_any_size
+        )
 
     # -- persistence: plain tensors, no code -------------------------------------------------
     def save_files(self, folder: Path) -> None:
@@ -272,7 +274,6 @@ class TorchClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         current layout, is there to look at); unchanged by default."""
         return tensors
 
-
     def _init_weights(self, net: nn.Module) -> None:
         """Keras defaults: Glorot-uniform kernels, zero biases."""
         for m in net.modules():
@@ -308,8 +309,17 @@ class _Answer(nn.Module):
 
 
 class _NetParams(TorchClassifier):
-    def __init__(self, n_classes: int = 3, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32"):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        epochs: int = 35,
+        batch_size: int = 100,
+        learning_rate: float = 1.0,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+    ):
         self.n_classes, self.epochs, self.batch_size = n_classes, epochs, batch_size
         self.learning_rate, self.random_state, self.device, self.task = learning_rate, random_state, device, task
         self.precision = precision
@@ -322,8 +332,9 @@ class DNNClassifier(_NetParams):
     bf16_pays = False  # one matrix product: casting costs what bf16 saves (measured 0.5x on 4 features)
 
     def _network(self, input_shape):
-        return nn.Sequential(nn.Flatten(), nn.Linear(int(np.prod(input_shape)), 100), nn.Sigmoid(),
-                             nn.Linear(100, self.n_outputs))
+        return nn.Sequential(
+            nn.Flatten(), nn.Linear(int(np.prod(input_shape)), 100), nn.Sigmoid(), nn.Linear(100, self.n_outputs)
+        )
 
 
 class Dropout(nn.Module):
@@ -340,9 +351,9 @@ class Dropout(nn.Module):
     def forward(self, x):
         if not self.training or x.device.type != "cpu" or not self.p:
             return nn.functional.dropout(x, self.p, self.training)
-        seed = int(torch.randint(0, 2 ** 62, (1,)))
+        seed = int(torch.randint(0, 2**62, (1,)))
         bits = np.random.default_rng(seed).bit_generator.random_raw(-(-x.numel() // 4)).view(np.int16)
-        bits = torch.from_numpy(bits[:x.numel()]).as_strided(x.shape, x.stride())  # x's own memory order
+        bits = torch.from_numpy(bits[: x.numel()]).as_strided(x.shape, x.stride())  # x's own memory order
         keep = bits >= round(self.p * 65536) - 32768
         return x * keep.to(x.dtype).mul_(1 / (1 - self.p))
 
@@ -377,12 +388,17 @@ class CNN1DClassifier(_NetParams):
         pooled = max(length // 2, 1)
         return nn.Sequential(
             _Rows(),
-            nn.Conv2d(channels, 128, (1, 3), padding="same"), nn.ReLU(),
-            nn.Conv2d(128, 64, (1, 3), padding="same"), nn.ReLU(),
-            nn.Conv2d(64, 32, (1, 3), padding="same"), nn.ReLU(),
+            nn.Conv2d(channels, 128, (1, 3), padding="same"),
+            nn.ReLU(),
+            nn.Conv2d(128, 64, (1, 3), padding="same"),
+            nn.ReLU(),
+            nn.Conv2d(64, 32, (1, 3), padding="same"),
+            nn.ReLU(),
             nn.MaxPool2d((1, 2)) if length >= 2 else nn.Identity(),
-            Dropout(0.1), nn.Flatten(),  # (C, L) order, as the 1-D net flattened
-            nn.Linear(32 * pooled, 100), nn.ReLU(),
+            Dropout(0.1),
+            nn.Flatten(),  # (C, L) order, as the 1-D net flattened
+            nn.Linear(32 * pooled, 100),
+            nn.ReLU(),
             nn.Linear(100, self.n_outputs),
         )
 
@@ -418,7 +434,7 @@ class _TCN(nn.Module):
     def __init__(self, channels_in: int, width: int, levels: int, kernel: int, dropout: float, n_out: int):
         super().__init__()
         self.inp = nn.Sequential(_Channels(), nn.Conv1d(channels_in, width, 1))
-        self.blocks = nn.Sequential(*[_CausalBlock(width, kernel, 2 ** i, dropout) for i in range(levels)])
+        self.blocks = nn.Sequential(*[_CausalBlock(width, kernel, 2**i, dropout) for i in range(levels)])
         self.head = nn.Linear(2 * width, n_out)
 
     def forward(self, x):
@@ -432,11 +448,30 @@ class TCNClassifier(_NetParams):
     of dilated causal convolutions (dilation 1, 2, 4, …; receptive field 1 + 2 (k - 1)(2^levels - 1) samples),
     then the last step and the window mean into a linear head. AdamW with a one-cycle schedule, batch 128."""
 
-    def __init__(self, n_classes: int = 3, epochs: int = 25, batch_size: int = 128, learning_rate: float = 3e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
-                 width: int = 32, levels: int = 4, kernel: int = 3, dropout: float = 0.1, weight_decay: float = 1e-2):
+    def __init__(
+        self,
+        n_classes: int = 3,
+        epochs: int = 25,
+        batch_size: int = 128,
+        learning_rate: float = 3e-3,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+        width: int = 32,
+        levels: int = 4,
+        kernel: int = 3,
+        dropout: float = 0.1,
+        weight_decay: float = 1e-2,
+    ):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
-        self.width, self.levels, self.kernel, self.dropout, self.weight_decay = width, levels, kernel, dropout, weight_decay
+        self.width, self.levels, self.kernel, self.dropout, self.weight_decay = (
+            width,
+            levels,
+            kernel,
+            dropout,
+            weight_decay,
+        )
 
     def _norm_axes(self, ndim):
         return (0, 1) if ndim == 3 else (0,)
@@ -477,10 +512,20 @@ class MCSCNNClassifier(_NetParams):
     here AdamW with a one-cycle schedule to that rate, batch 64, 30 epochs (a CPU budget, in place of their
     150 epochs of batch 10 with early stopping)."""
 
-    def __init__(self, n_classes: int = 5, epochs: int = 30, batch_size: int = 64, learning_rate: float = 5e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
-                 frame: int = 40, hop: int = 20,
-                 filters: int = 32):
+    def __init__(
+        self,
+        n_classes: int = 5,
+        epochs: int = 30,
+        batch_size: int = 64,
+        learning_rate: float = 5e-3,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+        frame: int = 40,
+        hop: int = 20,
+        filters: int = 32,
+    ):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.frame, self.hop, self.filters = frame, hop, filters
 
@@ -494,9 +539,15 @@ class MCSCNNClassifier(_NetParams):
         spec = _Spectrogram(self.frame, self.hop)
         with torch.no_grad():
             shape = spec(torch.zeros(1, *input_shape)).shape
-        return nn.Sequential(spec, nn.Conv2d(channels, channels, 1), nn.BatchNorm2d(channels),
-                             nn.Conv2d(channels, self.filters, 3, padding="same"), nn.ReLU(), nn.Flatten(),
-                             nn.Linear(self.filters * shape[2] * shape[3], self.n_outputs))
+        return nn.Sequential(
+            spec,
+            nn.Conv2d(channels, channels, 1),
+            nn.BatchNorm2d(channels),
+            nn.Conv2d(channels, self.filters, 3, padding="same"),
+            nn.ReLU(),
+            nn.Flatten(),
+            nn.Linear(self.filters * shape[2] * shape[3], self.n_outputs),
+        )
 
     def _init_weights(self, net):
         pass
@@ -518,8 +569,17 @@ class _Image(nn.Module):
 class _ImageNet(_NetParams):
     """Shared by the image nets: the paper's settings by default, one standardisation over all pixels."""
 
-    def __init__(self, n_classes: int = 11, epochs: int = 35, batch_size: int = 100, learning_rate: float = 1.0,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32"):
+    def __init__(
+        self,
+        n_classes: int = 11,
+        epochs: int = 35,
+        batch_size: int = 100,
+        learning_rate: float = 1.0,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+    ):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
 
     def _norm_axes(self, ndim):
@@ -594,8 +654,11 @@ class CNN2Classifier(_PaperCNN):
 
 def _one_sample(net: nn.Module, input_shape: tuple[int, ...], hook: Callable) -> None:
     """One zero sample through ``net`` in eval mode, ``hook(module, output)`` called on every leaf module."""
-    hooks = [m.register_forward_hook(lambda module, inputs, out: hook(module, out)) for m in net.modules()
-             if not list(m.children())]
+    hooks = [
+        m.register_forward_hook(lambda module, inputs, out: hook(module, out))
+        for m in net.modules()
+        if not list(m.children())
+    ]
     was_training = net.training
     try:
         net.eval()
@@ -646,34 +709,58 @@ class _InvertedResidual(nn.Module):
         mid = cin * expand
         self.residual = stride == 1 and cin == cout
         self.body = nn.Sequential(
-            nn.Conv2d(cin, mid, 1, bias=False), nn.BatchNorm2d(mid), nn.Hardswish(),
-            nn.Conv2d(mid, mid, 3, stride, 1, groups=mid, bias=False), nn.BatchNorm2d(mid), nn.Hardswish(),
-            nn.Conv2d(mid, cout, 1, bias=False), nn.BatchNorm2d(cout))
+            nn.Conv2d(cin, mid, 1, bias=False),
+            nn.BatchNorm2d(mid),
+            nn.Hardswish(),
+            nn.Conv2d(mid, mid, 3, stride, 1, groups=mid, bias=False),
+            nn.BatchNorm2d(mid),
+            nn.Hardswish(),
+            nn.Conv2d(mid, cout, 1, bias=False),
+            nn.BatchNorm2d(cout),
+        )
 
     def forward(self, x):
         return x + self.body(x) if self.residual else self.body(x)
 
 
-def mobile_encoder(channels: int, widths: tuple[int, ...], blocks: tuple[int, ...],
-                   expand: int) -> tuple[nn.Sequential, list[nn.Sequential]]:
+def mobile_encoder(
+    channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int
+) -> tuple[nn.Sequential, list[nn.Sequential]]:
     """dtnet's (and dtseg's) encoder: a stride-2 stem to ``widths[0]`` channels, then one stage per further width
     of ``blocks`` inverted-residual blocks, the first of each halving the resolution."""
-    stem = nn.Sequential(nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]),
-                         nn.Hardswish())
-    stages = [nn.Sequential(*[_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand)
-                              for i in range(n)])
-              for cin, cout, n in zip(widths[:-1], widths[1:], blocks)]
+    stem = nn.Sequential(nn.Conv2d(channels, widths[0], 3, 2, 1, bias=False), nn.BatchNorm2d(widths[0]), nn.Hardswish())
+    stages = [
+        nn.Sequential(*[_InvertedResidual(cin if i == 0 else cout, cout, 2 if i == 0 else 1, expand) for i in range(n)])
+        for cin, cout, n in zip(widths[:-1], widths[1:], blocks)
+    ]
     return stem, stages
 
 
 class _DTNet(nn.Module):
-    def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int, head: int,
-                 dropout: float, n_out: int):
+    def __init__(
+        self,
+        channels: int,
+        widths: tuple[int, ...],
+        blocks: tuple[int, ...],
+        expand: int,
+        head: int,
+        dropout: float,
+        n_out: int,
+    ):
         super().__init__()
         stem, stages = mobile_encoder(channels, widths, blocks, expand)
-        self.net = nn.Sequential(_Image(), stem, *stages, nn.Conv2d(widths[-1], head, 1, bias=False),
-                                 nn.BatchNorm2d(head), nn.Hardswish(), nn.AdaptiveAvgPool2d(1), nn.Flatten(),
-                                 Dropout(dropout), nn.Linear(head, n_out))
+        self.net = nn.Sequential(
+            _Image(),
+            stem,
+            *stages,
+            nn.Conv2d(widths[-1], head, 1, bias=False),
+            nn.BatchNorm2d(head),
+            nn.Hardswish(),
+            nn.AdaptiveAvgPool2d(1),
+            nn.Flatten(),
+            Dropout(dropout),
+            nn.Linear(head, n_out),
+        )
 
     def forward(self, x):
         return self.net(x)
@@ -690,12 +777,29 @@ class DTNetClassifier(_ImageNet):
 
     bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (measured 0.76x at 128 px)
 
-    def __init__(self, n_classes: int = 11, epochs: int = 40, batch_size: int = 64, learning_rate: float = 6e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
-                 widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 2), expand: int = 4,
-                 head: int = 256, dropout: float = 0.2, weight_decay: float = 0.05, label_smoothing: float = 0.1,
-                 validation_fraction: float = 0.15, patience: int | None = 12, crop_scale: float = 0.35,
-                 crop_size: int | None = 96, jitter: float = 0.2):
+    def __init__(
+        self,
+        n_classes: int = 11,
+        epochs: int = 40,
+        batch_size: int = 64,
+        learning_rate: float = 6e-3,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+        widths: tuple[int, ...] = (16, 24, 40, 80),
+        blocks: tuple[int, ...] = (2, 2, 2),
+        expand: int = 4,
+        head: int = 256,
+        dropout: float = 0.2,
+        weight_decay: float = 0.05,
+        label_smoothing: float = 0.1,
+        validation_fraction: float = 0.15,
+        patience: int | None = 12,
+        crop_scale: float = 0.35,
+        crop_size: int | None = 96,
+        jitter: float = 0.2,
+    ):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
         self.widths, self.blocks, self.expand, self.head = tuple(widths), tuple(blocks), expand, head
         self.dropout, self.weight_decay, self.label_smoothing = dropout, weight_decay, label_smoothing
@@ -719,8 +823,9 @@ class DTNetClassifier(_ImageNet):
         return augment_images(xb, gen, self.crop_scale, self.crop_size, self.jitter), yb
 
 
-def augment_images(xb: torch.Tensor, gen: torch.Generator, crop_scale: float, crop_size: int | None,
-                   jitter: float) -> torch.Tensor:
+def augment_images(
+    xb: torch.Tensor, gen: torch.Generator, crop_scale: float, crop_size: int | None, jitter: float
+) -> torch.Tensor:
     """(n, H, W[, C]) images as a net trains on them. Per image: a random crop of ``crop_scale``..1 of the area
     (aspect 3/4..4/3) resized to ``crop_size`` px (None, or larger than the input: the input's size; training on
     crops smaller than the test images costs less and, as Touvron et al. found ("FixRes", NeurIPS 2019), tests

@@ -40,6 +40,7 @@ INPUT = "input"
 
 # -- graphs ------------------------------------------------------------------------------------------------------
 
+
 @contextlib.contextmanager
 def _quiet_exporter():
     """torch.onnx's exporter logs each stage and warns about torchvision, which deepterra does not use."""
@@ -66,8 +67,17 @@ def torch_graph(module, input_shape: tuple[int, ...], outputs: list[str], dynami
     example = torch.zeros(2, *input_shape)
     axes = {0: Dim("n")} | {axis: Dim(f"d{axis}", min=16) for axis in dynamic}
     with _quiet_exporter(), torch.no_grad():
-        program = torch.onnx.export(module, (example,), dynamo=True, input_names=[INPUT], output_names=outputs,
-                                    opset_version=OPSET, dynamic_shapes=(axes,), verbose=False, optimize=True)
+        program = torch.onnx.export(
+            module,
+            (example,),
+            dynamo=True,
+            input_names=[INPUT],
+            output_names=outputs,
+            opset_version=OPSET,
+            dynamic_shapes=(axes,),
+            verbose=False,
+            optimize=True,
+        )
     return program.model_proto
 
 
@@ -76,10 +86,13 @@ def reshape_graph(input_shape: tuple[int, ...]):
     from onnx import TensorProto, helper, numpy_helper
 
     shape = numpy_helper.from_array(np.array([-1, int(np.prod(input_shape))], np.int64), "flat_shape")
-    graph = helper.make_graph([helper.make_node("Reshape", [INPUT, "flat_shape"], ["features"])], "flatten",
-                              [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["n", *input_shape])],
-                              [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", int(np.prod(input_shape))])],
-                              [shape])
+    graph = helper.make_graph(
+        [helper.make_node("Reshape", [INPUT, "flat_shape"], ["features"])],
+        "flatten",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["n", *input_shape])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", int(np.prod(input_shape))])],
+        [shape],
+    )
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
 
 
@@ -106,7 +119,7 @@ def window_statistics_graph(width: int, channels: int, spectral_bands: int):
             edges = np.linspace(1, n_bins, spectral_bands + 1).astype(int)  # skip the DC bin, as window_statistics
             bands = np.zeros((n_bins, spectral_bands))
             for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-                bands[lo:max(hi, lo + 1), b] = 1
+                bands[lo : max(hi, lo + 1), b] = 1
             self.register_buffer("bands", torch.from_numpy(bands))
 
         def forward(self, x):
@@ -138,15 +151,23 @@ def sklearn_graph(pipeline, n_features: int, classify: bool, softmax_of_scores: 
     options = {id(pipeline.steps[-1][1]): {"zipmap": False}} if classify else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # skl2onnx reads the SVM's deprecated probA_ / probB_
-        model = to_onnx(pipeline, initial_types=[("features", FloatTensorType([None, n_features]))],
-                        target_opset={"": OPSET, "ai.onnx.ml": ML_OPSET}, options=options)
+        model = to_onnx(
+            pipeline,
+            initial_types=[("features", FloatTensorType([None, n_features]))],
+            target_opset={"": OPSET, "ai.onnx.ml": ML_OPSET},
+            options=options,
+        )
     if softmax_of_scores:
         g = model.graph
         for node in g.node:
             node.output[:] = ["scores" if o == "probabilities" else o for o in node.output]
         binary = len(pipeline.classes_) == 2  # skl2onnx gives (d, -d) where scikit-learn's one value d favours class 1
-        g.node.extend([helper.make_node("Neg" if binary else "Identity", ["scores"], ["ovr"]),
-                       helper.make_node("Softmax", ["ovr"], ["probabilities"], axis=1)])
+        g.node.extend(
+            [
+                helper.make_node("Neg" if binary else "Identity", ["scores"], ["ovr"]),
+                helper.make_node("Softmax", ["ovr"], ["probabilities"], axis=1),
+            ]
+        )
     return model
 
 
@@ -168,8 +189,13 @@ def trees_graph(hgb, n_features: int, classify: bool):
             a["treeids"] += [tree] * len(nodes)
             a["nodeids"] += list(range(len(nodes)))
             a["modes"] += np.where(leaf, "LEAF", "BRANCH_LEQ").tolist()
-            for key, field in (("featureids", "feature_idx"), ("values", "num_threshold"), ("true", "left"),
-                               ("false", "right"), ("missing", "missing_go_to_left")):
+            for key, field in (
+                ("featureids", "feature_idx"),
+                ("values", "num_threshold"),
+                ("true", "left"),
+                ("false", "right"),
+                ("missing", "missing_go_to_left"),
+            ):
                 a[key] += np.where(leaf, 0, nodes[field]).tolist()  # a leaf's split fields are unused: 0
             leaves = np.flatnonzero(leaf)
             t["treeids"] += [tree] * len(leaves)
@@ -178,30 +204,51 @@ def trees_graph(hgb, n_features: int, classify: bool):
             t["weights"] += nodes["value"][leaves].tolist()
     base = np.asarray(hgb._baseline_prediction, np.float64).ravel()
     trees = helper.make_node(
-        "TreeEnsembleRegressor", ["features64"], ["raw"], domain="ai.onnx.ml", n_targets=per_iteration,
-        aggregate_function="SUM", post_transform="NONE",
+        "TreeEnsembleRegressor",
+        ["features64"],
+        ["raw"],
+        domain="ai.onnx.ml",
+        n_targets=per_iteration,
+        aggregate_function="SUM",
+        post_transform="NONE",
         base_values_as_tensor=numpy_helper.from_array(base),
-        nodes_treeids=a["treeids"], nodes_nodeids=a["nodeids"], nodes_featureids=a["featureids"],
-        nodes_modes=a["modes"], nodes_values_as_tensor=numpy_helper.from_array(np.array(a["values"], np.float64)),
-        nodes_truenodeids=a["true"], nodes_falsenodeids=a["false"], nodes_missing_value_tracks_true=a["missing"],
-        target_treeids=t["treeids"], target_nodeids=t["nodeids"], target_ids=t["ids"],
-        target_weights_as_tensor=numpy_helper.from_array(np.array(t["weights"], np.float64)))
+        nodes_treeids=a["treeids"],
+        nodes_nodeids=a["nodeids"],
+        nodes_featureids=a["featureids"],
+        nodes_modes=a["modes"],
+        nodes_values_as_tensor=numpy_helper.from_array(np.array(a["values"], np.float64)),
+        nodes_truenodeids=a["true"],
+        nodes_falsenodeids=a["false"],
+        nodes_missing_value_tracks_true=a["missing"],
+        target_treeids=t["treeids"],
+        target_nodeids=t["nodeids"],
+        target_ids=t["ids"],
+        target_weights_as_tensor=numpy_helper.from_array(np.array(t["weights"], np.float64)),
+    )
     nodes = [helper.make_node("Cast", ["features"], ["features64"], to=TensorProto.DOUBLE), trees]
     if not classify:
         out, width = "variable", 1
         nodes.append(helper.make_node("Identity", ["raw"], [out]))
     elif per_iteration == 1:  # two classes: the logistic of one score
         out, width = "probabilities", 2
-        nodes += [helper.make_node("Sigmoid", ["raw"], ["p1"]), helper.make_node("Sub", ["one", "p1"], ["p0"]),
-                  helper.make_node("Concat", ["p0", "p1"], [out], axis=1)]
+        nodes += [
+            helper.make_node("Sigmoid", ["raw"], ["p1"]),
+            helper.make_node("Sub", ["one", "p1"], ["p0"]),
+            helper.make_node("Concat", ["p0", "p1"], [out], axis=1),
+        ]
     else:
         out, width = "probabilities", per_iteration
         nodes.append(helper.make_node("Softmax", ["raw"], [out], axis=1))
-    graph = helper.make_graph(nodes, "trees", [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
-                              [helper.make_tensor_value_info(out, TensorProto.FLOAT, ["n", width])],
-                              [numpy_helper.from_array(np.ones((1, 1), np.float32), "one")])
-    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET),
-                                                   helper.make_opsetid("ai.onnx.ml", ML_OPSET)])
+    graph = helper.make_graph(
+        nodes,
+        "trees",
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
+        [helper.make_tensor_value_info(out, TensorProto.FLOAT, ["n", width])],
+        [numpy_helper.from_array(np.ones((1, 1), np.float32), "one")],
+    )
+    return helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
+    )
 
 
 def chain(front, body, seen: np.ndarray | None, n_classes: int):
@@ -225,10 +272,18 @@ def chain(front, body, seen: np.ndarray | None, n_classes: int):
     onehot = np.zeros((len(seen), n_classes), np.float32)
     onehot[np.arange(len(seen)), seen] = 1
     g.initializer.append(numpy_helper.from_array(onehot, "seen_classes"))
-    g.node.extend([helper.make_node("MatMul", [answer, "seen_classes"], ["probabilities"]),
-                   helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0)])
-    g.output.extend([helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", n_classes]),
-                     helper.make_tensor_value_info("label", TensorProto.INT64, ["n"])])
+    g.node.extend(
+        [
+            helper.make_node("MatMul", [answer, "seen_classes"], ["probabilities"]),
+            helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0),
+        ]
+    )
+    g.output.extend(
+        [
+            helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", n_classes]),
+            helper.make_tensor_value_info("label", TensorProto.INT64, ["n"]),
+        ]
+    )
     return model
 
 
@@ -248,9 +303,11 @@ def calibrated_graph(model, calibrator):
     const = lambda name, a: g.initializer.append(numpy_helper.from_array(np.asarray(a, np.float32), name))  # noqa: E731
     if calibrator.method == "temperature":
         const("calibration.temperature", [calibrator.temperature])
-        nodes = [helper.make_node("Log", [raw], ["calibration.log"]),
-                 helper.make_node("Div", ["calibration.log", "calibration.temperature"], ["calibration.z"]),
-                 helper.make_node("Softmax", ["calibration.z"], ["probabilities"], axis=1)]
+        nodes = [
+            helper.make_node("Log", [raw], ["calibration.log"]),
+            helper.make_node("Div", ["calibration.log", "calibration.temperature"], ["calibration.z"]),
+            helper.make_node("Softmax", ["calibration.z"], ["probabilities"], axis=1),
+        ]
     else:
         from .calibration import ISOTONIC_FLOOR
 
@@ -259,24 +316,25 @@ def calibrated_graph(model, calibrator):
         const("calibration.floor", [ISOTONIC_FLOOR])
         g.initializer.append(numpy_helper.from_array(np.array([2], np.int64), "calibration.axis2"))
         g.initializer.append(numpy_helper.from_array(np.array([1], np.int64), "calibration.axis1"))
-        nodes = [helper.make_node("Unsqueeze", [raw, "calibration.axis2"], ["calibration.p3"]),
-                 helper.make_node("Max", ["calibration.p3", "calibration.lower"], ["calibration.above"]),
-                 helper.make_node("Min", ["calibration.above", "calibration.upper"], ["calibration.clipped"]),
-                 helper.make_node("Sub", ["calibration.clipped", "calibration.lower"], ["calibration.run"]),
-                 helper.make_node("Mul", ["calibration.run", "calibration.slope"], ["calibration.rise"]),
-                 helper.make_node("ReduceSum", ["calibration.rise", "calibration.axis2"], ["calibration.sum"],
-                                  keepdims=0),
-                 helper.make_node("Add", ["calibration.sum", "calibration.base"], ["calibration.mapped"]),
-                 helper.make_node("Mul", [raw, "calibration.floor"], ["calibration.kept"]),
-                 helper.make_node("Add", ["calibration.mapped", "calibration.kept"], ["calibration.q"]),
-                 helper.make_node("ReduceSum", ["calibration.q", "calibration.axis1"], ["calibration.total"],
-                                  keepdims=1),
-                 helper.make_node("Div", ["calibration.q", "calibration.total"], ["probabilities"])]
+        nodes = [
+            helper.make_node("Unsqueeze", [raw, "calibration.axis2"], ["calibration.p3"]),
+            helper.make_node("Max", ["calibration.p3", "calibration.lower"], ["calibration.above"]),
+            helper.make_node("Min", ["calibration.above", "calibration.upper"], ["calibration.clipped"]),
+            helper.make_node("Sub", ["calibration.clipped", "calibration.lower"], ["calibration.run"]),
+            helper.make_node("Mul", ["calibration.run", "calibration.slope"], ["calibration.rise"]),
+            helper.make_node("ReduceSum", ["calibration.rise", "calibration.axis2"], ["calibration.sum"], keepdims=0),
+            helper.make_node("Add", ["calibration.sum", "calibration.base"], ["calibration.mapped"]),
+            helper.make_node("Mul", [raw, "calibration.floor"], ["calibration.kept"]),
+            helper.make_node("Add", ["calibration.mapped", "calibration.kept"], ["calibration.q"]),
+            helper.make_node("ReduceSum", ["calibration.q", "calibration.axis1"], ["calibration.total"], keepdims=1),
+            helper.make_node("Div", ["calibration.q", "calibration.total"], ["probabilities"]),
+        ]
     g.node.extend([*nodes, helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0)])
     return model
 
 
 # -- files -------------------------------------------------------------------------------------------------------
+
 
 def _digest(model, doc_text: str) -> str:
     return hashlib.sha256(doc_text.encode() + model.graph.SerializeToString(deterministic=True)).hexdigest()
@@ -315,12 +373,14 @@ def read_onnx(path: Path) -> tuple[bytes, dict]:
     try:
         model = onnx.load_from_string(data)
     except (DecodeError, RuntimeError, ValueError):
-        raise DeepterraError(f"{path}: not an ONNX file (cannot parse it); expected a file written by "
-                             "'deepterra export'") from None
+        raise DeepterraError(
+            f"{path}: not an ONNX file (cannot parse it); expected a file written by 'deepterra export'"
+        ) from None
     props = {p.key: p.value for p in model.metadata_props}
     if META_KEY not in props or HASH_KEY not in props:
-        raise DeepterraError(f"{path}: an ONNX file without deepterra's metadata; expected a file written by "
-                             "'deepterra export'")
+        raise DeepterraError(
+            f"{path}: an ONNX file without deepterra's metadata; expected a file written by 'deepterra export'"
+        )
     if _digest(model, props[META_KEY]) != props[HASH_KEY]:
         raise DeepterraError(f"{path}: graph or metadata edited after export (hash differs); export the model again")
     try:
@@ -328,8 +388,10 @@ def read_onnx(path: Path) -> tuple[bytes, dict]:
     except json.JSONDecodeError:
         raise DeepterraError(f"{path}: deepterra metadata is not JSON; export the model again") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("meta"), dict):
-        raise DeepterraError(f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
-                             f"this deepterra reads {FORMAT}; export the model again")
+        raise DeepterraError(
+            f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
+            f"this deepterra reads {FORMAT}; export the model again"
+        )
     return data, doc
 
 

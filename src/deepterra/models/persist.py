@@ -36,10 +36,17 @@ def save_model(model, folder: Path, meta: dict) -> None:
     stage = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.staging."))
     try:
         model.save_files(stage)
-        doc = {"format": FORMAT, "deepterra": __version__, "model": model.registry_name,
-               "params": model.get_params(), "input_shape": list(model.input_shape_), "meta": meta,
-               "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
-               "files": {p.name: sha256_file(p) for p in sorted(stage.iterdir()) if p.is_file()}, "versions": versions()}
+        doc = {
+            "format": FORMAT,
+            "deepterra": __version__,
+            "model": model.registry_name,
+            "params": model.get_params(),
+            "input_shape": list(model.input_shape_),
+            "meta": meta,
+            "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
+            "files": {p.name: sha256_file(p) for p in sorted(stage.iterdir()) if p.is_file()},
+            "versions": versions(),
+        }
         doc = json.loads(json.dumps(doc))  # as it will read back (tuples become lists), so the hash matches
         doc["sha256"] = _doc_hash(doc)
         (stage / MODEL_JSON).write_text(json.dumps(doc, indent=2) + "\n")
@@ -55,19 +62,24 @@ def save_model(model, folder: Path, meta: dict) -> None:
 def verify(folder: Path, doc: dict) -> None:
     """Refuse a model folder whose description or files are not the ones saved."""
     if doc.get("sha256") != _doc_hash(doc):
-        raise DeepterraError(f"{folder / MODEL_JSON}: edited after saving (its content hash differs); "
-                             "expected the file as deepterra wrote it: refit or restore the folder")
+        raise DeepterraError(
+            f"{folder / MODEL_JSON}: edited after saving (its content hash differs); "
+            "expected the file as deepterra wrote it: refit or restore the folder"
+        )
     files = doc.get("files")
-    if not isinstance(files, dict) or not all(isinstance(n, str) and Path(n).name == n and n not in ("", ".", "..")
-                                              for n in files):
+    if not isinstance(files, dict) or not all(
+        isinstance(n, str) and Path(n).name == n and n not in ("", ".", "..") for n in files
+    ):
         raise DeepterraError(f"{folder / MODEL_JSON}: 'files' must map plain file names in the folder to hashes")
     for name, digest in files.items():
         path = folder / name
         if not path.is_file():
             raise DeepterraError(f"{path}: missing; expected the file model.json records")
         if sha256_file(path) != digest:
-            raise DeepterraError(f"{path}: content differs from the hash in model.json (edited, truncated or swapped "
-                                 "for another model's): refit or restore the folder")
+            raise DeepterraError(
+                f"{path}: content differs from the hash in model.json (edited, truncated or swapped "
+                "for another model's): refit or restore the folder"
+            )
 
 
 def load_model(folder: Path, threads: int | None = None):
@@ -91,7 +103,9 @@ def load_model(folder: Path, threads: int | None = None):
     if not isinstance(doc, dict):
         raise DeepterraError(f"{path}: a JSON {type(doc).__name__}; expected the object deepterra writes")
     if doc.get("format") != FORMAT:
-        raise DeepterraError(f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}; refit the model")
+        raise DeepterraError(
+            f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}; refit the model"
+        )
     verify(Path(folder), doc)
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
     model = create(doc["model"], **params)

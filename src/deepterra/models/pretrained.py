@@ -53,14 +53,35 @@ class Lite0Classifier(_NetParams):
     #: activations and ran far slower than its chunks
     predict_batch = 64
 
-    def __init__(self, n_classes: int = 11, epochs: int = 12, batch_size: int = 32, learning_rate: float = 2e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
-                 backbone_rate: float = 0.25, image_size: int | None = None, dropout: float = 0.2,
-                 weight_decay: float = 0.01, label_smoothing: float = 0.1, validation_fraction: float = 0.15,
-                 patience: int | None = None, freeze_bn: bool = True, crop_scale: float = 0.35,
-                 crop_size: int | None = 96, jitter: float = 0.1):
+    def __init__(
+        self,
+        n_classes: int = 11,
+        epochs: int = 12,
+        batch_size: int = 32,
+        learning_rate: float = 2e-3,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+        backbone_rate: float = 0.25,
+        image_size: int | None = None,
+        dropout: float = 0.2,
+        weight_decay: float = 0.01,
+        label_smoothing: float = 0.1,
+        validation_fraction: float = 0.15,
+        patience: int | None = None,
+        freeze_bn: bool = True,
+        crop_scale: float = 0.35,
+        crop_size: int | None = 96,
+        jitter: float = 0.1,
+    ):
         super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
-        self.backbone_rate, self.image_size, self.dropout, self.weight_decay = backbone_rate, image_size, dropout, weight_decay
+        self.backbone_rate, self.image_size, self.dropout, self.weight_decay = (
+            backbone_rate,
+            image_size,
+            dropout,
+            weight_decay,
+        )
         self.label_smoothing, self.validation_fraction, self.patience = label_smoothing, validation_fraction, patience
         self.freeze_bn, self.crop_scale, self.crop_size, self.jitter = freeze_bn, crop_scale, crop_size, jitter
 
@@ -70,22 +91,27 @@ class Lite0Classifier(_NetParams):
     def _network(self, input_shape):
         if len(input_shape) == 3 and input_shape[2] != 3:
             raise ValueError(f"{self.registry_name}: expected grey or RGB images, got {input_shape[2]} channels")
-        return _Finetuned(EfficientNetLite(BACKBONES[self.backbone]), self.n_outputs, self.image_size, self.dropout,
-                          self.freeze_bn)
+        return _Finetuned(
+            EfficientNetLite(BACKBONES[self.backbone]), self.n_outputs, self.image_size, self.dropout, self.freeze_bn
+        )
 
     def _init_weights(self, net):
         """The backbone's ImageNet weights (read from its package, hash checked); the head as PyTorch starts it."""
-        net.backbone.load_state_dict({k: v for k, v in imagenet_state(self.backbone).items()
-                                      if not k.startswith("_fc.")})
+        net.backbone.load_state_dict(
+            {k: v for k, v in imagenet_state(self.backbone).items() if not k.startswith("_fc.")}
+        )
 
     def _optimizer(self, params):
-        groups = [{"params": self.net_.backbone.parameters(), "lr": self.learning_rate * self.backbone_rate},
-                  {"params": self.net_.head.parameters(), "lr": self.learning_rate}]
+        groups = [
+            {"params": self.net_.backbone.parameters(), "lr": self.learning_rate * self.backbone_rate},
+            {"params": self.net_.head.parameters(), "lr": self.learning_rate},
+        ]
         return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
 
     def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in opt.param_groups],
-                                                   total_steps=max(steps, 1))
+        return torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
+        )
 
     def _augment(self, xb, yb, gen):
         return augment_images(xb, gen, self.crop_scale, self.crop_size, self.jitter), yb

@@ -12,6 +12,7 @@ def register(name: str):
         cls.registry_name = name
         REGISTRY[name] = cls
         return cls
+
     return deco
 
 

@@ -49,7 +49,7 @@ class _LiteEncoder(nn.Module):
         super().__init__()
         self.taps = [backbone.strides[s] for s in (4, 8, 16)]
         self.stem_pad, self.stem, self.bn = backbone._stem_pad, backbone._conv_stem, backbone._bn0
-        self.blocks = nn.ModuleList(backbone._blocks[:self.taps[-1] + 1])
+        self.blocks = nn.ModuleList(backbone._blocks[: self.taps[-1] + 1])
         self.widths = tuple(self.blocks[i]._bn2.num_features for i in self.taps)
 
     def forward(self, x):
@@ -74,8 +74,12 @@ class _DTSeg(nn.Module):
         widths = encoder.widths
         self.top = _pointwise(widths[-1], decoder)
         self.laterals = nn.ModuleList(_pointwise(w, decoder, act=False) for w in widths[:-1])
-        self.fuse = nn.Sequential(nn.Conv2d(decoder, decoder, 3, padding=1, groups=decoder, bias=False),
-                                  nn.BatchNorm2d(decoder), nn.Hardswish(), _pointwise(decoder, decoder))
+        self.fuse = nn.Sequential(
+            nn.Conv2d(decoder, decoder, 3, padding=1, groups=decoder, bias=False),
+            nn.BatchNorm2d(decoder),
+            nn.Hardswish(),
+            _pointwise(decoder, decoder),
+        )
         self.classify = nn.Conv2d(decoder, n_out, 1)
 
     def forward(self, x):
@@ -105,12 +109,29 @@ class DTSegModel(TorchClassifier):
     onnx_any_size = (1, 2)  # fully convolutional: frames of any size
     bf16_pays = False  # dtnet's encoder: depthwise convolutions (see DTNetClassifier)
 
-    def __init__(self, n_classes: int = 4, epochs: int = 20, batch_size: int = 16, learning_rate: float = 4e-3,
-                 random_state: int = 0, device: str = "cpu", task: str = "classify", precision: str = "fp32",
-                 widths: tuple[int, ...] = (16, 24, 40, 80), blocks: tuple[int, ...] = (2, 2, 3), expand: int = 4,
-                 decoder: int = 64, weight_decay: float = 0.01, validation_fraction: float = 0.1,
-                 patience: int | None = 6, crop_size: int = 128, jitter: float = 0.2, balance: bool = True,
-                 encoder: str = "dtnet", backbone_rate: float = 0.25):
+    def __init__(
+        self,
+        n_classes: int = 4,
+        epochs: int = 20,
+        batch_size: int = 16,
+        learning_rate: float = 4e-3,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+        widths: tuple[int, ...] = (16, 24, 40, 80),
+        blocks: tuple[int, ...] = (2, 2, 3),
+        expand: int = 4,
+        decoder: int = 64,
+        weight_decay: float = 0.01,
+        validation_fraction: float = 0.1,
+        patience: int | None = 6,
+        crop_size: int = 128,
+        jitter: float = 0.2,
+        balance: bool = True,
+        encoder: str = "dtnet",
+        backbone_rate: float = 0.25,
+    ):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
         self.random_state, self.device, self.task, self.precision = random_state, device, task, precision
         self.widths, self.blocks, self.expand, self.decoder = tuple(widths), tuple(blocks), expand, decoder
@@ -124,7 +145,7 @@ class DTSegModel(TorchClassifier):
         if self.encoder not in ENCODERS:
             raise DeepterraError(f"dtseg: encoder {self.encoder!r}; expected one of {', '.join(ENCODERS)}")
         y = np.asarray(y)
-        counts = np.bincount(y[y != UNLABELLED].ravel(), minlength=self.n_classes)[:self.n_classes].astype(float)
+        counts = np.bincount(y[y != UNLABELLED].ravel(), minlength=self.n_classes)[: self.n_classes].astype(float)
         share = counts / max(counts.sum(), 1)
         weight = np.where(counts > 0, 1 / np.sqrt(np.maximum(share, 1e-6)), 0.0) if self.balance else (counts > 0) * 1.0
         self.class_weight_ = (weight / max(weight[counts > 0].mean(), 1e-12)).astype(np.float32)
@@ -142,28 +163,35 @@ class DTSegModel(TorchClassifier):
         if self.encoder == "lite0":
             encoder = _LiteEncoder(EfficientNetLite(BACKBONES["lite0"]))
         else:
-            encoder = _DTNetEncoder(1 if len(input_shape) == 2 else input_shape[2], self.widths, self.blocks,
-                                    self.expand)
+            encoder = _DTNetEncoder(
+                1 if len(input_shape) == 2 else input_shape[2], self.widths, self.blocks, self.expand
+            )
         return _DTSeg(encoder, self.decoder, self.n_classes)
 
     def _init_weights(self, net):
         if self.encoder == "lite0":  # the ImageNet weights of the blocks it keeps; the decoder as PyTorch starts it
             state = imagenet_state("lite0")
             renamed = {"_conv_stem.": "stem.", "_bn0.": "bn.", "_blocks.": "blocks."}
-            kept = {next(new + k[len(old):] for old, new in renamed.items() if k.startswith(old)): v
-                    for k, v in state.items() if k.startswith(tuple(renamed))}
+            kept = {
+                next(new + k[len(old) :] for old, new in renamed.items() if k.startswith(old)): v
+                for k, v in state.items()
+                if k.startswith(tuple(renamed))
+            }
             net.encoder.load_state_dict({k: v for k, v in kept.items() if k in net.encoder.state_dict()})
 
     def _optimizer(self, params):
         decoder = [p for name, p in self.net_.named_parameters() if not name.startswith("encoder.")]
         rate = self.backbone_rate if self.encoder == "lite0" else 1.0
-        groups = [{"params": self.net_.encoder.parameters(), "lr": self.learning_rate * rate},
-                  {"params": decoder, "lr": self.learning_rate}]
+        groups = [
+            {"params": self.net_.encoder.parameters(), "lr": self.learning_rate * rate},
+            {"params": decoder, "lr": self.learning_rate},
+        ]
         return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
 
     def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[g["lr"] for g in opt.param_groups],
-                                                   total_steps=max(steps, 1))
+        return torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
+        )
 
     def _weights_metadata(self):
         return {"layout": "encoder"}
@@ -190,8 +218,8 @@ class DTSegModel(TorchClassifier):
         size = min(self.crop_size, h, w)
         tops = torch.randint(0, h - size + 1, (n,), generator=gen).tolist()
         lefts = torch.randint(0, w - size + 1, (n,), generator=gen).tolist()
-        xb = torch.stack([x[t:t + size, s:s + size] for x, t, s in zip(xb, tops, lefts)])
-        yb = torch.stack([y[t:t + size, s:s + size] for y, t, s in zip(yb, tops, lefts)])
+        xb = torch.stack([x[t : t + size, s : s + size] for x, t, s in zip(xb, tops, lefts)])
+        yb = torch.stack([y[t : t + size, s : s + size] for y, t, s in zip(yb, tops, lefts)])
         u = torch.rand(n, 2, generator=gen)
         for dim, flip in ((2, u[:, 0] < 0.5), (1, u[:, 1] < 0.5)):  # width, height
             xb, yb = xb.clone(), yb.clone()

@@ -26,9 +26,18 @@ window.addEventListener('load', function () {
 });
 </script>"""
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--virtual-time-budget=5000", "--dump-dom"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--virtual-time-budget=5000",
+    "--dump-dom",
+]
 
 
 def find_chromium() -> str | None:
@@ -46,13 +55,16 @@ def check_in_browser(html_path: Path) -> dict:
         raise DeepterraError("no Chromium found: install Debian's 'chromium' package to check reports in a browser")
     uri = Path(html_path).resolve().as_uri()
     with tempfile.TemporaryDirectory(prefix="deepterra-chromium-") as profile:
-        proc = subprocess.run([exe, *FLAGS, f"--user-data-dir={profile}", uri], capture_output=True, text=True,
-                              timeout=180)
+        proc = subprocess.run(
+            [exe, *FLAGS, f"--user-data-dir={profile}", uri], capture_output=True, text=True, timeout=180
+        )
     body = re.search(r"<body([^>]*)>", proc.stdout)
     attrs = dict(re.findall(r'data-([\w-]+)="([^"]*)"', body.group(1))) if body else {}
     if attrs.get("checked") != "yes":
-        raise DeepterraError(f"{html_path}: the page did not finish loading in Chromium "
-                             f"(exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:] or ''})")
+        raise DeepterraError(
+            f"{html_path}: the page did not finish loading in Chromium "
+            f"(exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:] or ''})"
+        )
     errors = [e for e in attrs.get("page-errors", "").split(" | ") if e]
     return {"images": int(attrs["images"]), "broken_images": int(attrs["broken-images"]), "page_errors": errors}
 

@@ -32,42 +32,95 @@ def results_table(studies: list[dict]) -> list[list[str]]:
         for model, inp in pairs:
             cells, times = [], None
             for split in ("random", "grouped"):
-                r = next((r for r in by.get((study, split), {"results": []})["results"]
-                          if r["model"] == model and r["input"] == inp), None)
+                r = next(
+                    (
+                        r
+                        for r in by.get((study, split), {"results": []})["results"]
+                        if r["model"] == model and r["input"] == inp
+                    ),
+                    None,
+                )
                 cells.append("—" if r is None else f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %")
                 if r is not None and times is None:
                     times = (_mean(r["train_seconds"]), _mean(r["test_seconds"]))
-            cells += [_pct(r, "balanced_accuracy_mean"), "—" if r is None else f"{r['macro_f1_mean']:.3f}",
-                      "—" if r is None else f"{100 * r['baseline']['accuracy']:.1f} %"]
-            rows.append([study, model.upper(), inp, *cells, paper_figure(study, model, inp),
-                         f"{times[0]:.2f}" if times else "—", f"{times[1]:.3f}" if times else "—"])
+            cells += [
+                _pct(r, "balanced_accuracy_mean"),
+                "—" if r is None else f"{r['macro_f1_mean']:.3f}",
+                "—" if r is None else f"{100 * r['baseline']['accuracy']:.1f} %",
+            ]
+            rows.append(
+                [
+                    study,
+                    model.upper(),
+                    inp,
+                    *cells,
+                    paper_figure(study, model, inp),
+                    f"{times[0]:.2f}" if times else "—",
+                    f"{times[1]:.3f}" if times else "—",
+                ]
+            )
     return rows
 
 
-HEADER = ["study", "model", "input", "ours, random split (paper's)", "ours, grouped split (leak-free)",
-          "balanced acc. (grouped)", "macro-F1 (grouped)", "majority baseline (grouped)", "paper",
-          "train s/run", "test s/run"]
-BEYOND_HEADER = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline",
-                 "ECE (before calibration)",
-                 "accuracy on the surest 50 %", "train s/run"]
+HEADER = [
+    "study",
+    "model",
+    "input",
+    "ours, random split (paper's)",
+    "ours, grouped split (leak-free)",
+    "balanced acc. (grouped)",
+    "macro-F1 (grouped)",
+    "majority baseline (grouped)",
+    "paper",
+    "train s/run",
+    "test s/run",
+]
+BEYOND_HEADER = [
+    "model",
+    "input",
+    "accuracy",
+    "balanced acc.",
+    "macro-F1",
+    "majority baseline",
+    "ECE (before calibration)",
+    "accuracy on the surest 50 %",
+    "train s/run",
+]
 
 
 def beyond_table(study: dict) -> list[list[str]]:
     """One row per (model, input) of a "beyond the paper" study, best accuracy first."""
     rows = []
     for r in sorted(study["results"], key=lambda r: -r["accuracy_mean"]):
-        rows.append([r["model"].upper(), r["input"], f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
-                     _pct(r, "balanced_accuracy_mean"), f"{r['macro_f1_mean']:.3f}",
-                     f"{100 * r['baseline']['accuracy']:.1f} %",
-                     ece_cell(r), _pct(r, "selective_0.5_mean"),
-                     f"{_mean(r['train_seconds']):.2f}"])
+        rows.append(
+            [
+                r["model"].upper(),
+                r["input"],
+                f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %",
+                _pct(r, "balanced_accuracy_mean"),
+                f"{r['macro_f1_mean']:.3f}",
+                f"{100 * r['baseline']['accuracy']:.1f} %",
+                ece_cell(r),
+                _pct(r, "selective_0.5_mean"),
+                f"{_mean(r['train_seconds']):.2f}",
+            ]
+        )
     for r in study["results"]:  # smoothed along each drive: a different answer, in rows of its own
         sm = (r.get("drives") or {}).get("smoothed")
         if sm:
-            rows.append([r["model"].upper(), f"{r['input']}, smoothed over {sm['seconds']:g} s",
-                         f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
-                         f"{100 * sm['balanced_accuracy_mean']:.1f} %", f"{sm['macro_f1_mean']:.3f}",
-                         f"{100 * r['baseline']['accuracy']:.1f} %", "—", "—", "—"])
+            rows.append(
+                [
+                    r["model"].upper(),
+                    f"{r['input']}, smoothed over {sm['seconds']:g} s",
+                    f"{100 * sm['accuracy_mean']:.1f} ± {100 * sm['accuracy_std']:.1f} %",
+                    f"{100 * sm['balanced_accuracy_mean']:.1f} %",
+                    f"{sm['macro_f1_mean']:.3f}",
+                    f"{100 * r['baseline']['accuracy']:.1f} %",
+                    "—",
+                    "—",
+                    "—",
+                ]
+            )
     return rows
 
 
@@ -89,8 +142,12 @@ def _settings_rows(doc: dict) -> list[list[str]]:
     rows = [["profile", doc["profile"]["name"]]]
     rows += [[f"reduction: {k}", str(v)] for k, v in doc["profile"]["reductions"].items()]
     m = doc["machine"]
-    rows += [["CPU", f"{m['cpu']} ({m['cores']} cores)"], ["GPU", m["gpu"] or "none"], ["device", doc["device"]],
-             ["training precision", doc.get("precision", "fp32")]]
+    rows += [
+        ["CPU", f"{m['cpu']} ({m['cores']} cores)"],
+        ["GPU", m["gpu"] or "none"],
+        ["device", doc["device"]],
+        ["training precision", doc.get("precision", "fp32")],
+    ]
     rows += [[f"version: {k}", v] for k, v in doc["versions"].items()]
     rows += [["seed", str(doc["seed"])]]
     rows += [[f"data: {k}", f"{v['source']} (sha256 {v['sha256'][:16]}…)"] for k, v in doc["data"].items()]
@@ -98,16 +155,30 @@ def _settings_rows(doc: dict) -> list[list[str]]:
     return rows
 
 
-def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path, beyond: list[tuple[str, dict]] = (),
-                 beyond_figures: list[tuple[str, Path]] = ()) -> tuple[Path, Path]:
+def write_report(
+    doc: dict,
+    figures: list[tuple[str, Path]],
+    out: Path,
+    beyond: list[tuple[str, dict]] = (),
+    beyond_figures: list[tuple[str, Path]] = (),
+) -> tuple[Path, Path]:
     """``figures``: (caption, PNG path) in display order; ``beyond``: (caption, results document) of each
     "beyond the paper" study, the caption written by the study. Returns the paths of report.md and report.html."""
     out = Path(out)
     rows = results_table(doc["studies"])
     notes = reading(doc["studies"])
-    md = ["# DeepTerramechanics, reproduced by deepterra", "",
-          "Every number below was produced by `deepterra reproduce`; the paper's figures are quoted from its text.", "",
-          "## Results", "", _md_table(HEADER, rows), "", "## Reading", ""]
+    md = [
+        "# DeepTerramechanics, reproduced by deepterra",
+        "",
+        "Every number below was produced by `deepterra reproduce`; the paper's figures are quoted from its text.",
+        "",
+        "## Results",
+        "",
+        _md_table(HEADER, rows),
+        "",
+        "## Reading",
+        "",
+    ]
     md += [f"- {n}" for n in notes]
     md += ["", "## Figures", ""]
     md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in figures]
@@ -119,9 +190,11 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path, beyond: 
     md += ["## Settings and provenance", "", _md_table(["what", "value"], _settings_rows(doc)), ""]
     for s in doc["studies"]:
         ds = s["dataset"]
-        md.append(f"- {s['study']} ({s['protocol']['split']} split): {ds['name']}, {ds['n_samples']} samples, "
-                  f"classes {', '.join(f'{k} {v}' for k, v in ds['class_counts'].items())}"
-                  + (f"; signals: {', '.join(f'{k} ← {v}' for k, v in ds['signals'].items())}" if "signals" in ds else ""))
+        md.append(
+            f"- {s['study']} ({s['protocol']['split']} split): {ds['name']}, {ds['n_samples']} samples, "
+            f"classes {', '.join(f'{k} {v}' for k, v in ds['class_counts'].items())}"
+            + (f"; signals: {', '.join(f'{k} ← {v}' for k, v in ds['signals'].items())}" if "signals" in ds else "")
+        )
     md_path = out / "report.md"
     md_path.write_text("\n".join(md) + "\n")
 
@@ -134,13 +207,15 @@ def write_report(doc: dict, figures: list[tuple[str, Path]], out: Path, beyond: 
         return "".join(
             f"<figure><img alt='{html.escape(cap)}' src='data:image/png;base64,"
             f"{base64.b64encode(p.read_bytes()).decode()}'><figcaption>{html.escape(cap)}</figcaption></figure>"
-            for cap, p in figures)
+            for cap, p in figures
+        )
 
     figs = embed(figures)
     beyond_html = ""
     if beyond:
         beyond_html = "<h2>Beyond the paper</h2>" + "".join(
-            f"<p>{html.escape(caption)}</p>{table(BEYOND_HEADER, beyond_table(s))}" for caption, s in beyond)
+            f"<p>{html.escape(caption)}</p>{table(BEYOND_HEADER, beyond_table(s))}" for caption, s in beyond
+        )
         beyond_html += embed(beyond_figures)
     page = f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>DeepTerramechanics reproduced — deepterra</title>
@@ -158,7 +233,7 @@ figcaption {{ font-size: 0.85em; color: #555; }}
 <h1>DeepTerramechanics, reproduced by deepterra</h1>
 <p>Every number below was produced by <code>deepterra reproduce</code>; the paper's figures are quoted from its text.</p>
 <h2>Results</h2>{table(HEADER, rows)}
-<h2>Reading</h2><ul>{''.join(f'<li>{html.escape(n)}</li>' for n in notes)}</ul>
+<h2>Reading</h2><ul>{"".join(f"<li>{html.escape(n)}</li>" for n in notes)}</ul>
 <h2>Figures</h2>{figs}
 {beyond_html}
 <h2>Settings and provenance</h2>{table(["what", "value"], _settings_rows(doc))}

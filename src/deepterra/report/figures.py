@@ -32,16 +32,27 @@ def accuracy_bars(results: list[dict], title: str, path: Path, majority: float |
             if r is None:
                 continue
             x = i + (j - (len(inputs) - 1) / 2) * width
-            ax.bar(x, 100 * r["accuracy_mean"], width, yerr=100 * r["accuracy_std"], capsize=3,
-                   color=_COLOURS[j % len(_COLOURS)], label=inp if i == 0 or m == models[0] else None)
-            ax.text(x, 100 * (r["accuracy_mean"] + r["accuracy_std"]) + 1.5, f"{100 * r['accuracy_mean']:.0f}",
-                    ha="center", fontsize=8)
+            ax.bar(
+                x,
+                100 * r["accuracy_mean"],
+                width,
+                yerr=100 * r["accuracy_std"],
+                capsize=3,
+                color=_COLOURS[j % len(_COLOURS)],
+                label=inp if i == 0 or m == models[0] else None,
+            )
+            ax.text(
+                x,
+                100 * (r["accuracy_mean"] + r["accuracy_std"]) + 1.5,
+                f"{100 * r['accuracy_mean']:.0f}",
+                ha="center",
+                fontsize=8,
+            )
     if majority is not None:
         ax.axhline(100 * majority, color="grey", ls="--", lw=1, label=f"majority class ({100 * majority:.0f}%)")
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
-    ax.legend(uniq.values(), uniq.keys(), loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=len(uniq),
-              frameon=False)
+    ax.legend(uniq.values(), uniq.keys(), loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=len(uniq), frameon=False)
     ax.set_xticks(range(len(models)), [m.upper() for m in models])
     ax.set_ylabel("accuracy [%] (mean ± std over runs)")
     ax.set_ylim(0, 105)
@@ -63,8 +74,15 @@ def confusion_matrix_figure(result: dict, class_names: list[str], title: str, pa
     im = ax.imshow(pct, cmap="Blues", vmin=0, vmax=100)
     for i in range(k):
         for j in range(k):
-            ax.text(j, i, f"{pct[i, j]:.0f}%\n{int(cm[i, j])}", ha="center", va="center", fontsize=7 if k > 5 else 9,
-                    color="white" if pct[i, j] > 55 else "black")
+            ax.text(
+                j,
+                i,
+                f"{pct[i, j]:.0f}%\n{int(cm[i, j])}",
+                ha="center",
+                va="center",
+                fontsize=7 if k > 5 else 9,
+                color="white" if pct[i, j] > 55 else "black",
+            )
     ax.set_xticks(range(k), class_names, rotation=45 if k > 3 else 0, ha="right" if k > 3 else "center")
     ax.set_yticks(range(k), class_names)
     ax.set_xlabel("predicted class")
@@ -89,7 +107,7 @@ def epochs_figure(results: list[dict], title: str, path: Path) -> Path | None:
         ep = np.asarray(h["epoch"])
         key = f"test_{metric}" if f"test_{metric}" in h else f"train_{metric}"
         mean, std = scale * np.asarray(h[key]), scale * np.asarray(h[f"{key}_std"])
-        line, = ax.plot(ep, mean, color=c, label=f"{r['model'].upper()} ({r['input']}), test")
+        (line,) = ax.plot(ep, mean, color=c, label=f"{r['model'].upper()} ({r['input']}), test")
         ax.fill_between(ep, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         ax.plot(ep, scale * np.asarray(h[f"train_{metric}"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xlabel("epoch")
@@ -125,8 +143,14 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
         for n, r in enumerate(curves):
             rel = r.get(key) or r["reliability"]  # a model that did not calibrate: the same either side
             conf, acc, size = _reliability_curve(rel)
-            ax.plot(conf, acc, marker="o", ms=size, color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
-                    label=f"{r['model'].upper()} ({r['input']}), ECE {r.get(ece, r['ece_mean']):.3f}")
+            ax.plot(
+                conf,
+                acc,
+                marker="o",
+                ms=size,
+                color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
+                label=f"{r['model'].upper()} ({r['input']}), ECE {r.get(ece, r['ece_mean']):.3f}",
+            )
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
         ax.set_xlabel("confidence (probability of the predicted class)")
@@ -135,8 +159,9 @@ def reliability_figure(results: list[dict], title: str, path: Path) -> Path | No
             ax.set_title(label, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
-    fig.suptitle(title + (f" — the {len(curves)} most accurate models" if len(results) > len(curves) else ""),
-                 fontsize=10)
+    fig.suptitle(
+        title + (f" — the {len(curves)} most accurate models" if len(results) > len(curves) else ""), fontsize=10
+    )
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -169,9 +194,14 @@ def selective_figure(results: list[dict], title: str, path: Path) -> Path | None
     fig, ax = plt.subplots(figsize=(5.6, 4.6), layout="constrained")
     for n, r in enumerate(curves):
         rc = r["risk_coverage"]
-        ax.plot(rc["coverage"], 100 * np.asarray(rc["accuracy"]), marker="o", ms=3,
-                color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
-                label=f"{r['model'].upper()} ({r['input']}), surest 50 %: {100 * r['selective_accuracy']['0.5']:.1f} %")
+        ax.plot(
+            rc["coverage"],
+            100 * np.asarray(rc["accuracy"]),
+            marker="o",
+            ms=3,
+            color=_COLOURS[n % len(_COLOURS)] if n < len(_COLOURS) else None,
+            label=f"{r['model'].upper()} ({r['input']}), surest 50 %: {100 * r['selective_accuracy']['0.5']:.1f} %",
+        )
     ax.set_xlim(0, 1.02)
     ax.set_xlabel("coverage (share of the test samples answered, surest first)")
     ax.set_ylabel("accuracy of the answers given [%] (mean over runs)")
@@ -189,10 +219,16 @@ def accuracy_time_figure(results: list[dict], title: str, path: Path, majority: 
     fig, ax = plt.subplots(figsize=(7.6, 4.6), layout="constrained")
     for r in results:
         seconds = max(float(np.mean(r["train_seconds"])), 1e-3)
-        ax.errorbar(seconds, 100 * r["accuracy_mean"], yerr=100 * r["accuracy_std"], capsize=3, ms=7,
-                    fmt=markers[models.index(r["model"]) % len(markers)],
-                    color=_COLOURS[inputs.index(r["input"]) % len(_COLOURS)],
-                    label=f"{r['model'].upper()} · {r['input']} ({100 * r['accuracy_mean']:.0f} %)")
+        ax.errorbar(
+            seconds,
+            100 * r["accuracy_mean"],
+            yerr=100 * r["accuracy_std"],
+            capsize=3,
+            ms=7,
+            fmt=markers[models.index(r["model"]) % len(markers)],
+            color=_COLOURS[inputs.index(r["input"]) % len(_COLOURS)],
+            label=f"{r['model'].upper()} · {r['input']} ({100 * r['accuracy_mean']:.0f} %)",
+        )
     if majority is not None:
         ax.axhline(100 * majority, color="grey", ls="--", lw=1, label=f"majority class ({100 * majority:.0f} %)")
     ax.set_xscale("log")
@@ -228,8 +264,15 @@ def drives_figure(result: dict, class_names: list[str], stride_seconds: float, t
     for row, g in enumerate(order):
         d = drives[g]
         pred = np.asarray(d["pred"])[None, :]
-        ax.imshow(pred, cmap=cmap, vmin=-0.5, vmax=len(class_names) - 0.5, aspect="auto", interpolation="nearest",
-                  extent=(0, len(d["pred"]) * stride_seconds, row + 0.4, row - 0.4))
+        ax.imshow(
+            pred,
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=len(class_names) - 0.5,
+            aspect="auto",
+            interpolation="nearest",
+            extent=(0, len(d["pred"]) * stride_seconds, row + 0.4, row - 0.4),
+        )
         ax.add_patch(plt.Rectangle((-2.2 * pad, row - 0.4), 1.6 * pad, 0.8, color=colours[d["class"]]))
         ax.text(longest + pad, row, f"{100 * d['accuracy']:.0f} %", va="center", fontsize=7)
     ax.set_xlim(-2.4 * pad, longest + 4 * pad)
@@ -237,8 +280,14 @@ def drives_figure(result: dict, class_names: list[str], stride_seconds: float, t
     ax.set_yticks(range(len(order)), order, fontsize=7)
     ax.set_xlabel("time along the drive [s] (block at left: the true terrain; right: accuracy over its runs)")
     ax.set_title(title, fontsize=10)
-    ax.legend(handles=[Patch(color=c, label=n) for c, n in zip(colours, class_names)], fontsize=7, ncol=len(class_names),
-              loc="upper center", bbox_to_anchor=(0.5, -0.6 / max(len(order), 4) - 0.08), frameon=False)
+    ax.legend(
+        handles=[Patch(color=c, label=n) for c, n in zip(colours, class_names)],
+        fontsize=7,
+        ncol=len(class_names),
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.6 / max(len(order), 4) - 0.08),
+        frameon=False,
+    )
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -257,18 +306,35 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
     label = f"{study['study']} on {study['dataset']['name']}, {split} split, {study['protocol']['runs']} runs"
     counts = list(study["dataset"]["class_counts"].values())
     majority = max(counts) / sum(counts) if sum(counts) else None
-    paths = [accuracy_bars(results, f"Accuracy — {label}", folder / "accuracy.png", majority),
-             accuracy_time_figure(results, f"Accuracy against training time — {label}",
-                                  folder / "accuracy_vs_training_time.png", majority)]
+    paths = [
+        accuracy_bars(results, f"Accuracy — {label}", folder / "accuracy.png", majority),
+        accuracy_time_figure(
+            results, f"Accuracy against training time — {label}", folder / "accuracy_vs_training_time.png", majority
+        ),
+    ]
     for r in results:
-        paths.append(confusion_matrix_figure(
-            r, names, f"{r['model'].upper()} ({r['input']}) — {100 * r['accuracy_mean']:.1f}% — {split} split",
-            folder / f"confusion_{_slug(r['model'], r['input'])}.png"))
+        paths.append(
+            confusion_matrix_figure(
+                r,
+                names,
+                f"{r['model'].upper()} ({r['input']}) — {100 * r['accuracy_mean']:.1f}% — {split} split",
+                folder / f"confusion_{_slug(r['model'], r['input'])}.png",
+            )
+        )
     ep = epochs_figure(results, f"Learning curves — {label}", folder / "epochs.png")
     rel = reliability_figure(results, f"Reliability — {label}", folder / "reliability.png")
     selective = selective_figure(results, f"Selective prediction — {label}", folder / "selective.png")
     best = best_result(results)
-    drives = drives_figure(best, names, study["dataset"].get("stride_seconds", 1.0),
-                           f"Per drive: {best['model'].upper()} ({best['input']}), predicted terrain along each held-out "
-                           f"drive — {label}", folder / "drives.png") if best.get("drives") else None
+    drives = (
+        drives_figure(
+            best,
+            names,
+            study["dataset"].get("stride_seconds", 1.0),
+            f"Per drive: {best['model'].upper()} ({best['input']}), predicted terrain along each held-out "
+            f"drive — {label}",
+            folder / "drives.png",
+        )
+        if best.get("drives")
+        else None
+    )
     return paths + [p for p in (ep, rel, selective, drives) if p]

@@ -24,8 +24,16 @@ from .presets import SOILS, WHEELS
 from .terramechanics import Soil, replace, solve_sinkage
 
 FITTED = ("k_phi", "n", "n1", "c", "phi_deg", "K", "a0", "a1")
-BOUNDS = {"k_phi": (1e4, 1e8), "n": (0.3, 2.0), "n1": (0.0, 1.5), "c": (0.0, 5e3), "phi_deg": (15.0, 50.0),
-          "K": (1e-4, 0.1), "a0": (0.05, 0.9), "a1": (-0.5, 0.9)}
+BOUNDS = {
+    "k_phi": (1e4, 1e8),
+    "n": (0.3, 2.0),
+    "n1": (0.0, 1.5),
+    "c": (0.0, 5e3),
+    "phi_deg": (15.0, 50.0),
+    "K": (1e-4, 0.1),
+    "a0": (0.05, 0.9),
+    "a1": (-0.5, 0.9),
+}
 LOG = {"k_phi", "K"}  # fitted on a log scale
 STARTS = [(n1, k) for n1 in (0.0, 0.6, 1.2) for k in (1e5, 1.5e6)]
 WHEEL_OF = {"smooth": "k10-mini", "grouser": "k10-mini-grouser"}
@@ -48,8 +56,11 @@ def predict(soil: Soil, wheel, trials: pd.DataFrame) -> tuple[np.ndarray, np.nda
 def metrics(measured: np.ndarray, predicted: np.ndarray) -> dict:
     err = predicted - measured
     ss_tot = ((measured - measured.mean()) ** 2).sum()
-    return {"rmse": float(np.sqrt((err ** 2).mean())),
-            "r2": float(1 - (err ** 2).sum() / ss_tot) if ss_tot > 0 else float("nan"), "n": int(len(measured))}
+    return {
+        "rmse": float(np.sqrt((err**2).mean())),
+        "r2": float(1 - (err**2).sum() / ss_tot) if ss_tot > 0 else float("nan"),
+        "n": int(len(measured)),
+    }
 
 
 def calibrate(data: Path, out: Path, test_repetition: int = 2, start: str = "dry-sand") -> dict:
@@ -90,11 +101,19 @@ def calibrate(data: Path, out: Path, test_repetition: int = 2, start: str = "dry
         dp_tr, z_tr = predict(soil, wheel, train)
         dp_te, z_te = predict(soil, wheel, test)
         report["wheels"][wheel_name] = {
-            "wheel": asdict(wheel), "soil": asdict(soil), "n_train": int(len(train)), "n_test": int(len(test)),
-            "train": {"drawbar_pull": metrics(train["drawbar_pull"].to_numpy(), dp_tr),
-                      "sinkage": metrics(train["sinkage"].to_numpy(), z_tr)},
-            "test": {"drawbar_pull": metrics(test["drawbar_pull"].to_numpy(), dp_te),
-                     "sinkage": metrics(test["sinkage"].to_numpy(), z_te)}}
+            "wheel": asdict(wheel),
+            "soil": asdict(soil),
+            "n_train": int(len(train)),
+            "n_test": int(len(test)),
+            "train": {
+                "drawbar_pull": metrics(train["drawbar_pull"].to_numpy(), dp_tr),
+                "sinkage": metrics(train["sinkage"].to_numpy(), z_tr),
+            },
+            "test": {
+                "drawbar_pull": metrics(test["drawbar_pull"].to_numpy(), dp_te),
+                "sinkage": metrics(test["sinkage"].to_numpy(), z_te),
+            },
+        }
         grid = pd.DataFrame({"slip": np.linspace(0, 0.9, 46), "load": rows["load"].mean()})
         curves[wheel_name] = (rows, test, grid, *predict(soil, wheel, grid))
     with staged_dir(Path(out)) as stage:

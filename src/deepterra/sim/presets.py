@@ -12,33 +12,80 @@ from .terramechanics import Soil, Wheel, replace
 # Bekker moduli in SI: kN/m^(n+1) * 1e3 = N/m^(n+1).
 SOILS = {
     "dry-sand": Soil(
-        "dry-sand", n=1.1, k_c=0.99e3, k_phi=1528.43e3, c=1.04e3, phi_deg=28.0, K=0.025,
+        "dry-sand",
+        n=1.1,
+        k_c=0.99e3,
+        k_phi=1528.43e3,
+        c=1.04e3,
+        phi_deg=28.0,
+        K=0.025,
         source="Wong (2008) Theory of Ground Vehicles, Table 2.3: dry sand (Land Locomotion Lab) n, k_c, k_phi, c, "
-               "phi; K = 2.5 cm, typical of loose dry sand (Wong 2008, ch. 2)."),
+        "phi; K = 2.5 cm, typical of loose dry sand (Wong 2008, ch. 2).",
+    ),
     "mars-drift": Soil(
-        "mars-drift", n=1.0, k_c=1.4e3, k_phi=820e3, c=1.6e3, phi_deg=18.0, K=0.0178,
+        "mars-drift",
+        n=1.0,
+        k_c=1.4e3,
+        k_phi=820e3,
+        c=1.6e3,
+        phi_deg=18.0,
+        K=0.0178,
         source="c, phi: Viking lander drift material (Moore et al. 1987, USGS Prof. Paper 1389). No Bekker "
-               "moduli were measured on Mars: n, k_c, k_phi, K from Bekker's lunar soil (Wong 2008, Table 2.3). "
-               "Calibrate against your own rig (deepterra sim calibrate)."),
+        "moduli were measured on Mars: n, k_c, k_phi, K from Bekker's lunar soil (Wong 2008, Table 2.3). "
+        "Calibrate against your own rig (deepterra sim calibrate).",
+    ),
     "mars-crusty": Soil(
-        "mars-crusty", n=1.0, k_c=1.4e3, k_phi=820e3, c=1.1e3, phi_deg=34.5, K=0.0178,
-        source="c, phi: Viking lander crusty-to-cloddy material (Moore et al. 1987); n, k_c, k_phi, K as mars-drift."),
+        "mars-crusty",
+        n=1.0,
+        k_c=1.4e3,
+        k_phi=820e3,
+        c=1.1e3,
+        phi_deg=34.5,
+        K=0.0178,
+        source="c, phi: Viking lander crusty-to-cloddy material (Moore et al. 1987); n, k_c, k_phi, K as mars-drift.",
+    ),
     "cmu-rig": Soil(
-        "cmu-rig", n=1.147, k_c=0.0, k_phi=1.03e6, c=2.10e3, phi_deg=32.1, K=0.0138, a0=0.358, a1=0.048, n1=0.227,
+        "cmu-rig",
+        n=1.147,
+        k_c=0.0,
+        k_phi=1.03e6,
+        c=2.10e3,
+        phi_deg=32.1,
+        K=0.0138,
+        a0=0.358,
+        a1=0.048,
+        n1=0.227,
         source="Fitted by 'deepterra sim calibrate' to the CMU Robomechanics single-wheel rig (grousered K10-mini "
-               "wheel, straight driving trials; robomechanics/3d-terramechanics). The source does not name its "
-               "soil. Held-out drawbar-pull RMSE 0.7 N; sinkage is not well fitted (see BENCHMARKS.md)."),
+        "wheel, straight driving trials; robomechanics/3d-terramechanics). The source does not name its "
+        "soil. Held-out drawbar-pull RMSE 0.7 N; sinkage is not well fitted (see BENCHMARKS.md).",
+    ),
 }
 
 WHEELS = {
-    "msl": Wheel("msl", radius=0.25, width=0.40, grouser_height=0.0075, grousers=24,
-                 source="MSL Curiosity wheel: 0.50 m diameter, 0.40 m wide, 24 grousers ~7.5 mm "
-                        "(Heverly et al. 2013, J. Field Robotics 30(6))."),
-    "k10-mini": Wheel("k10-mini", radius=0.058, width=0.05,
-                      source="CMU Robomechanics single-wheel testbed, K10-mini smooth wheel: r = 58 mm, b = 50 mm "
-                             "(robomechanics/3d-terramechanics, set_rover_params.m)."),
-    "k10-mini-grouser": Wheel("k10-mini-grouser", radius=0.058, width=0.05, grouser_height=0.005, grousers=12,
-                              source="As k10-mini, with 5 mm grousers (same source; grouser count assumed)."),
+    "msl": Wheel(
+        "msl",
+        radius=0.25,
+        width=0.40,
+        grouser_height=0.0075,
+        grousers=24,
+        source="MSL Curiosity wheel: 0.50 m diameter, 0.40 m wide, 24 grousers ~7.5 mm "
+        "(Heverly et al. 2013, J. Field Robotics 30(6)).",
+    ),
+    "k10-mini": Wheel(
+        "k10-mini",
+        radius=0.058,
+        width=0.05,
+        source="CMU Robomechanics single-wheel testbed, K10-mini smooth wheel: r = 58 mm, b = 50 mm "
+        "(robomechanics/3d-terramechanics, set_rover_params.m).",
+    ),
+    "k10-mini-grouser": Wheel(
+        "k10-mini-grouser",
+        radius=0.058,
+        width=0.05,
+        grouser_height=0.005,
+        grousers=12,
+        source="As k10-mini, with 5 mm grousers (same source; grouser count assumed).",
+    ),
 }
 
 
@@ -56,12 +103,11 @@ G = 9.80665
 SENSORS = {
     # MicroStrain 3DM-GX2 data sheet (nominal): accelerometers +/-5 g, gyros +/-300 deg/s, 16-bit A/D;
     # bias stability 0.005 g and 0.2 deg/s; noise from the sheet's densities at 100 Hz output (50 Hz band).
-    "accel": SensorModel(bias=0.005 * G, noise=0.5e-3 * G * 50 ** 0.5, step=10 * G / 2 ** 16, full_scale=5 * G),
-    "gyro": SensorModel(bias=0.0035, noise=0.17 * 3.1416 / 180 * 50 ** 0.5, step=2 * 5.236 / 2 ** 16,
-                        full_scale=5.236),
+    "accel": SensorModel(bias=0.005 * G, noise=0.5e-3 * G * 50**0.5, step=10 * G / 2**16, full_scale=5 * G),
+    "gyro": SensorModel(bias=0.0035, noise=0.17 * 3.1416 / 180 * 50**0.5, step=2 * 5.236 / 2**16, full_scale=5.236),
     # Futek FSH03207 reaction torque sensor: capacity assumed 100 N m, nonlinearity/noise ~0.1 % of rated
     # output, 16-bit acquisition over +/- capacity.
-    "torque": SensorModel(bias=0.1, noise=0.1, step=200 / 2 ** 16, full_scale=100.0),
+    "torque": SensorModel(bias=0.1, noise=0.1, step=200 / 2**16, full_scale=100.0),
 }
 
 

@@ -57,10 +57,10 @@ class Soil:
     c: float
     phi_deg: float
     K: float
-    a0: float = 0.4   # Wong & Reece 1967: theta_m = (a0 + a1 s) theta_1
+    a0: float = 0.4  # Wong & Reece 1967: theta_m = (a0 + a1 s) theta_1
     a1: float = 0.15
     rebound: float = 0.0  # theta_2 = -rebound * theta_1 (0: no rebound behind the wheel)
-    n1: float = 0.0       # Ding et al. 2011: n(s) = n + n1 |s|
+    n1: float = 0.0  # Ding et al. 2011: n(s) = n + n1 |s|
     source: str = ""
 
     def __post_init__(self):
@@ -68,7 +68,9 @@ class Soil:
         _check(self, "k_c", self.k_c, 0, None, lo_open=False)
         _check(self, "k_phi", self.k_phi, 0, None, lo_open=False)
         if self.k_c == 0 and self.k_phi == 0:
-            raise DeepterraError("soil parameters k_c and k_phi are both 0: expected a positive pressure-sinkage modulus")
+            raise DeepterraError(
+                "soil parameters k_c and k_phi are both 0: expected a positive pressure-sinkage modulus"
+            )
         _check(self, "c", self.c, 0, None, lo_open=False)
         _check(self, "phi_deg", self.phi_deg, 0, 90)
         _check(self, "K", self.K, 0, 1)
@@ -106,8 +108,10 @@ def replace(obj, **changes):
     known = {f.name for f in fields(obj)}
     unknown = set(changes) - known
     if unknown:
-        raise DeepterraError(f"{type(obj).__name__.lower()}: unknown parameter {sorted(unknown)[0]!r}; "
-                             f"expected one of {', '.join(sorted(known - {'name', 'source'}))}")
+        raise DeepterraError(
+            f"{type(obj).__name__.lower()}: unknown parameter {sorted(unknown)[0]!r}; "
+            f"expected one of {', '.join(sorted(known - {'name', 'source'}))}"
+        )
     return type(obj)(**{**{f.name: getattr(obj, f.name) for f in fields(obj)}, **changes})
 
 
@@ -121,7 +125,7 @@ def contact_forces(z, s, soil: Soil, wheel: Wheel):
     u = np.linspace(0.0, 1.0, N_THETA)
     theta = theta2 + (theta1 - theta2) * u
     n = np.maximum(soil.n + soil.n1 * np.abs(s), 0.05)[..., None]
-    k = (soil.k_c / b + soil.k_phi) * r ** n
+    k = (soil.k_c / b + soil.k_phi) * r**n
     front = theta >= theta_m
     equiv = np.where(front, theta, theta1 - (theta - theta2) / np.maximum(theta_m - theta2, 1e-12) * (theta1 - theta_m))
     sigma = k * np.maximum(np.cos(equiv) - np.cos(theta1), 0.0) ** n
@@ -144,8 +148,10 @@ def solve_sinkage(load, s, soil: Soil, wheel: Wheel, tol: float = 1e-7):
     hi = np.full(load.shape, wheel.radius * 0.999)
     W_hi, _, _ = contact_forces(hi, s, soil, wheel)
     if (W_hi < load).any():
-        raise DeepterraError(f"load {load.max():.0f} N exceeds what soil {soil.name!r} bears under a {wheel.radius} m "
-                             f"wheel even fully sunk: expected a lighter load or a stiffer soil")
+        raise DeepterraError(
+            f"load {load.max():.0f} N exceeds what soil {soil.name!r} bears under a {wheel.radius} m "
+            f"wheel even fully sunk: expected a lighter load or a stiffer soil"
+        )
     for _ in range(int(np.ceil(np.log2(wheel.radius / tol)))):
         mid = 0.5 * (lo + hi)
         W, _, _ = contact_forces(mid, s, soil, wheel)
@@ -168,7 +174,9 @@ class WheelTable:
     torque: np.ndarray
 
     @classmethod
-    def build(cls, soil: Soil, wheel: Wheel, slip=(-0.6, 0.99), load=(50.0, 1000.0), n_slip: int = 80, n_load: int = 24):
+    def build(
+        cls, soil: Soil, wheel: Wheel, slip=(-0.6, 0.99), load=(50.0, 1000.0), n_slip: int = 80, n_load: int = 24
+    ):
         sg = np.linspace(*slip, n_slip)
         lg = np.linspace(*load, n_load)
         S, L = np.meshgrid(sg, lg, indexing="ij")
@@ -186,7 +194,11 @@ class WheelTable:
         u, v = fi - i, fj - j
 
         def interp(tab):
-            return ((1 - u) * (1 - v) * tab[i, j] + u * (1 - v) * tab[i + 1, j]
-                    + (1 - u) * v * tab[i, j + 1] + u * v * tab[i + 1, j + 1])
+            return (
+                (1 - u) * (1 - v) * tab[i, j]
+                + u * (1 - v) * tab[i + 1, j]
+                + (1 - u) * v * tab[i, j + 1]
+                + u * v * tab[i + 1, j + 1]
+            )
 
         return interp(self.sinkage), interp(self.drawbar), interp(self.torque)

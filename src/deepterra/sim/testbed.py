@@ -32,12 +32,22 @@ from scipy import signal
 from .. import __version__
 from ..errors import DeepterraError
 from ..paths import staged_dir
-from .presets import G, SENSORS, SensorModel
+from .presets import SENSORS, G, SensorModel
 from .terramechanics import Soil, Wheel, WheelTable, solve_sinkage
 
 INTERNAL_HZ = 1000
-COLUMNS = ("time", "torque", "accel_x", "accel_z", "gyro_y", "wheel_speed", "ground_speed", "slip",
-           "sinkage", "drawbar_pull")
+COLUMNS = (
+    "time",
+    "torque",
+    "accel_x",
+    "accel_z",
+    "gyro_y",
+    "wheel_speed",
+    "ground_speed",
+    "slip",
+    "sinkage",
+    "drawbar_pull",
+)
 
 
 @dataclass(frozen=True)
@@ -49,23 +59,30 @@ class Testbed:
     seconds: float = 130.0
     hz: float = 100.0
     carriage_speed: float = 0.15
-    load: float = 550.0           # N, vertical load on the wheel
+    load: float = 550.0  # N, vertical load on the wheel
     slip_min: float = 0.0
     slip_max: float = 0.95
-    skid: bool = False            # also sweep negative (skid) slip down to -0.5
-    hold_seconds: float = 6.0     # each slip level is held this long (plus a 1 s ramp)
+    skid: bool = False  # also sweep negative (skid) slip down to -0.5
+    hold_seconds: float = 6.0  # each slip level is held this long (plus a 1 s ramp)
     ripple_wavelength: float = 0.25
-    ripple_height: float = 0.01   # m, peak to trough
+    ripple_height: float = 0.01  # m, peak to trough
     damping_ratio: float = 0.3
     grouser_attenuation: float = 0.2
-    excavation: float = 0.15      # slip-driven roughness, as a fraction of static sinkage
+    excavation: float = 0.15  # slip-driven roughness, as a fraction of static sinkage
     bracket_compliance: float = 2e-4  # rad per N m of torque reaction
     controller_hz: float = 2.0
 
     def __post_init__(self):
-        checks = {"seconds": (0, 1e5), "hz": (0, 1e4), "carriage_speed": (0, 10), "load": (0, 1e5),
-                  "hold_seconds": (0, 1e4), "ripple_wavelength": (0, 100), "damping_ratio": (0, 10),
-                  "controller_hz": (0, 1e3)}
+        checks = {
+            "seconds": (0, 1e5),
+            "hz": (0, 1e4),
+            "carriage_speed": (0, 10),
+            "load": (0, 1e5),
+            "hold_seconds": (0, 1e4),
+            "ripple_wavelength": (0, 100),
+            "damping_ratio": (0, 10),
+            "controller_hz": (0, 1e3),
+        }
         for name, (lo, hi) in checks.items():
             v = getattr(self, name)
             if not lo < v < hi:
@@ -75,8 +92,10 @@ class Testbed:
                 raise DeepterraError(f"testbed parameter {name} = {getattr(self, name)}: expected a value >= 0")
         lo = -0.5 if self.skid else 0.0
         if not (lo <= self.slip_min < self.slip_max <= 0.99):
-            raise DeepterraError(f"testbed slip sweep [{self.slip_min}, {self.slip_max}]: expected "
-                                 f"{lo} <= slip_min < slip_max <= 0.99" + ("" if self.skid else " (skid off)"))
+            raise DeepterraError(
+                f"testbed slip sweep [{self.slip_min}, {self.slip_max}]: expected "
+                f"{lo} <= slip_min < slip_max <= 0.99" + ("" if self.skid else " (skid off)")
+            )
         if self.hz > INTERNAL_HZ or INTERNAL_HZ % self.hz:
             raise DeepterraError(f"testbed parameter hz = {self.hz}: expected a divisor of {INTERNAL_HZ}")
 
@@ -152,8 +171,8 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     base = ripple - z_static + polygon + digging  # wheel-centre height the soil pushes towards
 
     # Base-excited mass-spring-damper: y'' = wn^2 (u - y) + 2 zeta wn (u' - y').
-    num = [2 * tb.damping_ratio * wn, wn ** 2]
-    den = [1, 2 * tb.damping_ratio * wn, wn ** 2]
+    num = [2 * tb.damping_ratio * wn, wn**2]
+    den = [1, 2 * tb.damping_ratio * wn, wn**2]
     bz, az = signal.bilinear(num, den, fs)
     y = signal.lfilter(bz, az, base - base[0]) + base[0]
     acc_z = np.gradient(np.gradient(y, dt), dt)
@@ -162,7 +181,9 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     if wheel.grousers:
         torque = torque * (1 + 0.05 * np.sin(wheel.grousers * phase))
 
-    pitch = tb.bracket_compliance * (torque - dp * (r - sink)) + 0.3 * np.gradient(ripple, x[1] - x[0] if len(x) > 1 else 1)
+    pitch = tb.bracket_compliance * (torque - dp * (r - sink)) + 0.3 * np.gradient(
+        ripple, x[1] - x[0] if len(x) > 1 else 1
+    )
     pitch_rate = np.gradient(pitch, dt)
     # The carriage's speed loop holds v below its bandwidth; faster drawbar-pull changes accelerate the wheel.
     acc_x = (dp - _lowpass(dp, tb.controller_hz, fs)) / mass
@@ -175,8 +196,8 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     f_x = dec(acc_x) + G * np.sin(pitch_d)
     f_z = dec(G + acc_z) * np.cos(pitch_d)
     # Encoders: wheel (4096 counts/rev) and carriage pulley (0.1 mm), differenced over +/- ENCODER_SPAN samples.
-    enc_w = np.round(phase[k - 1::k] * 4096 / (2 * np.pi)) * 2 * np.pi / 4096
-    enc_x = np.round(np.cumsum(carriage_v)[k - 1::k] * dt / 1e-4) * 1e-4
+    enc_w = np.round(phase[k - 1 :: k] * 4096 / (2 * np.pi)) * 2 * np.pi / 4096
+    enc_x = np.round(np.cumsum(carriage_v)[k - 1 :: k] * dt / 1e-4) * 1e-4
     w_meas, v_meas = _rate(enc_w, tb.hz), _rate(enc_x, tb.hz)
     rim = w_meas * r
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -195,13 +216,15 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     }
 
 
-def simulate(out: Path, soil: Soil, wheel: Wheel, testbed: Testbed = Testbed(), runs: int = 10, seed: int = 0,
-             on_run=None) -> Path:
+def simulate(
+    out: Path, soil: Soil, wheel: Wheel, testbed: Testbed = Testbed(), runs: int = 10, seed: int = 0, on_run=None
+) -> Path:
     """Write ``run_XX.csv`` per run and ``metadata.json`` into ``out`` (atomically). Same seed, same bytes."""
     if runs < 1:
         raise DeepterraError(f"--runs {runs}: expected at least 1")
-    table = WheelTable.build(soil, wheel, load=(0.2 * testbed.load, 3 * testbed.load),
-                             slip=(-0.6 if testbed.skid else -0.05, 0.99))
+    table = WheelTable.build(
+        soil, wheel, load=(0.2 * testbed.load, 3 * testbed.load), slip=(-0.6 if testbed.skid else -0.05, 0.99)
+    )
     with staged_dir(Path(out)) as stage:
         for i in range(runs):
             rng = np.random.default_rng([seed, i])
@@ -212,12 +235,26 @@ def simulate(out: Path, soil: Soil, wheel: Wheel, testbed: Testbed = Testbed(), 
                 np.savetxt(fh, data, delimiter=",", fmt="%.6g")
             if on_run:
                 on_run(i)
-        meta = {"generator": "deepterra single-wheel testbed", "deepterra": __version__, "seed": seed,
-                "runs": runs, "soil": asdict(soil), "wheel": asdict(wheel), "testbed": asdict(testbed),
-                "columns": {"time": "s", "torque": "N m (sensor)", "accel_x": "m/s^2 (sensor, specific force)",
-                            "accel_z": "m/s^2 (sensor, specific force)", "gyro_y": "rad/s pitch rate (sensor)",
-                            "wheel_speed": "rad/s (encoder)", "ground_speed": "m/s carriage (encoder)",
-                            "slip": "fraction, from the encoders as the rig measures it; skid negative",
-                            "sinkage": "m (model truth)", "drawbar_pull": "N (model truth)"}}
+        meta = {
+            "generator": "deepterra single-wheel testbed",
+            "deepterra": __version__,
+            "seed": seed,
+            "runs": runs,
+            "soil": asdict(soil),
+            "wheel": asdict(wheel),
+            "testbed": asdict(testbed),
+            "columns": {
+                "time": "s",
+                "torque": "N m (sensor)",
+                "accel_x": "m/s^2 (sensor, specific force)",
+                "accel_z": "m/s^2 (sensor, specific force)",
+                "gyro_y": "rad/s pitch rate (sensor)",
+                "wheel_speed": "rad/s (encoder)",
+                "ground_speed": "m/s carriage (encoder)",
+                "slip": "fraction, from the encoders as the rig measures it; skid negative",
+                "sinkage": "m (model truth)",
+                "drawbar_pull": "N (model truth)",
+            },
+        }
         (stage / "metadata.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return Path(out)

@@ -40,16 +40,40 @@ class Study:
     paper_title: ClassVar[str | None] = None
     title: ClassVar[str]  # heading of its "beyond the paper" section
 
-    def run(self, data, models=None, inputs=None, runs: int = 10, seed: int = 0, epochs: int | None = None,
-            device: str = "cpu", show_progress: bool = True, store=None, precision: str = "fp32", jobs: int = 1,
-            scheduler: str | None = None, calibration: str = CALIBRATION) -> dict:
+    def run(
+        self,
+        data,
+        models=None,
+        inputs=None,
+        runs: int = 10,
+        seed: int = 0,
+        epochs: int | None = None,
+        device: str = "cpu",
+        show_progress: bool = True,
+        store=None,
+        precision: str = "fp32",
+        jobs: int = 1,
+        scheduler: str | None = None,
+        calibration: str = CALIBRATION,
+    ) -> dict:
         """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs
         (see :mod:`deepterra.evaluation.runner`); classifiers calibrate as ``calibration`` says
         (:mod:`deepterra.models.calibration`)."""
         raise NotImplementedError
 
-    def fit(self, data, out, model: str, input: str, seed: int = 0, epochs: int | None = None, device: str = "cpu",
-            show_progress: bool = True, precision: str = "fp32", calibration: str = CALIBRATION) -> Path:
+    def fit(
+        self,
+        data,
+        out,
+        model: str,
+        input: str,
+        seed: int = 0,
+        epochs: int | None = None,
+        device: str = "cpu",
+        show_progress: bool = True,
+        precision: str = "fp32",
+        calibration: str = CALIBRATION,
+    ) -> Path:
         raise NotImplementedError
 
     def score(self, model_dir, data) -> dict:
@@ -86,17 +110,27 @@ class Study:
         where = f"{doc['dataset']['name']}, grouped by {doc['protocol']['group']}"
         figs = [(f"{self.title} — {where}", paths["accuracy.png"])]
         if "reliability.png" in paths:
-            figs.append((f"{self.title}: reliability of the class probabilities — {doc['dataset']['name']}",
-                         paths["reliability.png"]))
+            figs.append(
+                (
+                    f"{self.title}: reliability of the class probabilities — {doc['dataset']['name']}",
+                    paths["reliability.png"],
+                )
+            )
         if "selective.png" in paths:
-            figs.append((f"{self.title}: accuracy on the answers each model is surest of — {doc['dataset']['name']}",
-                         paths["selective.png"]))
+            figs.append(
+                (
+                    f"{self.title}: accuracy on the answers each model is surest of — {doc['dataset']['name']}",
+                    paths["selective.png"],
+                )
+            )
         return figs
 
     def best_confusion(self, doc: dict, paths: dict[str, Path]) -> tuple[str, Path]:
         best = best_result(doc["results"])
-        return (f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — "
-                f"{doc['dataset']['name']}", paths[f"confusion_{best['model']}_{best['input']}.png"])
+        return (
+            f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — {doc['dataset']['name']}",
+            paths[f"confusion_{best['model']}_{best['input']}.png"],
+        )
 
 
 def load_study_model(model_dir, study: str, kind: str, threads: int | None = None) -> tuple[object, dict]:
@@ -132,4 +166,3 @@ def get_study(name: str, **config) -> Study:
     if name not in STUDIES:
         raise DeepterraError(f"unknown study {name!r}; expected one of {', '.join(STUDIES)}")
     return STUDIES[name](**config)
-

@@ -15,8 +15,8 @@ from ..models import create
 from ..models.calibration import CALIBRATION_FRACTION, check_method
 from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
-from ..provenance import environment
 from ..progress import progress_bar
+from ..provenance import environment
 from ..report.figures import study_figures
 
 
@@ -26,8 +26,17 @@ def check_fit_options(precision: str, device: str, calibration: str) -> None:
     check_method(calibration)
 
 
-def make_factory(name: str, n_classes: int, seed: int, epochs: int | None, device: str = "cpu",
-                 task: str = "classify", precision: str = "fp32", calibration: str = "none", **params):
+def make_factory(
+    name: str,
+    n_classes: int,
+    seed: int,
+    epochs: int | None,
+    device: str = "cpu",
+    task: str = "classify",
+    precision: str = "fp32",
+    calibration: str = "none",
+    **params,
+):
     """Run i gets seed + i; nets get the epoch count, device and training precision when given; classifiers
     calibrate their probabilities as ``calibration`` says (:mod:`deepterra.models.calibration`)."""
     takes = create(name).get_params()
@@ -50,11 +59,26 @@ def _calibrated_model(name: str, calibration: str, n_classes: int, seed: int, pa
 EVALUATION_PARAMS = {"svm": {"probability": False}}
 
 
-def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, groups: np.ndarray | None,
-             protocol: Protocol, n_classes: int, bar, epochs: int | None, device: str = "cpu",
-             model_params: dict | None = None, store=None, target: np.ndarray | None = None,
-             classify=None, with_open_set: bool = False, precision: str = "fp32", runner: Runner = SERIAL,
-             drives=None, calibration: str = "none") -> list[dict]:
+def run_grid(
+    pairs: list[tuple[str, str]],
+    inputs: dict[str, np.ndarray],
+    y: np.ndarray,
+    groups: np.ndarray | None,
+    protocol: Protocol,
+    n_classes: int,
+    bar,
+    epochs: int | None,
+    device: str = "cpu",
+    model_params: dict | None = None,
+    store=None,
+    target: np.ndarray | None = None,
+    classify=None,
+    with_open_set: bool = False,
+    precision: str = "fp32",
+    runner: Runner = SERIAL,
+    drives=None,
+    calibration: str = "none",
+) -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`);
@@ -74,11 +98,22 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
     results = []
     for name, kind in pairs:
         # the protocol's own settings, then the study's by model and by (model, input); for classifiers only
-        params = {} if target is not None else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}),
-                                                **model_params.get((name, kind), {})}
-        factory = make_factory(name, n_classes, protocol.seed, epochs, device,
-                               task="classify" if target is None else "regress", precision=precision,
-                               calibration=calibration, **params)
+        params = (
+            {}
+            if target is not None
+            else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}), **model_params.get((name, kind), {})}
+        )
+        factory = make_factory(
+            name,
+            n_classes,
+            protocol.seed,
+            epochs,
+            device,
+            task="classify" if target is None else "regress",
+            precision=precision,
+            calibration=calibration,
+            **params,
+        )
 
         def make(i, name=name, kind=kind, factory=factory, what=protocol.split):
             est = factory(i)
@@ -86,14 +121,28 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
             bar.update(task, description=label)
             if hasattr(est, "on_epoch"):  # each epoch a share of a run: the bar, and its eta, move during long runs
                 start = done
-                est.on_epoch = lambda e, n: bar.update(task, completed=start + e / n,
-                                                       description=f"{label} · epoch {e}/{n}")
+                est.on_epoch = lambda e, n: bar.update(
+                    task, completed=start + e / n, description=f"{label} · epoch {e}/{n}"
+                )
             return est
 
         # in-process runs show each epoch; runs sent to other processes take the plain (picklable) factory
-        ev = evaluate(make if runner.serial else factory, inputs[kind], y, splits, n_classes, name, kind,
-                      on_run=finished, store=store, target=target, classify=classify, groups=groups, runner=runner,
-                      drives=drives)
+        ev = evaluate(
+            make if runner.serial else factory,
+            inputs[kind],
+            y,
+            splits,
+            n_classes,
+            name,
+            kind,
+            on_run=finished,
+            store=store,
+            target=target,
+            classify=classify,
+            groups=groups,
+            runner=runner,
+            drives=drives,
+        )
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         net = create(name)
         if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)
@@ -105,8 +154,9 @@ def run_grid(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.
         if held_out:
             ev.extra["held_out"] = held_out
         if with_open_set:
-            ev.extra["open_set"] = open_set(lambda i: make(i, what="open set"), inputs[kind], y, splits, n_classes,
-                                            on_run=finished, groups=groups)
+            ev.extra["open_set"] = open_set(
+                lambda i: make(i, what="open set"), inputs[kind], y, splits, n_classes, on_run=finished, groups=groups
+            )
         results.append(ev.to_dict())
     return results
 
@@ -130,8 +180,14 @@ SVM_ESTIMATE_ABOVE = 10_000
 SVM_PROBE = 2_000
 
 
-def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y: np.ndarray, splits,
-                  option: str = "--max-samples", calibration: str = "none") -> float | None:
+def warn_svm_cost(
+    pairs: list[tuple[str, str]],
+    inputs: dict[str, np.ndarray],
+    y: np.ndarray,
+    splits,
+    option: str = "--max-samples",
+    calibration: str = "none",
+) -> float | None:
     """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
     runs take: the fit scaled with the square of each run's training side, the answers (test side, and the held-out
     part a calibration probes) with the training side times their number; the estimate in minutes, or None."""
@@ -145,7 +201,7 @@ def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y
         return None
     rng = np.random.default_rng(0)
     order = rng.permutation(len(y))
-    probe, others = order[:SVM_PROBE], order[SVM_PROBE:2 * SVM_PROBE]
+    probe, others = order[:SVM_PROBE], order[SVM_PROBE : 2 * SVM_PROBE]
     seconds = 0.0
     for kind in svm:
         est = create("svm", n_classes=int(y.max()) + 1, **EVALUATION_PARAMS["svm"])
@@ -158,15 +214,18 @@ def warn_svm_cost(pairs: list[tuple[str, str]], inputs: dict[str, np.ndarray], y
         answer = (time.perf_counter() - t0) / len(others)  # one window, against the probe's support vectors
         for tr, te in splits:
             scale = len(tr) / SVM_PROBE
-            seconds += fit * scale ** 2 + answer * scale * len(te)
+            seconds += fit * scale**2 + answer * scale * len(te)
             if calibration != "none":  # the probe fits on the inner part first and answers its held-out part
                 inner = 1 - CALIBRATION_FRACTION
                 seconds += fit * (inner * scale) ** 2 + answer * inner * scale * CALIBRATION_FRACTION * len(tr)
     minutes = seconds / 60
-    warnings.warn(DeepterraWarning(
-        f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "
-        f"{len(splits)} runs (timed on {SVM_PROBE:,}: fits scaled with the square, answers with the training side); "
-        f"{option} bounds it"))
+    warnings.warn(
+        DeepterraWarning(
+            f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "
+            f"{len(splits)} runs (timed on {SVM_PROBE:,}: fits scaled with the square, answers with the training side); "
+            f"{option} bounds it"
+        )
+    )
     return minutes
 
 
@@ -198,14 +257,23 @@ def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
     return {"accuracy": float((pred == y).mean()), "confusion": cm.tolist(), "classes": list(classes), "n": int(len(y))}
 
 
-def study_document(study: str, dataset: dict, protocol: dict, inputs: dict, results: list[dict], seconds: float,
-                   **settings) -> dict:
+def study_document(
+    study: str, dataset: dict, protocol: dict, inputs: dict, results: list[dict], seconds: float, **settings
+) -> dict:
     """A study's results object (the results.json schema), with the run's settings and environment.
     ``protocol["runs"]`` is the number of runs made (a leave-one-out or fold split sets it, not ``--runs``)."""
     if results:
         protocol = {**protocol, "runs": len(results[0]["accuracies"])}
-    return {"study": study, "dataset": dataset, "protocol": protocol, "inputs": inputs, **settings,
-            "results": results, "wall_seconds": seconds, "environment": environment()}
+    return {
+        "study": study,
+        "dataset": dataset,
+        "protocol": protocol,
+        "inputs": inputs,
+        **settings,
+        "results": results,
+        "wall_seconds": seconds,
+        "environment": environment(),
+    }
 
 
 def write_study(study: dict, out: Path) -> Path:

@@ -24,27 +24,63 @@ class Profile:
 
 
 PROFILES = {
-    "paper": Profile("paper", 10, 35, 15000, 10, 35, 100, 128, 100, {"none": "the paper's settings"},
-                     summary="exact: hours on two CPU cores, minutes on a GPU"),
+    "paper": Profile(
+        "paper",
+        10,
+        35,
+        15000,
+        10,
+        35,
+        100,
+        128,
+        100,
+        {"none": "the paper's settings"},
+        summary="exact: hours on two CPU cores, minutes on a GPU",
+    ),
     # (beyond the paper, terrain from proprioception: ten runs on every window)
-    "quick": Profile("quick", 10, 15, 4000, 10, 8, 40, 32, 16, {
-        "runs": "10 per study and split, as the paper",
-        "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
-        "terrain": ("40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 instead of "
-                   "128 x 128 (HOG, texture and the embedding still on 128 x 128); batch 16 instead of 100, so that the "
-                   "fewer images still give the nets a few hundred Adadelta steps; dtnet and lite0 in the "
-                   "beyond-the-paper section get the same (their own settings: 128 px, 40 and 12 epochs, batch 64 "
-                   "and 32)"),
-        "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
-                   "10 runs on all"}, proprio_runs=3, proprio_max_samples=6000,
-        summary="every model and input, ten runs, reduced: minutes on CPU"),
+    "quick": Profile(
+        "quick",
+        10,
+        15,
+        4000,
+        10,
+        8,
+        40,
+        32,
+        16,
+        {
+            "runs": "10 per study and split, as the paper",
+            "slip": "4,000 labelled samples instead of 15,000; 15 epochs instead of 35",
+            "terrain": (
+                "40 images per class instead of 100; 8 epochs instead of 35; raw pixels at 32 x 32 instead of "
+                "128 x 128 (HOG, texture and the embedding still on 128 x 128); batch 16 instead of 100, so that the "
+                "fewer images still give the nets a few hundred Adadelta steps; dtnet and lite0 in the "
+                "beyond-the-paper section get the same (their own settings: 128 px, 40 and 12 epochs, batch 64 "
+                "and 32)"
+            ),
+            "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
+            "10 runs on all",
+        },
+        proprio_runs=3,
+        proprio_max_samples=6000,
+        summary="every model and input, ten runs, reduced: minutes on CPU",
+    ),
 }
 # `make demo`: every section of quick, on a third of its runs
 PROFILES["demo"] = replace(
-    PROFILES["quick"], name="demo", slip_runs=3, slip_epochs=10, slip_max_samples=1500, terrain_runs=3,
-    proprio_max_samples=3000, summary="every section of quick on 3 runs each: the first look, about 3 min on two CPU cores",
-    reductions={**PROFILES["quick"].reductions,
-                "runs": "3 per study and split (one per test fraction: 30, 40 and 50 %) instead of 10",
-                "slip": "1,500 labelled samples instead of 15,000; 10 epochs instead of 35",
-                "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 3,000 windows instead of "
-                           "10 runs on all"})
+    PROFILES["quick"],
+    name="demo",
+    slip_runs=3,
+    slip_epochs=10,
+    slip_max_samples=1500,
+    terrain_runs=3,
+    proprio_max_samples=3000,
+    summary="every section of quick on 3 runs each: the first look, about 3 min on two CPU cores",
+    reductions={
+        **PROFILES["quick"].reductions,
+        "runs": "3 per study and split (one per test fraction: 30, 40 and 50 %) instead of 10",
+        "slip": "1,500 labelled samples instead of 15,000; 10 epochs instead of 35",
+        "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 3,000 windows instead of "
+        "10 runs on all",
+    },
+)

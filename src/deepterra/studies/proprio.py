@@ -67,7 +67,7 @@ class WindowSelection:
 
     def __call__(self, run) -> np.ndarray:
         keep = np.zeros(len(run), bool)
-        keep[self.window - 1::self.stride] = True
+        keep[self.window - 1 :: self.stride] = True
         start = np.maximum(np.arange(len(run)) - self.window + 1, 0)
         if self.partition:
             part = np.floor(run.time / self.partition)
@@ -91,9 +91,16 @@ class ProprioStudy(SignalLogStudy):
     title = "Terrain from proprioception"
     model_params = MODEL_PARAMS
 
-    def __init__(self, protocol: str = "experiment", window: int | str | Span = 170, stride: int | str | Span = 10,
-                 max_samples: int | None = None, mapping: LogMapping | None = None,
-                 smooth: str | Span | None = None, rate_hz: float | None = None):
+    def __init__(
+        self,
+        protocol: str = "experiment",
+        window: int | str | Span = 170,
+        stride: int | str | Span = 10,
+        max_samples: int | None = None,
+        mapping: LogMapping | None = None,
+        smooth: str | Span | None = None,
+        rate_hz: float | None = None,
+    ):
         if protocol not in PROTOCOLS:
             raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
         self.window_span, self.stride_span = Span.parse(window, "window"), Span.parse(stride, "stride")
@@ -110,20 +117,26 @@ class ProprioStudy(SignalLogStudy):
         """(window, stride) in samples and the data's one sample rate [Hz] (refused where runs differ)."""
         rate = common_rate(ds.runs)
         if self.rate_hz and abs(rate / self.rate_hz - 1) > RATE_TOLERANCE:
-            raise DeepterraError(f"{ds.source}: samples at {rate:.1f} Hz, the model was trained at {self.rate_hz:.1f} Hz: "
-                                 "expected the same clock (set rate in [log] of the mapping to resample)")
+            raise DeepterraError(
+                f"{ds.source}: samples at {rate:.1f} Hz, the model was trained at {self.rate_hz:.1f} Hz: "
+                "expected the same clock (set rate in [log] of the mapping to resample)"
+            )
         window, stride = self.window_span.samples(rate), self.stride_span.samples(rate)
         if window < 2 or stride < 1:
-            raise DeepterraError(f"window {self.window_span} / stride {self.stride_span}: at {rate:g} Hz, {window} and "
-                                 f"{stride} samples; expected a window of at least 2 samples and a stride of at least 1")
+            raise DeepterraError(
+                f"window {self.window_span} / stride {self.stride_span}: at {rate:g} Hz, {window} and "
+                f"{stride} samples; expected a window of at least 2 samples and a stride of at least 1"
+            )
         return window, stride, rate
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
         window, stride, _ = self.spans(ds)
         short = [r for r in ds.runs if len(r) < window]
         if short:
-            raise DeepterraError(f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter "
-                                 f"than one window of {window}: expected every run to hold at least one window")
+            raise DeepterraError(
+                f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter "
+                f"than one window of {window}: expected every run to hold at least one window"
+            )
         partition = PARTITION if self.protocol_name == "borealtc" else None
         self.selection = WindowSelection(window, stride, partition)
         return build_inputs(ds, kind, width=window, select=self.selection)
@@ -131,8 +144,9 @@ class ProprioStudy(SignalLogStudy):
     def classes(self, ds) -> list[str]:
         found = sorted({str(t) for r in ds.runs for t in np.unique(r.terrain) if t})
         if len(found) < 2:
-            raise DeepterraError(f"{ds.source}: only terrain {found[0] if found else 'none'!r} labelled: expected at "
-                                 "least two terrains")
+            raise DeepterraError(
+                f"{ds.source}: only terrain {found[0] if found else 'none'!r} labelled: expected at least two terrains"
+            )
         return found
 
     def labels(self, inp, classes) -> np.ndarray:
@@ -141,8 +155,10 @@ class ProprioStudy(SignalLogStudy):
         unknown = np.flatnonzero([t not in index for t in inp.terrains])
         if len(unknown):
             i = unknown[0]
-            raise DeepterraError(f"{inp.runs[i]} at {inp.time[i]:.2f} s: terrain {inp.terrains[i]!r} is not one of the "
-                                 f"model's classes ({', '.join(classes)})")
+            raise DeepterraError(
+                f"{inp.runs[i]} at {inp.time[i]:.2f} s: terrain {inp.terrains[i]!r} is not one of the "
+                f"model's classes ({', '.join(classes)})"
+            )
         return np.array([index[t] for t in inp.terrains])
 
     def groups(self, inp) -> np.ndarray:
@@ -156,20 +172,34 @@ class ProprioStudy(SignalLogStudy):
         return Protocol(runs=runs, split=split, seed=seed)
 
     def describe_protocol(self, protocol) -> dict:
-        return {**protocol.to_dict(), "protocol": self.protocol_name,
-                "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[self.protocol_name]}
+        return {
+            **protocol.to_dict(),
+            "protocol": self.protocol_name,
+            "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[self.protocol_name],
+        }
 
     def run_options(self, inp, keep) -> dict:
-        return {"drives": DriveScores(inp.runs[keep], inp.time[keep],
-                                      self.smooth.value if self.smooth is not None else None)}
+        return {
+            "drives": DriveScores(
+                inp.runs[keep], inp.time[keep], self.smooth.value if self.smooth is not None else None
+            )
+        }
 
     def describe_data(self, ds, inp, keep) -> dict:
         window, stride, rate = self.spans(ds)
-        d = {"n_experiments": len(ds.runs), "window_samples": window, "stride_samples": stride, "rate_hz": rate,
-             "window_seconds": window / rate, "stride_seconds": stride / rate,
-             "window": str(self.window_span), "stride": str(self.stride_span),
-             "straddling_windows_dropped": self.selection.straddling, "signals": inp.signals,
-             "label_sources": sorted(ds.label_sources)}
+        d = {
+            "n_experiments": len(ds.runs),
+            "window_samples": window,
+            "stride_samples": stride,
+            "rate_hz": rate,
+            "window_seconds": window / rate,
+            "stride_seconds": stride / rate,
+            "window": str(self.window_span),
+            "stride": str(self.stride_span),
+            "straddling_windows_dropped": self.selection.straddling,
+            "signals": inp.signals,
+            "label_sources": sorted(ds.label_sources),
+        }
         if ds.layout == "borealtc":
             d["published"] = PUBLISHED
         return d
@@ -178,9 +208,14 @@ class ProprioStudy(SignalLogStudy):
         window, stride, rate = self.spans(ds)
         return {"classes": self.classes(ds), "window": window, "stride": stride, "rate_hz": rate}
 
-    def for_model(self, meta) -> "ProprioStudy":
-        return ProprioStudy(window=meta["window"], stride=meta["stride"], mapping=self.mapping, smooth=self.smooth,
-                            rate_hz=meta.get("rate_hz"))
+    def for_model(self, meta) -> ProprioStudy:
+        return ProprioStudy(
+            window=meta["window"],
+            stride=meta["stride"],
+            mapping=self.mapping,
+            smooth=self.smooth,
+            rate_hz=meta.get("rate_hz"),
+        )
 
     def score(self, model_dir, data) -> dict:
         """Window accuracy and confusion matrix on a labelled folder (``smooth``: and the smoothed answer's);
@@ -189,8 +224,10 @@ class ProprioStudy(SignalLogStudy):
         model_classes = meta["classes"]
         found = sorted({str(t) for t in np.unique(inp.terrains) if t})
         if not set(found) <= set(model_classes):
-            raise DeepterraError(f"{data}: terrains {', '.join(found)}; the model knows {', '.join(model_classes)}: "
-                                 "expected the model's classes (or some of them)")
+            raise DeepterraError(
+                f"{data}: terrains {', '.join(found)}; the model knows {', '.join(model_classes)}: "
+                "expected the model's classes (or some of them)"
+            )
         proba = est.predict_proba(inp.X)
         y = study.labels(inp, model_classes)
         res = score_classes(y, proba.argmax(axis=1), model_classes)
@@ -211,27 +248,55 @@ class ProprioStudy(SignalLogStudy):
         out = Path(out)
         with atomic_open(out, newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["experiment", "time", "terrain_true", "terrain", *[f"p_{c}" for c in classes],
-                        *([f"terrain_smoothed_{study.smooth}"] if smoothed is not None else [])])
+            w.writerow(
+                [
+                    "experiment",
+                    "time",
+                    "terrain_true",
+                    "terrain",
+                    *[f"p_{c}" for c in classes],
+                    *([f"terrain_smoothed_{study.smooth}"] if smoothed is not None else []),
+                ]
+            )
             for i in range(len(proba)):
-                w.writerow([inp.runs[i], f"{inp.time[i]:.3f}", inp.terrains[i], terrain[i],
-                            *[f"{p:.4f}" for p in proba[i]], *([smoothed_terrain[i]] if smoothed is not None else [])])
+                w.writerow(
+                    [
+                        inp.runs[i],
+                        f"{inp.time[i]:.3f}",
+                        inp.terrains[i],
+                        terrain[i],
+                        *[f"{p:.4f}" for p in proba[i]],
+                        *([smoothed_terrain[i]] if smoothed is not None else []),
+                    ]
+                )
         return out
 
     def caption(self, doc) -> str:
         ds, pr = doc["dataset"], doc["protocol"]
-        text = (f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
-                f"samples ({ds.get('window_seconds', float('nan')):.2f} s) from {ds['n_experiments']} runs, "
-                f"{len(ds['classes'])} terrains), {pr['runs']} runs split by {pr['group']}"
-                + (" (no window of a test drive seen in training)." if pr["group"] == "experiment" else "."))
+        text = (
+            f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
+            f"samples ({ds.get('window_seconds', float('nan')):.2f} s) from {ds['n_experiments']} runs, "
+            f"{len(ds['classes'])} terrains), {pr['runs']} runs split by {pr['group']}"
+            + (" (no window of a test drive seen in training)." if pr["group"] == "experiment" else ".")
+        )
         if ds.get("published"):
             published = ", ".join(f"{k} {100 * v:.2f} %" for k, v in ds["published"].items())
-            text += (" Published on this data under its authors' own protocol (one drive on both sides of the "
-                     f"split): {published}.")
+            text += (
+                " Published on this data under its authors' own protocol (one drive on both sides of the "
+                f"split): {published}."
+            )
         return text
 
     def report_figures(self, doc, paths):
         accuracy, *rest = super().report_figures(doc, paths)
-        drives = [(f"{self.title}: the best model's answer along each held-out drive — {doc['dataset']['name']}",
-                   paths["drives.png"])] if "drives.png" in paths else []
+        drives = (
+            [
+                (
+                    f"{self.title}: the best model's answer along each held-out drive — {doc['dataset']['name']}",
+                    paths["drives.png"],
+                )
+            ]
+            if "drives.png" in paths
+            else []
+        )
         return [accuracy, self.best_confusion(doc, paths), *drives, *rest]

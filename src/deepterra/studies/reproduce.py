@@ -98,7 +98,7 @@ def textures_folder(out: Path, patch: int = 96) -> Path:
                 for c in range(n):
                     box = (c * patch, r * patch, (c + 1) * patch, (r + 1) * patch)
                     stem = f"{name}_{r}_{c}"
-                    Image.fromarray(img[box[1]:box[3], box[0]:box[2]]).save(stage / name / f"{stem}.png")
+                    Image.fromarray(img[box[1] : box[3], box[0] : box[2]]).save(stage / name / f"{stem}.png")
                     rows.append(f"{name}/{stem}.png,{name},skimage.data.{name},{' '.join(map(str, box))},{stem}")
         (stage / "manifest.csv").write_text("\n".join(rows) + "\n")
     return folder
@@ -112,31 +112,49 @@ def estimate_hours(profile: Profile, precision: str = "fp32") -> float:
     images = 11 * (profile.terrain_per_class or 100)
     n_train = round(images * (1 - np.mean(TEST_FRACTIONS)))
     probe = 2 * profile.terrain_batch
-    X = np.random.default_rng(0).standard_normal((probe, profile.terrain_raw_size, profile.terrain_raw_size),
-                                                 dtype=np.float32)
+    X = np.random.default_rng(0).standard_normal(
+        (probe, profile.terrain_raw_size, profile.terrain_raw_size), dtype=np.float32
+    )
     y = np.arange(probe) % 11
-    curve = X[:round(probe * (images - n_train) / n_train)]
+    curve = X[: round(probe * (images - n_train) / n_train)]
     seconds = 0.0
     for name in ("cnn1", "cnn2"):
         stamps = []
         est = create(name, n_classes=11, epochs=3, batch_size=profile.terrain_batch, precision=precision)
         est.on_epoch = lambda e, n: stamps.append(time.perf_counter())
-        est.fit(X, y, eval_set=(curve, y[:len(curve)]))
+        est.fit(X, y, eval_set=(curve, y[: len(curve)]))
         seconds += min(np.diff(stamps)) * n_train / probe * profile.terrain_epochs
     return seconds * profile.terrain_runs * len(SPLITS) / 3600
 
 
-def reproduce(profile: str = "quick", data: Path | None = None, out: Path = Path("out/reproduce"),
-              device: str = "cpu", show_progress: bool = True, warn=print, precision: str = "fp32", jobs: int = 1,
-              scheduler: str | None = None) -> dict:
+def reproduce(
+    profile: str = "quick",
+    data: Path | None = None,
+    out: Path = Path("out/reproduce"),
+    device: str = "cpu",
+    show_progress: bool = True,
+    warn=print,
+    precision: str = "fp32",
+    jobs: int = 1,
+    scheduler: str | None = None,
+) -> dict:
     """Both studies, both splits, the beyond-the-paper studies and the report into ``out``; the runs one at a
     time, in ``jobs`` processes or on a Dask ``scheduler`` (see :mod:`deepterra.evaluation.runner`)."""
     with claim(Path(out)):
         return _reproduce(profile, data, Path(out), device, show_progress, warn, precision, jobs, scheduler)
 
 
-def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_progress: bool, warn,
-               precision: str, jobs: int, scheduler: str | None) -> dict:
+def _reproduce(
+    profile: str,
+    data: Path | None,
+    out: Path,
+    device: str,
+    show_progress: bool,
+    warn,
+    precision: str,
+    jobs: int,
+    scheduler: str | None,
+) -> dict:
     if profile not in PROFILES:
         raise DeepterraError(f"--profile {profile!r}: expected one of {', '.join(PROFILES)}")
     if device not in ("cpu", "cuda"):
@@ -152,9 +170,11 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":
-        warn(f"warning: on this CPU the paper profile's image CNNs alone take about "
-             f"{estimate_hours(prof, cnn_precision):.1f} h in {cnn_precision} (timed for an epoch); the whole profile "
-             "takes longer. On a GPU (--device cuda), minutes. Continuing.")
+        warn(
+            f"warning: on this CPU the paper profile's image CNNs alone take about "
+            f"{estimate_hours(prof, cnn_precision):.1f} h in {cnn_precision} (timed for an epoch); the whole profile "
+            "takes longer. On a GPU (--device cuda), minutes. Continuing."
+        )
 
     # Data: the public sets when given, the embedded defaults otherwise.
     provenance = {}
@@ -162,72 +182,133 @@ def _reproduce(profile: str, data: Path | None, out: Path, device: str, show_pro
         data = Path(data)
         for sub in ("drive", "ai4mars", "deep-pavements"):
             if not (data / sub).exists():
-                raise DeepterraError(f"{data}: missing {sub}/ (expected the layout of the public data folder; see README)")
+                raise DeepterraError(
+                    f"{data}: missing {sub}/ (expected the layout of the public data folder; see README)"
+                )
         slip_data = data / "drive"
         provenance["drive"] = {"source": str(slip_data), "sha256": sha256_file(slip_data / "manifest.csv")}
         t11 = out / "data" / "terrain11"
         if not (t11 / "manifest.csv").exists():
             from ..data.terrain11 import build_terrain11
 
-            build_terrain11(data / "ai4mars", data / "deep-pavements", t11, per_class=prof.terrain_per_class,
-                            seed=0, skip_bad=True)
+            build_terrain11(
+                data / "ai4mars", data / "deep-pavements", t11, per_class=prof.terrain_per_class, seed=0, skip_bad=True
+            )
         terrain_data, terrain_name = t11, "terrain11"
-        provenance["ai4mars"] = {"source": str(data / "ai4mars"), "sha256": sha256_file(data / "ai4mars" / "manifest.csv")}
+        provenance["ai4mars"] = {
+            "source": str(data / "ai4mars"),
+            "sha256": sha256_file(data / "ai4mars" / "manifest.csv"),
+        }
         if (data / "borealtc").exists():
-            provenance["borealtc"] = {"source": str(data / "borealtc"), "sha256": sha256_file(data / "borealtc" / "manifest.csv")}
+            provenance["borealtc"] = {
+                "source": str(data / "borealtc"),
+                "sha256": sha256_file(data / "borealtc" / "manifest.csv"),
+            }
     else:
         slip_data = slip.SIMULATED
-        provenance["single-wheel-sim"] = {"source": "deepterra data simulate single-wheel (mars-drift, msl, 10 runs, seed 0)",
-                                          "sha256": hashlib.sha256(__version__.encode()).hexdigest()}
+        provenance["single-wheel-sim"] = {
+            "source": "deepterra data simulate single-wheel (mars-drift, msl, 10 runs, seed 0)",
+            "sha256": hashlib.sha256(__version__.encode()).hexdigest(),
+        }
         terrain_data, terrain_name = textures_folder(out / "data" / "textures"), "skimage-textures"
     provenance[terrain_name] = {"source": str(terrain_data), "sha256": sha256_file(terrain_data / "manifest.csv")}
 
-    settings = {"deepterra": __version__, "profile": prof.__dict__, "device": device, "precision": precision,
-                "data": provenance, "seed": 0, "calibration": {"paper": PAPER_CALIBRATION, "beyond": CALIBRATION}}
+    settings = {
+        "deepterra": __version__,
+        "profile": prof.__dict__,
+        "device": device,
+        "precision": precision,
+        "data": provenance,
+        "seed": 0,
+        "calibration": {"paper": PAPER_CALIBRATION, "beyond": CALIBRATION},
+    }
     settings_file = out / "settings.json"
     if settings_file.exists():
         old = json.loads(settings_file.read_text())
         if old != json.loads(json.dumps(settings)):
             diff = sorted(k for k in set(old) | set(settings) if old.get(k) != json.loads(json.dumps(settings)).get(k))
-            raise DeepterraError(f"{out}: holds runs made with other settings ({', '.join(diff)} differ); "
-                                 "use another --out or delete it")
+            raise DeepterraError(
+                f"{out}: holds runs made with other settings ({', '.join(diff)} differ); use another --out or delete it"
+            )
     write_json_atomic(settings_file, settings)
 
-    common = {"device": device, "precision": precision, "show_progress": show_progress, "jobs": jobs,
-              "scheduler": scheduler}
+    common = {
+        "device": device,
+        "precision": precision,
+        "show_progress": show_progress,
+        "jobs": jobs,
+        "scheduler": scheduler,
+    }
 
     def slip_study(split, group, models, inputs, store, calibration):
         return slip.SlipStudy(split=split, group=group, max_samples=prof.slip_max_samples).run(
-            slip_data, models=models, inputs=inputs, runs=prof.slip_runs, epochs=prof.slip_epochs,
-            store=FileStore(out / "runs" / store), calibration=calibration, **common)
+            slip_data,
+            models=models,
+            inputs=inputs,
+            runs=prof.slip_runs,
+            epochs=prof.slip_epochs,
+            store=FileStore(out / "runs" / store),
+            calibration=calibration,
+            **common,
+        )
 
     def terrain_study(split, models, inputs, store, calibration):
-        return terrain.TerrainStudy(split=split, raw_size=prof.terrain_raw_size, skip_bad=True, name=terrain_name,
-                                    batch_size=prof.terrain_batch).run(
-            terrain_data, models=models, inputs=inputs, runs=prof.terrain_runs, epochs=prof.terrain_epochs,
-            store=FileStore(out / "runs" / store), calibration=calibration, **common)
+        return terrain.TerrainStudy(
+            split=split, raw_size=prof.terrain_raw_size, skip_bad=True, name=terrain_name, batch_size=prof.terrain_batch
+        ).run(
+            terrain_data,
+            models=models,
+            inputs=inputs,
+            runs=prof.terrain_runs,
+            epochs=prof.terrain_epochs,
+            store=FileStore(out / "runs" / store),
+            calibration=calibration,
+            **common,
+        )
 
-    studies = [slip_study(split, "run", slip.PAPER_MODELS, ("filtered", "raw"), f"slip-{split}", PAPER_CALIBRATION)
-               for split in SPLITS]
-    studies += [terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS, f"terrain-{split}",
-                              PAPER_CALIBRATION) for split in SPLITS]
-    beyond = [slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond", CALIBRATION),
-              terrain_study("grouped", terrain.MODELS, terrain.INPUTS, "terrain-beyond", CALIBRATION)]
+    studies = [
+        slip_study(split, "run", slip.PAPER_MODELS, ("filtered", "raw"), f"slip-{split}", PAPER_CALIBRATION)
+        for split in SPLITS
+    ]
+    studies += [
+        terrain_study(split, terrain.PAPER_MODELS, PAPER_TERRAIN_INPUTS, f"terrain-{split}", PAPER_CALIBRATION)
+        for split in SPLITS
+    ]
+    beyond = [
+        slip_study("grouped", "session", slip.MODELS, BEYOND_INPUTS, "slip-beyond", CALIBRATION),
+        terrain_study("grouped", terrain.MODELS, terrain.INPUTS, "terrain-beyond", CALIBRATION),
+    ]
     if data is not None and (data / "borealtc").exists():
-        beyond.append(proprio.ProprioStudy(max_samples=prof.proprio_max_samples, smooth=PROPRIO_SMOOTH).run(
-            data / "borealtc", models=PROPRIO_MODELS, runs=prof.proprio_runs, store=FileStore(out / "runs" / "proprio"),
-            **common))
-    doc = {"studies": studies, "beyond": beyond, "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
-           "machine": machine(), "versions": versions(),
-           "data": provenance, "device": device, "precision": precision, "seed": 0,
-           "wall_seconds": time.perf_counter() - t0}
+        beyond.append(
+            proprio.ProprioStudy(max_samples=prof.proprio_max_samples, smooth=PROPRIO_SMOOTH).run(
+                data / "borealtc",
+                models=PROPRIO_MODELS,
+                runs=prof.proprio_runs,
+                store=FileStore(out / "runs" / "proprio"),
+                **common,
+            )
+        )
+    doc = {
+        "studies": studies,
+        "beyond": beyond,
+        "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
+        "machine": machine(),
+        "versions": versions(),
+        "data": provenance,
+        "device": device,
+        "precision": precision,
+        "seed": 0,
+        "wall_seconds": time.perf_counter() - t0,
+    }
     with staged_dir(out) as stage:
         folder = stage / "figures"
-        drawing = _draw_elsewhere([(s, folder / f"{s['study']}-{s['protocol']['split']}") for s in studies]
-                                  + [(s, folder / f"{s['study']}-beyond") for s in beyond])
+        drawing = _draw_elsewhere(
+            [(s, folder / f"{s['study']}-{s['protocol']['split']}") for s in studies]
+            + [(s, folder / f"{s['study']}-beyond") for s in beyond]
+        )
         figures = _figures(studies, folder)
-        beyond_figures = _beyond_figures(beyond, [f.result() for f in drawing[len(studies):]])
-        for f in drawing[:len(studies)]:
+        beyond_figures = _beyond_figures(beyond, [f.result() for f in drawing[len(studies) :]])
+        for f in drawing[: len(studies)]:
             f.result()
         write_json_atomic(stage / "results.json", doc)
         write_report(doc, figures, stage, [(get_study(s["study"]).caption(s), s) for s in beyond], beyond_figures)
@@ -247,18 +328,32 @@ def _figures(studies: list[dict], folder: Path) -> list[tuple[str, Path]]:
         for name, title in ((n, cls.paper_title) for n, cls in STUDIES.items() if cls.paper_title):
             s = by[(name, split)]
             counts = list(s["dataset"]["class_counts"].values())
-            p = accuracy_bars(s["results"], f"{title} — {s['dataset']['name']}, {split} split",
-                              folder / f"{name}_accuracy_{split}.png", max(counts) / sum(counts))
+            p = accuracy_bars(
+                s["results"],
+                f"{title} — {s['dataset']['name']}, {split} split",
+                folder / f"{name}_accuracy_{split}.png",
+                max(counts) / sum(counts),
+            )
             figs.append((f"{title} ({split} split)", p))
-    for study, model, inp in (("slip", "svm", "filtered"), ("slip", "cnn1d", "raw"), ("terrain", "dnn", "hog"),
-                              ("terrain", "cnn1", "raw"), ("terrain", "dnn", "raw"), ("terrain", "cnn2", "raw")):
+    for study, model, inp in (
+        ("slip", "svm", "filtered"),
+        ("slip", "cnn1d", "raw"),
+        ("terrain", "dnn", "hog"),
+        ("terrain", "cnn1", "raw"),
+        ("terrain", "dnn", "raw"),
+        ("terrain", "cnn2", "raw"),
+    ):
         r = result(study, model, inp)
         if r is not None:
             names = by[(study, "random")]["dataset"]["classes"]
             cap = f"Confusion matrix: {model.upper()} ({inp}), {study}, random split"
             figs.append((cap, confusion_matrix_figure(r, names, cap, folder / f"{study}_confusion_{model}_{inp}.png")))
-    curves = [dict(r, model=f"{r['model']} ({study})") for study, model in (("slip", "cnn1d"), ("terrain", "cnn1"))
-              for r in [result(study, model, "raw")] if r is not None and r.get("history")]
+    curves = [
+        dict(r, model=f"{r['model']} ({study})")
+        for study, model in (("slip", "cnn1d"), ("terrain", "cnn1"))
+        for r in [result(study, model, "raw")]
+        if r is not None and r.get("history")
+    ]
     p = epochs_figure(curves, "Accuracy vs epochs of the CNNs (raw inputs, random split)", folder / "cnn_epochs.png")
     if p:
         figs.append(("Accuracy vs epochs of the CNNs", p))

@@ -143,9 +143,16 @@ class SlipStudy(SignalLogStudy):
     paper_title = "Slip accuracy, filtered vs raw"
     title = "Slip: paper inputs vs proprio, every model"
 
-    def __init__(self, settings: SlipSettings = SlipSettings(), mapping: LogMapping | None = None,
-                 target: str = "class", split: str = "grouped", group: str = "run", max_samples: int | None = 15000,
-                 label: str = "sample"):
+    def __init__(
+        self,
+        settings: SlipSettings = SlipSettings(),
+        mapping: LogMapping | None = None,
+        target: str = "class",
+        split: str = "grouped",
+        group: str = "run",
+        max_samples: int | None = 15000,
+        label: str = "sample",
+    ):
         if group not in GROUPS:
             raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
         if target not in TARGETS:
@@ -171,8 +178,9 @@ class SlipStudy(SignalLogStudy):
         inp = build_inputs(ds, kind, self.settings.n_w, width, select=None if everything else lambda run: run.has_slip)
         if self.label != "sample":
             keep = [np.ones(len(r), bool) if everything else r.has_slip for r in ds.runs]
-            inp.slip = np.concatenate([relabel(r.slip, r, self.label, width)[k] for r, k in zip(ds.runs, keep)
-                                       if k.any()])
+            inp.slip = np.concatenate(
+                [relabel(r.slip, r, self.label, width)[k] for r, k in zip(ds.runs, keep) if k.any()]
+            )
             inp.params["label"] = self.label
         return inp
 
@@ -184,8 +192,10 @@ class SlipStudy(SignalLogStudy):
 
     def groups(self, inp) -> np.ndarray:
         if self.group == "terrain" and not all(inp.terrains):
-            raise DeepterraError("--group terrain: the data does not say which terrain each run is on "
-                                 "(DRIVE does; for your own logs, split by session instead)")
+            raise DeepterraError(
+                "--group terrain: the data does not say which terrain each run is on "
+                "(DRIVE does; for your own logs, split by session instead)"
+            )
         return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[self.group]
 
     def protocol(self, runs, seed) -> Protocol:
@@ -202,12 +212,17 @@ class SlipStudy(SignalLogStudy):
 
     def describe_data(self, ds, inp, keep) -> dict:
         classes = self.slip_classes
-        d = {"n_labelled_total": int(len(inp.slip)), "thresholds": list(classes.thresholds),
-             "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
-             "signals": inp.signals, "label_sources": sorted(ds.label_sources)}
+        d = {
+            "n_labelled_total": int(len(inp.slip)),
+            "thresholds": list(classes.thresholds),
+            "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
+            "signals": inp.signals,
+            "label_sources": sorted(ds.label_sources),
+        }
         if Span.parse(self.settings.window, "window").seconds:
-            d.update(window=str(self.settings.window), window_samples=self.settings.width(ds),
-                     rate_hz=common_rate(ds.runs))
+            d.update(
+                window=str(self.settings.window), window_samples=self.settings.width(ds), rate_hz=common_rate(ds.runs)
+            )
         if self.group == "terrain" or ds.runs[0].meta.get("terrain"):
             terr, n = np.unique(inp.terrains[keep], return_counts=True)
             d["terrain_counts"] = {str(t): int(c) for t, c in zip(terr, n)}
@@ -217,10 +232,16 @@ class SlipStudy(SignalLogStudy):
         return {"target": self.target, "label": self.label}
 
     def model_meta(self, ds, inp) -> dict:
-        return {"target": self.target, "label": self.label, "classes": self.slip_classes.to_dict(), "n_w": self.settings.n_w,
-                "window": self.settings.width(ds), "signals": inp.signals}
+        return {
+            "target": self.target,
+            "label": self.label,
+            "classes": self.slip_classes.to_dict(),
+            "n_w": self.settings.n_w,
+            "window": self.settings.width(ds),
+            "signals": inp.signals,
+        }
 
-    def for_model(self, meta) -> "SlipStudy":
+    def for_model(self, meta) -> SlipStudy:
         settings = SlipSettings(tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"])
         return SlipStudy(settings, self.mapping, meta.get("target", "class"))
 
@@ -248,8 +269,9 @@ class SlipStudy(SignalLogStudy):
         names = study.slip_classes.names
         pred, proba, values = study._predict(est, inp.X)
         if min_confidence is not None and proba is None:
-            raise DeepterraError(f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is "
-                                 "for classifiers")
+            raise DeepterraError(
+                f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is for classifiers"
+            )
         classes = answers(proba, names, min_confidence) if proba is not None else [names[int(k)] for k in pred]
         truth_class = np.where(np.isfinite(inp.slip), study.slip_classes.classify(np.nan_to_num(inp.slip)), -1)
         out = Path(out)
@@ -260,16 +282,26 @@ class SlipStudy(SignalLogStudy):
             for i in range(len(pred)):
                 truth = inp.slip[i]
                 cells = [f"{values[i]:.4f}"] if values is not None else [f"{p:.4f}" for p in proba[i]]
-                w.writerow([inp.runs[i], f"{inp.time[i]:.4f}", "" if not np.isfinite(truth) else f"{truth:.4f}",
-                            names[truth_class[i]] if truth_class[i] >= 0 else "", classes[i], *cells])
+                w.writerow(
+                    [
+                        inp.runs[i],
+                        f"{inp.time[i]:.4f}",
+                        "" if not np.isfinite(truth) else f"{truth:.4f}",
+                        names[truth_class[i]] if truth_class[i] >= 0 else "",
+                        classes[i],
+                        *cells,
+                    ]
+                )
         return out
 
     def caption(self, doc) -> str:
         ds, pr = doc["dataset"], doc["protocol"]
-        return (f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out "
-                f"runs split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every "
-                f"proprioceptive channel and the derived ones, last {doc['inputs'].get('proprio', {}).get('window', '?')} "
-                "samples), with the paper's models and the project's (GBM, TCN).")
+        return (
+            f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out "
+            f"runs split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every "
+            f"proprioceptive channel and the derived ones, last {doc['inputs'].get('proprio', {}).get('window', '?')} "
+            "samples), with the paper's models and the project's (GBM, TCN)."
+        )
 
 
 def load_slip_model(model_dir, threads: int | None = None):

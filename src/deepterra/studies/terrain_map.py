@@ -26,23 +26,50 @@ PALETTE = np.array([[166, 118, 60], [80, 110, 190], [240, 210, 60], [220, 40, 40
 OVERLAY_ALPHA = 0.45
 
 
-def fit(data, out, seed: int = 0, epochs: int | None = None, color: str = "gray", device: str = "cpu",
-        show_progress: bool = True, batch_size: int | None = None, precision: str = "fp32",
-        encoder: str = "dtnet") -> Path:
+def fit(
+    data,
+    out,
+    seed: int = 0,
+    epochs: int | None = None,
+    color: str = "gray",
+    device: str = "cpu",
+    show_progress: bool = True,
+    batch_size: int | None = None,
+    precision: str = "fp32",
+    encoder: str = "dtnet",
+) -> Path:
     """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
     ``train`` rows (every row when it has no split column); the ``val`` rows stay for ``terrain map --masks``. The
     inner validation split keeps each camera-clock hour on one side."""
     frames = load_ai4mars(Path(data), split="train", color=color)
     given = {"epochs": epochs, "batch_size": batch_size}
-    est = create(MODEL, n_classes=len(CLASSES), random_state=seed, device=device, precision=precision,
-                 encoder=encoder, **{k: v for k, v in given.items() if v})
+    est = create(
+        MODEL,
+        n_classes=len(CLASSES),
+        random_state=seed,
+        device=device,
+        precision=precision,
+        encoder=encoder,
+        **{k: v for k, v in given.items() if v},
+    )
     fit_with_progress(est, frames.images, frames.masks, f"fitting {MODEL}", show_progress, groups=frames.groups)
     counts = np.bincount(frames.masks[frames.masks != UNLABELLED].ravel(), minlength=len(CLASSES))
-    meta = {"study": STUDY, "classes": list(CLASSES), "color": color, "unlabelled": UNLABELLED, "encoder": encoder,
-            "trained_on": {"source": frames.source, "split": frames.split, "n_frames": len(frames.ids),
-                           "frame_size": list(frames.images.shape[1:3]),
-                           "pixel_counts": dict(zip(CLASSES, map(int, counts)))},
-            "history": est.history_, "temperature": est.temperature_}
+    meta = {
+        "study": STUDY,
+        "classes": list(CLASSES),
+        "color": color,
+        "unlabelled": UNLABELLED,
+        "encoder": encoder,
+        "trained_on": {
+            "source": frames.source,
+            "split": frames.split,
+            "n_frames": len(frames.ids),
+            "frame_size": list(frames.images.shape[1:3]),
+            "pixel_counts": dict(zip(CLASSES, map(int, counts))),
+        },
+        "history": est.history_,
+        "temperature": est.temperature_,
+    }
     save_model(est, Path(out), meta)
     return Path(out)
 
@@ -89,9 +116,13 @@ def map_metrics(cm: np.ndarray, classes: list[str]) -> dict:
     union = cm.sum(0) + cm.sum(1) - tp
     iou = [float(t / u) if u else None for t, u in zip(tp, union)]
     present = [v for v in iou if v is not None]
-    return {"pixel_accuracy": float(tp.sum() / max(cm.sum(), 1)), "iou": dict(zip(classes, iou)),
-            "miou": float(np.mean(present)) if present else None, "confusion": cm.tolist(),
-            "labelled_pixels": int(cm.sum())}
+    return {
+        "pixel_accuracy": float(tp.sum() / max(cm.sum(), 1)),
+        "iou": dict(zip(classes, iou)),
+        "miou": float(np.mean(present)) if present else None,
+        "confusion": cm.tolist(),
+        "labelled_pixels": int(cm.sum()),
+    }
 
 
 def map_frames(model_dir, paths: list[Path], out, masks: Path | None = None, show_progress: bool = True) -> dict:
@@ -126,8 +157,11 @@ def map_frames(model_dir, paths: list[Path], out, masks: Path | None = None, sho
             summary["frames"] = [{"frame": str(f), "pixel_accuracy": a} for f, a in zip(files, accuracy)]
             worst = sorted((i for i, a in enumerate(accuracy) if a is not None), key=lambda i: accuracy[i])[:4]
             if worst:
-                worst_frames_figure([(files[i].stem, frames[i], truths[i], labels[i], accuracy[i]) for i in worst],
-                                    classes, stage / "worst_frames.png")
+                worst_frames_figure(
+                    [(files[i].stem, frames[i], truths[i], labels[i], accuracy[i]) for i in worst],
+                    classes,
+                    stage / "worst_frames.png",
+                )
             write_json_atomic(stage / "metrics.json", summary)
     return summary
 
@@ -143,13 +177,21 @@ def worst_frames_figure(rows, classes: list[str], path: Path) -> Path:
     fig, axes = plt.subplots(len(rows), 3, figsize=(7.5, 2.6 * len(rows)), squeeze=False)
     for ax_row, (stem, frame, truth, pred, acc) in zip(axes, rows):
         grey = frame.mean(axis=2) if frame.ndim == 3 else frame
-        for ax, img, title in ((ax_row[0], grey, stem), (ax_row[1], colour_overlay(frame, truth), "labels (truth)"),
-                               (ax_row[2], colour_overlay(frame, pred), f"dtseg: {100 * acc:.1f} % of pixels")):
+        for ax, img, title in (
+            (ax_row[0], grey, stem),
+            (ax_row[1], colour_overlay(frame, truth), "labels (truth)"),
+            (ax_row[2], colour_overlay(frame, pred), f"dtseg: {100 * acc:.1f} % of pixels"),
+        ):
             ax.imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=1 if img.ndim == 2 else None)
             ax.set_title(title, fontsize=8)
             ax.axis("off")
-    fig.legend(handles=[Patch(color=PALETTE[i] / 255, label=c) for i, c in enumerate(classes)],
-               loc="lower center", ncol=len(classes), fontsize=8, frameon=False)
+    fig.legend(
+        handles=[Patch(color=PALETTE[i] / 255, label=c) for i, c in enumerate(classes)],
+        loc="lower center",
+        ncol=len(classes),
+        fontsize=8,
+        frameon=False,
+    )
     fig.suptitle("Worst-mapped frames (lowest pixel accuracy)", fontsize=10)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
     fig.savefig(path, dpi=90, metadata={"Software": None})
