@@ -109,10 +109,11 @@ def _scores(y, proba, majority) -> dict:
 def measure(name: str, runs: int) -> dict:
     from deepterra.models.calibration import CALIBRATION_FRACTION, Isotonic, Temperature, inner_split
     from deepterra.studies.common import make_factory
+    from deepterra.studies.options import RunOptions
 
     title, model, params, X, y, groups, splits_of = {"slip": _slip, "proprio": _proprio, "terrain": _terrain}[name]()
     splits = splits_of(y, groups)[:runs]
-    factory = make_factory(model, int(y.max()) + 1, 0, None, **params)
+    factory = make_factory(model, int(y.max()) + 1, 0, RunOptions(calibration="none", precision="fp32"), **params)
     rows = {k: [] for k in ("none", "temperature", "isotonic", "temperature, no refit")}
     seconds = {"inner fit": [], "refit": []}
     for i, (tr, te) in enumerate(splits):

@@ -62,10 +62,10 @@ def _compare(folder_model, onnx_model, X, batch: int = 256) -> dict:
 
 def _fit_and_export(study, data, model: str, kind: str, tmp: Path, epochs: int = EPOCHS) -> tuple[Path, Path]:
     """The study's model folder, fitted through its public ``fit``, and its ONNX export."""
-    from deepterra.studies.export import export_model
+    from deepterra.app.export import export_model
 
     folder = tmp / f"{study.name}-{model}-{kind}"
-    study.fit(data, folder, model=model, input=kind, epochs=epochs, show_progress=False)
+    study.fit(data, folder, model=model, input=kind, epochs=epochs, precision="fp32", show_progress=False)
     return folder, export_model(folder, folder.with_suffix(".onnx"))
 
 
@@ -114,10 +114,10 @@ def _terrain_parity(data: Path, tmp: Path) -> list[dict]:
 def _map_parity(data: Path, tmp: Path) -> dict:
     """dtseg fitted for one epoch on 200 training frames (the whole training set needs 13 minutes), answering 24
     validation frames."""
+    from deepterra.app.export import export_model
     from deepterra.data.ai4mars import CLASSES, load_ai4mars
     from deepterra.models import create
     from deepterra.models.persist import load_model, save_model
-    from deepterra.studies.export import export_model
 
     train = load_ai4mars(data, split="train")
     folder = tmp / "dtseg"
@@ -186,10 +186,10 @@ def _slip_latency(tmp: Path, data, study) -> list[dict]:
 def _frame_latency() -> list[dict]:
     import torch
 
+    from deepterra.app.export import export_model
     from deepterra.models import create
     from deepterra.models.onnx import OnnxModel
     from deepterra.models.persist import save_model
-    from deepterra.studies.export import export_model
 
     rng = np.random.default_rng(0)
     rows = []

@@ -166,9 +166,9 @@ def openset_rows(X, y, groups, runs):
 def latency_rows(X, y):
     import torch
 
+    from deepterra.app.export import export_model
     from deepterra.models import create
     from deepterra.models.persist import load_model, save_model
-    from deepterra.studies.export import export_model
 
     torch.set_num_threads(1)
     est = create("lite0", n_classes=11, epochs=1).fit(X[:64], y[:64])

@@ -56,6 +56,7 @@ def _metrics(y, pred) -> dict:
 def run(as_json: bool = False, runs: int = 3):
     from deepterra.evaluation.drives import smooth_proba
     from deepterra.studies.common import make_factory
+    from deepterra.studies.options import RunOptions
     from deepterra.studies.proprio import MODEL_PARAMS, ProprioStudy
 
     study = ProprioStudy()
@@ -70,7 +71,9 @@ def run(as_json: bool = False, runs: int = 3):
     rows = []
     for label, (params, view) in CANDIDATES.items():
         X = views[view]
-        factory = make_factory("gbm", len(classes), 0, None, **{**MODEL_PARAMS["gbm"], **params})
+        factory = make_factory(
+            "gbm", len(classes), 0, RunOptions(calibration="none"), **{**MODEL_PARAMS["gbm"], **params}
+        )
         per_run, smoothed, wrong, fits = [], {}, {}, []
         for i, (tr, te) in enumerate(splits):
             t0 = time.perf_counter()

@@ -265,12 +265,11 @@ def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_pat
     from deepterra.report.document import write_report
     from deepterra.report.figures import study_figures
     from deepterra.studies.proprio import ProprioStudy
-    from deepterra.studies.reproduce import _beyond_figures
 
     proprio = ProprioStudy(window=100, stride=25)
     study = proprio.run(boreal, models=["gbm"], runs=1, show_progress=False)
     (tmp_path / "figures").mkdir()
-    figures = _beyond_figures([study], [study_figures(study, tmp_path / "figures")])
+    figures = proprio.report_figures(study, {p.name: p for p in study_figures(study, tmp_path / "figures")})
     assert any("confusion matrix of GBM (proprio)" in cap for cap, _ in figures)
     doc = {
         "studies": [],

@@ -14,6 +14,7 @@ from deepterra.models import create
 from deepterra.models.calibration import CALIBRATION_FRACTION, Isotonic, Temperature, calibrator_from_dict, inner_split
 from deepterra.models.persist import load_model
 from deepterra.studies.common import make_factory
+from deepterra.studies.options import RunOptions
 from test_export import _fitted, _round_trip
 
 
@@ -160,7 +161,7 @@ def test_the_protocol_records_the_calibration_before_and_after():
     X, y, groups = _noisy(900)
     splits = Protocol(runs=2).splits(y, groups)
     doc = evaluate(
-        make_factory("gbm", 3, 0, None, calibration="temperature", max_leaf_nodes=63),
+        make_factory("gbm", 3, 0, RunOptions(calibration="temperature"), max_leaf_nodes=63),
         X,
         y,
         splits,
@@ -176,7 +177,7 @@ def test_the_protocol_records_the_calibration_before_and_after():
         == sum(len(te) for _, te in splits)
     )
     plain = evaluate(
-        make_factory("gbm", 3, 0, None, calibration="none"), X, y, splits, 3, "gbm", "features", groups=groups
+        make_factory("gbm", 3, 0, RunOptions(calibration="none")), X, y, splits, 3, "gbm", "features", groups=groups
     ).to_dict()
     assert "ece_uncalibrated_mean" not in plain and "uncalibrated_reliability" not in plain
 

@@ -13,12 +13,12 @@ import pytest
 
 from cli_helpers import run_cli
 from conftest import make_log
+from deepterra.app.export import export_model
 from deepterra.errors import DeepterraError
-from deepterra.models import REGISTRY, create
+from deepterra.models import create, registered
 from deepterra.models.onnx import META_KEY
 from deepterra.models.persist import load_model, save_model
 from deepterra.online import OnlineSlipEstimator
-from deepterra.studies.export import export_model
 from test_borealtc import TERRAINS, write_experiment
 from test_terrain import textures  # noqa: F401  (fixture)
 
@@ -74,7 +74,7 @@ def _round_trip(est, tmp_path, meta=None):
 
 
 def test_every_registered_model_has_a_case():
-    assert {c[0] for c in CASES} == set(REGISTRY)
+    assert {c[0] for c in CASES} == set(registered())
 
 
 @pytest.mark.parametrize("name,shape,k,params", CASES, ids=[f"{c[0]}-{'x'.join(map(str, c[1]))}" for c in CASES])

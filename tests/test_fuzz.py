@@ -107,8 +107,8 @@ def test_signal_logs(text, encoding, suffix):
     text=tables(),
 )
 def test_log_mappings(toml, text):
+    from deepterra.data.mapping import LogMapping
     from deepterra.data.sources import load_signal_dataset
-    from deepterra.data.tabular import LogMapping
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = _write(Path(tmp) / ODD_DIR / "deepterra.toml", toml)
@@ -419,7 +419,7 @@ def test_drive_layout(rows, bad, drop, manifest, cut, seed):
 
 @pytest.fixture(scope="module")
 def exported_model(saved_model, tmp_path_factory):
-    from deepterra.studies.export import export_model
+    from deepterra.app.export import export_model
 
     return export_model(saved_model, tmp_path_factory.mktemp("onnx") / "m.onnx")
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 from torch import nn
 
-from deepterra.models import REGISTRY, create, nets
+from deepterra.models import create, nets, registered
 from deepterra.models.calibration import fit_temperature
 from deepterra.models.nets import WEIGHTS_FILE, Dropout, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
@@ -34,7 +34,7 @@ IMAGE = (20, 20)
 SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
 WINDOW = (64, 3)
 #: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py).
-CLASSIFIERS = sorted(set(REGISTRY) - {"dtseg"})
+CLASSIFIERS = sorted(set(registered()) - {"dtseg"})
 #: lite0 reads pixels in [0, 1] as ImageNet's photos, not blobs of any level: it learns real textures in
 #: tests/test_pretrained.py instead.
 CASES = [

@@ -32,9 +32,9 @@ def test_auto_is_bf16_only_where_the_cpu_has_it_and_for_nets_it_speeds_up(cpu_wi
 
 def test_auto_falls_back_to_fp32_and_bf16_is_refused_without_it(cpu_without_bf16):
     assert prec.resolve_precision("auto") == "fp32"
-    with pytest.raises(DeepterraError, match="--precision bf16: this CPU lacks AMX-BF16 or AVX512-BF16"):
+    with pytest.raises(DeepterraError, match="precision bf16: this CPU lacks AMX-BF16 or AVX512-BF16"):
         prec.resolve_precision("bf16")
-    with pytest.raises(DeepterraError, match="--precision 'half': expected one of auto, fp32, bf16"):
+    with pytest.raises(DeepterraError, match="precision 'half': expected one of auto, fp32, bf16"):
         prec.resolve_precision("half")
 
 

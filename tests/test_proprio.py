@@ -207,7 +207,7 @@ def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
         capsys,
         monkeypatch,
     )
-    assert code == 2 and "shorter than the window" in err and "--window 64" in err
+    assert code == 2 and "--window 64 is longer than every run" in err
     constant = tmp_path / "constant.csv"
     df.assign(accel_x=0.0).to_csv(constant, index=False)
     code, _, err = run_cli(

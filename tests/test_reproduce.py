@@ -5,7 +5,7 @@ import json
 import pytest
 
 from cli_helpers import run_cli
-from deepterra.studies import reproduce as rp
+from deepterra.app import reproduce as rp
 
 TINY = dict(
     slip_runs=2,
@@ -113,7 +113,7 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
 
 CHILD = f"""
 import sys
-from deepterra.studies import reproduce as rp
+from deepterra.app import reproduce as rp
 rp.PROFILES["quick"] = rp.Profile("quick", **{TINY!r})
 rp.reproduce(out=sys.argv[1], show_progress=False, warn=lambda m: None)
 """

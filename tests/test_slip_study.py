@@ -7,7 +7,8 @@ import pandas as pd
 
 from cli_helpers import run_cli
 from conftest import make_log
-from deepterra.data.tabular import LogMapping, load_logs
+from deepterra.data.mapping import LogMapping
+from deepterra.data.tabular import load_logs
 
 
 def test_evaluate_writes_results_and_figures(log_folder, tmp_path, capsys, monkeypatch):

@@ -5,20 +5,23 @@ import pytest
 
 from cli_helpers import run_cli
 from deepterra.errors import DeepterraError
-from deepterra.models.registry import ALIASES, REGISTRY
-from deepterra.studies.base import STUDIES, Study, get_study
+from deepterra.models.registry import ALIASES, registered
+from deepterra.studies.base import Study, get_study, load_studies
 
 
 def test_every_study_is_registered_and_keeps_the_contract():
-    get_study("slip")  # fills the registry
-    assert set(STUDIES) == {"slip", "terrain", "proprio"}
-    assert {n for n, cls in STUDIES.items() if cls.paper_title} == {"slip", "terrain"}  # the paper's two
-    for name, cls in STUDIES.items():
+    studies = load_studies()
+    assert list(studies)[:4] == ["slip", "terrain", "proprio", "terrain-map"]  # the report's order
+    assert {n for n, cls in studies.items() if cls.paper_title} == {"slip", "terrain"}  # the paper's two
+    for name, cls in studies.items():
         assert cls.name == name
-        for hook in ("run", "fit", "score", "caption"):  # each study fills what the base leaves open
+        # a study with commands fills the template's hooks; the terrain mapper (reached through terrain) its fit
+        hooks = ("load", "build", "classes", "labels", "groups", "protocol", "model_meta", "score", "caption")
+        for hook in hooks if cls.commands else ("fit",):
             assert getattr(cls, hook) is not getattr(Study, hook), (name, hook)
-        assert set(cls.default_models) <= set(cls.models) <= set(REGISTRY) | set(ALIASES), name
+        assert set(cls.default_models) <= set(cls.models) <= set(registered()) | set(ALIASES), name
         assert set(cls.default_inputs) <= set(cls.inputs), name
+        assert cls.input_builder, name  # what export records
 
 
 @pytest.mark.parametrize("name", ["slip", "terrain", "proprio"])
@@ -30,14 +33,14 @@ def test_the_cli_has_a_group_for_every_study(name, capsys, monkeypatch):
 def test_unknown_study_models_and_inputs_are_refused():
     with pytest.raises(DeepterraError, match="unknown study 'slp'"):
         get_study("slp")
-    with pytest.raises(DeepterraError, match="--models: unknown cnn1"):
+    with pytest.raises(DeepterraError, match="models: unknown cnn1"):
         get_study("proprio").run("unused", models=["cnn1"])  # a 2-D image CNN cannot read signal logs
-    with pytest.raises(DeepterraError, match="--inputs: unknown hog"):
+    with pytest.raises(DeepterraError, match="inputs: unknown hog"):
         get_study("slip").run("unused", inputs=["hog"])
 
 
 def test_a_study_is_configured_where_its_samples_are_decided():
-    with pytest.raises(DeepterraError, match="--group 'day'"):
+    with pytest.raises(DeepterraError, match="group 'day'"):
         get_study("slip", group="day")
     with pytest.raises(DeepterraError, match="protocol 'folds'"):
         get_study("proprio", protocol="folds")
@@ -91,6 +94,7 @@ def test_the_report_section_comes_from_the_study(tmp_path):
 def test_the_evaluation_bar_moves_with_each_epoch_of_a_net_and_ends_at_every_run():
     from deepterra.evaluation.protocol import Protocol
     from deepterra.studies.common import run_grid
+    from deepterra.studies.options import RunOptions
 
     class Bar:  # records what a rich Progress would be told
         def __init__(self):
@@ -107,7 +111,9 @@ def test_the_evaluation_bar_moves_with_each_epoch_of_a_net_and_ends_at_every_run
     y = np.arange(60) % 3
     X = (rng.standard_normal((60, 4)) + y[:, None]).astype(np.float32)
     bar = Bar()
-    run_grid([("svm", "x"), ("dnn", "x")], {"x": X}, y, None, Protocol(runs=2, split="random"), 3, bar, epochs=4)
+    run_grid(
+        [("svm", "x"), ("dnn", "x")], {"x": X}, y, None, Protocol(runs=2, split="random"), 3, bar, RunOptions(epochs=4)
+    )
     assert bar.total == 4
     assert bar.completed == sorted(bar.completed) and bar.completed[-1] == 4
     assert {1, 2} <= set(bar.completed) and 2.25 in bar.completed and 3.75 in bar.completed  # svm runs; dnn epochs
@@ -159,4 +165,4 @@ def test_a_long_svm_is_announced_up_front_with_what_bounds_it(monkeypatch):
         minutes = common.warn_svm_cost([("svm", "raw"), ("gbm", "raw")], {"raw": X}, y, splits)
         assert common.warn_svm_cost([("gbm", "raw")], {"raw": X}, y, splits) is None
     assert minutes > 0 and len(caught) == 1 and issubclass(caught[0].category, DeepterraWarning)
-    assert "up to 400 samples" in str(caught[0].message) and "--max-samples bounds it" in str(caught[0].message)
+    assert "up to 400 samples" in str(caught[0].message) and "max_samples bounds it" in str(caught[0].message)

@@ -85,7 +85,7 @@ def claim(out: Path):
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise DeepterraError(
-                f"{out}: another deepterra run is writing to this folder; wait for it to finish or use another --out"
+                f"{out}: another deepterra run is writing to this folder; wait for it to finish or write elsewhere"
             ) from None
         remove_leftovers(out)
         try:

@@ -3,6 +3,7 @@ Recorded in every results.json and model folder, and printed by ``deepterra --ve
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 from functools import lru_cache
@@ -45,6 +46,23 @@ def versions() -> dict:
     return out
 
 
+def machine() -> dict:
+    """The CPU (its model name where Linux tells it), its cores, the GPU PyTorch sees and the platform."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"cpu": cpu, "cores": os.cpu_count(), "gpu": gpu, "platform": platform.platform()}
+
+
 def environment() -> dict:
-    """:func:`versions` and the machine."""
-    return {**versions(), "machine": platform.processor() or platform.machine(), "platform": platform.platform()}
+    """:func:`versions` and the machine (its CPU, the platform)."""
+    found = machine()
+    return {**versions(), "machine": found["cpu"], "platform": found["platform"]}

@@ -1,8 +1,10 @@
-"""The ``deepterra`` command line: a thin layer over the Python API in ``deepterra.studies``, one module
-per study (``slip``, ``terrain``, ``proprio``) plus ``data``, ``export`` and ``reproduce``."""
+"""The ``deepterra`` command line: a thin layer over the Python API. Each study's group is generated from the study
+(:mod:`.studies`); ``data``, ``export`` and ``reproduce`` are modules of their own, and a study may add commands to
+its group (:mod:`.terrain`). Errors below name parameters; shown here, a parameter is named as its option."""
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 
@@ -45,12 +47,26 @@ def _options(
     """Terrain classification and wheel-slip estimation for ground robots."""
 
 
-from . import data, export, proprio, reproduce, slip, terrain  # noqa: E402, F401  (each adds its commands to app)
+from .studies import add_study_groups  # noqa: E402
+
+add_study_groups(app)
+
+from . import data, export, reproduce, terrain  # noqa: E402, F401  (each adds its commands to app)
+
+
+def as_option(message, parameter: str | None) -> str:
+    """``message`` with the parameter it is about (its first mention as a word) written as the option that sets it:
+    ``precision bf16: …`` reads ``--precision bf16: …``."""
+    text = str(message)
+    if parameter is None:
+        return text
+    word = rf"(?:^|(?<=[\s(])){re.escape(parameter)}(?=[\s:)]|$)"
+    return re.sub(word, "--" + parameter.replace("_", "-"), text, count=1)
 
 
 def _show_data_warning(message, category, filename, lineno, file=None, line=None):
     if issubclass(category, DeepterraWarning):
-        typer.echo(f"deepterra: warning: {message}", err=True)
+        typer.echo(f"deepterra: warning: {as_option(message, getattr(message, 'parameter', None))}", err=True)
     else:
         _show_warning(message, category, filename, lineno, file, line)
 
@@ -62,8 +78,9 @@ def main() -> None:
     """Entry point: bad input becomes one line on stderr and exit code 2; a warning (data left out, a long run
     ahead), one line."""
     warnings.showwarning = _show_data_warning
+    add_study_groups(app)  # studies registered since import (a plugin's, say)
     try:
         app()
     except DeepterraError as exc:
-        typer.echo(f"deepterra: error: {exc}", err=True)
+        typer.echo(f"deepterra: error: {as_option(exc, exc.parameter)}", err=True)
         sys.exit(2)

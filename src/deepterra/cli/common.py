@@ -1,70 +1,18 @@
-"""What the command modules share: list parsing and the results table."""
+"""What the command modules share: list parsing, the log mapping and the results table."""
 
 from __future__ import annotations
 
-import json
 import sys
-
-import typer
-
-#: Every study's ``score --json``.
-OPT_JSON = typer.Option(False, "--json", help="print {accuracy, confusion, classes, n} as JSON")
-#: Every evaluating command's ``--jobs`` and ``--scheduler``: where the protocol's runs execute.
-OPT_JOBS = typer.Option(1, "--jobs", help="run the protocol's runs in N local processes (same results as serial)")
-OPT_SCHEDULER = typer.Option(
-    None,
-    "--scheduler",
-    help="address of a Dask distributed scheduler (tcp://host:8786) to run the protocol's "
-    "runs on; needs pip install 'dask[distributed]'",
-)
-#: Every training command's ``--precision``.
-OPT_PRECISION = typer.Option(
-    "auto",
-    "--precision",
-    help="training precision of the nets: auto (bf16 where the CPU has AMX-BF16 or "
-    "AVX512-BF16, or the GPU supports it, for the nets it speeds up; fp32 elsewhere), "
-    "fp32 or bf16",
-)
-#: Every evaluating and fitting command's ``--calibration``; unset, the studies' measured default (results.json and
-#: model.json record the one used).
-OPT_CALIBRATION = typer.Option(
-    None,
-    "--calibration",
-    help="how classifiers calibrate their probabilities, fitted on an inner validation "
-    "split grouped as the protocol is: none, temperature or isotonic (default: "
-    "temperature, measured; see BENCHMARKS.md)",
-)
-
-
-def calibration_option(calibration: str | None) -> dict:
-    """The study's keyword for ``--calibration``: nothing where unset, so the study's default holds."""
-    return {} if calibration is None else {"calibration": calibration}
-
-
-#: Every signal-log ``predict``'s abstention.
-OPT_MIN_CONFIDENCE = typer.Option(
-    None, "--min-confidence", help="answer 'abstain' where the top class probability is below this (0-1)"
-)
-#: The signal-log commands' column mapping: a TOML file and ROLE=COLUMN pairs.
-OPT_CONFIG = typer.Option(None, "--config", help="TOML file mapping log columns to roles (see README)")
-OPT_MAP = typer.Option(
-    [], "--map", help="ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)"
-)
 
 
 def log_mapping(config, pairs: list[str]):
     """The mapping ``--config`` and ``--map`` give, or None (the loader looks for a deepterra.toml)."""
-    from ..data.tabular import LogMapping
+    from ..data.mapping import LogMapping
 
     if config is None and not pairs:
         return None
     base = LogMapping.from_toml(config) if config else LogMapping()
     return base.with_pairs(pairs) if pairs else base
-
-
-def echo_score(res: dict, as_json: bool, unit: str, detail: str = "") -> None:
-    """A ``score`` answer: the JSON, or one line of accuracy over how many ``unit`` (and ``detail``)."""
-    typer.echo(json.dumps(res) if as_json else f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} {unit}{detail}")
 
 
 def csv_list(text: str) -> list[str]:

@@ -17,7 +17,7 @@ def export(
     """Write the model as ONNX: its input in, class probabilities and label (or the slip value) out, with the
     standardisation inside and classes, thresholds and channel order in the metadata. Any 'predict --model'
     takes the file in place of the folder; ONNX Runtime runs it without PyTorch or scikit-learn."""
-    from ..studies.export import export_model
+    from ..app.export import export_model
 
     path = export_model(model, out)
     typer.echo(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")

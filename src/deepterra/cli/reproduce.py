@@ -8,7 +8,7 @@ import typer
 
 from ..studies.profiles import PROFILES
 from . import app
-from .common import OPT_JOBS, OPT_PRECISION, OPT_SCHEDULER
+from .studies import run_option
 
 
 @app.command("reproduce")
@@ -24,13 +24,13 @@ def reproduce_cmd(
     ),
     out: Path = typer.Option(Path("out/reproduce"), "--out", help="report folder; rerun with the same one to resume"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda"),
-    precision: str = OPT_PRECISION,
-    jobs: int = OPT_JOBS,
-    scheduler: str | None = OPT_SCHEDULER,
-    quiet: bool = typer.Option(False, "--quiet"),
+    precision: str = run_option("precision"),
+    jobs: int = run_option("jobs"),
+    scheduler: str | None = run_option("scheduler"),
+    quiet: bool = run_option("show_progress"),
 ):
     """The whole paper: both studies, both splits, one report (report.html, report.md, results.json)."""
-    from ..studies.reproduce import reproduce
+    from ..app.reproduce import reproduce
 
     doc = reproduce(
         profile=profile,

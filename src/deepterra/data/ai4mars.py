@@ -18,7 +18,6 @@ from PIL import Image, UnidentifiedImageError
 
 from ..errors import DataError
 from .images import BadImage, read_image
-from .tabular import read_manifest
 
 CLASSES = ("soil", "bedrock", "sand", "big rock")
 UNLABELLED = 255
@@ -80,6 +79,8 @@ def load_ai4mars(root: Path, split: str | None = "train", color: str = "gray") -
     manifest = root / "manifest.csv"
     if not manifest.exists():
         raise DataError(root, "no manifest.csv: expected the AI4Mars layout (manifest.csv with id,image,mask)")
+    from .tabular import read_manifest  # pandas: once there is a manifest to read
+
     m = read_manifest(manifest)
     missing = [c for c in ("id", "image", "mask") if c not in m.columns]
     if missing:

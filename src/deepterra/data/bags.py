@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, DeepterraError
+from .mapping import LogMapping
 from .signals import Run, SignalDataset
-from .tabular import CONFIG_NAME, LogMapping, signal_dataset, with_derived
+from .tabular import CONFIG_NAME, signal_dataset, with_derived
 
 BAG_FILES = (".mcap", ".db3")
 TIME_SOURCES = ("header", "receive")

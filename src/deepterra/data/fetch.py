@@ -97,7 +97,9 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
     import requests
 
     if not isinstance(workers, int) or workers < 1:
-        raise DeepterraError(f"--workers {workers}: expected a whole number of downloads at a time, 1 or more")
+        raise DeepterraError(
+            f"workers {workers}: expected a whole number of downloads at a time, 1 or more", parameter="workers"
+        )
     pooch.get_logger().setLevel("WARNING")
     missing = [f for f in files if not _intact(root / UPSTREAM / f.key, f)]
     size = sum(f.size for f in missing)
@@ -402,7 +404,7 @@ def fetch(
     """Download (what is missing or corrupt) and convert each set into ``out/<set>``; a summary row per set.
     ``subset="team"``: only the files of the team's copies (``../shared/data``; drive has no subset)."""
     if subset not in SUBSETS:
-        raise DeepterraError(f"--subset {subset!r}: expected one of {', '.join(SUBSETS)}")
+        raise DeepterraError(f"subset {subset!r}: expected one of {', '.join(SUBSETS)}", parameter="subset")
     out, base = Path(out), mirror_url(mirror)
     summary = []
     for name in set_names(names):

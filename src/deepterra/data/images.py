@@ -11,9 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from PIL import Image, UnidentifiedImageError
-from skimage.transform import resize
 
 from ..errors import DataError, DeepterraError
 
@@ -64,6 +62,8 @@ def _to_float(im: Image.Image, color: str) -> np.ndarray:
 
 def square_resize(img: np.ndarray, size: int) -> np.ndarray:
     """Centre-crop to a square (texture keeps its aspect), then resize with anti-aliasing."""
+    from skimage.transform import resize  # scikit-image (and pandas, below) load where needed
+
     h, w = img.shape[:2]
     side = min(h, w)
     top, left = (h - side) // 2, (w - side) // 2
@@ -108,7 +108,9 @@ def report_bad(bad: list[tuple[Path, str]], skip_bad: bool, where: Path) -> None
     if bad and not skip_bad:
         named = "; ".join(f"{p}: {why}" for p, why in bad[:NAMED_BAD])
         more = f"; and {len(bad) - NAMED_BAD} more" if len(bad) > NAMED_BAD else ""
-        raise DeepterraError(f"{where}: {len(bad)} bad image(s) (use --skip-bad to skip them): {named}{more}")
+        raise DeepterraError(
+            f"{where}: {len(bad)} bad image(s) (skip_bad skips them): {named}{more}", parameter="skip_bad"
+        )
 
 
 def load_image_folder(
@@ -146,6 +148,8 @@ def load_image_folder(
     groups_of = {}
     manifest = root / "manifest.csv"
     if manifest.exists():
+        import pandas as pd
+
         m = pd.read_csv(manifest)
         if {"file", "group"} <= set(m.columns):
             groups_of = dict(zip(m["file"], m["group"].astype(str)))

@@ -9,8 +9,9 @@ from ..paths import DATA_ENV, data_root
 from .bags import find_bags, load_bags
 from .borealtc import is_borealtc_folder, load_borealtc
 from .drive import is_drive_folder, load_drive
+from .mapping import LogMapping
 from .signals import SignalDataset
-from .tabular import CONFIG_NAME, LOG_SUFFIXES, LogMapping, load_logs
+from .tabular import CONFIG_NAME, LOG_SUFFIXES, load_logs
 from .timebase import resample
 
 #: Named public data sets, as folders under the data root.

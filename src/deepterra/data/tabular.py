@@ -24,111 +24,17 @@ from ``role=column`` pairs on the command line; columns already named like roles
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError, DataWarning, DeepterraError
-from ..paths import read_toml, toml_table
+from ..errors import DataError, DataWarning
+from .mapping import SLIP_SCALE, TIME_SCALE, LogMapping
 from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
 
 CONFIG_NAME = "deepterra.toml"
 LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
-_TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
-_SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
-
-
-#: The [log] keys of a mapping file and the type each takes.
-LOG_KEYS = {
-    "time": str,
-    "time_unit": str,
-    "run": str,
-    "slip": str,
-    "slip_unit": str,
-    "delimiter": str,
-    "wheel_radius": (int, float),
-    "track_width": (int, float),
-    "clock": str,
-    "terrain": str,
-    "rate": (int, float),
-}
-
-
-@dataclass
-class LogMapping:
-    """Which column plays which role."""
-
-    channels: dict[str, str] = field(default_factory=dict)
-    time: str = "time"
-    time_unit: str = "s"
-    run: str | None = None
-    slip: str | None = None
-    slip_unit: str = "fraction"
-    delimiter: str = ","
-    wheel_radius: float | None = None
-    track_width: float | None = None
-    clock: str | None = None  # bags: the topic that sets the samples
-    terrain: str | None = None  # a label column: each sample's terrain
-    rate: float | None = None  # Hz: every run resampled onto one clock
-
-    def __post_init__(self):
-        for role in self.channels:
-            if role not in ROLES:
-                raise DeepterraError(f"log mapping: unknown role {role!r}; expected one of {', '.join(ROLES)}")
-        if self.time_unit not in _TIME_SCALE:
-            raise DeepterraError(f"log mapping: time_unit {self.time_unit!r}; expected one of {', '.join(_TIME_SCALE)}")
-        if self.slip_unit not in _SLIP_SCALE:
-            raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
-        if len(self.delimiter) != 1 or self.delimiter in '\r\n"':
-            raise DeepterraError(
-                f"log mapping: delimiter {self.delimiter!r}; expected one character such as ',' or ';'"
-            )
-        for name, unit in (("wheel_radius", "m"), ("track_width", "m"), ("rate", "Hz")):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise DeepterraError(f"log mapping: {name} must be > 0 {unit}, got {value}")
-        seen = {}
-        for role, column in self.channels.items():
-            if column in seen:
-                raise DeepterraError(
-                    f"log mapping: roles {seen[column]} and {role} both map to {column!r}: expected "
-                    "one column (or bag field) per role"
-                )
-            seen[column] = role
-
-    @classmethod
-    def from_toml(cls, path: Path) -> LogMapping:
-        cfg = read_toml(path, "log mapping")
-        log, channels = toml_table(cfg, "log", path), toml_table(cfg, "channels", path)
-        unknown = set(log) - set(LOG_KEYS)
-        if unknown:
-            raise DataError(
-                path, f"[log] has unknown key {sorted(unknown)[0]!r}; expected {', '.join(sorted(LOG_KEYS))}"
-            )
-        for key, value in log.items():
-            kind = LOG_KEYS[key]
-            if isinstance(value, bool) or not isinstance(value, kind):
-                raise DataError(path, f"[log] {key} = {value!r}: expected {'a number' if kind is not str else 'text'}")
-        for role, column in channels.items():
-            if not isinstance(column, str):
-                raise DataError(path, f"[channels] {role} = {column!r}: expected a column name (text)")
-        return cls(channels=channels, **log)
-
-    def with_pairs(self, pairs: list[str]) -> LogMapping:
-        """Apply ``role=column`` pairs; ``time``, ``run``, ``slip`` and ``terrain`` are accepted as roles too."""
-        channels = dict(self.channels)
-        fields = {}
-        for pair in pairs:
-            role, sep, column = pair.partition("=")
-            if not sep or not column:
-                raise DeepterraError(f"--map {pair!r}: expected ROLE=COLUMN")
-            if role in ("time", "run", "slip", "terrain"):
-                fields[role] = column
-            else:
-                channels[role] = column
-        return LogMapping(**{**self.__dict__, **fields, "channels": channels})
 
 
 def find_logs(path: Path) -> list[Path]:
@@ -333,7 +239,7 @@ def with_derived(
     n = len(next(iter(data.values())))
     given = slip is not None
     if given:
-        slip = slip * _SLIP_SCALE[m.slip_unit]
+        slip = slip * SLIP_SCALE[m.slip_unit]
     elif {"ground_speed", "wheel_speed"} <= set(data):
         rim = data["wheel_speed"] * (m.wheel_radius or 1.0)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -388,7 +294,7 @@ def _load_file(
     if len(channels) == 0:
         raise DataError(file, f"no channel columns: name columns after roles ({', '.join(ROLES)}) or give a mapping")
 
-    t = numeric_column(df, m.time, file, row_base) * _TIME_SCALE[m.time_unit]
+    t = numeric_column(df, m.time, file, row_base) * TIME_SCALE[m.time_unit]
     data = {role: numeric_column(df, col, file, row_base) for role, col in channels.items()}
     given = numeric_column(df, slip_col, file, row_base) if slip_col else None
     slip = with_derived(file, data, channels, given, m, dropped, {} if sources is None else sources)

@@ -134,7 +134,7 @@ def build_terrain11(
     Per class, candidates are read in seeded order until ``per_class`` good ones are in; a bad file
     is listed (and, with ``skip_bad``, replaced by the next candidate). The draw does not depend on colour."""
     if color not in COLORS:
-        raise DeepterraError(f"--color {color!r}: expected one of {', '.join(COLORS)}")
+        raise DeepterraError(f"color {color!r}: expected one of {', '.join(COLORS)}", parameter="color")
     bad: list = []
     cands = mars_candidates(ai4mars, bad) + earth_candidates(pavements)
     rows, images = [], {}

@@ -27,10 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from sklearn.metrics import balanced_accuracy_score, confusion_matrix, f1_score, roc_auc_score
-from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
-from ..errors import DeepterraError
+from ..errors import DeepterraError  # scikit-learn loads where a function needs it: the CLI reads this module
 from .drives import DriveScores, pool_drives
 from .novelty import NeighbourDistance, feature_space, unknown_score
 from .runner import SERIAL, Runner
@@ -50,9 +48,9 @@ class Protocol:
 
     def __post_init__(self):
         if self.split not in SPLITS:
-            raise DeepterraError(f"--split {self.split!r}: expected one of {', '.join(SPLITS)}")
+            raise DeepterraError(f"split {self.split!r}: expected one of {', '.join(SPLITS)}", parameter="split")
         if self.runs < 1:
-            raise DeepterraError(f"--runs {self.runs}: expected at least 1")
+            raise DeepterraError(f"runs {self.runs}: expected at least 1", parameter="runs")
         if not all(0 < f < 1 for f in self.test_fractions):
             raise DeepterraError(f"test fractions must lie in (0, 1), got {self.test_fractions}")
 
@@ -68,6 +66,8 @@ class Protocol:
 
     def splits(self, y: np.ndarray, groups: np.ndarray | None) -> list[tuple[np.ndarray, np.ndarray]]:
         """(train, test) indices of every run; the same for every model and input."""
+        from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
+
         if self.split == "leave-one-out":
             if groups is None or len(np.unique(groups)) < 2:
                 raise DeepterraError("leave-one-out needs at least 2 groups (e.g. terrains) in the data")
@@ -122,6 +122,8 @@ def stratified_group_split(
 def class_metrics(y: np.ndarray, pred: np.ndarray) -> dict:
     """Accuracy, balanced accuracy (mean recall over the classes present) and macro-F1 (over the classes
     present in truth or prediction)."""
+    from sklearn.metrics import balanced_accuracy_score, f1_score
+
     labels = np.union1d(np.unique(y), np.unique(pred))
     with warnings.catch_warnings():  # a held-out group may lack a class the model predicts: that is the point
         warnings.simplefilter("ignore", UserWarning)
@@ -313,7 +315,7 @@ def _mean_history(hist: list[dict]) -> dict:
 
 
 class RunStore:
-    """Where finished runs are kept so an interrupted evaluation resumes (see ``studies.reproduce``)."""
+    """Where finished runs are kept so an interrupted evaluation resumes (see ``deepterra.app.reproduce``)."""
 
     def get(self, model: str, input: str, run: int) -> RunRecord | None:
         return None
@@ -341,6 +343,8 @@ class RunTask:
 
 def fit_and_score(task: RunTask) -> RunRecord:
     """Fit a fresh model (seeded by the run number) on the training side and score it on the test side."""
+    from sklearn.metrics import confusion_matrix
+
     X, y, tr, te, target = task.X, task.y, task.train, task.test, task.target
     est = task.make_model(task.run)
     fit_on = y if target is None else target
@@ -439,6 +443,8 @@ def open_set(
     chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`NeighbourDistance`
     to the same known training samples (``feature_auroc``). A run whose test side lacks the class records
     ``None``."""
+    from sklearn.metrics import roc_auc_score
+
     held, aurocs, feature_aurocs, known = [], [], [], []
     with_features = feature_space(X)
     for i, (tr, te) in enumerate(splits):

@@ -35,7 +35,7 @@ class Runner:
 
     def __init__(self, jobs: int = 1, scheduler: str | None = None):
         if not isinstance(jobs, int) or jobs < 1:
-            raise DeepterraError(f"--jobs {jobs}: expected a whole number of processes, 1 or more")
+            raise DeepterraError(f"jobs {jobs}: expected a whole number of processes, 1 or more", parameter="jobs")
         self.jobs, self.scheduler, self._client = jobs, scheduler, None
 
     @property
@@ -53,7 +53,9 @@ class Runner:
             try:
                 self._client = Client(self.scheduler, timeout="10s", set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:
-                raise DeepterraError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler ({exc})") from None
+                raise DeepterraError(
+                    f"scheduler {self.scheduler}: cannot reach the Dask scheduler ({exc})", parameter="scheduler"
+                ) from None
         return self
 
     def __exit__(self, *exc) -> None:

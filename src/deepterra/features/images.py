@@ -1,15 +1,14 @@
 """Terrain-classification inputs from images: HOG descriptors (Dalal & Triggs 2005), raw pixels, ``texture``,
 a compact descriptor of what separates ground surfaces: micro-texture (local binary patterns), grey-level
 co-occurrence, grey-level and gradient statistics, colour statistics, and the global orientation histogram, and
-``embed``, the pooled features of a frozen ImageNet-pretrained EfficientNet-Lite0 (:mod:`.backbone`)."""
+``embed``, the pooled features of a frozen ImageNet-pretrained EfficientNet-Lite0 (:mod:`.backbone`).
+
+scikit-image and SciPy load inside the functions that compute features: the command line imports this module for
+the names of the inputs."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
-from skimage.color import rgb2hsv
-from skimage.feature import graycomatrix, graycoprops, hog, local_binary_pattern
-from skimage.transform import rescale, resize
 
 from ..errors import DeepterraError
 
@@ -22,6 +21,8 @@ HOG = {"orientations": 9, "pixels_per_cell": (16, 16), "cells_per_block": (2, 2)
 
 def hog_features(images: np.ndarray) -> np.ndarray:
     """(n, F) HOG descriptors; RGB images are described on their luminance-like channel mean."""
+    from skimage.feature import hog
+
     gray = images.mean(axis=-1) if images.ndim == 4 else images
     return np.stack([hog(img, **HOG, feature_vector=True) for img in gray]).astype(np.float32)
 
@@ -44,11 +45,18 @@ TEXTURE = {
 
 
 def _lbp_histogram(grey8: np.ndarray, points: int, radius: int) -> np.ndarray:
+    from skimage.feature import local_binary_pattern
+
     codes = local_binary_pattern(grey8, points, radius, method="uniform").astype(int)
     return np.bincount(codes.ravel(), minlength=points + 2) / codes.size
 
 
 def _texture_vector(image: np.ndarray) -> np.ndarray:
+    from scipy import stats
+    from skimage.color import rgb2hsv
+    from skimage.feature import graycomatrix, graycoprops, hog
+    from skimage.transform import rescale
+
     rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
     grey = rgb.mean(axis=2)
     grey8 = np.round(grey * 255).astype(np.uint8)
@@ -90,6 +98,8 @@ def texture_features(images: np.ndarray) -> np.ndarray:
 
 def raw_pixels(images: np.ndarray, size: int | None = None) -> np.ndarray:
     """Pixels in [0, 1], optionally downsampled to ``size`` (a documented CPU reduction for the CNNs)."""
+    from skimage.transform import resize
+
     if size is None or size == images.shape[1]:
         return images.astype(np.float32)
     shape = (size, size) + images.shape[3:]

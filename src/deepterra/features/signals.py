@@ -369,8 +369,9 @@ def build_inputs(
         short = [r for r in wanted if len(r) < width]
         if short and len(short) == len(wanted):
             raise DeepterraError(
-                f"{short[0].meta.get('file', ds.source)}: every run is shorter than the window "
-                f"--window {width} (run {short[0].run_id} has {len(short[0])} samples)"
+                f"{short[0].meta.get('file', ds.source)}: window {width} is longer than every run "
+                f"(run {short[0].run_id} has {len(short[0])} samples)",
+                parameter="window",
             )
     xs, slips, runs, sessions, times, terrains = [], [], [], [], [], []
     for run in ds.runs:

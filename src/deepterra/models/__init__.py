@@ -1,4 +1,4 @@
-"""Learners behind one contract (scikit-learn's fit / predict / predict_proba), registered by name."""
+"""Learners behind one contract (scikit-learn's fit / predict / predict_proba), registered by name; their modules
+load on first use (:func:`registered`)."""
 
-from . import classical, nets, pretrained, segmentation  # noqa: F401  (registers the models)
-from .registry import REGISTRY, create, register  # noqa: F401
+from .registry import REGISTRY, create, register, registered  # noqa: F401

@@ -20,7 +20,6 @@ is inside its ONNX graph (:func:`deepterra.models.onnx.calibrated_graph`).
 from __future__ import annotations
 
 import numpy as np
-from sklearn.base import clone
 
 from ..errors import DeepterraError
 
@@ -219,6 +218,8 @@ class CalibratedProbabilities:
             proba = self.raw_proba(X[val])
         else:
             train, val = inner_split(y, groups, CALIBRATION_FRACTION, self.random_state)
+            from sklearn.base import clone
+
             probe = clone(self)._fit_model(X[train], y[train], groups=None if groups is None else groups[train])
             proba = probe.raw_proba(X[val])
             self._fit_model(X, y, eval_set, groups)

@@ -40,7 +40,7 @@ def resolve_precision(precision: str, device: str = "cpu", pays: bool = True) ->
     """``fp32`` or ``bf16`` for ``--precision`` on ``device``, for a net where bf16 ``pays`` (or not); bf16 where
     it is not native is refused."""
     if precision not in PRECISIONS:
-        raise DeepterraError(f"--precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+        raise DeepterraError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}", parameter="precision")
     if precision == "fp32":
         return precision
     if device == "cuda":
@@ -56,8 +56,8 @@ def resolve_precision(precision: str, device: str = "cpu", pays: bool = True) ->
         return "bf16" if native and pays else "fp32"
     if not native:
         raise DeepterraError(
-            f"--precision bf16: this {'GPU' if device == 'cuda' else 'CPU'} lacks {missing}; "
-            "use --precision fp32 (or auto)"
+            f"precision bf16: this {'GPU' if device == 'cuda' else 'CPU'} lacks {missing}; use fp32 (or auto)",
+            parameter="precision",
         )
     return precision
 

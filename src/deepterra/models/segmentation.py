@@ -10,7 +10,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.ai4mars import UNLABELLED
 from ..errors import DeepterraError
 from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, imagenet_state
 from .nets import TorchClassifier, _Image, as_given, mobile_encoder
@@ -131,6 +130,7 @@ class DTSegModel(TorchClassifier):
         balance: bool = True,
         encoder: str = "dtnet",
         backbone_rate: float = 0.25,
+        unlabelled: int = 255,
     ):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
         self.random_state, self.device, self.task, self.precision = random_state, device, task, precision
@@ -138,6 +138,7 @@ class DTSegModel(TorchClassifier):
         self.weight_decay, self.validation_fraction, self.patience = weight_decay, validation_fraction, patience
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
         self.encoder, self.backbone_rate = encoder, backbone_rate
+        self.unlabelled = unlabelled  # the mask value of pixels nobody labelled: no loss, no score
 
     def fit(self, X, y, eval_set=None, groups=None):
         if self.task != "classify":
@@ -145,7 +146,7 @@ class DTSegModel(TorchClassifier):
         if self.encoder not in ENCODERS:
             raise DeepterraError(f"dtseg: encoder {self.encoder!r}; expected one of {', '.join(ENCODERS)}")
         y = np.asarray(y)
-        counts = np.bincount(y[y != UNLABELLED].ravel(), minlength=self.n_classes)[: self.n_classes].astype(float)
+        counts = np.bincount(y[y != self.unlabelled].ravel(), minlength=self.n_classes)[: self.n_classes].astype(float)
         share = counts / max(counts.sum(), 1)
         weight = np.where(counts > 0, 1 / np.sqrt(np.maximum(share, 1e-6)), 0.0) if self.balance else (counts > 0) * 1.0
         self.class_weight_ = (weight / max(weight[counts > 0].mean(), 1e-12)).astype(np.float32)
@@ -204,11 +205,13 @@ class DTSegModel(TorchClassifier):
         return {("net.encoder." + k[4:] if k.startswith(moved) else k): v for k, v in tensors.items()}
 
     def _loss(self):
-        return nn.CrossEntropyLoss(weight=torch.from_numpy(self.class_weight_).to(self.device), ignore_index=UNLABELLED)
+        return nn.CrossEntropyLoss(
+            weight=torch.from_numpy(self.class_weight_).to(self.device), ignore_index=self.unlabelled
+        )
 
     def _score(self, out, y):
         """Sum over the batch of each frame's pixel accuracy (labelled pixels only; a frame with none counts 0)."""
-        labelled = y != UNLABELLED
+        labelled = y != self.unlabelled
         correct = ((out.argmax(1) == y) & labelled).flatten(1).sum(1)
         return (correct / labelled.flatten(1).sum(1).clamp(min=1)).sum()
 

@@ -113,13 +113,17 @@ SENSORS = {
 
 def soil_preset(name: str) -> Soil:
     if name not in SOILS:
-        raise DeepterraError(f"--soil {name!r}: no such soil preset; expected one of {', '.join(SOILS)}")
+        raise DeepterraError(
+            f"soil {name!r}: no such soil preset; expected one of {', '.join(SOILS)}", parameter="soil"
+        )
     return SOILS[name]
 
 
 def wheel_preset(name: str) -> Wheel:
     if name not in WHEELS:
-        raise DeepterraError(f"--wheel {name!r}: no such wheel preset; expected one of {', '.join(WHEELS)}")
+        raise DeepterraError(
+            f"wheel {name!r}: no such wheel preset; expected one of {', '.join(WHEELS)}", parameter="wheel"
+        )
     return WHEELS[name]
 
 

@@ -221,7 +221,7 @@ def simulate(
 ) -> Path:
     """Write ``run_XX.csv`` per run and ``metadata.json`` into ``out`` (atomically). Same seed, same bytes."""
     if runs < 1:
-        raise DeepterraError(f"--runs {runs}: expected at least 1")
+        raise DeepterraError(f"runs {runs}: expected at least 1", parameter="runs")
     table = WheelTable.build(
         soil, wheel, load=(0.2 * testbed.load, 3 * testbed.load), slip=(-0.6 if testbed.skid else -0.05, 0.99)
     )

@@ -1,90 +1,292 @@
-"""One shape for every study, and the registry the CLI, ``reproduce`` and the report loop over.
+"""The study template: one shape for every study, and the registry the CLI, ``reproduce`` and ``export`` loop over.
 
-A study is configured at construction with what decides its samples — how they are labelled, grouped and
-split — and then shares one contract (in the manner of torchgeo's tasks)::
+:class:`Study` owns the pipeline — run (the protocol over every (model, input) pair), evaluate (run, then
+results.json and figures), fit (one model on every sample, saved) — and a study supplies its hooks: how data loads,
+how an input is built, the classes, labels and groups of the samples, its protocol, what the results document and a
+saved model record, ``score`` and ``predict``, its report section and its part of ``reproduce``. Its settings are
+its constructor's parameters, each declared once with its help (:mod:`.options`); the CLI group is generated from
+them. A new study is one file: a subclass with ``@register_study``::
 
     study = get_study("proprio", protocol="borealtc")
     doc = study.run(data, models=["gbm"], runs=5)             # the results document (results.json's schema)
     doc = study.evaluate(data, out, models=["gbm"], runs=5)   # the same, written to out with its figures
     study.fit(data, out, model="gbm", input="proprio")        # one model on every sample, saved
     study.score(model_dir, data)                              # {accuracy, confusion, classes, n}
-
-A study's report section comes from its class too: whether it belongs to the paper's comparison
-(:attr:`Study.paper_title`, the title of its accuracy figure there), its heading, its caption and which figures it shows. A new study is a subclass with
-``@register_study``; nothing else needs to learn its name.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
+
+import numpy as np
 
 from ..errors import DeepterraError
-from ..models.calibration import DEFAULT as CALIBRATION
-from ..models.persist import load_model
+from ..evaluation.protocol import Protocol
+from ..evaluation.runner import Runner
+from ..models.persist import load_model, save_model
 from ..paths import claim
-from ..report.figures import best_result
-from .common import write_study
+from ..progress import progress_bar
+from .common import (
+    Timer,
+    check_fit_options,
+    fit_with_progress,
+    make_factory,
+    run_grid,
+    study_document,
+    subsample,
+    warn_svm_cost,
+    write_study,
+)
+from .options import RunOptions, run_options
+from .profiles import Profile
+
+#: The paper's two splits, in the order its comparison shows them.
+PAPER_SPLITS = ("random", "grouped")
+#: The paper's comparison runs its models as the paper did, on uncalibrated probabilities; the sections beyond it
+#: calibrate (the run options' default).
+PAPER_CALIBRATION = "none"
+
+
+@dataclass
+class Section:
+    """One run of a study in ``deepterra reproduce``: in the paper's comparison (``paper``: one per split) or beyond
+    it; its settings, data and what it compares; ``store`` names the folder its finished runs are kept in;
+    ``provenance`` the data sets it reads (name: source and SHA-256)."""
+
+    store: str
+    data: Any
+    models: tuple[str, ...]
+    inputs: tuple[str, ...] | None
+    runs: int
+    paper: bool = False
+    config: dict = field(default_factory=dict)
+    epochs: int | None = None
+    calibration: str | None = None  # None: the run options' (the studies' default)
+    provenance: dict = field(default_factory=dict)
 
 
 class Study:
-    """The contract every study keeps; subclasses fill :meth:`run`, :meth:`fit` and :meth:`score`."""
+    """The contract every study keeps. Hooks a study fills: :meth:`load`, :meth:`build`, :meth:`classes`,
+    :meth:`labels`, :meth:`groups`, :meth:`protocol`, :meth:`model_meta`, :meth:`score`, :meth:`predict`,
+    :meth:`caption`; the others have defaults."""
 
     name: ClassVar[str]  # the CLI group and results.json's "study"
     kind: ClassVar[str]  # what its saved models are called in errors: "a slip model"
+    summary: ClassVar[str]  # the CLI group's help
     models: ClassVar[tuple[str, ...]]  # the models it runs
     inputs: ClassVar[tuple[str, ...]]  # the inputs it builds
     default_models: ClassVar[tuple[str, ...]]
     default_inputs: ClassVar[tuple[str, ...]]
+    #: A few words on the models and inputs for ``--help`` (which are the paper's, which the project's).
+    about_models: ClassVar[str] = ""
+    about_inputs: ClassVar[str] = ""
+    #: The (model, input) ``fit`` trains unless told, and the models it trains (the study's unless said).
+    default_fit: ClassVar[tuple[str, str]]
+    fit_models: ClassVar[tuple[str, ...] | None] = None
+    #: What ``--data`` names for this study, and what one sample is called ("windows", "images").
+    data_help: ClassVar[str]
+    sample_unit: ClassVar[str] = "samples"
+    #: The commands of its CLI group that are generated; a study may add its own beside them.
+    commands: ClassVar[tuple[str, ...]] = ("evaluate", "fit", "score", "predict")
+    #: Help of a generated command where the study says more than the template's.
+    command_help: ClassVar[dict[str, str]] = {}
+    #: The columns ``predict`` writes, for its ``--out`` help.
+    predict_columns: ClassVar[str] = ""
+    #: What builds a saved model's input from raw data (``deepterra export`` records it; ONNX holds the rest).
+    input_builder: ClassVar[str]
     #: The title of its accuracy figure in the paper's comparison; None: not one of the paper's two studies.
     paper_title: ClassVar[str | None] = None
+    #: The paper's confusion matrices and accuracy-vs-epochs curve of this study: (model, input), random split.
+    paper_confusions: ClassVar[tuple[tuple[str, str], ...]] = ()
+    paper_curve: ClassVar[tuple[str, str] | None] = None
     title: ClassVar[str]  # heading of its "beyond the paper" section
 
-    def run(
-        self,
-        data,
-        models=None,
-        inputs=None,
-        runs: int = 10,
-        seed: int = 0,
-        epochs: int | None = None,
-        device: str = "cpu",
-        show_progress: bool = True,
-        store=None,
-        precision: str = "fp32",
-        jobs: int = 1,
-        scheduler: str | None = None,
-        calibration: str = CALIBRATION,
-    ) -> dict:
-        """``jobs`` local processes or a Dask ``scheduler`` run the protocol's runs
-        (see :mod:`deepterra.evaluation.runner`); classifiers calibrate as ``calibration`` says
-        (:mod:`deepterra.models.calibration`)."""
+    #: A seeded random subset of the samples the runs and fits use (None: all).
+    max_samples: int | None = None
+    #: Settings for a model in this study beyond the model's defaults, by model name and by (model, input).
+    model_params: ClassVar[dict] = {}
+    #: What the models do with the label: "classify", or "regress" (the slip study's ``target="slip"``).
+    task = "classify"
+
+    # -- hooks ---------------------------------------------------------------------------------------------------
+
+    def load(self, data, everything: bool = False):
+        """The data set; ``everything``: for prediction (no label needed)."""
         raise NotImplementedError
 
-    def fit(
-        self,
-        data,
-        out,
-        model: str,
-        input: str,
-        seed: int = 0,
-        epochs: int | None = None,
-        device: str = "cpu",
-        show_progress: bool = True,
-        precision: str = "fp32",
-        calibration: str = CALIBRATION,
-    ) -> Path:
+    def build(self, ds, kind: str, everything: bool = False):
+        """One input over the samples this study uses: an object with ``X`` (one row a sample) and
+        ``describe()`` (what results.json records about it)."""
+        raise NotImplementedError
+
+    def classes(self, ds) -> list[str]:
+        raise NotImplementedError
+
+    def labels(self, inp, classes: list[str]) -> np.ndarray:
+        raise NotImplementedError
+
+    def groups(self, inp) -> np.ndarray:
+        """The group of each sample: what the grouped split keeps on one side (a random split ignores it)."""
+        raise NotImplementedError
+
+    def protocol(self, runs: int, seed: int) -> Protocol:
+        raise NotImplementedError
+
+    def pairs(self, models: list[str], inputs: list[str]) -> list[tuple[str, str]]:
+        """The (model, input) pairs a run compares: every combination unless the study says otherwise."""
+        return [(m, k) for m in models for k in inputs]
+
+    def grid_options(self, inp, keep: np.ndarray) -> dict:
+        """Extra arguments of :func:`.common.run_grid` (a regression target, per-drive scores, open-set runs)."""
+        return {}
+
+    def training_target(self, inp, keep: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """What the models are fitted on: the classes, unless the study regresses a value."""
+        return y
+
+    def dataset_name(self, ds, data) -> str:
+        return ds.name
+
+    def describe_data(self, ds, inp, keep: np.ndarray) -> dict:
+        """What results.json says about the data beyond what every study says."""
+        return {}
+
+    def describe_protocol(self, protocol: Protocol) -> dict:
+        return protocol.to_dict()
+
+    def document_settings(self) -> dict:
+        """Top-level settings of the results document beyond the run options."""
+        return {}
+
+    def model_meta(self, ds, inp) -> dict:
+        """What a saved model needs to rebuild its input and name its classes."""
         raise NotImplementedError
 
     def score(self, model_dir, data) -> dict:
         raise NotImplementedError
 
-    def evaluate(self, data, out, **run_options) -> dict:
+    def predict(self, model_dir, data, out, min_confidence: float | None = None) -> Path:
+        raise NotImplementedError
+
+    def score_lines(self, res: dict) -> list[str]:
+        """``score``'s answer as the CLI prints it."""
+        return [f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} {self.sample_unit}"]
+
+    # -- the pipeline --------------------------------------------------------------------------------------------
+
+    def run(self, data, models=None, inputs=None, options: RunOptions | None = None, **settings) -> dict:
+        """The results document: every (model, input) pair under this study's protocol, on the same splits. The run
+        options come as one value, or as keywords (``runs=5``) beside or instead of it."""
+        opts = run_options(options, settings)
+        models, inputs = self._choices(models, inputs)
+        pairs = self.pairs(models, inputs)
+        check_fit_options(opts.precision, opts.device, opts.calibration)
+        proto = self.protocol(opts.runs, opts.seed)
+        kinds = list(dict.fromkeys(k for _, k in pairs))
+        with Timer() as timer, Runner(opts.jobs, opts.scheduler) as runner:
+            ds = self.load(data)
+            classes = self.classes(ds)
+            with progress_bar(opts.show_progress) as bar:
+                task = bar.add_task("computing inputs", total=len(kinds))
+                built = {}
+                for kind in kinds:
+                    built[kind] = self.build(ds, kind)
+                    bar.advance(task)
+                first = built[kinds[0]]
+                keep = subsample(len(first.X), self.max_samples, opts.seed)
+                y = self.labels(first, classes)[keep]
+                present = np.unique(y)
+                if len(present) < 2:
+                    raise DeepterraError(
+                        f"{ds.source}: only class {classes[present[0]]} present; expected at least two"
+                    )
+                groups = self.groups(first)[keep]
+                X = {k: b.X[keep] for k, b in built.items()}
+                warn_svm_cost(pairs, X, y, proto.splits(y, groups), calibration=opts.calibration)
+                results = run_grid(
+                    pairs,
+                    X,
+                    y,
+                    groups,
+                    proto,
+                    len(classes),
+                    bar,
+                    opts,
+                    model_params=self.model_params,
+                    runner=runner,
+                    **self.grid_options(first, keep),
+                )
+        counts = np.bincount(y, minlength=len(classes))
+        dataset = {
+            "name": self.dataset_name(ds, data),
+            "source": ds.source,
+            "n_samples": int(len(y)),
+            "n_groups": int(len(np.unique(groups))),
+            "classes": list(classes),
+            "class_counts": {c: int(n) for c, n in zip(classes, counts)},
+            "baseline": {
+                "majority_class": classes[int(counts.argmax())],
+                "accuracy": float(counts.max() / counts.sum()),
+            },
+            **self.describe_data(ds, first, keep),
+        }
+        return study_document(
+            self.name,
+            dataset,
+            {**self.describe_protocol(proto), "max_samples": self.max_samples},
+            {k: b.describe() for k, b in built.items()},
+            results,
+            timer.seconds,
+            **self.document_settings(),
+            epochs=opts.epochs,
+            device=opts.device,
+            precision=opts.precision,
+            calibration=opts.calibration,
+        )
+
+    def evaluate(self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings) -> dict:
         """Claim ``out`` (writable, no other run on it), run, then write results.json and the figures."""
         with claim(Path(out)):
-            doc = self.run(data, **run_options)
+            doc = self.run(data, models, inputs, options, **settings)
             write_study(doc, Path(out))
         return doc
+
+    def fit(self, data, out, model: str, input: str, options: RunOptions | None = None, **settings) -> Path:
+        """Train one model on every sample this study uses and save it with what rebuilds its input."""
+        opts = run_options(options, settings)
+        self._choices([model], [input])
+        check_fit_options(opts.precision, opts.device, opts.calibration)
+        ds = self.load(data)
+        classes = self.classes(ds)
+        inp = self.build(ds, input)
+        keep = subsample(len(inp.X), self.max_samples, opts.seed)
+        y = self.labels(inp, classes)[keep]
+        params = {**self.model_params.get(model, {}), **self.model_params.get((model, input), {})}
+        est = make_factory(model, len(classes), opts.seed, opts, task=self.task, **params)(0)
+        target = self.training_target(inp, keep, y)
+        # a net's inner validation split stays leak-free: grouped as the protocol groups
+        fit_with_progress(
+            est, inp.X[keep], target, f"fitting {model} on {input}", opts.show_progress, groups=self.groups(inp)[keep]
+        )
+        meta = {
+            "study": self.name,
+            "input": input,
+            **self.model_meta(ds, inp),
+            "trained_on": {
+                "source": ds.source,
+                "n_samples": int(len(keep)),
+                "class_counts": {c: int((y == i).sum()) for i, c in enumerate(classes)},
+            },
+        }
+        save_model(est, Path(out), meta)
+        return Path(out)
+
+    @classmethod
+    def class_names(cls, meta: dict) -> list[str]:
+        """The class names a saved model's meta holds (none: a regressor's)."""
+        return list(meta.get("classes", ()))
 
     def load_model(self, model_dir, threads: int | None = None) -> tuple[object, dict]:
         """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it."""
@@ -94,11 +296,17 @@ class Study:
         """The models and inputs asked for (the study's defaults when none), each one the study runs."""
         models = list(self.default_models if models is None else models)
         inputs = list(self.default_inputs if inputs is None else inputs)
-        check_names("--models", models, self.models)
-        check_names("--inputs", inputs, self.inputs)
+        check_names("models", models, self.models)
+        check_names("inputs", inputs, self.inputs)
         return models, inputs
 
-    # -- the report ------------------------------------------------------------------------------------------
+    # -- reproduce and the report ----------------------------------------------------------------------------------
+
+    @classmethod
+    def sections(cls, profile: Profile, data: Path | None, out: Path) -> list[Section]:
+        """This study's runs in ``deepterra reproduce`` under ``profile``: on the public data sets under ``data``,
+        or, without, on an embedded default it may prepare under ``out``; none by default."""
+        return []
 
     def caption(self, doc: dict) -> str:
         """One paragraph saying what a "beyond the paper" run of this study compared, on what data."""
@@ -107,7 +315,8 @@ class Study:
     def report_figures(self, doc: dict, paths: dict[str, Path]) -> list[tuple[str, Path]]:
         """(caption, figure) of this study's "beyond the paper" section, from its figures by file name:
         accuracy, then reliability and selective prediction."""
-        where = f"{doc['dataset']['name']}, grouped by {doc['protocol']['group']}"
+        group = doc["protocol"].get("group")
+        where = doc["dataset"]["name"] + (f", grouped by {group}" if group else "")
         figs = [(f"{self.title} — {where}", paths["accuracy.png"])]
         if "reliability.png" in paths:
             figs.append(
@@ -126,6 +335,8 @@ class Study:
         return figs
 
     def best_confusion(self, doc: dict, paths: dict[str, Path]) -> tuple[str, Path]:
+        from ..report.figures import best_result
+
         best = best_result(doc["results"])
         return (
             f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — {doc['dataset']['name']}",
@@ -142,13 +353,15 @@ def load_study_model(model_dir, study: str, kind: str, threads: int | None = Non
     return est, meta
 
 
-def check_names(option: str, names: list[str], allowed: tuple[str, ...]) -> None:
+def check_names(parameter: str, names: list[str], allowed: tuple[str, ...]) -> None:
     """Every name must be one the study runs (a 2-D image CNN cannot read signal logs), and one at least."""
     unknown = [n for n in names if n not in allowed]
     if unknown:
-        raise DeepterraError(f"{option}: unknown {', '.join(unknown)}; expected one of {', '.join(allowed)}")
+        raise DeepterraError(
+            f"{parameter}: unknown {', '.join(unknown)}; expected one of {', '.join(allowed)}", parameter=parameter
+        )
     if not names:
-        raise DeepterraError(f"{option}: expected at least one")
+        raise DeepterraError(f"{parameter}: expected at least one", parameter=parameter)
 
 
 STUDIES: dict[str, type[Study]] = {}
@@ -159,10 +372,20 @@ def register_study(cls: type[Study]) -> type[Study]:
     return cls
 
 
+def load_studies() -> dict[str, type[Study]]:
+    """The registry with the built-in studies in it, in the order the report shows them (a study registered
+    elsewhere follows them)."""
+    from . import proprio, slip, terrain, terrain_map  # noqa: F401  (each module registers its study)
+
+    order = ("slip", "terrain", "proprio", "terrain-map")
+    for name in sorted(STUDIES, key=lambda n: order.index(n) if n in order else len(order)):
+        STUDIES[name] = STUDIES.pop(name)
+    return STUDIES
+
+
 def get_study(name: str, **config) -> Study:
     """A registered study, configured."""
-    from . import proprio, slip, terrain  # noqa: F401  (each module registers its study)
-
-    if name not in STUDIES:
-        raise DeepterraError(f"unknown study {name!r}; expected one of {', '.join(STUDIES)}")
-    return STUDIES[name](**config)
+    studies = load_studies()
+    if name not in studies:
+        raise DeepterraError(f"unknown study {name!r}; expected one of {', '.join(studies)}")
+    return studies[name](**config)

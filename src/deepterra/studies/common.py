@@ -17,7 +17,7 @@ from ..models.compute import resolve_precision
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
 from ..provenance import environment
-from ..report.figures import study_figures
+from .options import RunOptions
 
 
 def check_fit_options(precision: str, device: str, calibration: str) -> None:
@@ -27,25 +27,18 @@ def check_fit_options(precision: str, device: str, calibration: str) -> None:
 
 
 def make_factory(
-    name: str,
-    n_classes: int,
-    seed: int,
-    epochs: int | None,
-    device: str = "cpu",
-    task: str = "classify",
-    precision: str = "fp32",
-    calibration: str = "none",
-    **params,
+    name: str, n_classes: int, seed: int, options: RunOptions | None = None, task: str = "classify", **params
 ):
-    """Run i gets seed + i; nets get the epoch count, device and training precision when given; classifiers
-    calibrate their probabilities as ``calibration`` says (:mod:`deepterra.models.calibration`)."""
+    """Run i gets seed + i; nets get the run options' epoch count (when given), device and training precision;
+    classifiers calibrate their probabilities as the options say (:mod:`deepterra.models.calibration`)."""
+    opts = options or RunOptions()
     takes = create(name).get_params()
     extra = dict(params, task=task)
-    if epochs is not None and "epochs" in takes:
-        extra["epochs"] = epochs
+    if opts.epochs is not None and "epochs" in takes:
+        extra["epochs"] = opts.epochs
     if "device" in takes:
-        extra["device"], extra["precision"] = device, precision
-    return partial(_calibrated_model, name, check_method(calibration), n_classes, seed, extra)
+        extra["device"], extra["precision"] = opts.device, opts.precision
+    return partial(_calibrated_model, name, check_method(opts.calibration), n_classes, seed, extra)
 
 
 def _calibrated_model(name: str, calibration: str, n_classes: int, seed: int, params: dict, run: int):
@@ -67,23 +60,20 @@ def run_grid(
     protocol: Protocol,
     n_classes: int,
     bar,
-    epochs: int | None,
-    device: str = "cpu",
+    options: RunOptions | None = None,
+    *,
     model_params: dict | None = None,
-    store=None,
+    runner: Runner = SERIAL,
     target: np.ndarray | None = None,
     classify=None,
     with_open_set: bool = False,
-    precision: str = "fp32",
-    runner: Runner = SERIAL,
     drives=None,
-    calibration: str = "none",
 ) -> list[dict]:
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`);
     ``drives`` each run's per-drive scores (:class:`deepterra.evaluation.drives.DriveScores`)."""
-    model_params = model_params or {}
+    opts, model_params = options or RunOptions(), model_params or {}
     splits = protocol.splits(y, groups)
     n_runs = len(splits)
     task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
@@ -104,15 +94,7 @@ def run_grid(
             else {**EVALUATION_PARAMS.get(name, {}), **model_params.get(name, {}), **model_params.get((name, kind), {})}
         )
         factory = make_factory(
-            name,
-            n_classes,
-            protocol.seed,
-            epochs,
-            device,
-            task="classify" if target is None else "regress",
-            precision=precision,
-            calibration=calibration,
-            **params,
+            name, n_classes, protocol.seed, opts, task="classify" if target is None else "regress", **params
         )
 
         def make(i, name=name, kind=kind, factory=factory, what=protocol.split):
@@ -136,7 +118,7 @@ def run_grid(
             name,
             kind,
             on_run=finished,
-            store=store,
+            store=opts.store,
             target=target,
             classify=classify,
             groups=groups,
@@ -145,10 +127,10 @@ def run_grid(
         )
         ev.extra["n_test"] = [int(len(te)) for _, te in splits]
         net = create(name)
-        if hasattr(net, "bf16_pays"):  # what --precision gave this net (auto: bf16 only where it pays)
-            ev.extra["precision"] = resolve_precision(precision, device, net.bf16_pays)
+        if hasattr(net, "bf16_pays"):  # what the precision option gave this net (auto: bf16 only where it pays)
+            ev.extra["precision"] = resolve_precision(opts.precision, opts.device, net.bf16_pays)
         if target is None:
-            ev.extra["calibration"] = calibration
+            ev.extra["calibration"] = opts.calibration
         if params:
             ev.extra["settings"] = params  # what this pair ran with beyond the model's defaults
         if held_out:
@@ -185,7 +167,7 @@ def warn_svm_cost(
     inputs: dict[str, np.ndarray],
     y: np.ndarray,
     splits,
-    option: str = "--max-samples",
+    bound: str = "max_samples",
     calibration: str = "none",
 ) -> float | None:
     """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
@@ -223,7 +205,8 @@ def warn_svm_cost(
         DeepterraWarning(
             f"the RBF SVM fits on up to {n_train:,} samples a run: about {minutes:.0f} min for its {len(svm)} input(s) x "
             f"{len(splits)} runs (timed on {SVM_PROBE:,}: fits scaled with the square, answers with the training side); "
-            f"{option} bounds it"
+            f"{bound} bounds it",
+            parameter=bound,
         )
     )
     return minutes
@@ -278,6 +261,8 @@ def study_document(
 
 def write_study(study: dict, out: Path) -> Path:
     """results.json and figures, staged and moved into ``out`` only once all are written."""
+    from ..report.figures import study_figures  # matplotlib: only where figures are drawn
+
     with staged_dir(out) as stage:
         study_figures(study, stage)
         write_json_atomic(stage / "results.json", study)

@@ -15,21 +15,22 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 
 from ..data.signals import SignalDataset
-from ..data.sources import load_terrain_dataset
-from ..data.tabular import LogMapping
 from ..data.timebase import RATE_TOLERANCE, Span, common_rate
 from ..errors import DeepterraError
 from ..evaluation.drives import DriveScores, smooth_proba
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
-from ..paths import atomic_open
-from .base import register_study
+from ..paths import atomic_open, sha256_file
+from .base import Section, register_study
 from .common import answers, score_classes
-from .signal_logs import SignalLogStudy
+from .options import EVALUATE, PREDICT, SCORE, Opt
+from .profiles import Profile
+from .signal_logs import LogMappingOption, SignalLogStudy
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -40,6 +41,10 @@ PARTITION = 5.0  # s, BorealTC's partitions
 PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 #: The project's settings for its models on this task (spectral band energies matter for terrain).
 MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
+#: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM, and the answer
+#: smoothed along each drive over this span.
+REPORT_MODELS = ("svm", "mcs_cnn", "gbm")
+REPORT_SMOOTH = "5s"
 
 
 def smoothing_span(smooth: str | float | Span | None) -> Span | None:
@@ -86,31 +91,64 @@ class ProprioStudy(SignalLogStudy):
     "random" (windows at random) or "borealtc" (the published protocol)."""
 
     name, kind = "proprio", "terrain-from-proprioception"
+    summary = "Terrain classification from proprioception: IMU, motor current, wheel odometry, from any robot's logs."
     models, inputs = MODELS, INPUTS
     default_models, default_inputs = ("svm", "mcs_cnn", "gbm"), ("proprio",)
+    about_models = "svm, mlp, dnn, cnn1d: the paper's; mcs_cnn: BorealTC's spectrogram CNN; gbm, tcn: the project's"
+    about_inputs = "proprio: every channel and derived ones; signals: the measured channels"
+    default_fit = ("gbm", "proprio")
+    data_help = (
+        "'borealtc' (under $DEEPTERRA_DATA), a folder per terrain (<terrain>/<run>.csv|.parquet|.mcap, the "
+        "folder name the label), logs with a label column ([log] terrain = ...), or BorealTC's layout "
+        "(<TERRAIN>/imu_NN.csv + pro_NN.csv)"
+    )
+    sample_unit = "windows"
+    predict_columns = "CSV: experiment, time, terrain_true, terrain, p_<class>…"
+    command_help = {
+        "evaluate": "Compare models under a protocol; writes OUT/results.json and figures.",
+        "fit": "Train one model on every window and save it with its channels, terrain classes and sample rate.",
+        "score": "Window accuracy and confusion matrix of a saved model on labelled logs.",
+        "predict": "Terrain and class probabilities per window (terrain labels optional).",
+    }
     title = "Terrain from proprioception"
     model_params = MODEL_PARAMS
 
     def __init__(
         self,
-        protocol: str = "experiment",
-        window: int | str | Span = 170,
-        stride: int | str | Span = 10,
-        max_samples: int | None = None,
-        mapping: LogMapping | None = None,
-        smooth: str | Span | None = None,
+        protocol: Annotated[
+            str,
+            Opt(
+                "experiment (ten hold-out runs, whole experiments on one side: leak-free), random (windows at random) "
+                "or borealtc (the published protocol: 5 s partitions in 5 stratified folds)",
+                (EVALUATE,),
+            ),
+        ] = "experiment",
+        window: Annotated[int | str | Span, Opt("window length: samples (170) or seconds (1.7s)")] = 170,
+        stride: Annotated[int | str | Span, Opt("between window ends: samples (10) or seconds (0.1s)")] = 10,
+        max_samples: Annotated[int | None, Opt("random subset of windows; 0 = all", (EVALUATE,))] = None,
+        mapping: LogMappingOption = None,
+        smooth: Annotated[
+            str | Span | None,
+            Opt(
+                "also the answer smoothed along each drive: the mean of its window probabilities since at most this "
+                "long ago (5s), reported as its own row",
+                (EVALUATE, SCORE, PREDICT),
+            ),
+        ] = None,
         rate_hz: float | None = None,
     ):
         if protocol not in PROTOCOLS:
-            raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+            raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
         self.window_span, self.stride_span = Span.parse(window, "window"), Span.parse(stride, "stride")
         self.smooth = smoothing_span(smooth)
-        self.protocol_name, self.max_samples, self.mapping = protocol, max_samples, mapping
+        self.protocol_name, self.max_samples, self.mapping = protocol, max_samples or None, mapping
         self.rate_hz = rate_hz  # a saved model's: new data must be on the same clock
 
     def load(self, data, everything: bool = False) -> SignalDataset:
         """``"borealtc"`` (under the data root), a folder per terrain, a folder in the BorealTC layout, or logs with
         a label column (see :func:`deepterra.data.sources.load_terrain_dataset`)."""
+        from ..data.sources import load_terrain_dataset  # the loaders (pandas): once there is data to read
+
         return load_terrain_dataset(data, self.mapping, require_label=not everything)
 
     def spans(self, ds) -> tuple[int, int, float]:
@@ -178,7 +216,7 @@ class ProprioStudy(SignalLogStudy):
             "group": {"experiment": "experiment", "random": None, "borealtc": "5 s partition"}[self.protocol_name],
         }
 
-    def run_options(self, inp, keep) -> dict:
+    def grid_options(self, inp, keep) -> dict:
         return {
             "drives": DriveScores(
                 inp.runs[keep], inp.time[keep], self.smooth.value if self.smooth is not None else None
@@ -188,6 +226,7 @@ class ProprioStudy(SignalLogStudy):
     def describe_data(self, ds, inp, keep) -> dict:
         window, stride, rate = self.spans(ds)
         d = {
+            **super().describe_data(ds, inp, keep),
             "n_experiments": len(ds.runs),
             "window_samples": window,
             "stride_samples": stride,
@@ -206,7 +245,13 @@ class ProprioStudy(SignalLogStudy):
 
     def model_meta(self, ds, inp) -> dict:
         window, stride, rate = self.spans(ds)
-        return {"classes": self.classes(ds), "window": window, "stride": stride, "rate_hz": rate}
+        return {
+            **super().model_meta(ds, inp),
+            "classes": self.classes(ds),
+            "window": window,
+            "stride": stride,
+            "rate_hz": rate,
+        }
 
     def for_model(self, meta) -> ProprioStudy:
         return ProprioStudy(
@@ -270,6 +315,34 @@ class ProprioStudy(SignalLogStudy):
                     ]
                 )
         return out
+
+    def score_lines(self, res) -> list[str]:
+        smoothed = res.get("smoothed")
+        tail = (
+            [f"smoothed over {smoothed['seconds']:g} s: accuracy {100 * smoothed['accuracy']:.1f} %"]
+            if smoothed
+            else []
+        )
+        return [*super().score_lines(res), *tail]
+
+    @classmethod
+    def sections(cls, profile: Profile, data: Path | None, out: Path) -> list[Section]:
+        """Beyond the paper, where the data folder holds BorealTC: the paper's SVM, BorealTC's CNN and the project's
+        GBM, split by experiment, with the answer smoothed along each drive over 5 s."""
+        if data is None or not (Path(data) / "borealtc").exists():
+            return []
+        boreal = Path(data) / "borealtc"
+        return [
+            Section(
+                "proprio",
+                data=boreal,
+                models=REPORT_MODELS,
+                inputs=None,
+                runs=profile.proprio_runs,
+                config={"max_samples": profile.proprio_max_samples, "smooth": REPORT_SMOOTH},
+                provenance={"borealtc": {"source": str(boreal), "sha256": sha256_file(boreal / "manifest.csv")}},
+            )
+        ]
 
     def caption(self, doc) -> str:
         ds, pr = doc["dataset"], doc["protocol"]

@@ -15,24 +15,27 @@ from __future__ import annotations
 import copy
 import csv
 import functools
+import hashlib
 import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 
+from .. import __version__
 from ..data.signals import SignalDataset, SlipClasses
-from ..data.sources import load_signal_dataset
-from ..data.tabular import LogMapping
 from ..data.timebase import Span, common_rate
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
-from ..paths import atomic_open
-from .base import register_study
+from ..paths import atomic_open, sha256_file
+from .base import PAPER_CALIBRATION, PAPER_SPLITS, Section, register_study
 from .common import answers, score_classes
-from .signal_logs import SignalLogStudy
+from .options import EVALUATE, FIT, Opt
+from .profiles import Profile
+from .signal_logs import LogMappingOption, SignalLogStudy
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -115,6 +118,7 @@ SIMULATED = "sim"  # the embedded default: the simulated single-wheel testbed, t
 @functools.cache
 def _simulated() -> SignalDataset:
     """The embedded default, simulated once a process (``reproduce`` loads it for three sections)."""
+    from ..data.sources import load_signal_dataset
     from ..sim.presets import SOILS, WHEELS
     from ..sim.testbed import simulate
 
@@ -138,37 +142,89 @@ class SlipStudy(SignalLogStudy):
     ``group`` (run, session or terrain) under ``split`` (grouped, random, leave-one-out)."""
 
     name, kind = "slip", "slip"
+    summary = "Wheel-slip classification (low <= 30 % < moderate <= 60 % < high) from torque/current and IMU logs."
     models, inputs = MODELS + ("mlp30", "mlp15x15"), INPUTS
     default_models, default_inputs = PAPER_MODELS, ("filtered", "raw")
+    about_models = "svm, mlp, dnn, cnn1d: the paper's; gbm, tcn: the project's; mlp30, mlp15x15: the terrain MLPs"
+    about_inputs = (
+        "filtered: the paper's 4 features; raw: its 4 raw signals; window: the last W samples of them; proprio: the "
+        "last W samples of every proprioceptive channel and derived ones; signals: of the measured channels only"
+    )
+    default_fit = ("svm", "filtered")
+    data_help = (
+        "A data set name ('sim': the simulated single-wheel testbed; 'drive' or 'drive-current': the DRIVE "
+        "field logs under $DEEPTERRA_DATA), a DRIVE folder, or a CSV/Parquet log file or folder of them"
+    )
+    predict_columns = "CSV file: run, time, slip_true, class_true, class, p_<class>… (or slip, for a regressor)"
+    command_help = {
+        "evaluate": "Compare models and inputs under the paper's protocol; writes OUT/results.json and PNG figures.",
+        "fit": "Train one model on all labelled samples and save it with its preprocessing and class thresholds.",
+        "score": "Accuracy and confusion matrix of a saved model on labelled data.",
+        "predict": "Per-sample slip class and class probabilities.",
+    }
     paper_title = "Slip accuracy, filtered vs raw"
+    paper_confusions = (("svm", "filtered"), ("cnn1d", "raw"))
+    paper_curve = ("cnn1d", "raw")
     title = "Slip: paper inputs vs proprio, every model"
 
     def __init__(
         self,
-        settings: SlipSettings = SlipSettings(),
-        mapping: LogMapping | None = None,
-        target: str = "class",
-        split: str = "grouped",
-        group: str = "run",
-        max_samples: int | None = 15000,
-        label: str = "sample",
+        thresholds: Annotated[tuple[float, ...], Opt("slip class boundaries as fractions")] = (0.3, 0.6),
+        n_w: Annotated[int, Opt("samples in the sliding-variance window N_w (filtered input)")] = 10,
+        window: Annotated[
+            int | str,
+            Opt(
+                "history W of the 'window' and 'proprio' inputs: samples (32) or seconds (1.6s, at the logs' one rate)"
+            ),
+        ] = 32,
+        mapping: LogMappingOption = None,
+        target: Annotated[str, Opt("class (slip classes) or slip (regression of the slip fraction)")] = "class",
+        split: Annotated[
+            str,
+            Opt(
+                "grouped (leak-free, default), random (the paper's), or leave-one-out (each group held out in turn, "
+                "e.g. with --group terrain)",
+                (EVALUATE,),
+            ),
+        ] = "grouped",
+        group: Annotated[
+            str,
+            Opt("grouping unit of the grouped split: run, session (headline for field logs) or terrain", (EVALUATE,)),
+        ] = "run",
+        max_samples: Annotated[
+            int | None,
+            Opt("random subset of labelled samples (the paper had 15,000); 0 = all", defaults={FIT: 0}),
+        ] = 15000,
+        label: Annotated[
+            str,
+            Opt(
+                "what labels a sample: sample (its own slip), step (the median slip of its steady command step: a "
+                "DRIVE calib step, a log's run, or a stretch of constant commanded speed) or window (the median slip "
+                "of its input window)"
+            ),
+        ] = "sample",
     ):
         if group not in GROUPS:
-            raise DeepterraError(f"--group {group!r}: expected one of {', '.join(GROUPS)}")
+            raise DeepterraError(f"group {group!r}: expected one of {', '.join(GROUPS)}", parameter="group")
         if target not in TARGETS:
-            raise DeepterraError(f"--target {target!r}: expected class (slip classes) or slip (regression)")
+            raise DeepterraError(
+                f"target {target!r}: expected class (slip classes) or slip (regression)", parameter="target"
+            )
         if label not in LABELS:
-            raise DeepterraError(f"--label {label!r}: expected one of {', '.join(LABELS)}")
-        self.settings, self.mapping, self.target, self.split, self.group = settings, mapping, target, split, group
+            raise DeepterraError(f"label {label!r}: expected one of {', '.join(LABELS)}", parameter="label")
+        self.settings = SlipSettings(tuple(thresholds), n_w, window)
+        self.mapping, self.target, self.split, self.group = mapping, target, split, group
         self.label = label
-        self.max_samples = max_samples
-        self.slip_classes = settings.classes
+        self.max_samples = max_samples or None
+        self.slip_classes = self.settings.classes
         self.task = "regress" if target == "slip" else "classify"
 
     def load(self, data, everything: bool = False) -> SignalDataset:
         """A data set by name or path; ``"sim"`` simulates the single-wheel testbed with its defaults."""
         if str(data) == SIMULATED:
             return copy.deepcopy(_simulated())
+        from ..data.sources import load_signal_dataset  # the loaders (pandas): once there is data to read
+
         return load_signal_dataset(data, self.mapping, require_slip=not everything)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
@@ -204,7 +260,7 @@ class SlipStudy(SignalLogStudy):
     def describe_protocol(self, protocol) -> dict:
         return {**protocol.to_dict(), "group": self.group if self.split != "random" else None}
 
-    def run_options(self, inp, keep) -> dict:
+    def grid_options(self, inp, keep) -> dict:
         return {"target": inp.slip[keep] if self.target == "slip" else None, "classify": self.slip_classes.classify}
 
     def training_target(self, inp, keep, y) -> np.ndarray:
@@ -213,6 +269,7 @@ class SlipStudy(SignalLogStudy):
     def describe_data(self, ds, inp, keep) -> dict:
         classes = self.slip_classes
         d = {
+            **super().describe_data(ds, inp, keep),
             "n_labelled_total": int(len(inp.slip)),
             "thresholds": list(classes.thresholds),
             "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
@@ -233,6 +290,7 @@ class SlipStudy(SignalLogStudy):
 
     def model_meta(self, ds, inp) -> dict:
         return {
+            **super().model_meta(ds, inp),
             "target": self.target,
             "label": self.label,
             "classes": self.slip_classes.to_dict(),
@@ -241,9 +299,14 @@ class SlipStudy(SignalLogStudy):
             "signals": inp.signals,
         }
 
+    @classmethod
+    def class_names(cls, meta) -> list[str]:
+        return list((meta.get("classes") or {}).get("names", ()))  # saved with the thresholds that define them
+
     def for_model(self, meta) -> SlipStudy:
-        settings = SlipSettings(tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"])
-        return SlipStudy(settings, self.mapping, meta.get("target", "class"))
+        return SlipStudy(
+            tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"], self.mapping, meta.get("target", "class")
+        )
 
     def _predict(self, est, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """Classes, probabilities (classifiers) and slip values (regressors)."""
@@ -293,6 +356,51 @@ class SlipStudy(SignalLogStudy):
                     ]
                 )
         return out
+
+    def score_lines(self, res) -> list[str]:
+        head = f"accuracy {100 * res['accuracy']:.1f} % on {res['n']} samples; classes {', '.join(res['classes'])}"
+        return [head, *(f"  {name:>10}: {row}" for name, row in zip(res["classes"], res["confusion"]))]
+
+    @classmethod
+    def sections(cls, profile: Profile, data: Path | None, out: Path) -> list[Section]:
+        """The paper's comparison on DRIVE (or the simulated testbed), split by run under both splits, as the paper
+        ran it (uncalibrated); beyond it, every model on the paper's inputs and proprio, split by session."""
+        if data is None:
+            drive = SIMULATED
+            where = {  # the testbed is this version's code: its version names what it simulates
+                "single-wheel-sim": {
+                    "source": "deepterra data simulate single-wheel (mars-drift, msl, 10 runs, seed 0)",
+                    "sha256": hashlib.sha256(__version__.encode()).hexdigest(),
+                }
+            }
+        else:
+            drive = Path(data) / "drive"
+            if not drive.exists():
+                raise DeepterraError(
+                    f"{data}: missing drive/ (expected the layout of the public data folder; see README)"
+                )
+            where = {"drive": {"source": str(drive), "sha256": sha256_file(drive / "manifest.csv")}}
+        common = dict(data=drive, runs=profile.slip_runs, epochs=profile.slip_epochs, provenance=where)
+        paper = [
+            Section(
+                f"slip-{split}",
+                models=PAPER_MODELS,
+                inputs=("filtered", "raw"),
+                paper=True,
+                config={"split": split, "group": "run", "max_samples": profile.slip_max_samples},
+                calibration=PAPER_CALIBRATION,
+                **common,
+            )
+            for split in PAPER_SPLITS
+        ]
+        beyond = Section(
+            "slip-beyond",
+            models=MODELS,
+            inputs=("filtered", "raw", "proprio"),
+            config={"split": "grouped", "group": "session", "max_samples": profile.slip_max_samples},
+            **common,
+        )
+        return [*paper, beyond]
 
     def caption(self, doc) -> str:
         ds, pr = doc["dataset"], doc["protocol"]

@@ -8,22 +8,25 @@ Python API behind ``deepterra terrain …``; the same protocol, registry and rep
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 
-from ..data.images import IMAGE_SUFFIXES, BadImage, ImageDataset, load_image_folder, read_image, square_resize
 from ..errors import DeepterraError
 from ..evaluation.novelty import unknown_score
 from ..evaluation.protocol import Protocol
-from ..evaluation.runner import Runner
 from ..features.images import INPUTS, image_inputs, input_params
-from ..models.calibration import DEFAULT as CALIBRATION
-from ..models.persist import save_model
-from ..progress import progress_bar
+from ..paths import sha256_file, staged_dir
 from . import terrain_map
-from .base import Study, check_names, register_study
-from .common import Timer, check_fit_options, fit_with_progress, make_factory, run_grid, score_classes, study_document
+from .base import PAPER_CALIBRATION, PAPER_SPLITS, Section, Study, check_names, register_study
+from .common import score_classes
+from .options import EVALUATE, FIT, SCORE, Opt, RunOptions
+from .profiles import Profile
+
+if TYPE_CHECKING:
+    from ..data.images import ImageDataset
 
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
 MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0")
@@ -62,33 +65,128 @@ SIZE = 128
 UNKNOWN = "unknown"
 
 
+def textures_folder(out: Path, patch: int = 96) -> Path:
+    """The embedded terrain default: scikit-image's grass, gravel and brick photos cut into patches."""
+    from PIL import Image
+    from skimage import data as skdata
+
+    folder = Path(out)
+    if (folder / "manifest.csv").exists():
+        return folder
+    rows = ["file,class,source,crop_box,group"]
+    with staged_dir(folder) as stage:
+        for name in ("brick", "grass", "gravel"):
+            img = getattr(skdata, name)()
+            (stage / name).mkdir()
+            n = img.shape[0] // patch
+            for r in range(n):
+                for c in range(n):
+                    box = (c * patch, r * patch, (c + 1) * patch, (r + 1) * patch)
+                    stem = f"{name}_{r}_{c}"
+                    Image.fromarray(img[box[1] : box[3], box[0] : box[2]]).save(stage / name / f"{stem}.png")
+                    rows.append(f"{name}/{stem}.png,{name},skimage.data.{name},{' '.join(map(str, box))},{stem}")
+        (stage / "manifest.csv").write_text("\n".join(rows) + "\n")
+    return folder
+
+
+@dataclass
+class ImageInputs:
+    """One input over every image of a set (one row an image), with the class and source image of each."""
+
+    X: np.ndarray
+    labels: np.ndarray
+    sources: np.ndarray
+    params: dict
+
+    def describe(self) -> dict:
+        return self.params
+
+
 @register_study
 class TerrainStudy(Study):
     """The class folder of each image, split by source image (``split="grouped"``) or at random (the paper's)."""
 
     name, kind = "terrain", "terrain"
+    summary = (
+        "Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
+        "pixels, its classical learners on a texture descriptor and on a frozen ImageNet embedding, deepterra's own "
+        "net (dtnet) and an ImageNet-pretrained EfficientNet-Lite0 fine-tuned (lite0)."
+    )
     models, inputs = MODELS, INPUTS
     default_models, default_inputs = MODELS, INPUTS
+    about_models = (
+        "svm, mlp30, mlp15x15, dnn, cnn1, cnn2: the paper's; dtnet: deepterra's; logreg: a linear probe; lite0: the "
+        "ImageNet EfficientNet-Lite0 fine-tuned; fit also trains dtseg (whole-frame terrain maps)"
+    )
+    about_inputs = "embed: the frozen ImageNet Lite0's pooled features"
+    default_fit = ("svm", "hog")
+    #: ``fit`` also trains the terrain mapper (:mod:`.terrain_map`) on a folder in the AI4Mars layout.
+    fit_models = (*MODELS, terrain_map.MODEL)
+    data_help = "a folder with one sub-folder of images per class (e.g. built by 'deepterra data build terrain11')"
+    sample_unit = "images"
+    commands = ("evaluate", "fit", "score")  # predict and map: deepterra.cli.terrain (images in, rows out)
+    command_help = {
+        "evaluate": (
+            "Compare models on HOG, raw pixels, texture and the pretrained embedding under the paper's protocol; "
+            "writes OUT/results.json and figures."
+        ),
+        "fit": (
+            "Train one model on every image of the folder and save it (no pickle); dtseg (whole-frame terrain maps) "
+            "trains on a folder in the AI4Mars layout (manifest.csv, images, masks), on the manifest's train rows."
+        ),
+        "score": "Accuracy and confusion matrix of a saved model on a labelled folder.",
+    }
+    input_builder = (
+        "deepterra.features.images.image_inputs(images, meta['input'], meta['raw_size']) on images read by "
+        "deepterra.data.images.read_image(path, meta['color']) and square_resize(image, meta['image_size'])"
+    )
     paper_title = "Terrain accuracy, HOG vs raw"
+    paper_confusions = (("dnn", "hog"), ("cnn1", "raw"), ("dnn", "raw"), ("cnn2", "raw"))
+    paper_curve = ("cnn1", "raw")
     title = "Terrain from images: the paper's models vs texture and dtnet"
 
     def __init__(
         self,
-        split: str = "grouped",
-        color: str = "gray",
-        raw_size: int | None = None,
-        skip_bad: bool = False,
-        all_pairs: bool = False,
-        batch_size: int | None = None,
-        open_set: bool = False,
+        split: Annotated[
+            str, Opt("grouped (by source image, default) or random (the paper's)", (EVALUATE,))
+        ] = "grouped",
+        color: Annotated[str, Opt("gray (the paper's) or rgb")] = "gray",
+        raw_size: Annotated[int | None, Opt("downsample raw pixels to N x N (a CPU reduction; default 128)")] = None,
+        skip_bad: Annotated[
+            bool, Opt("skip unreadable or tiny images, reporting the count", (EVALUATE, FIT, SCORE))
+        ] = False,
+        all_pairs: Annotated[
+            bool,
+            Opt(
+                "every model on every input (default: the paper's pairs, the classical learners on texture, svm and "
+                "logreg on embed, dtnet and lite0 on raw)",
+                (EVALUATE,),
+            ),
+        ] = False,
+        batch_size: Annotated[
+            int | None, Opt("batch of the nets (default: the paper's 100; dtnet's 64; lite0's 32)")
+        ] = None,
+        open_set: Annotated[
+            bool,
+            Opt(
+                "also run leave-one-class-out fits and report how well the unknown score (1 - top probability) finds "
+                "the left-out terrain (AUROC), and for feature inputs the distance to the nearest known training "
+                "images",
+                (EVALUATE,),
+            ),
+        ] = False,
         name: str | None = None,
-        encoder: str = "dtnet",
+        encoder: Annotated[
+            str, Opt("dtseg's encoder: dtnet (from scratch) or lite0 (ImageNet-pretrained)", (FIT,))
+        ] = "dtnet",
     ):
         self.split, self.color, self.raw_size, self.skip_bad, self.encoder = split, color, raw_size, skip_bad, encoder
         self.all_pairs, self.batch_size, self.open_set, self.data_name = all_pairs, batch_size, open_set, name
 
-    def load(self, data, classes: list[str] | None = None) -> ImageDataset:
+    def load(self, data, everything: bool = False, classes: list[str] | None = None) -> ImageDataset:
         """A class-folder image set; without ``classes`` (a model's) it is for training, so it needs two classes."""
+        from ..data.images import load_image_folder  # pandas and scikit-image: once there is data to read
+
         ds = load_image_folder(Path(data), size=SIZE, color=self.color, skip_bad=self.skip_bad, classes=classes)
         if classes is None and len(ds.classes) < 2:
             raise DeepterraError(
@@ -96,150 +194,127 @@ class TerrainStudy(Study):
             )
         return ds
 
-    def pairs(self, models: list[str], inputs: list[str]) -> list[tuple[str, str]]:
-        """Every (model, input), or only the study's combinations (:data:`PAIRS`) among them."""
-        grid = [(m, i) for m in models for i in inputs]
-        return grid if self.all_pairs else [p for p in grid if p in PAIRS]
-
-    def _model_params(self) -> dict:
-        return {**PAIR_PARAMS, **({m: {"batch_size": self.batch_size} for m in NETS} if self.batch_size else {})}
-
-    def run(
-        self,
-        data,
-        models=None,
-        inputs=None,
-        runs: int = 10,
-        seed: int = 0,
-        epochs: int | None = None,
-        device: str = "cpu",
-        show_progress: bool = True,
-        store=None,
-        precision: str = "fp32",
-        jobs: int = 1,
-        scheduler: str | None = None,
-        calibration: str = CALIBRATION,
-    ) -> dict:
-        """The results document (the slip study's schema with ``"study": "terrain"``); with ``open_set`` each
-        result also holds its leave-one-class-out runs (the unknown score's AUROC)."""
-        models, inputs = self._choices(models, inputs)
-        check_fit_options(precision, device, calibration)
-        pairs = self.pairs(models, inputs)
-        if not pairs:
-            raise DeepterraError(
-                "no (model, input) pair to run: the study pairs the MLPs with hog or texture and the "
-                "CNNs and dtnet with raw; pass --all-pairs to run every combination"
-            )
-        protocol = Protocol(runs=runs, split=self.split, seed=seed)
-        with Timer() as timer, Runner(jobs, scheduler) as runner:
-            ds = self.load(data)
-            with progress_bar(show_progress) as bar:
-                task = bar.add_task("computing inputs", total=len(inputs))
-                X = {}
-                for kind in dict.fromkeys(i for _, i in pairs):
-                    X[kind] = image_inputs(ds.images, kind, self.raw_size)
-                    bar.advance(task)
-                results = run_grid(
-                    pairs,
-                    X,
-                    ds.labels,
-                    ds.groups,
-                    protocol,
-                    len(ds.classes),
-                    bar,
-                    epochs,
-                    device,
-                    model_params=self._model_params(),
-                    store=store,
-                    with_open_set=self.open_set,
-                    precision=precision,
-                    runner=runner,
-                    calibration=calibration,
-                )
-        dataset = {
-            "name": self.data_name or Path(data).name,
-            "source": ds.source,
-            "n_samples": int(len(ds.labels)),
-            "n_groups": int(len(set(ds.groups))),
-            "classes": ds.classes,
-            "class_counts": ds.class_counts,
-            "skipped_bad": ds.skipped,
-            "image_size": SIZE,
-            "color": self.color,
-        }
-        protocol_used = {**protocol.to_dict(), "group": "source image" if self.split == "grouped" else None}
-        return study_document(
-            "terrain",
-            dataset,
-            protocol_used,
-            {k: input_params(k, self.raw_size, SIZE) for k in X},
-            results,
-            timer.seconds,
-            epochs=epochs,
-            batch_size=self.batch_size,
-            device=device,
-            precision=precision,
-            calibration=calibration,
+    def build(self, ds: ImageDataset, kind: str, everything: bool = False) -> ImageInputs:
+        return ImageInputs(
+            image_inputs(ds.images, kind, self.raw_size),
+            ds.labels,
+            np.asarray(ds.groups),
+            input_params(kind, self.raw_size, SIZE),
         )
 
-    def fit(
-        self,
-        data,
-        out,
-        model: str,
-        input: str,
-        seed: int = 0,
-        epochs: int | None = None,
-        device: str = "cpu",
-        show_progress: bool = True,
-        precision: str = "fp32",
-        calibration: str = CALIBRATION,
-    ) -> Path:
-        """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
-        in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
-        check_names("--model", [model], (*MODELS, terrain_map.MODEL))
-        check_fit_options(precision, device, calibration)
-        if model == terrain_map.MODEL:
-            return terrain_map.fit(
-                data,
-                out,
-                seed=seed,
-                epochs=epochs,
-                color=self.color,
-                device=device,
-                show_progress=show_progress,
-                batch_size=self.batch_size,
-                precision=precision,
-                encoder=self.encoder,
+    def classes(self, ds) -> list[str]:
+        return list(ds.classes)
+
+    def labels(self, inp, classes) -> np.ndarray:
+        return inp.labels
+
+    def groups(self, inp) -> np.ndarray:
+        return inp.sources
+
+    def protocol(self, runs, seed) -> Protocol:
+        return Protocol(runs=runs, split=self.split, seed=seed)
+
+    def describe_protocol(self, protocol) -> dict:
+        return {**protocol.to_dict(), "group": "source image" if self.split == "grouped" else None}
+
+    def pairs(self, models: list[str], inputs: list[str]) -> list[tuple[str, str]]:
+        """Every (model, input), or only the study's combinations (:data:`PAIRS`) among them."""
+        grid = super().pairs(models, inputs)
+        pairs = grid if self.all_pairs else [p for p in grid if p in PAIRS]
+        if not pairs:
+            raise DeepterraError(
+                "no (model, input) pair to run: the study pairs the MLPs with hog or texture and the CNNs and dtnet "
+                "with raw; set all_pairs to run every combination",
+                parameter="all_pairs",
             )
-        check_names("--input", [input], INPUTS)
-        ds = self.load(data)
-        X = image_inputs(ds.images, input, self.raw_size)
-        params = self._model_params()
-        est = make_factory(
-            model,
-            len(ds.classes),
-            seed,
-            epochs,
-            device,
-            precision=precision,
-            calibration=calibration,
-            **params.get(model, {}),
-            **params.get((model, input), {}),
-        )(0)
-        fit_with_progress(est, X, ds.labels, f"fitting {model} on {input}", show_progress, groups=ds.groups)
-        meta = {
-            "study": "terrain",
-            "input": input,
-            "classes": ds.classes,
+        return pairs
+
+    @property
+    def model_params(self) -> dict:
+        return {**PAIR_PARAMS, **({m: {"batch_size": self.batch_size} for m in NETS} if self.batch_size else {})}
+
+    def grid_options(self, inp, keep) -> dict:
+        return {"with_open_set": self.open_set}
+
+    def dataset_name(self, ds, data) -> str:
+        return self.data_name or Path(data).name
+
+    def describe_data(self, ds, inp, keep) -> dict:
+        return {"skipped_bad": ds.skipped, "image_size": SIZE, "color": self.color}
+
+    def document_settings(self) -> dict:
+        return {"batch_size": self.batch_size}
+
+    def model_meta(self, ds, inp) -> dict:
+        return {
+            "classes": list(ds.classes),
             "color": self.color,
             "image_size": SIZE,
             "raw_size": self.raw_size,
-            "input_params": input_params(input, self.raw_size, SIZE),
-            "trained_on": {"source": ds.source, "n_samples": int(len(ds.labels)), "class_counts": ds.class_counts},
+            "input_params": inp.params,
         }
-        save_model(est, Path(out), meta)
-        return Path(out)
+
+    def fit(self, data, out, model: str, input: str, options: RunOptions | None = None, **settings) -> Path:
+        """Train one model on every image of a class-folder set — or, for ``dtseg``, a terrain mapper on a folder
+        in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
+        check_names("model", [model], self.fit_models)
+        if model == terrain_map.MODEL:
+            mapper = terrain_map.TerrainMapStudy(color=self.color, batch_size=self.batch_size, encoder=self.encoder)
+            return mapper.fit(data, out, model, input, options, **settings)
+        return super().fit(data, out, model, input, options, **settings)
+
+    @classmethod
+    def sections(cls, profile: Profile, data: Path | None, out: Path) -> list[Section]:
+        """The paper's comparison on terrain-11 (built from AI4Mars and deep-pavements under the data folder) or on
+        scikit-image's texture photos, both splits, as the paper ran it (uncalibrated); beyond it, every model and
+        input, split by source image."""
+        if data is None:
+            images, name = textures_folder(out / "data" / "textures"), "skimage-textures"
+            where = {}
+        else:
+            for sub in ("ai4mars", "deep-pavements"):
+                if not (Path(data) / sub).exists():
+                    raise DeepterraError(
+                        f"{data}: missing {sub}/ (expected the layout of the public data folder; see README)"
+                    )
+            images, name = out / "data" / "terrain11", "terrain11"
+            if not (images / "manifest.csv").exists():
+                from ..data.terrain11 import build_terrain11
+
+                build_terrain11(
+                    Path(data) / "ai4mars",
+                    Path(data) / "deep-pavements",
+                    images,
+                    per_class=profile.terrain_per_class,
+                    seed=0,
+                    skip_bad=True,
+                )
+            mars = Path(data) / "ai4mars"
+            where = {"ai4mars": {"source": str(mars), "sha256": sha256_file(mars / "manifest.csv")}}
+        where[name] = {"source": str(images), "sha256": sha256_file(images / "manifest.csv")}
+        config = {
+            "raw_size": profile.terrain_raw_size,
+            "skip_bad": True,
+            "name": name,
+            "batch_size": profile.terrain_batch,
+        }
+        common = dict(data=images, runs=profile.terrain_runs, epochs=profile.terrain_epochs, provenance=where)
+        paper = [
+            Section(
+                f"terrain-{split}",
+                models=PAPER_MODELS,
+                inputs=("hog", "raw"),
+                paper=True,
+                config={**config, "split": split},
+                calibration=PAPER_CALIBRATION,
+                **common,
+            )
+            for split in PAPER_SPLITS
+        ]
+        beyond = Section(
+            "terrain-beyond", models=MODELS, inputs=INPUTS, config={**config, "split": "grouped"}, **common
+        )
+        return [*paper, beyond]
 
     def score(self, model_dir, data) -> dict:
         """Accuracy on a labelled folder; refuses class folders the model does not know."""
@@ -253,7 +328,11 @@ class TerrainStudy(Study):
         """Class, probability and unknown score (1 − top probability) per image file (folders are expanded); with
         ``unknown_above`` the class is ``"unknown"`` where the unknown score exceeds it."""
         if unknown_above is not None and not 0 <= unknown_above < 1:
-            raise DeepterraError(f"--unknown-above {unknown_above}: expected a number in [0, 1)")
+            raise DeepterraError(
+                f"unknown_above {unknown_above}: expected a number in [0, 1)", parameter="unknown_above"
+            )
+        from ..data.images import IMAGE_SUFFIXES, BadImage, read_image, square_resize
+
         est, meta = self.load_model(model_dir)
         files = []
         for p in map(Path, paths):

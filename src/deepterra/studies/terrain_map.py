@@ -16,8 +16,9 @@ from ..models import create
 from ..models.persist import save_model
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
-from .base import load_study_model
-from .common import fit_with_progress
+from .base import Study, load_study_model, register_study
+from .common import check_fit_options, fit_with_progress
+from .options import RunOptions, run_options
 
 STUDY = "terrain-map"
 MODEL = "dtseg"
@@ -26,52 +27,63 @@ PALETTE = np.array([[166, 118, 60], [80, 110, 190], [240, 210, 60], [220, 40, 40
 OVERLAY_ALPHA = 0.45
 
 
-def fit(
-    data,
-    out,
-    seed: int = 0,
-    epochs: int | None = None,
-    color: str = "gray",
-    device: str = "cpu",
-    show_progress: bool = True,
-    batch_size: int | None = None,
-    precision: str = "fp32",
-    encoder: str = "dtnet",
-) -> Path:
-    """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
-    ``train`` rows (every row when it has no split column); the ``val`` rows stay for ``terrain map --masks``. The
-    inner validation split keeps each camera-clock hour on one side."""
-    frames = load_ai4mars(Path(data), split="train", color=color)
-    given = {"epochs": epochs, "batch_size": batch_size}
-    est = create(
-        MODEL,
-        n_classes=len(CLASSES),
-        random_state=seed,
-        device=device,
-        precision=precision,
-        encoder=encoder,
-        **{k: v for k, v in given.items() if v},
+@register_study
+class TerrainMapStudy(Study):
+    """Whole-frame terrain maps: AI4Mars' classes for every pixel of a frame. Its commands live in the terrain
+    group (``terrain fit --model dtseg``, ``terrain map``), so it generates none of its own."""
+
+    name, kind = STUDY, "terrain-map"
+    models, inputs = (MODEL,), ("frames",)
+    default_models, default_inputs = models, inputs
+    default_fit = (MODEL, "frames")
+    commands = ()
+    input_builder = (
+        "frames as read by deepterra.data.ai4mars.read_frame(path, meta['color']): any size of 16 px a side or more"
     )
-    fit_with_progress(est, frames.images, frames.masks, f"fitting {MODEL}", show_progress, groups=frames.groups)
-    counts = np.bincount(frames.masks[frames.masks != UNLABELLED].ravel(), minlength=len(CLASSES))
-    meta = {
-        "study": STUDY,
-        "classes": list(CLASSES),
-        "color": color,
-        "unlabelled": UNLABELLED,
-        "encoder": encoder,
-        "trained_on": {
-            "source": frames.source,
-            "split": frames.split,
-            "n_frames": len(frames.ids),
-            "frame_size": list(frames.images.shape[1:3]),
-            "pixel_counts": dict(zip(CLASSES, map(int, counts))),
-        },
-        "history": est.history_,
-        "temperature": est.temperature_,
-    }
-    save_model(est, Path(out), meta)
-    return Path(out)
+
+    def __init__(self, color: str = "gray", batch_size: int | None = None, encoder: str = "dtnet"):
+        self.color, self.batch_size, self.encoder = color, batch_size, encoder
+
+    def fit(self, data, out, model: str = MODEL, input: str = "frames", options: RunOptions | None = None, **settings):
+        """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
+        ``train`` rows (every row when it has no split column); the ``val`` rows stay for ``terrain map --masks``.
+        The inner validation split keeps each camera-clock hour on one side."""
+        opts = run_options(options, settings)
+        check_fit_options(opts.precision, opts.device, opts.calibration)
+        frames = load_ai4mars(Path(data), split="train", color=self.color)
+        given = {"epochs": opts.epochs, "batch_size": self.batch_size}
+        est = create(
+            MODEL,
+            n_classes=len(CLASSES),
+            unlabelled=UNLABELLED,
+            random_state=opts.seed,
+            device=opts.device,
+            precision=opts.precision,
+            encoder=self.encoder,
+            **{k: v for k, v in given.items() if v},
+        )
+        fit_with_progress(
+            est, frames.images, frames.masks, f"fitting {MODEL}", opts.show_progress, groups=frames.groups
+        )
+        counts = np.bincount(frames.masks[frames.masks != UNLABELLED].ravel(), minlength=len(CLASSES))
+        meta = {
+            "study": STUDY,
+            "classes": list(CLASSES),
+            "color": self.color,
+            "unlabelled": UNLABELLED,
+            "encoder": self.encoder,
+            "trained_on": {
+                "source": frames.source,
+                "split": frames.split,
+                "n_frames": len(frames.ids),
+                "frame_size": list(frames.images.shape[1:3]),
+                "pixel_counts": dict(zip(CLASSES, map(int, counts))),
+            },
+            "history": est.history_,
+            "temperature": est.temperature_,
+        }
+        save_model(est, Path(out), meta)
+        return Path(out)
 
 
 def _frames(paths: list[Path]) -> list[Path]:

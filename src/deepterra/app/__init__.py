@@ -1,0 +1,1 @@
+"""The application layer: what runs across studies (``reproduce``, ``export``), above them."""

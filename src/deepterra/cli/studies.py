@@ -1,0 +1,242 @@
+"""Every study's command group, generated from the study alone: its class says what it runs (models, inputs, their
+defaults, what its data is), its constructor's declared settings and :class:`RunOptions` say which options each
+command takes, with their defaults and help (:mod:`deepterra.studies.options`). Nothing here names a study.
+
+Each declared setting becomes one option (``--config`` and ``--map`` for a log mapping); a setting that is on by
+default becomes a flag that turns it off (``--quiet``); a list of numbers is written comma-separated; a value that
+is a number or a span ("32", "1.6s") is passed as written, for the study to read.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import typer
+
+from ..data.mapping import LogMapping
+from ..errors import DeepterraError
+from ..studies.base import Study, load_studies
+from ..studies.options import RunOptions, Setting, settings
+from .common import csv_list, log_mapping, print_table
+
+#: Each study's generated group, by name: where a study's own commands (``terrain predict``) join it.
+GROUPS: dict[str, typer.Typer] = {}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of a generated command: its Python name, command-line type and typer option."""
+
+    name: str
+    annotation: object
+    info: object  # typer.Option(...) or typer.Argument(...)
+
+
+def _option(name: str, annotation, default, flag: str, help: str) -> Param:
+    return Param(name, annotation, typer.Option(default, flag, help=help))
+
+
+def _plain(annotation) -> tuple[list, bool]:
+    """The types a declared annotation allows, None taken out, and whether None was one."""
+    args = typing.get_args(annotation) if isinstance(annotation, types.UnionType) else (annotation,)
+    return [a for a in args if a is not type(None)], type(None) in args
+
+
+def _params_of(setting: Setting) -> tuple[list[Param], Callable[[dict], object]]:
+    """The command-line parameters of one declared setting, and how their values become the setting's."""
+    kinds, optional = _plain(setting.annotation)
+    flag, help, default = setting.flag, setting.opt.help, setting.default
+    if kinds == [LogMapping]:
+        params = [
+            _option("config", Path | None, None, "--config", "TOML file mapping log columns to roles (see README)"),
+            _option(
+                "map_pairs",
+                list[str],
+                [],
+                "--map",
+                "ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)",
+            ),
+        ]
+        return params, lambda v: log_mapping(v["config"], v["map_pairs"])
+    if kinds == [bool] and default is True:  # a flag that turns it off
+        return [_option(setting.name, bool, False, flag, help)], lambda v: not v[setting.name]
+    if typing.get_origin(kinds[0]) is tuple:  # numbers, comma-separated
+        number = typing.get_args(kinds[0])[0]
+
+        def numbers(v):
+            try:
+                return tuple(number(t) for t in csv_list(v[setting.name]))
+            except ValueError:
+                raise DeepterraError(f"{flag} {v[setting.name]!r}: expected numbers such as 0.3,0.6") from None
+
+        return [_option(setting.name, str, ",".join(map(str, default)), flag, help)], numbers
+    cli = str if len(kinds) > 1 else kinds[0]  # a number or a span: as written
+    shown = default if default is None or len(kinds) == 1 else str(default)
+    return [_option(setting.name, cli | None if optional and default is None else cli, shown, flag, help)], (
+        lambda v: v[setting.name]
+    )
+
+
+def _declared(target, command: str) -> tuple[list[Param], Callable[[dict], dict]]:
+    """The parameters of every setting ``target`` declares for ``command``, and the settings from their values."""
+    params, readers = [], {}
+    for setting in settings(target, command):
+        found, reader = _params_of(setting)
+        params += found
+        readers[setting.name] = reader
+    return params, lambda values: {name: read(values) for name, read in readers.items()}
+
+
+def _command(name: str, doc: str, params: list[Param], body: Callable[[dict], None]) -> Callable:
+    """A function typer reads as a command with ``params``, calling ``body`` with their values."""
+
+    def command(**values):
+        body(values)
+
+    command.__name__ = command.__qualname__ = name.replace("-", "_")
+    command.__doc__ = doc
+    command.__signature__ = inspect.Signature(
+        [
+            inspect.Parameter(p.name, inspect.Parameter.KEYWORD_ONLY, default=p.info, annotation=p.annotation)
+            for p in params
+        ]
+    )
+    command.__annotations__ = {p.name: p.annotation for p in params}
+    return command
+
+
+def _names_help(names, about: str) -> str:
+    return ", ".join(names) + (f" ({about})" if about else "")
+
+
+def _evaluate(cls: type[Study]) -> Callable:
+    study_params, study_settings = _declared(cls, "evaluate")
+    run_params, run_settings = _declared(RunOptions, "evaluate")
+    params = [
+        _option("data", str, ..., "--data", cls.data_help),
+        _option("out", Path, ..., "--out", "folder for results.json and figures"),
+        _option(
+            "models",
+            str,
+            ",".join(cls.default_models),
+            "--models",
+            "comma-separated: " + _names_help(cls.models, cls.about_models),
+        ),
+        _option(
+            "inputs",
+            str,
+            ",".join(cls.default_inputs),
+            "--inputs",
+            "comma-separated: " + _names_help(cls.inputs, cls.about_inputs),
+        ),
+        *study_params,
+        *run_params,
+    ]
+
+    def body(v):
+        doc = cls(**study_settings(v)).evaluate(
+            v["data"], v["out"], csv_list(v["models"]), csv_list(v["inputs"]), RunOptions(**run_settings(v))
+        )
+        print_table(doc)
+        if doc["dataset"].get("published"):
+            published = ", ".join(f"{k} {100 * a:.2f} %" for k, a in doc["dataset"]["published"].items())
+            typer.echo(f"published (its authors' own protocol): {published}")
+        typer.echo(f"wrote {Path(v['out']) / 'results.json'} and figures ({doc['wall_seconds']:.0f} s)")
+
+    doc = cls.command_help.get(
+        "evaluate", "Compare models and inputs under the study's protocol; writes OUT/results.json and figures."
+    )
+    return _command("evaluate", doc, params, body)
+
+
+def _fit(cls: type[Study]) -> Callable:
+    study_params, study_settings = _declared(cls, "fit")
+    run_params, run_settings = _declared(RunOptions, "fit")
+    model, input = cls.default_fit
+    params = [
+        _option("data", str, ..., "--data", cls.data_help),
+        _option("out", Path, ..., "--out", "model folder to write (model.json + weights; no pickle)"),
+        _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, "")),
+        _option("input", str, input, "--input", _names_help(cls.inputs, cls.about_inputs)),
+        *study_params,
+        *run_params,
+    ]
+
+    def body(v):
+        path = cls(**study_settings(v)).fit(v["data"], v["out"], v["model"], v["input"], RunOptions(**run_settings(v)))
+        typer.echo(f"saved {v['model']} ({v['input']}) to {path}")
+
+    doc = cls.command_help.get(
+        "fit", "Train one model on every labelled sample and save it with what rebuilds its input."
+    )
+    return _command("fit", doc, params, body)
+
+
+def _score(cls: type[Study]) -> Callable:
+    study_params, study_settings = _declared(cls, "score")
+    params = [
+        _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit'"),
+        _option("data", str, ..., "--data", cls.data_help),
+        _option("as_json", bool, False, "--json", "print {accuracy, confusion, classes, n} as JSON"),
+        *study_params,
+    ]
+
+    def body(v):
+        study = cls(**study_settings(v))
+        res = study.score(v["model"], v["data"])
+        typer.echo(json.dumps(res) if v["as_json"] else "\n".join(study.score_lines(res)))
+
+    doc = cls.command_help.get("score", "Accuracy and confusion matrix of a saved model on labelled data.")
+    return _command("score", doc, params, body)
+
+
+def _predict(cls: type[Study]) -> Callable:
+    study_params, study_settings = _declared(cls, "predict")
+    params = [
+        _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit' (or its ONNX export)"),
+        _option("data", str, ..., "--data", cls.data_help + " (labels optional)"),
+        _option("out", Path, ..., "--out", cls.predict_columns),
+        _option(
+            "min_confidence",
+            float | None,
+            None,
+            "--min-confidence",
+            "answer 'abstain' where the top class probability is below this (0-1)",
+        ),
+        *study_params,
+    ]
+
+    def body(v):
+        typer.echo(f"wrote {cls(**study_settings(v)).predict(v['model'], v['data'], v['out'], v['min_confidence'])}")
+
+    doc = cls.command_help.get("predict", "The answer and class probabilities for every sample of new data.")
+    return _command("predict", doc, params, body)
+
+
+def run_option(name: str):
+    """The typer option of one run option, as the study commands have it (for commands beside them)."""
+    (setting,) = [s for s in settings(RunOptions) if s.name == name]
+    (param,), _ = _params_of(setting)
+    return param.info
+
+
+COMMANDS = {"evaluate": _evaluate, "fit": _fit, "score": _score, "predict": _predict}
+
+
+def add_study_groups(app: typer.Typer) -> None:
+    """A command group on ``app`` for every registered study that has commands and has none yet (a study registered
+    after this module was imported gets its group when the command line runs)."""
+    for name, cls in load_studies().items():
+        if not cls.commands or name in GROUPS:
+            continue
+        group = typer.Typer(help=cls.summary, no_args_is_help=True)
+        for command in cls.commands:
+            group.command(command)(COMMANDS[command](cls))
+        app.add_typer(group, name=name)
+        GROUPS[name] = group
