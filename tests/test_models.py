@@ -3,10 +3,11 @@ import pytest
 import torch
 from torch import nn
 
-from deepterra.models import create, nets, registered
+from deepterra.models import create, registered, training
 from deepterra.models.calibration import fit_temperature
-from deepterra.models.nets import WEIGHTS_FILE, Dropout, largest_activation, multiply_adds
+from deepterra.models.layers import Dropout, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
+from deepterra.models.training import WEIGHTS_FILE
 
 
 def _blobs(n=300, shape=(4,), seed=0):
@@ -175,10 +176,10 @@ def test_prediction_runs_in_chunks_within_the_activation_budget_and_answers_the_
     chunks = []
     est.net_.register_forward_pre_hook(lambda m, args: chunks.append(len(args[0])))
     per_sample = est.activation_size_ * 4  # fp32
-    monkeypatch.setattr(nets, "PREDICT_ACTIVATION_BYTES", 7 * per_sample + 1)
+    monkeypatch.setattr(training, "PREDICT_ACTIVATION_BYTES", 7 * per_sample + 1)
     np.testing.assert_allclose(est.predict_proba(X), whole, atol=1e-5)
     assert chunks == [7] * 8 + [4]
-    monkeypatch.setattr(nets, "PREDICT_ACTIVATION_BYTES", 1)  # less than one sample: still one at a time
+    monkeypatch.setattr(training, "PREDICT_ACTIVATION_BYTES", 1)  # less than one sample: still one at a time
     chunks.clear()
     est.predict(X[:3])
     assert chunks == [1, 1, 1]

@@ -12,7 +12,7 @@ from cli_helpers import run_cli
 from conftest import _shared
 from deepterra.data.ai4mars import load_ai4mars
 from deepterra.models import create
-from deepterra.models.nets import multiply_adds
+from deepterra.models.layers import multiply_adds
 from deepterra.studies.terrain_map import confusion, map_metrics
 
 SIDE = 64
@@ -164,7 +164,7 @@ def test_dtseg_weights_saved_before_the_encoder_module_load_and_answer_the_same(
     """Weights saved when dtseg's stem and stages sat on the net itself (no "layout" in the file) move under it."""
     from safetensors.torch import load_file, save_file
 
-    from deepterra.models.nets import WEIGHTS_FILE
+    from deepterra.models.training import WEIGHTS_FILE
 
     rng = np.random.default_rng(0)
     X, y = rng.random((8, 32, 32)).astype(np.float32), rng.integers(0, 4, (8, 32, 32)).astype(np.uint8)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import torch
 from torch import nn
 
 from ..features.backbone import BACKBONES, HEAD, EfficientNetLite, as_rgb_batch, imagenet_state
-from .nets import Dropout, _NetParams, as_given, augment_images
+from .layers import Dropout, augment_images
 from .registry import register
+from .training import ModernRecipe, TorchNet, as_given
 
 
 class _Finetuned(nn.Module):
@@ -37,7 +37,7 @@ class _Finetuned(nn.Module):
 
 
 @register("lite0")
-class Lite0Classifier(_NetParams):
+class Lite0Classifier(ModernRecipe, TorchNet):
     """EfficientNet-Lite0 with its ImageNet weights, fine-tuned whole: a new linear head at ``learning_rate``, the
     backbone at ``backbone_rate`` times it (the pretrained features move less than the head learns), AdamW with a
     one-cycle schedule (its warm-up lets the head settle before the backbone's steps grow), label smoothing, the
@@ -101,17 +101,11 @@ class Lite0Classifier(_NetParams):
             {k: v for k, v in imagenet_state(self.backbone).items() if not k.startswith("_fc.")}
         )
 
-    def _optimizer(self, params):
-        groups = [
+    def _param_groups(self, params):
+        return [
             {"params": self.net_.backbone.parameters(), "lr": self.learning_rate * self.backbone_rate},
             {"params": self.net_.head.parameters(), "lr": self.learning_rate},
         ]
-        return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
-
-    def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(
-            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
-        )
 
     def _augment(self, xb, yb, gen):
         return augment_images(xb, gen, self.crop_scale, self.crop_size, self.jitter), yb

@@ -9,7 +9,7 @@ from ..errors import DeepterraError
 REGISTRY: dict[str, type] = {}
 #: The modules whose classes register themselves, imported on first need: a command line that only lists what the
 #: studies run does not load PyTorch or scikit-learn.
-MODULES = ("classical", "nets", "pretrained", "segmentation")
+MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation")
 
 
 def register(name: str):

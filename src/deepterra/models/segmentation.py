@@ -12,8 +12,9 @@ from torch import nn
 
 from ..errors import DeepterraError
 from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, imagenet_state
-from .nets import TorchClassifier, _Image, as_given, mobile_encoder
+from .layers import ImageChannels, mobile_encoder
 from .registry import register
+from .training import ModernRecipe, TorchNet, as_given
 
 #: The encoders dtseg builds on: dtnet's, learned from scratch, or the ImageNet-pretrained EfficientNet-Lite0's.
 ENCODERS = ("dtnet", "lite0")
@@ -28,7 +29,7 @@ class _DTNetEncoder(nn.Module):
 
     def __init__(self, channels: int, widths: tuple[int, ...], blocks: tuple[int, ...], expand: int):
         super().__init__()
-        self.image = _Image()
+        self.image = ImageChannels()
         self.stem, stages = mobile_encoder(channels, widths, blocks, expand)
         self.stages = nn.ModuleList(stages)
         self.widths = tuple(widths[1:])
@@ -92,7 +93,7 @@ class _DTSeg(nn.Module):
 
 
 @register("dtseg")
-class DTSegModel(TorchClassifier):
+class DTSegModel(ModernRecipe, TorchNet):
     """Terrain maps from whole frames. Trained on random ``crop_size`` crops (frames keep their scale) with flips
     and brightness/contrast jitter; cross-entropy over the labelled pixels, each class weighted by the inverse square
     root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
@@ -180,19 +181,13 @@ class DTSegModel(TorchClassifier):
             }
             net.encoder.load_state_dict({k: v for k, v in kept.items() if k in net.encoder.state_dict()})
 
-    def _optimizer(self, params):
+    def _param_groups(self, params):
         decoder = [p for name, p in self.net_.named_parameters() if not name.startswith("encoder.")]
         rate = self.backbone_rate if self.encoder == "lite0" else 1.0
-        groups = [
+        return [
             {"params": self.net_.encoder.parameters(), "lr": self.learning_rate * rate},
             {"params": decoder, "lr": self.learning_rate},
         ]
-        return torch.optim.AdamW(groups, weight_decay=self.weight_decay)
-
-    def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(
-            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
-        )
 
     def _weights_metadata(self):
         return {"layout": "encoder"}

@@ -1,0 +1,347 @@
+"""The trainer of every PyTorch net behind the scikit-learn contract, with the paper's Keras settings.
+
+The paper's nets train as Keras 2.x did when the paper used it: Glorot-uniform weights and zero biases,
+Adadelta with learning rate 1.0, rho 0.95, eps 1e-7, batch 100, 35 epochs, softmax cross-entropy.
+The project's own nets take :class:`ModernRecipe` instead. A regressor has one output trained on squared error.
+``history_`` holds accuracy (classes) or mean absolute error (regression) per epoch, for train, and test when an
+eval set is given. The nets themselves: :mod:`.signal_nets`, :mod:`.image_nets`; their layers: :mod:`.layers`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from sklearn.base import BaseEstimator, ClassifierMixin
+from torch import nn
+
+from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, fit_temperature, inner_split
+from .classical import check_task
+from .compute import heap_allocations, resolve_precision
+from .layers import largest_activation
+
+WEIGHTS_FILE = "weights.safetensors"
+#: Prediction outside training runs in chunks whose largest activation stays within this: CNN1 scored 600 images
+#: in one chunk (1.1 GB a feature map, fresh memory) at 70 img/s, 25-50 a chunk at 400 (bf16, two cores; BENCHMARKS.md).
+PREDICT_ACTIVATION_BYTES = 64 * 2**20
+
+
+class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
+    """Standardise (statistics over samples, and over time/pixels for sequences and images), then a net; the
+    constructor takes the settings every net has (a net with more adds its own)."""
+
+    def __init__(
+        self,
+        n_classes: int = 3,
+        epochs: int = 35,
+        batch_size: int = 100,
+        learning_rate: float = 1.0,
+        random_state: int = 0,
+        device: str = "cpu",
+        task: str = "classify",
+        precision: str = "fp32",
+    ):
+        self.n_classes, self.epochs, self.batch_size = n_classes, epochs, batch_size
+        self.learning_rate, self.random_state, self.device, self.task = learning_rate, random_state, device, task
+        self.precision = precision
+
+    #: Called after each epoch with (epoch, n_epochs); set by whoever shows progress.
+    on_epoch: Callable[[int, int], None] | None = None
+    #: Whether bf16 autocast trains this net faster where the CPU has it (``precision="auto"`` asks).
+    bf16_pays = True
+
+    def _network(self, input_shape: tuple[int, ...]) -> nn.Module:
+        raise NotImplementedError
+
+    # -- preprocessing -----------------------------------------------------------------------
+    def _norm_axes(self, ndim: int) -> tuple[int, ...]:
+        """Axes the standardisation statistics pool over: per input position by default."""
+        return (0,)
+
+    def _standardisation(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, scale) the inputs are standardised with, from the training side, pooled over :meth:`_norm_axes`."""
+        axes = self._norm_axes(X.ndim)
+        mean = X.mean(axis=axes, keepdims=True)[0:1].astype(np.float32)
+        return mean, (X.std(axis=axes, keepdims=True)[0:1] + 1e-8).astype(np.float32)
+
+    def _prepare(self, X) -> torch.Tensor:
+        X = (np.asarray(X, dtype=np.float32) - self.mean_) / self.scale_
+        return torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
+
+    @property
+    def n_outputs(self) -> int:
+        return 1 if self.task == "regress" else self.n_classes
+
+    def _optimizer(self, params):
+        """Keras 2.x's Adadelta, as the paper trained."""
+        return torch.optim.Adadelta(params, lr=self.learning_rate, rho=0.95, eps=1e-7)
+
+    def _scheduler(self, opt, steps: int):
+        """A learning-rate schedule stepped once per batch; none for the paper's nets."""
+        return None
+
+    def _score(self, out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Sum of per-sample accuracy (classes) or absolute error (regression) over a batch, left on the device
+        (read once per epoch: no host synchronisation per batch)."""
+        if self.task == "regress":
+            return (out.squeeze(1) - y).abs().sum()
+        return (out.argmax(1) == y).sum()
+
+    # -- contract ----------------------------------------------------------------------------
+    #: Share of the training side held out as an inner validation split (0: none, as the paper trained, unless the
+    #: net calibrates: then :data:`.calibration.CALIBRATION_FRACTION`). With one, the weights of the epoch with the
+    #: lowest validation loss are kept, training stops after ``patience`` epochs without a gain, and the net's
+    #: calibration (:mod:`.calibration`) is fitted on it.
+    validation_fraction = 0.0
+    holds_out_validation = True
+    #: Whether the net fits a softmax temperature of its own on that split (a segmentation net's, per pixel) instead.
+    own_temperature = False
+    patience: int | None = None
+    label_smoothing = 0.0
+
+    #: Samples per forward pass when predicting, at most (a segmentation net's whole frames need fewer); fewer
+    #: where the largest activation would pass PREDICT_ACTIVATION_BYTES.
+    predict_batch = 1000
+
+    def _augment(self, xb: torch.Tensor, yb: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """A training batch as the net sees it; unchanged but for nets that augment."""
+        return xb, yb
+
+    def _loss(self):
+        """Squared error (regression) or cross-entropy, label-smoothed as the net asks."""
+        if self.task == "regress":
+            return lambda out, target: nn.functional.mse_loss(out.squeeze(1), target)
+        return nn.CrossEntropyLoss(label_smoothing=self.label_smoothing)
+
+    def _validation_split(self, y: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
+        """(train, validation) indices of the training side; groups (e.g. source images) stay on one side."""
+        share = self.validation_fraction or (CALIBRATION_FRACTION if self.calibrates else 0.0)
+        if not share:
+            idx = np.arange(len(y))
+            return idx, idx[:0]
+        return inner_split(y, groups, share, self.random_state, stratify=self.task != "regress")
+
+    def _fit_model(self, X, y, eval_set=None, groups=None):
+        """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
+        validation split (nets that have one) leak-free."""
+        with heap_allocations():
+            return self._fit(X, y, eval_set, groups)
+
+    def _fit(self, X, y, eval_set, groups):
+        check_task(self.task)
+        X = np.asarray(X, dtype=np.float32)
+        y = np.asarray(y)
+        torch.manual_seed(self.random_state)
+        gen = torch.Generator().manual_seed(self.random_state)
+        train, val = self._validation_split(y, None if groups is None else np.asarray(groups))
+        self.validation_ = val
+        self.mean_, self.scale_ = self._standardisation(X[train])
+        self.input_shape_ = tuple(X.shape[1:])
+        self.classes_ = np.arange(self.n_classes)
+        self.temperature_ = 1.0
+        self._build_net(init=True)
+        self.precision_ = resolve_precision(self.precision, self.device, self.bf16_pays)
+        bf16 = self.precision_ == "bf16"
+        opt = self._optimizer(self.net_.parameters())
+        regress = self.task == "regress"
+        loss_fn = self._loss()
+        Xt = self._prepare(X)
+        yt = torch.from_numpy(y.astype(np.float32 if regress else np.int64))
+        Xv, yv = Xt[val], yt[val]
+        Xt, yt = Xt[train], yt[train]
+        sched = self._scheduler(opt, self.epochs * -(-len(Xt) // self.batch_size))
+        metric = "mae" if regress else "accuracy"
+        history = {"epoch": [], f"train_{metric}": [], "loss": []}
+        if len(val):
+            history[f"val_{metric}"], history["val_loss"] = [], []
+        if eval_set is not None:
+            history[f"test_{metric}"] = []
+            Xe, ye = self._prepare(eval_set[0]), np.asarray(eval_set[1])
+        best, best_state, since_best = np.inf, None, 0
+        for epoch in range(self.epochs):
+            self.net_.train()
+            order = torch.randperm(len(Xt), generator=gen)
+            correct = total_loss = torch.zeros((), device=self.device)
+            for start in range(0, len(order), self.batch_size):
+                idx = order[start : start + self.batch_size]
+                # index_select: row gathers at 3.6x the speed of Xt[idx] (1.2 ms of the DNN's 10 ms step)
+                xb, yb = self._augment(Xt.index_select(0, idx), yt.index_select(0, idx), gen)
+                xb, yb = xb.to(self.device), yb.to(self.device)
+                opt.zero_grad(set_to_none=True)
+                with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
+                    logits = self.net_(xb)
+                loss = loss_fn(logits.float(), yb)
+                loss.backward()
+                opt.step()
+                if sched is not None:
+                    sched.step()
+                total_loss = total_loss + loss.detach() * len(idx)
+                correct = correct + self._score(logits.detach(), yb)
+            history["epoch"].append(epoch + 1)
+            history[f"train_{metric}"].append(float(correct) / len(Xt))
+            history["loss"].append(float(total_loss) / len(Xt))
+            if len(val):  # the best epoch by validation loss: smoother than accuracy on a few hundred samples
+                out, target = self._logits(Xv, warm=True), yv.to(self.device)
+                history[f"val_{metric}"].append(float(self._score(out, target)) / len(val))
+                with torch.no_grad():
+                    history["val_loss"].append(float(loss_fn(out, target)))
+                if history["val_loss"][-1] < best:
+                    best, since_best = history["val_loss"][-1], 0
+                    best_state = {k: v.detach().clone() for k, v in self.net_.state_dict().items()}
+                else:
+                    since_best += 1
+            if eval_set is not None:  # in the training precision: a curve, not the final score (always fp32)
+                out = self._logits(Xe, bf16, warm=True).float().cpu().numpy()
+                history[f"test_{metric}"].append(
+                    float(np.abs(out[:, 0] - ye).mean() if regress else (out.argmax(1) == ye).mean())
+                )
+            if self.on_epoch:
+                self.on_epoch(epoch + 1, self.epochs)
+            if self.patience is not None and since_best > self.patience:
+                break
+        if best_state is not None:
+            self.net_.load_state_dict(best_state)
+            if self.own_temperature:
+                self.temperature_ = fit_temperature(self._logits(Xv, warm=True).cpu(), yv)
+        self.history_ = history
+        return self
+
+    @torch.no_grad()
+    def _logits(self, Xt: torch.Tensor, bf16: bool = False, warm: bool = False) -> torch.Tensor:
+        """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked. ``warm``:
+        inside ``fit``, whose heap keeps large blocks (``heap_allocations``), so the per-epoch passes reuse their
+        memory and run fastest in chunks of ``predict_batch`` (CNN1: 373-472 img/s, against 303-340 in chunks of
+        35); elsewhere each large block is a fresh mmap, so the chunks stay within PREDICT_ACTIVATION_BYTES."""
+        self.net_.eval()
+        per_sample = self.activation_size_ * (2 if bf16 else 4)  # bytes of the largest activation
+        step = self.predict_batch if warm else max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))
+        with torch.autocast(device_type=torch.device(self.device).type, dtype=torch.bfloat16, enabled=bf16):
+            return torch.cat([self.net_(Xt[i : i + step].to(self.device)) for i in range(0, len(Xt), step)])
+
+    def _outputs(self, X) -> np.ndarray:
+        return self._logits(self._prepare(X)).cpu().numpy().astype(float)
+
+    def raw_proba(self, X):
+        if self.task == "regress":
+            raise ValueError(f"{self.registry_name}: a regressor has no class probabilities")
+        logits = self._outputs(X) / self.temperature_
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
+    def predict(self, X):
+        if self.task == "regress":
+            return self._outputs(X)[:, 0]
+        return self.predict_proba(X).argmax(axis=1)
+
+    #: Input axes beyond the batch that take any size in the exported graph (a segmentation net's frame).
+    onnx_any_size: tuple[int, ...] = ()
+
+    def _raw_graph(self):
+        """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
+        from .onnx import torch_graph
+
+        regress = self.task == "regress"
+        answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress)
+        return torch_graph(
+            answer, self.input_shape_, ["value"] if regress else ["probabilities", "label"], self.onnx_any_size
+        )
+
+    # -- persistence: plain tensors, no code -------------------------------------------------
+    def save_files(self, folder: Path) -> None:
+        tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in self.net_.state_dict().items()}
+        tensors["mean"] = torch.from_numpy(self.mean_)
+        tensors["scale"] = torch.from_numpy(self.scale_)
+        tensors["temperature"] = torch.tensor([self.temperature_], dtype=torch.float64)
+        metadata = {"input_shape": ",".join(map(str, self.input_shape_)), **self._weights_metadata()}
+        save_file(tensors, str(Path(folder) / WEIGHTS_FILE), metadata=metadata)
+
+    def load_files(self, folder: Path) -> None:
+        from safetensors import safe_open
+
+        path = str(Path(folder) / WEIGHTS_FILE)
+        with safe_open(path, framework="pt") as fh:
+            metadata = fh.metadata()
+        tensors = load_file(path)
+        self.input_shape_ = tuple(int(s) for s in metadata["input_shape"].split(",") if s)
+        self.mean_, self.scale_ = tensors.pop("mean").numpy(), tensors.pop("scale").numpy()
+        self.temperature_ = float(tensors.pop("temperature", torch.ones(1))[0])
+        self.classes_ = np.arange(self.n_classes)
+        self._build_net(init=False)
+        self.net_.load_state_dict({k[4:]: v for k, v in self._upgrade(tensors, metadata).items()})
+
+    def _build_net(self, init: bool) -> None:
+        """``net_`` for ``input_shape_``, initialised or not, channels-last (oneDNN's convolutions are fastest in
+        NHWC), and the size of its largest activation, which sizes prediction's chunks."""
+        net = self._network(self.input_shape_).to(self.device)
+        if init:
+            self._init_weights(net)  # before channels-last: the initialisers fill a tensor in memory order
+        self.net_ = net.to(memory_format=torch.channels_last)
+        self.activation_size_ = largest_activation(self.net_, self.input_shape_)
+
+    def _weights_metadata(self) -> dict[str, str]:
+        """What the weights file records beside the input shape: how to read the weights (see ``_upgrade``)."""
+        return {}
+
+    def _upgrade(self, tensors: dict, metadata: dict) -> dict:
+        """Weights saved by an earlier layout of this net, brought to the current one (``net_``, built for the
+        current layout, is there to look at); unchanged by default."""
+        return tensors
+
+    def _init_weights(self, net: nn.Module) -> None:
+        """Keras defaults: Glorot-uniform kernels, zero biases."""
+        for m in net.modules():
+            if isinstance(m, (nn.Linear, nn.Conv1d, nn.Conv2d)):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+
+
+class ModernRecipe:
+    """The project's recipe for its own nets: AdamW with a one-cycle schedule to each parameter group's rate, and
+    PyTorch's initialisation (it suits ReLU and batch-normalised nets). A net whose layers learn at different rates
+    gives its parameter groups (:meth:`_param_groups`)."""
+
+    #: AdamW's own default, for nets whose constructor does not set it.
+    weight_decay = 0.01
+
+    def _param_groups(self, params) -> list[dict]:
+        return [{"params": params, "lr": self.learning_rate}]
+
+    def _init_weights(self, net):
+        pass
+
+    def _optimizer(self, params):
+        return torch.optim.AdamW(self._param_groups(params), weight_decay=self.weight_decay)
+
+    def _scheduler(self, opt, steps):
+        return torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
+        )
+
+
+def as_given(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean 0, scale 1) of ``X``'s rank: no standardisation, for nets whose pretrained layers scale pixels
+    themselves."""
+    ones = (1,) * X.ndim
+    return np.zeros(ones, np.float32), np.ones(ones, np.float32)
+
+
+class _Answer(nn.Module):
+    """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
+    and the most probable class, or a regressor's value."""
+
+    def __init__(self, net: nn.Module, mean: np.ndarray, scale: np.ndarray, temperature: float, regress: bool):
+        super().__init__()
+        self.net, self.temperature, self.regress = net, float(temperature), regress
+        self.register_buffer("mean", torch.from_numpy(np.ascontiguousarray(mean, np.float32)))
+        self.register_buffer("scale", torch.from_numpy(np.ascontiguousarray(scale, np.float32)))
+
+    def forward(self, x):
+        out = self.net((x - self.mean) / self.scale)
+        if self.regress:
+            return out[:, 0]
+        proba = torch.softmax(out / self.temperature, dim=1)
+        return proba, proba.argmax(1)
