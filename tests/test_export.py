@@ -107,7 +107,7 @@ def test_the_window_statistics_graph_gives_the_same_float32_values(shape, bands)
     import onnxruntime as ort
 
     from deepterra.models.classical import window_statistics
-    from deepterra.models.onnx import window_statistics_graph
+    from deepterra.models.onnx_graphs import window_statistics_graph
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(3000, *shape)) * rng.uniform(0.01, 100, shape[1]) + rng.normal(0, 10, shape[1])

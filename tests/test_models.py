@@ -1,6 +1,9 @@
 import numpy as np
 import pytest
 import torch
+from sklearn.base import clone, is_classifier, is_regressor
+from sklearn.exceptions import NotFittedError
+from sklearn.metrics import r2_score
 from torch import nn
 
 from deepterra.models import create, registered, training
@@ -24,10 +27,10 @@ def _blobs(n=300, shape=(4,), seed=0):
 FAST = {"epochs": 8}
 
 
-def _make(name, **kw):
+def _make(name, task="classify", **kw):
     takes = create(name).get_params()
     fast = {"epochs": 4, "batch_size": 20} if name in IMAGE_MODELS else FAST
-    return create(name, **{k: v for k, v in {**fast, "n_classes": 3, **kw}.items() if k in takes})
+    return create(name, task=task, **{k: v for k, v in {**fast, "n_classes": 3, **kw}.items() if k in takes})
 
 
 IMAGE_MODELS = {"cnn1", "cnn2", "dtnet", "lite0"}
@@ -97,10 +100,26 @@ def test_every_model_regresses_and_round_trips(name, tmp_path):
     est = _make(name, task="regress").fit(X, target)
     pred = est.predict(X)
     assert pred.shape == (len(y),) and np.corrcoef(pred, target)[0, 1] > 0.5
+    # a regressor of scikit-learn's kind: its score is R², and it is no classifier
+    assert is_regressor(est) and not is_classifier(est) and not is_classifier(clone(est))
+    assert est.score(X, target) == pytest.approx(r2_score(target, pred))
     with pytest.raises(Exception, match="no class probabilities"):
         est.predict_proba(X)
     save_model(est, tmp_path / "m", {})
-    np.testing.assert_allclose(load_model(tmp_path / "m")[0].predict(X), pred, atol=1e-5)
+    loaded = load_model(tmp_path / "m")[0]
+    assert is_regressor(loaded) and type(loaded) is type(est)
+    np.testing.assert_allclose(loaded.predict(X), pred, atol=1e-5)
+
+
+@pytest.mark.parametrize("task", ["classify", "regress"])
+def test_a_model_asked_before_it_is_fitted_says_so_in_one_line(task):
+    X, _ = _blobs(n=6, shape=(4,))
+    for name in sorted(set(registered()) - ({"dtseg"} if task == "regress" else set())):  # dtseg: classifies only
+        est = create(name, task=task)
+        assert is_classifier(est) == (task == "classify"), name
+        for answer in (est.predict,) if task == "regress" else (est.predict, est.predict_proba):
+            with pytest.raises(NotFittedError, match=f"^{est.registry_name}: not fitted yet; call fit"):
+                answer(X)
 
 
 @pytest.mark.parametrize("p", [0.1, 0.35])

@@ -185,6 +185,10 @@ class CalibratedProbabilities:
 
     calibration = "none"
     calibrator_ = None
+    #: What the model does with its target: "classify", or "regress" for its registered regressor
+    #: (:func:`.registry.register`); and whether it has such a regressor (a segmentation net classifies pixels only).
+    task = "classify"
+    regresses = True
     #: Whether the model holds out a validation split inside its own fit (a net, see ``validation_``), which then
     #: fits the calibration; otherwise a probe is fitted on the inner training part, then the model on everything.
     holds_out_validation = False
@@ -231,13 +235,21 @@ class CalibratedProbabilities:
         """Raw probabilities (:meth:`raw_proba`) as this model answers them."""
         return proba if self.calibrator_ is None else self.calibrator_.transform(proba)
 
+    def check_fitted(self) -> None:
+        """Refuse to answer before a fit (or a load): scikit-learn's NotFittedError, in one line."""
+        if not hasattr(self, "input_shape_"):  # every fit and every load sets it
+            from sklearn.exceptions import NotFittedError
+
+            raise NotFittedError(f"{self.registry_name}: not fitted yet; call fit (or load a saved model) first")
+
     def predict_proba(self, X) -> np.ndarray:
+        self.check_fitted()
         return self.calibrated(self.raw_proba(X))
 
     def to_onnx(self):
         """One graph from the model's own input to its answer, as :meth:`predict_proba` gives it: the calibration
         inside (see :mod:`deepterra.models.onnx`)."""
-        from .onnx import calibrated_graph
+        from .onnx_graphs import calibrated_graph
 
         graph = self._raw_graph()
         return graph if self.calibrator_ is None else calibrated_graph(graph, self.calibrator_)

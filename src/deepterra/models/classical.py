@@ -1,5 +1,5 @@
 """Classical learners (scikit-learn): RBF SVM and MLPs on flattened, standardised inputs; histogram gradient
-boosting on window statistics. Each is a classifier or, with ``task="regress"``, a regressor of the same kind."""
+boosting on window statistics. Each is a classifier, registered with a regressor of the same kind beside it."""
 
 from __future__ import annotations
 
@@ -43,12 +43,6 @@ _TRUSTED = {
     "sklearn._loss._loss.CyHalfBinomialLoss",
 }
 ESTIMATOR_FILE = "estimator.skops"
-TASKS = ("classify", "regress")
-
-
-def check_task(task: str) -> None:
-    if task not in TASKS:
-        raise DeepterraError(f"task {task!r}: expected one of {', '.join(TASKS)}")
 
 
 class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
@@ -66,7 +60,6 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
         """``eval_set`` and ``groups`` are for nets (history, inner validation split); these models need neither."""
-        check_task(self.task)
         self.classes_ = np.arange(self.n_classes)
         self.input_shape_ = tuple(np.shape(X)[1:])
         steps = [StandardScaler()] if self.scale else []
@@ -85,13 +78,14 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         return proba
 
     def predict(self, X):
+        self.check_fitted()
         if self.task == "regress":
             return self.pipeline_.predict(self._features(X))
         return self.predict_proba(X).argmax(axis=1)
 
     def _raw_graph(self):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
-        from .onnx import chain
+        from .onnx_graphs import chain
 
         classify = self.task != "regress"
         body = self._onnx_body(int(self.pipeline_.n_features_in_), classify)
@@ -99,12 +93,12 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _onnx_front(self):
         """The graph from the model's input to the estimator's features: flattened, as :meth:`_features` does."""
-        from .onnx import reshape_graph
+        from .onnx_graphs import reshape_graph
 
         return reshape_graph(self.input_shape_)
 
     def _onnx_body(self, n_features: int, classify: bool):
-        from .onnx import sklearn_graph
+        from .onnx_graphs import sklearn_graph
 
         return sklearn_graph(self.pipeline_, n_features, classify)
 
@@ -140,10 +134,9 @@ class SVMClassifier(SklearnModel):
         gamma: str | float = "scale",
         probability: bool = True,
         random_state: int = 0,
-        task: str = "classify",
     ):
         self.n_classes, self.C, self.gamma, self.random_state = n_classes, C, gamma, random_state
-        self.probability, self.task = probability, task
+        self.probability = probability
 
     def _estimator(self):
         if self.task == "regress":
@@ -168,16 +161,17 @@ class SVMClassifier(SklearnModel):
     def predict(self, X):
         if self.probability or self.task == "regress":
             return super().predict(X)
+        self.check_fitted()
         return self.pipeline_.predict(_flat(X))
 
     def _onnx_body(self, n_features, classify):
-        from .onnx import sklearn_graph
+        from .onnx_graphs import sklearn_graph
 
         return sklearn_graph(self.pipeline_, n_features, classify, softmax_of_scores=classify and not self.probability)
 
 
 @register("mlp30")
-class MLPModel(SklearnModel):
+class MLP30Model(SklearnModel):
     """Multi-layer perceptron: one hidden layer of 30 by default, learning rate 0.01 (the paper's).
     Registered also as ``mlp``, the slip study's name for it."""
 
@@ -188,10 +182,9 @@ class MLPModel(SklearnModel):
         learning_rate: float = 0.01,
         max_iter: int = 200,
         random_state: int = 0,
-        task: str = "classify",
     ):
         self.n_classes, self.hidden, self.learning_rate = n_classes, tuple(hidden), learning_rate
-        self.max_iter, self.random_state, self.task = max_iter, random_state, task
+        self.max_iter, self.random_state = max_iter, random_state
 
     def _estimator(self):
         kind = MLPRegressor if self.task == "regress" else MLPClassifier
@@ -204,7 +197,7 @@ class MLPModel(SklearnModel):
 
 
 @register("mlp15x15")
-class MLP15x15Model(MLPModel):
+class MLP15x15Model(MLP30Model):
     """The paper's second image MLP: two hidden layers of 15, learning rate 0.01."""
 
     def __init__(
@@ -214,20 +207,17 @@ class MLP15x15Model(MLPModel):
         learning_rate: float = 0.01,
         max_iter: int = 200,
         random_state: int = 0,
-        task: str = "classify",
     ):
-        super().__init__(n_classes, hidden, learning_rate, max_iter, random_state, task)
+        super().__init__(n_classes, hidden, learning_rate, max_iter, random_state)
 
 
 @register("logreg")
 class LogisticModel(SklearnModel):
     """Multinomial logistic regression (L2-penalised, L-BFGS) on standardised features: the linear probe that reads
-    a frozen embedding (``embed``); with ``task="regress"``, ridge regression with penalty 1 / ``C``."""
+    a frozen embedding (``embed``); its regressor, ridge regression with penalty 1 / ``C``."""
 
-    def __init__(
-        self, n_classes: int = 3, C: float = 1.0, max_iter: int = 2000, random_state: int = 0, task: str = "classify"
-    ):
-        self.n_classes, self.C, self.max_iter, self.random_state, self.task = n_classes, C, max_iter, random_state, task
+    def __init__(self, n_classes: int = 3, C: float = 1.0, max_iter: int = 2000, random_state: int = 0):
+        self.n_classes, self.C, self.max_iter, self.random_state = n_classes, C, max_iter, random_state
 
     def _estimator(self):
         if self.task == "regress":
@@ -275,24 +265,23 @@ class GBMModel(SklearnModel):
         l2_regularization: float = 1.0,
         spectral_bands: int = 0,
         random_state: int = 0,
-        task: str = "classify",
     ):
         self.n_classes, self.max_iter, self.learning_rate = n_classes, max_iter, learning_rate
         self.max_leaf_nodes, self.l2_regularization = max_leaf_nodes, l2_regularization
-        self.spectral_bands, self.random_state, self.task = spectral_bands, random_state, task
+        self.spectral_bands, self.random_state = spectral_bands, random_state
 
     def _features(self, X):
         return window_statistics(X, self.spectral_bands)
 
     def _onnx_front(self):
-        from .onnx import window_statistics_graph
+        from .onnx_graphs import window_statistics_graph
 
         if len(self.input_shape_) != 2:
             return super()._onnx_front()  # feature vectors pass as they are
         return window_statistics_graph(*self.input_shape_, self.spectral_bands)
 
     def _onnx_body(self, n_features, classify):
-        from .onnx import trees_graph
+        from .onnx_graphs import trees_graph
 
         return trees_graph(self.pipeline_[-1], n_features, classify)
 

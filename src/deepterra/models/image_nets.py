@@ -21,10 +21,9 @@ class _ImageNet(TorchNet):
         learning_rate: float = 1.0,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
     ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
 
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
@@ -136,7 +135,6 @@ class DTNetClassifier(ModernRecipe, _ImageNet):
         learning_rate: float = 6e-3,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
         widths: tuple[int, ...] = (16, 24, 40, 80),
         blocks: tuple[int, ...] = (2, 2, 2),
@@ -151,7 +149,7 @@ class DTNetClassifier(ModernRecipe, _ImageNet):
         crop_size: int | None = 96,
         jitter: float = 0.2,
     ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
         self.widths, self.blocks, self.expand, self.head = tuple(widths), tuple(blocks), expand, head
         self.dropout, self.weight_decay, self.label_smoothing = dropout, weight_decay, label_smoothing
         self.validation_fraction, self.patience = validation_fraction, patience

@@ -40,6 +40,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
             "format": FORMAT,
             "deepterra": __version__,
             "model": model.registry_name,
+            "task": model.task,
             "params": model.get_params(),
             "input_shape": list(model.input_shape_),
             "meta": meta,
@@ -108,7 +109,10 @@ def load_model(folder: Path, threads: int | None = None):
         )
     verify(Path(folder), doc)
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
-    model = create(doc["model"], **params)
+    # the task: its own field, or (saved before regressors were classes of their own) a parameter
+    task = doc.get("task", params.pop("task", "classify"))
+    params.pop("task", None)
+    model = create(doc["model"], task=task, **params)
     if "input_shape" in doc:  # a net also reads it from its weights file
         model.input_shape_ = tuple(doc["input_shape"])
     model.load_files(Path(folder))

@@ -61,7 +61,6 @@ class Lite0Classifier(ModernRecipe, TorchNet):
         learning_rate: float = 2e-3,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
         backbone_rate: float = 0.25,
         image_size: int | None = None,
@@ -75,7 +74,7 @@ class Lite0Classifier(ModernRecipe, TorchNet):
         crop_size: int | None = 96,
         jitter: float = 0.1,
     ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
         self.backbone_rate, self.image_size, self.dropout, self.weight_decay = (
             backbone_rate,
             image_size,

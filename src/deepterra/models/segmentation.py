@@ -106,6 +106,7 @@ class DTSegModel(ModernRecipe, TorchNet):
 
     predict_batch = 16
     own_temperature = True
+    regresses = False
     onnx_any_size = (1, 2)  # fully convolutional: frames of any size
     bf16_pays = False  # dtnet's encoder: depthwise convolutions (see DTNetClassifier)
 
@@ -117,7 +118,6 @@ class DTSegModel(ModernRecipe, TorchNet):
         learning_rate: float = 4e-3,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
         widths: tuple[int, ...] = (16, 24, 40, 80),
         blocks: tuple[int, ...] = (2, 2, 3),
@@ -134,7 +134,7 @@ class DTSegModel(ModernRecipe, TorchNet):
         unlabelled: int = 255,
     ):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
-        self.random_state, self.device, self.task, self.precision = random_state, device, task, precision
+        self.random_state, self.device, self.precision = random_state, device, precision
         self.widths, self.blocks, self.expand, self.decoder = tuple(widths), tuple(blocks), expand, decoder
         self.weight_decay, self.validation_fraction, self.patience = weight_decay, validation_fraction, patience
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
@@ -142,8 +142,6 @@ class DTSegModel(ModernRecipe, TorchNet):
         self.unlabelled = unlabelled  # the mask value of pixels nobody labelled: no loss, no score
 
     def fit(self, X, y, eval_set=None, groups=None):
-        if self.task != "classify":
-            raise ValueError("dtseg: segmentation classifies pixels; task must be 'classify'")
         if self.encoder not in ENCODERS:
             raise DeepterraError(f"dtseg: encoder {self.encoder!r}; expected one of {', '.join(ENCODERS)}")
         y = np.asarray(y)

@@ -88,7 +88,6 @@ class TCNClassifier(ModernRecipe, TorchNet):
         learning_rate: float = 3e-3,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
         width: int = 32,
         levels: int = 4,
@@ -96,7 +95,7 @@ class TCNClassifier(ModernRecipe, TorchNet):
         dropout: float = 0.1,
         weight_decay: float = 1e-2,
     ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
         self.width, self.levels, self.kernel, self.dropout, self.weight_decay = (
             width,
             levels,
@@ -130,13 +129,12 @@ class MCSCNNClassifier(ModernRecipe, TorchNet):
         learning_rate: float = 5e-3,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
         frame: int = 40,
         hop: int = 20,
         filters: int = 32,
     ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, task, precision)
+        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
         self.frame, self.hop, self.filters = frame, hop, filters
 
     def _norm_axes(self, ndim):

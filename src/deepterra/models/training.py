@@ -19,7 +19,6 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
 from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, fit_temperature, inner_split
-from .classical import check_task
 from .compute import heap_allocations, resolve_precision
 from .layers import largest_activation
 
@@ -41,11 +40,10 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         learning_rate: float = 1.0,
         random_state: int = 0,
         device: str = "cpu",
-        task: str = "classify",
         precision: str = "fp32",
     ):
         self.n_classes, self.epochs, self.batch_size = n_classes, epochs, batch_size
-        self.learning_rate, self.random_state, self.device, self.task = learning_rate, random_state, device, task
+        self.learning_rate, self.random_state, self.device = learning_rate, random_state, device
         self.precision = precision
 
     #: Called after each epoch with (epoch, n_epochs); set by whoever shows progress.
@@ -131,7 +129,6 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             return self._fit(X, y, eval_set, groups)
 
     def _fit(self, X, y, eval_set, groups):
-        check_task(self.task)
         X = np.asarray(X, dtype=np.float32)
         y = np.asarray(y)
         torch.manual_seed(self.random_state)
@@ -232,6 +229,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         return e / e.sum(axis=1, keepdims=True)
 
     def predict(self, X):
+        self.check_fitted()
         if self.task == "regress":
             return self._outputs(X)[:, 0]
         return self.predict_proba(X).argmax(axis=1)
@@ -241,7 +239,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _raw_graph(self):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
-        from .onnx import torch_graph
+        from .onnx_graphs import torch_graph
 
         regress = self.task == "regress"
         answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress)
