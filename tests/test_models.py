@@ -279,3 +279,20 @@ def test_a_tampered_model_folder_is_refused(tmp_path):
     doc.write_text(doc.read_text().replace('"note": "a"', '"note": "x"'))  # the description edited
     with pytest.raises(Exception, match="model.json: edited after saving"):
         load_model(tmp_path / "a")
+
+
+def test_a_folder_saved_when_the_task_was_a_parameter_loads_as_its_regressor(tmp_path):
+    import json
+
+    from deepterra.models.persist import MODEL_JSON, _doc_hash
+
+    X, y = _blobs(n=90, shape=(4,))
+    est = _make("gbm", task="regress").fit(X, y / 2.0)
+    save_model(est, tmp_path / "m", {})
+    doc = json.loads((tmp_path / "m" / MODEL_JSON).read_text())
+    doc["params"]["task"] = doc.pop("task")  # as the folders of earlier versions hold it
+    doc["sha256"] = _doc_hash(doc)
+    (tmp_path / "m" / MODEL_JSON).write_text(json.dumps(doc))
+    loaded = load_model(tmp_path / "m")[0]
+    assert is_regressor(loaded) and "task" not in loaded.get_params()
+    np.testing.assert_array_equal(loaded.predict(X), est.predict(X))
