@@ -115,108 +115,87 @@ def _names_help(names, about: str) -> str:
     return ", ".join(names) + (f" ({about})" if about else "")
 
 
+def _names_option(name: str, default, names, about: str) -> Param:
+    """``--models`` or ``--inputs``: comma-separated, the study's defaults unless told."""
+    return _option(name, str, ",".join(default), f"--{name}", "comma-separated: " + _names_help(names, about))
+
+
+def _generated(cls: type[Study], command: str, fixed: list[Param], body: Callable, doc: str) -> Callable:
+    """``command`` of ``cls``'s group: the ``fixed`` parameters, then the study's and the run options' declared for
+    it; ``body(study, values, options)`` runs it on the study configured as told."""
+    study_params, study_settings = _declared(cls, command)
+    run_params, run_settings = _declared(RunOptions, command)
+
+    def call(values):
+        body(cls(**study_settings(values)), values, RunOptions(**run_settings(values)))
+
+    return _command(command, cls.command_help.get(command, doc), [*fixed, *study_params, *run_params], call)
+
+
 def _evaluate(cls: type[Study]) -> Callable:
-    study_params, study_settings = _declared(cls, "evaluate")
-    run_params, run_settings = _declared(RunOptions, "evaluate")
-    params = [
+    fixed = [
         _option("data", str, ..., "--data", cls.data_help),
         _option("out", Path, ..., "--out", "folder for results.json and figures"),
-        _option(
-            "models",
-            str,
-            ",".join(cls.default_models),
-            "--models",
-            "comma-separated: " + _names_help(cls.models, cls.about_models),
-        ),
-        _option(
-            "inputs",
-            str,
-            ",".join(cls.default_inputs),
-            "--inputs",
-            "comma-separated: " + _names_help(cls.inputs, cls.about_inputs),
-        ),
-        *study_params,
-        *run_params,
+        _names_option("models", cls.default_models, cls.models, cls.about_models),
+        _names_option("inputs", cls.default_inputs, cls.inputs, cls.about_inputs),
     ]
 
-    def body(v):
-        doc = cls(**study_settings(v)).evaluate(
-            v["data"], v["out"], csv_list(v["models"]), csv_list(v["inputs"]), RunOptions(**run_settings(v))
-        )
+    def body(study, v, options):
+        doc = study.evaluate(v["data"], v["out"], csv_list(v["models"]), csv_list(v["inputs"]), options)
         print_table(doc)
         if doc["dataset"].get("published"):
             published = ", ".join(f"{k} {100 * a:.2f} %" for k, a in doc["dataset"]["published"].items())
             typer.echo(f"published (its authors' own protocol): {published}")
         typer.echo(f"wrote {Path(v['out']) / 'results.json'} and figures ({doc['wall_seconds']:.0f} s)")
 
-    doc = cls.command_help.get(
-        "evaluate", "Compare models and inputs under the study's protocol; writes OUT/results.json and figures."
-    )
-    return _command("evaluate", doc, params, body)
+    doc = "Compare models and inputs under the study's protocol; writes OUT/results.json and figures."
+    return _generated(cls, "evaluate", fixed, body, doc)
 
 
 def _fit(cls: type[Study]) -> Callable:
-    study_params, study_settings = _declared(cls, "fit")
-    run_params, run_settings = _declared(RunOptions, "fit")
     model, input = cls.default_fit
-    params = [
+    fixed = [
         _option("data", str, ..., "--data", cls.data_help),
         _option("out", Path, ..., "--out", "model folder to write (model.json + weights; no pickle)"),
         _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, "")),
         _option("input", str, input, "--input", _names_help(cls.inputs, cls.about_inputs)),
-        *study_params,
-        *run_params,
     ]
 
-    def body(v):
-        path = cls(**study_settings(v)).fit(v["data"], v["out"], v["model"], v["input"], RunOptions(**run_settings(v)))
+    def body(study, v, options):
+        path = study.fit(v["data"], v["out"], v["model"], v["input"], options)
         typer.echo(f"saved {v['model']} ({v['input']}) to {path}")
 
-    doc = cls.command_help.get(
-        "fit", "Train one model on every labelled sample and save it with what rebuilds its input."
-    )
-    return _command("fit", doc, params, body)
+    doc = "Train one model on every labelled sample and save it with what rebuilds its input."
+    return _generated(cls, "fit", fixed, body, doc)
 
 
 def _score(cls: type[Study]) -> Callable:
-    study_params, study_settings = _declared(cls, "score")
-    params = [
+    fixed = [
         _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit'"),
         _option("data", str, ..., "--data", cls.data_help),
         _option("as_json", bool, False, "--json", "print {accuracy, confusion, classes, n} as JSON"),
-        *study_params,
     ]
 
-    def body(v):
-        study = cls(**study_settings(v))
+    def body(study, v, options):
         res = study.score(v["model"], v["data"])
         typer.echo(json.dumps(res) if v["as_json"] else "\n".join(study.score_lines(res)))
 
-    doc = cls.command_help.get("score", "Accuracy and confusion matrix of a saved model on labelled data.")
-    return _command("score", doc, params, body)
+    return _generated(cls, "score", fixed, body, "Accuracy and confusion matrix of a saved model on labelled data.")
 
 
 def _predict(cls: type[Study]) -> Callable:
-    study_params, study_settings = _declared(cls, "predict")
-    params = [
+    confidence = "answer 'abstain' where the top class probability is below this (0-1)"
+    fixed = [
         _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit' (or its ONNX export)"),
         _option("data", str, ..., "--data", cls.data_help + " (labels optional)"),
         _option("out", Path, ..., "--out", cls.predict_columns),
-        _option(
-            "min_confidence",
-            float | None,
-            None,
-            "--min-confidence",
-            "answer 'abstain' where the top class probability is below this (0-1)",
-        ),
-        *study_params,
+        _option("min_confidence", float | None, None, "--min-confidence", confidence),
     ]
 
-    def body(v):
-        typer.echo(f"wrote {cls(**study_settings(v)).predict(v['model'], v['data'], v['out'], v['min_confidence'])}")
+    def body(study, v, options):
+        typer.echo(f"wrote {study.predict(v['model'], v['data'], v['out'], v['min_confidence'])}")
 
-    doc = cls.command_help.get("predict", "The answer and class probabilities for every sample of new data.")
-    return _command("predict", doc, params, body)
+    return _generated(cls, "predict", fixed, body, "The answer and class probabilities for every sample of new data.")
 
 
 def run_option(name: str):

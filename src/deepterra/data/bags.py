@@ -32,6 +32,7 @@ from ..errors import DataError, DeepterraError
 from .mapping import LogMapping
 from .signals import Run, SignalDataset
 from .tabular import CONFIG_NAME, signal_dataset, with_derived
+from .timebase import step_back
 
 BAG_FILES = (".mcap", ".db3")
 TIME_SOURCES = ("header", "receive")
@@ -161,9 +162,8 @@ def _on_one_clock(bag: Path, topics: dict, clock: str) -> tuple[np.ndarray, dict
     t, own = topics[clock]
     if len(t) < 2:
         raise DataError(bag, f"clock topic {clock}: {len(t)} message(s), expected a recording")
-    step = np.diff(t)
-    if (step <= 0).any():
-        k = int(np.flatnonzero(step <= 0)[0]) + 1
+    k = step_back(t)
+    if k is not None:
         raise DataError(
             bag,
             f"clock topic {clock}, message {k + 1}: time {t[k]:.6f} s does not increase (previous "

@@ -32,6 +32,7 @@ import pandas as pd
 from ..errors import DataError, DataWarning
 from .mapping import SLIP_SCALE, TIME_SCALE, LogMapping
 from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
+from .timebase import step_back
 
 CONFIG_NAME = "deepterra.toml"
 LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
@@ -307,9 +308,8 @@ def _load_file(
     for rid in pd.unique(run_ids):
         idx = np.flatnonzero(run_ids == rid)
         tr = t[idx]
-        step = np.diff(tr)
-        if (step <= 0).any():
-            k = int(np.flatnonzero(step <= 0)[0]) + 1
+        k = step_back(tr)
+        if k is not None:
             raise DataError(
                 file,
                 f"row {idx[k] + row_base}, column {m.time!r}: time {tr[k]:g} s does not increase "

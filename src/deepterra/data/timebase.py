@@ -91,3 +91,9 @@ class Span:
 
     def __str__(self) -> str:
         return f"{self.value:g}s" if self.seconds else f"{int(self.value)}"
+
+
+def step_back(t: np.ndarray) -> int | None:
+    """The first index whose time stamp does not increase on the one before it, or None (strictly increasing)."""
+    back = np.flatnonzero(np.diff(t) <= 0)
+    return int(back[0]) + 1 if len(back) else None

@@ -13,18 +13,6 @@ from .training import ModernRecipe, TorchNet
 class _ImageNet(TorchNet):
     """Shared by the image nets: the paper's settings by default, one standardisation over all pixels."""
 
-    def __init__(
-        self,
-        n_classes: int = 11,
-        epochs: int = 35,
-        batch_size: int = 100,
-        learning_rate: float = 1.0,
-        random_state: int = 0,
-        device: str = "cpu",
-        precision: str = "fp32",
-    ):
-        super().__init__(n_classes, epochs, batch_size, learning_rate, random_state, device, precision)
-
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
 

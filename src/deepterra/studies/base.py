@@ -67,6 +67,22 @@ class Section:
     provenance: dict = field(default_factory=dict)
 
 
+def paper_sections(store: str, models, inputs, config: dict, **section) -> list[Section]:
+    """A study's part of the paper's comparison: one section per split, as the paper ran it (uncalibrated)."""
+    return [
+        Section(
+            f"{store}-{split}",
+            models=models,
+            inputs=inputs,
+            paper=True,
+            config={**config, "split": split},
+            calibration=PAPER_CALIBRATION,
+            **section,
+        )
+        for split in PAPER_SPLITS
+    ]
+
+
 class Study:
     """The contract every study keeps. Hooks a study fills: :meth:`load`, :meth:`build`, :meth:`classes`,
     :meth:`labels`, :meth:`groups`, :meth:`protocol`, :meth:`model_meta`, :meth:`score`, :meth:`predict`,

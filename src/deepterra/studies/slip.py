@@ -31,7 +31,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
 from ..paths import atomic_open, sha256_file
-from .base import PAPER_CALIBRATION, PAPER_SPLITS, Section, register_study
+from .base import Section, paper_sections, register_study
 from .common import answers, score_classes
 from .options import EVALUATE, FIT, Opt
 from .profiles import Profile
@@ -381,18 +381,8 @@ class SlipStudy(SignalLogStudy):
                 )
             where = {"drive": {"source": str(drive), "sha256": sha256_file(drive / "manifest.csv")}}
         common = dict(data=drive, runs=profile.slip_runs, epochs=profile.slip_epochs, provenance=where)
-        paper = [
-            Section(
-                f"slip-{split}",
-                models=PAPER_MODELS,
-                inputs=("filtered", "raw"),
-                paper=True,
-                config={"split": split, "group": "run", "max_samples": profile.slip_max_samples},
-                calibration=PAPER_CALIBRATION,
-                **common,
-            )
-            for split in PAPER_SPLITS
-        ]
+        config = {"group": "run", "max_samples": profile.slip_max_samples}
+        paper = paper_sections("slip", PAPER_MODELS, ("filtered", "raw"), config, **common)
         beyond = Section(
             "slip-beyond",
             models=MODELS,

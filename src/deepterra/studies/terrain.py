@@ -20,7 +20,7 @@ from ..evaluation.protocol import Protocol
 from ..features.images import INPUTS, image_inputs, input_params
 from ..paths import sha256_file, staged_dir
 from . import terrain_map
-from .base import PAPER_CALIBRATION, PAPER_SPLITS, Section, Study, check_names, register_study
+from .base import Section, Study, check_names, paper_sections, register_study
 from .common import score_classes
 from .options import EVALUATE, FIT, SCORE, Opt, RunOptions
 from .profiles import Profile
@@ -299,18 +299,7 @@ class TerrainStudy(Study):
             "batch_size": profile.terrain_batch,
         }
         common = dict(data=images, runs=profile.terrain_runs, epochs=profile.terrain_epochs, provenance=where)
-        paper = [
-            Section(
-                f"terrain-{split}",
-                models=PAPER_MODELS,
-                inputs=("hog", "raw"),
-                paper=True,
-                config={**config, "split": split},
-                calibration=PAPER_CALIBRATION,
-                **common,
-            )
-            for split in PAPER_SPLITS
-        ]
+        paper = paper_sections("terrain", PAPER_MODELS, ("hog", "raw"), config, **common)
         beyond = Section(
             "terrain-beyond", models=MODELS, inputs=INPUTS, config={**config, "split": "grouped"}, **common
         )
