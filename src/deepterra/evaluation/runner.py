@@ -15,8 +15,8 @@ from collections.abc import Callable, Iterable, Iterator
 
 from ..errors import DeepterraError
 
-#: How far a net's class probabilities from a Dask worker may lie from the serial run's (equal bytes on the
-#: machines measured so far; once, in CI, the 7th digit); tested against a two-worker ``LocalCluster``.
+#: How far a net's class probabilities from a Dask worker may lie from the serial run's (what was measured: the
+#: README, "Processes and clusters"); tested against a two-worker ``LocalCluster``.
 DASK_PROBABILITY_BOUND = 1e-5
 
 

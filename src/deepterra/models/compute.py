@@ -84,8 +84,8 @@ def heap_allocations():
     """While training: large blocks from the heap, kept for reuse, instead of a fresh mmap per tensor.
 
     glibc serves every block over 32 MiB with mmap and returns it on free, so each batch's activations
-    (100 MB for CNN1) arrive as new pages the kernel must fault in and zero: measured, an elementwise op on
-    them took 4x as long as on reused memory, and CNN1 trained 20 % slower (BENCHMARKS.md). PyTorch has no
+    (100 MB for CNN1) arrive as new pages the kernel must fault in and zero, which slows training
+    (BENCHMARKS.md, "Training speed"). PyTorch has no
     caching allocator on CPU; glibc's own knobs give one. Restored to glibc's defaults afterwards; elsewhere
     than glibc (macOS, musl) nothing changes."""
     libc = _glibc()

@@ -113,7 +113,7 @@ class DTNetClassifier(ModernRecipe, _ImageNet):
     contrast and saturation jitter), and an inner validation split of the training side that picks the best epoch,
     stops after ``patience`` epochs without a gain, and calibrates the probabilities (:mod:`.calibration`)."""
 
-    bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (measured 0.76x at 128 px)
+    bf16_pays = False  # depthwise convolutions run slower in bf16 on oneDNN (BENCHMARKS.md)
 
     def __init__(
         self,

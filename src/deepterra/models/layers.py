@@ -14,9 +14,9 @@ from torch import nn
 class Dropout(nn.Module):
     """Dropout whose mask, on a CPU, comes from 16 random bits per value drawn by NumPy's PCG64 (seeded from
     PyTorch's generator, so a fixed seed still gives the same run): PyTorch's ``bernoulli_`` draws one
-    Mersenne-Twister number per value on one thread, 200-260 ms for a CNN1 batch's 23 million values (of a 1.4 s
-    step in bf16); the bits take 12 ms. A value is kept with probability 1 - p rounded to 1/65,536. Elsewhere (a GPU) and
-    in evaluation, PyTorch's own dropout."""
+    Mersenne-Twister number per value on one thread, a tenth of a CNN1 step (BENCHMARKS.md, "Training speed").
+    A value is kept with probability 1 - p rounded to 1/65,536. Elsewhere (a GPU) and in evaluation, PyTorch's own
+    dropout."""
 
     def __init__(self, p: float):
         super().__init__()
@@ -41,8 +41,8 @@ class Channels(nn.Module):
 
 class Rows(Channels):
     """(n, L, C) windows -> (n, C, 1, L), channels-last: each window one image row, for 1 x k 2-D convolutions,
-    which oneDNN ran at 1.3-1.6x the speed of its 1-D ones on the slip CNN (fp32 and bf16; BENCHMARKS.md); a
-    plain feature vector (n, F) is a row of F values in one channel."""
+    which oneDNN runs faster than its 1-D ones (BENCHMARKS.md, "Training speed"); a plain feature vector (n, F)
+    is a row of F values in one channel."""
 
     def forward(self, x):
         return super().forward(x).unsqueeze(2).contiguous(memory_format=torch.channels_last)

@@ -16,7 +16,7 @@ from .training import ModernRecipe, TorchNet
 class DNNClassifier(TorchNet):
     """The paper's DNN: one dense layer of 100 sigmoid units, then softmax."""
 
-    bf16_pays = False  # one matrix product: casting costs what bf16 saves (measured 0.5x on 4 features)
+    bf16_pays = False  # one matrix product: casting costs what bf16 saves (BENCHMARKS.md)
 
     def _network(self, input_shape):
         return nn.Sequential(

@@ -23,8 +23,9 @@ from .compute import heap_allocations, resolve_precision
 from .layers import largest_activation
 
 WEIGHTS_FILE = "weights.safetensors"
-#: Prediction outside training runs in chunks whose largest activation stays within this: CNN1 scored 600 images
-#: in one chunk (1.1 GB a feature map, fresh memory) at 70 img/s, 25-50 a chunk at 400 (bf16, two cores; BENCHMARKS.md).
+#: Prediction outside training runs in chunks whose largest activation stays within this: one chunk of hundreds of
+#: images asks for fresh memory a gigabyte at a time, and scores several times slower (BENCHMARKS.md, "Training
+#: speed").
 PREDICT_ACTIVATION_BYTES = 64 * 2**20
 
 
@@ -164,7 +165,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             correct = total_loss = torch.zeros((), device=self.device)
             for start in range(0, len(order), self.batch_size):
                 idx = order[start : start + self.batch_size]
-                # index_select: row gathers at 3.6x the speed of Xt[idx] (1.2 ms of the DNN's 10 ms step)
+                # index_select: row gathers faster than Xt[idx] (BENCHMARKS.md, "Training speed")
                 xb, yb = self._augment(Xt.index_select(0, idx), yt.index_select(0, idx), gen)
                 xb, yb = xb.to(self.device), yb.to(self.device)
                 opt.zero_grad(set_to_none=True)
@@ -210,8 +211,8 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     def _logits(self, Xt: torch.Tensor, bf16: bool = False, warm: bool = False) -> torch.Tensor:
         """Raw outputs of prepared inputs, in chunks (no temperature); under bf16 autocast if asked. ``warm``:
         inside ``fit``, whose heap keeps large blocks (``heap_allocations``), so the per-epoch passes reuse their
-        memory and run fastest in chunks of ``predict_batch`` (CNN1: 373-472 img/s, against 303-340 in chunks of
-        35); elsewhere each large block is a fresh mmap, so the chunks stay within PREDICT_ACTIVATION_BYTES."""
+        memory and run fastest in chunks of ``predict_batch``; elsewhere each large block is a fresh mmap, so the
+        chunks stay within PREDICT_ACTIVATION_BYTES."""
         self.net_.eval()
         per_sample = self.activation_size_ * (2 if bf16 else 4)  # bytes of the largest activation
         step = self.predict_batch if warm else max(1, min(self.predict_batch, PREDICT_ACTIVATION_BYTES // per_sample))

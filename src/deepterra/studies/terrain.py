@@ -56,8 +56,7 @@ PAIRS = (
 )
 NETS = ("dnn", "cnn1", "cnn2", "dtnet", "lite0")
 #: The study's settings for a (model, input) beyond the paper's defaults: an RBF SVM on the 136-value texture
-#: descriptor wants a looser margin than the paper's C = 1 (C = 10: 83 % against 78 % on terrain-11 in colour,
-#: five grouped runs; the only other value tried).
+#: descriptor wants a looser margin than the paper's C = 1 (BENCHMARKS.md, "Terrain from images beyond the paper").
 PAIR_PARAMS = {("svm", "texture"): {"C": 10.0}}
 SIZE = 128
 
