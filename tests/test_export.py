@@ -67,7 +67,7 @@ def _round_trip(est, tmp_path, meta=None):
     save_model(
         est,
         folder,
-        meta or {"study": "slip", "classes": {"names": ["low", "moderate", "high"], "thresholds": [0.3, 0.6]}},
+        meta or {"study": "slip", "classes": ["low", "moderate", "high"], "thresholds": [0.3, 0.6]},
     )
     path = export_model(folder, tmp_path / "model.onnx")
     return load_model(folder)[0], load_model(path)[0], path
@@ -154,7 +154,7 @@ def test_the_metadata_carries_what_rebuilds_the_input(log_folder, tmp_path, caps
     model = onnx.load(tmp_path / "m.onnx")
     doc = json.loads({p.key: p.value for p in model.metadata_props}[META_KEY])
     assert doc["meta"]["channels"] == json.loads((tmp_path / "m" / "model.json").read_text())["meta"]["channels"]
-    assert doc["classes"] == ["low", "moderate", "high"] and doc["meta"]["classes"]["thresholds"] == [0.3, 0.6]
+    assert doc["classes"] == ["low", "moderate", "high"] and doc["meta"]["thresholds"] == [0.3, 0.6]
     assert doc["input_shape"] == [16, 4] and "StreamingInputs" in doc["input_builder"]
     assert [o.name for o in model.graph.output] == ["probabilities", "label"]
 

@@ -253,3 +253,29 @@ def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
         monkeypatch,
     )
     assert code == 2 and "--label 'run': expected one of sample, step, window" in err
+
+
+def test_a_slip_model_saved_with_its_classes_as_a_dict_still_scores_and_exports(
+    log_folder, tmp_path, capsys, monkeypatch
+):
+    """Earlier versions saved {names, thresholds} as the classes; every study now saves a list, the thresholds beside."""
+    from deepterra.models.persist import MODEL_JSON, _doc_hash
+
+    model = tmp_path / "m"
+    code, _, err = run_cli(["slip", "fit", "--data", log_folder, "--out", model, "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    doc = json.loads((model / MODEL_JSON).read_text())
+    assert doc["meta"]["classes"] == ["low", "moderate", "high"] and doc["meta"]["thresholds"] == [0.3, 0.6]
+    code, new, _ = run_cli(["slip", "score", "--model", model, "--data", log_folder, "--json"], capsys, monkeypatch)
+    meta = doc["meta"]
+    meta["classes"] = {"names": meta["classes"], "thresholds": meta.pop("thresholds")}
+    doc["sha256"] = _doc_hash(doc)
+    (model / MODEL_JSON).write_text(json.dumps(doc))
+    code, old, err = run_cli(["slip", "score", "--model", model, "--data", log_folder, "--json"], capsys, monkeypatch)
+    assert code == 0 and json.loads(old) == json.loads(new), err
+    code, _, err = run_cli(["export", model, "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
+    assert code == 0, err
+    code, again, err = run_cli(
+        ["slip", "score", "--model", tmp_path / "m.onnx", "--data", log_folder, "--json"], capsys, monkeypatch
+    )
+    assert code == 0 and json.loads(again)["classes"] == ["low", "moderate", "high"], err

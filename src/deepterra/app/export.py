@@ -33,13 +33,14 @@ def export_model(model_dir: Path, out: Path) -> Path:
             f"{model_dir}: a model of study {meta.get('study')!r}; expected one of {', '.join(studies)}"
         )
     study = studies[meta["study"]]
+    meta = study.upgrade_meta(meta)
     regress = est.task == "regress"
     doc = {
         "model": est.registry_name,
         "params": est.get_params(),
         "task": est.task,
         "meta": meta,
-        "classes": study.class_names(meta),
+        "classes": meta.get("classes"),
         "input_shape": list(est.input_shape_),
         "any_size": bool(getattr(est, "onnx_any_size", ())),
         "input_builder": study.input_builder,

@@ -300,13 +300,15 @@ class Study:
         return Path(out)
 
     @classmethod
-    def class_names(cls, meta: dict) -> list[str]:
-        """The class names a saved model's meta holds (none: a regressor's)."""
-        return list(meta.get("classes", ()))
+    def upgrade_meta(cls, meta: dict) -> dict:
+        """A saved model's meta as this version reads it (a model saved by an earlier version may hold another
+        shape); unchanged by default."""
+        return meta
 
     def load_model(self, model_dir, threads: int | None = None) -> tuple[object, dict]:
         """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it."""
-        return load_study_model(model_dir, self.name, self.kind, threads)
+        est, meta = load_study_model(model_dir, self.name, self.kind, threads)
+        return est, self.upgrade_meta(meta)
 
     def _choices(self, models, inputs) -> tuple[list[str], list[str]]:
         """The models and inputs asked for (the study's defaults when none), each one the study runs."""

@@ -293,19 +293,24 @@ class SlipStudy(SignalLogStudy):
             **super().model_meta(ds, inp),
             "target": self.target,
             "label": self.label,
-            "classes": self.slip_classes.to_dict(),
+            "classes": list(self.slip_classes.names),
+            "thresholds": list(self.slip_classes.thresholds),
             "n_w": self.settings.n_w,
             "window": self.settings.width(ds),
             "signals": inp.signals,
         }
 
     @classmethod
-    def class_names(cls, meta) -> list[str]:
-        return list((meta.get("classes") or {}).get("names", ()))  # saved with the thresholds that define them
+    def upgrade_meta(cls, meta) -> dict:
+        """Models saved before the classes were a list everywhere held {names, thresholds}."""
+        old = meta.get("classes")
+        if isinstance(old, dict):
+            return {**meta, "classes": list(old["names"]), "thresholds": list(old["thresholds"])}
+        return meta
 
     def for_model(self, meta) -> SlipStudy:
         return SlipStudy(
-            tuple(meta["classes"]["thresholds"]), meta["n_w"], meta["window"], self.mapping, meta.get("target", "class")
+            tuple(meta["thresholds"]), meta["n_w"], meta["window"], self.mapping, meta.get("target", "class")
         )
 
     def _predict(self, est, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
