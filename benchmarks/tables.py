@@ -13,30 +13,32 @@ import json
 import sys
 from pathlib import Path
 
+from deepterra.documents import Report, StudyResults
+
 
 def _pm(r: dict, key: str, scale: float = 100.0, digits: int = 1) -> str:
     mean, std = r.get(f"{key}_mean"), r.get(f"{key}_std")
     return "—" if mean is None else f"{scale * mean:.{digits}f} ± {scale * std:.{digits}f}"
 
 
-def table(study: dict) -> str:
-    ds, pr = study["dataset"], study["protocol"]
-    regress = study.get("target") == "slip"
+def table(study: StudyResults) -> str:
+    ds, pr = study.dataset, study.protocol
+    regress = study.settings.get("target") == "slip"
     head = ["model", "input", "accuracy %", "balanced acc. %", "macro-F1", "majority %"]
     head += ["MAE", "RMSE", "R²"] if regress else ["ECE"]
-    open_set = any(r.get("open_set") for r in study["results"])
+    open_set = any(r.get("open_set") for r in study.results)
     head += ["unknown AUROC"] if open_set else []
     head += ["train s/run"]
     lines = [
-        f"**{study['study']} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
+        f"**{study.study} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
         + (f" by {pr['group']}" if pr.get("group") else "")
-        + f" · {len(study['results'][0]['accuracies'])} runs "
-        f"· {study['wall_seconds']:.0f} s**",
+        + f" · {len(study.results[0]['accuracies'])} runs "
+        f"· {study.wall_seconds:.0f} s**",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
     ]
-    for r in sorted(study["results"], key=lambda r: -r["accuracy_mean"]):
+    for r in sorted(study.results, key=lambda r: -r["accuracy_mean"]):
         row = [
             r["model"],
             r["input"],
@@ -57,8 +59,16 @@ def table(study: dict) -> str:
     return "\n".join(lines)
 
 
+def studies_in(folder: Path) -> list[StudyResults]:
+    """The study documents of a study's folder, or of a reproduce folder (every study of its report)."""
+    path = Path(folder) / "results.json"
+    if "studies" in json.loads(path.read_text()):
+        report = Report.read(path)
+        return [*report.studies, *report.beyond]
+    return [StudyResults.read(path)]
+
+
 if __name__ == "__main__":
     for folder in sys.argv[1:]:
-        doc = json.loads((Path(folder) / "results.json").read_text())
-        for study in doc["studies"] + doc["beyond"] if "studies" in doc else [doc]:  # a reproduce folder: each study
+        for study in studies_in(Path(folder)):
             print(table(study), end="\n\n")

@@ -262,6 +262,7 @@ def test_the_shared_borealtc_loads_whole(borealtc_dir):
 
 
 def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_path):
+    from deepterra.documents import Report
     from deepterra.report.document import write_report
     from deepterra.report.figures import study_figures
     from deepterra.studies.proprio import ProprioStudy
@@ -271,17 +272,17 @@ def test_the_report_shows_the_study_beside_the_published_numbers(boreal, tmp_pat
     (tmp_path / "figures").mkdir()
     figures = proprio.report_figures(study, {p.name: p for p in study_figures(study, tmp_path / "figures")})
     assert any("confusion matrix of GBM (proprio)" in cap for cap, _ in figures)
-    doc = {
-        "studies": [],
-        "beyond": [study],
-        "profile": {"name": "quick", "reductions": {}},
-        "machine": {"cpu": "cpu", "cores": 2, "gpu": None},
-        "versions": {},
-        "data": {},
-        "device": "cpu",
-        "seed": 0,
-        "wall_seconds": 1.0,
-    }
+    doc = Report(
+        studies=[],
+        beyond=[study],
+        profile={"name": "quick", "reductions": {}},
+        machine={"cpu": "cpu", "cores": 2, "gpu": None},
+        versions={},
+        data={},
+        device="cpu",
+        seed=0,
+        wall_seconds=1.0,
+    )
     md, _ = write_report(doc, [], tmp_path, [(proprio.caption(study), study)], figures)
     text = md.read_text()
     assert "Terrain from proprioception on boreal" in text and "CNN (spectrogram) 93.96 %" in text

@@ -5,6 +5,7 @@ import os
 
 import pytest
 
+from deepterra.documents import Report, StudyResults
 from deepterra.report.browser import check_in_browser, find_chromium
 from deepterra.report.document import write_report
 from deepterra.report.figures import accuracy_bars
@@ -67,7 +68,13 @@ def report(tmp_path):
         "seed": 0,
         "wall_seconds": 1.0,
     }
-    return write_report(doc, [("Accuracy", fig)], tmp_path, [("Slip beyond the paper.", beyond[0])])
+    # a report document as earlier versions wrote it (no schema, no precision): it reads as this version's
+    return write_report(
+        Report.from_json(doc),
+        [("Accuracy", fig)],
+        tmp_path,
+        [("Slip beyond the paper.", StudyResults.from_json(beyond[0]))],
+    )
 
 
 def test_report_tables_paper_figures_and_reading(report):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import run_cli
+from deepterra.documents import StudyResults
 from deepterra.errors import DeepterraError
 from deepterra.models.registry import ALIASES, registered
 from deepterra.studies.base import Study, get_study, load_studies
@@ -51,36 +52,38 @@ def test_a_study_is_configured_where_its_samples_are_decided():
 def test_the_report_section_comes_from_the_study(tmp_path):
     from deepterra.report.figures import study_figures
 
-    doc = {
-        "study": "proprio",
-        "protocol": {"split": "grouped", "runs": 1, "group": "experiment"},
-        "inputs": {},
-        "dataset": {
-            "name": "b",
-            "n_samples": 4,
-            "window_samples": 10,
-            "n_experiments": 2,
-            "classes": ["a", "c"],
-            "class_counts": {"a": 2, "c": 2},
-            "published": {"CNN": 0.94},
-        },
-        "results": [
-            {
-                "model": "gbm",
-                "input": "proprio",
-                "accuracy_mean": 0.5,
-                "accuracy_std": 0.0,
-                "accuracies": [0.5],
-                "balanced_accuracy_mean": 0.5,
-                "macro_f1_mean": 0.5,
-                "baseline": {"accuracy": 0.5},
-                "confusion": [[1, 1], [1, 1]],
-                "train_seconds": [1.0],
-                "test_seconds": [0.1],
-                "history": None,
-            }
-        ],
-    }
+    doc = StudyResults.from_json(
+        {
+            "study": "proprio",
+            "protocol": {"split": "grouped", "runs": 1, "group": "experiment"},
+            "inputs": {},
+            "dataset": {
+                "name": "b",
+                "n_samples": 4,
+                "window_samples": 10,
+                "n_experiments": 2,
+                "classes": ["a", "c"],
+                "class_counts": {"a": 2, "c": 2},
+                "published": {"CNN": 0.94},
+            },
+            "results": [
+                {
+                    "model": "gbm",
+                    "input": "proprio",
+                    "accuracy_mean": 0.5,
+                    "accuracy_std": 0.0,
+                    "accuracies": [0.5],
+                    "balanced_accuracy_mean": 0.5,
+                    "macro_f1_mean": 0.5,
+                    "baseline": {"accuracy": 0.5},
+                    "confusion": [[1, 1], [1, 1]],
+                    "train_seconds": [1.0],
+                    "test_seconds": [0.1],
+                    "history": None,
+                }
+            ],
+        }
+    )
     study = get_study("proprio")
     assert "CNN 94.00 %" in study.caption(doc)
     figures = study.report_figures(doc, {p.name: p for p in study_figures(doc, tmp_path)})

@@ -87,7 +87,7 @@ class PointsStudy(Study):
         return Path(out)
 
     def caption(self, doc):
-        return f"Points inside or outside the unit circle: {doc['dataset']['n_samples']} points."
+        return f"Points inside or outside the unit circle: {doc.dataset['n_samples']} points."
 
     @classmethod
     def sections(cls, profile, data, out):
@@ -158,7 +158,7 @@ def test_the_study_gets_a_reproduce_section(points_study, tmp_path, monkeypatch)
     # only this study: the report is built from what the registry holds
     monkeypatch.setattr(rp, "load_studies", lambda: {"points": points_study})
     doc = rp.reproduce(profile="demo", out=tmp_path / "report", show_progress=False, warn=lambda m: None)
-    assert [s["study"] for s in doc["beyond"]] == ["points"] and doc["studies"] == []
+    assert [s.study for s in doc.beyond] == ["points"] and doc.studies == []
     html = (tmp_path / "report" / "report.html").read_text()
     assert "Points inside or outside the unit circle: 240 points." in html
     assert (tmp_path / "report" / "runs" / "points").is_dir()

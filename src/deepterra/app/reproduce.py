@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..documents import Report, StudyResults
 from ..errors import DeepterraError
 from ..evaluation.protocol import TEST_FRACTIONS, RunRecord, RunStore
 from ..evaluation.runner import Runner
@@ -161,66 +162,65 @@ def _reproduce(
         )
         doc = studies[name](**section.config).run(section.data, section.models, section.inputs, options)
         (paper if section.paper else beyond).append(doc)
-    doc = {
-        "studies": paper,
-        "beyond": beyond,
-        "profile": {"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
-        "machine": machine(),
-        "versions": versions(),
-        "data": provenance,
-        "device": device,
-        "precision": precision,
-        "seed": 0,
-        "wall_seconds": time.perf_counter() - t0,
-    }
+    report = Report(
+        studies=paper,
+        beyond=beyond,
+        profile={"name": prof.name, "reductions": prof.reductions, **prof.__dict__},
+        machine=machine(),
+        versions=versions(),
+        data=provenance,
+        device=device,
+        precision=precision,
+        seed=0,
+        wall_seconds=time.perf_counter() - t0,
+    )
     with staged_dir(out) as stage:
         folder = stage / "figures"
         drawing = _draw_elsewhere(
-            [(s, folder / f"{s['study']}-{s['protocol']['split']}") for s in paper]
-            + [(s, folder / f"{s['study']}-beyond") for s in beyond]
+            [(s, folder / f"{s.study}-{s.protocol['split']}") for s in paper]
+            + [(s, folder / f"{s.study}-beyond") for s in beyond]
         )
         figures = _figures(paper, folder)
         drawn = [f.result() for f in drawing[len(paper) :]]
         beyond_figures = [
             fig
             for s, paths in zip(beyond, drawn)
-            for fig in studies[s["study"]]().report_figures(s, {p.name: p for p in paths})
+            for fig in studies[s.study]().report_figures(s, {p.name: p for p in paths})
         ]
         for f in drawing[: len(paper)]:
             f.result()
-        write_json_atomic(stage / "results.json", doc)
-        captions = [(studies[s["study"]]().caption(s), s) for s in beyond]
-        write_report(doc, figures, stage, captions, beyond_figures)
-    return doc
+        write_json_atomic(stage / "results.json", report.to_json())
+        captions = [(studies[s.study]().caption(s), s) for s in beyond]
+        write_report(report, figures, stage, captions, beyond_figures)
+    return report
 
 
-def _figures(docs: list[dict], folder: Path) -> list[tuple[str, Path]]:
+def _figures(docs: list[StudyResults], folder: Path) -> list[tuple[str, Path]]:
     """The paper's result figures, regenerated, in the order the paper shows them: each paper study's accuracy by
     split, its confusion matrices, then the CNNs' accuracy against epochs (random split)."""
     folder.mkdir(parents=True, exist_ok=True)
-    by = {(s["study"], s["protocol"]["split"]): s for s in docs}
+    by = {(s.study, s.protocol["split"]): s for s in docs}
     studies = {name: cls for name, cls in load_studies().items() if cls.paper_title}
     figs = []
 
     def result(study, model, inp, split="random"):
-        return next((r for r in by[(study, split)]["results"] if r["model"] == model and r["input"] == inp), None)
+        return by[(study, split)].result(model, inp)
 
     for split in PAPER_SPLITS:
         for name, cls in studies.items():
             s = by[(name, split)]
-            counts = list(s["dataset"]["class_counts"].values())
             p = accuracy_bars(
-                s["results"],
-                f"{cls.paper_title} — {s['dataset']['name']}, {split} split",
+                s.results,
+                f"{cls.paper_title} — {s.dataset['name']}, {split} split",
                 folder / f"{name}_accuracy_{split}.png",
-                max(counts) / sum(counts),
+                s.majority,
             )
             figs.append((f"{cls.paper_title} ({split} split)", p))
     for study, cls in studies.items():
         for model, inp in cls.paper_confusions:
             r = result(study, model, inp)
             if r is not None:
-                names = by[(study, "random")]["dataset"]["classes"]
+                names = by[(study, "random")].classes
                 cap = f"Confusion matrix: {model.upper()} ({inp}), {study}, random split"
                 path = folder / f"{study}_confusion_{model}_{inp}.png"
                 figs.append((cap, confusion_matrix_figure(r, names, cap, path)))

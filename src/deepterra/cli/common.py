@@ -19,26 +19,27 @@ def csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def print_table(study: dict) -> None:
+def print_table(study) -> None:
+    """A study's results (:class:`deepterra.documents.StudyResults`) as a table on stderr."""
     from rich.console import Console
     from rich.table import Table
 
     from ..report.document import ece_cell
 
-    ds = study["dataset"]
-    regress = study.get("target") == "slip"
+    ds, protocol, settings = study.dataset, study.protocol, study.settings
+    regress = settings.get("target") == "slip"
     t = Table(
-        title=f"{study['study']} · {ds['name']} · {ds['n_samples']} samples · {study['protocol']['split']} split"
-        + (f" by {study['protocol']['group']}" if study["protocol"].get("group") else "")
-        + (f" · nets in {study['precision']}" if study.get("precision") else "")
+        title=f"{study.study} · {ds['name']} · {ds['n_samples']} samples · {protocol['split']} split"
+        + (f" by {protocol['group']}" if protocol.get("group") else "")
+        + (f" · nets in {settings['precision']}" if settings.get("precision") else "")
     )
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE (before calibration)", "acc. on surest 50 %"]
-    open_set = any(r.get("open_set") for r in study["results"])
+    open_set = any(r.get("open_set") for r in study.results)
     cols += ["unknown AUROC (1 − max p)", "unknown AUROC (feature distance)"] if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
-    for r in study["results"]:
+    for r in study.results:
         row = [
             r["model"],
             r["input"],
@@ -61,7 +62,7 @@ def print_table(study: dict) -> None:
             f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",
             f"{sum(r['test_seconds']) / len(r['test_seconds']):.3f}",
         )
-    for r in study["results"]:  # the answer smoothed along each drive: its own rows, never the window figures'
+    for r in study.results:  # the answer smoothed along each drive: its own rows, never the window figures'
         sm = (r.get("drives") or {}).get("smoothed")
         if sm:
             t.add_row(

@@ -44,5 +44,5 @@ def reproduce_cmd(
         warn=lambda m: typer.echo(m, err=True),
     )
     typer.echo(
-        f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} ({doc['wall_seconds']:.0f} s)"
+        f"wrote {out / 'report.html'}, {out / 'report.md'} and {out / 'results.json'} ({doc.wall_seconds:.0f} s)"
     )

@@ -143,10 +143,10 @@ def _evaluate(cls: type[Study]) -> Callable:
     def body(study, v, options):
         doc = study.evaluate(v["data"], v["out"], csv_list(v["models"]), csv_list(v["inputs"]), options)
         print_table(doc)
-        if doc["dataset"].get("published"):
-            published = ", ".join(f"{k} {100 * a:.2f} %" for k, a in doc["dataset"]["published"].items())
+        if doc.dataset.get("published"):
+            published = ", ".join(f"{k} {100 * a:.2f} %" for k, a in doc.dataset["published"].items())
             typer.echo(f"published (its authors' own protocol): {published}")
-        typer.echo(f"wrote {Path(v['out']) / 'results.json'} and figures ({doc['wall_seconds']:.0f} s)")
+        typer.echo(f"wrote {Path(v['out']) / 'results.json'} and figures ({doc.wall_seconds:.0f} s)")
 
     doc = "Compare models and inputs under the study's protocol; writes OUT/results.json and figures."
     return _generated(cls, "evaluate", fixed, body, doc)

@@ -6,6 +6,7 @@ import base64
 import html
 from pathlib import Path
 
+from ..documents import Report, StudyResults
 from .browser import PAGE_CHECK
 from .paper import paper_figure, reading
 
@@ -18,28 +19,21 @@ def _pct(r: dict | None, key: str) -> str:
     return "—" if r is None or r.get(key) is None else f"{100 * r[key]:.1f} %"
 
 
-def results_table(studies: list[dict]) -> list[list[str]]:
+def results_table(studies: list[StudyResults]) -> list[list[str]]:
     """Rows: study, model, input, ours (random split), ours (grouped split) with its balanced accuracy, macro-F1
     and majority baseline, paper, train s/run, test s/run."""
-    by = {(s["study"], s["protocol"]["split"]): s for s in studies}
+    by = {(s.study, s.protocol["split"]): s for s in studies}
     rows = []
-    for study in dict.fromkeys(s["study"] for s in studies):
+    for study in dict.fromkeys(s.study for s in studies):
         pairs = []
         for split in ("random", "grouped"):
-            for r in by.get((study, split), {"results": []})["results"]:
+            for r in by[(study, split)].results if (study, split) in by else []:
                 if (r["model"], r["input"]) not in pairs:
                     pairs.append((r["model"], r["input"]))
         for model, inp in pairs:
             cells, times = [], None
             for split in ("random", "grouped"):
-                r = next(
-                    (
-                        r
-                        for r in by.get((study, split), {"results": []})["results"]
-                        if r["model"] == model and r["input"] == inp
-                    ),
-                    None,
-                )
+                r = by[(study, split)].result(model, inp) if (study, split) in by else None
                 cells.append("—" if r is None else f"{100 * r['accuracy_mean']:.1f} ± {100 * r['accuracy_std']:.1f} %")
                 if r is not None and times is None:
                     times = (_mean(r["train_seconds"]), _mean(r["test_seconds"]))
@@ -88,10 +82,10 @@ BEYOND_HEADER = [
 ]
 
 
-def beyond_table(study: dict) -> list[list[str]]:
+def beyond_table(study: StudyResults) -> list[list[str]]:
     """One row per (model, input) of a "beyond the paper" study, best accuracy first."""
     rows = []
-    for r in sorted(study["results"], key=lambda r: -r["accuracy_mean"]):
+    for r in sorted(study.results, key=lambda r: -r["accuracy_mean"]):
         rows.append(
             [
                 r["model"].upper(),
@@ -105,7 +99,7 @@ def beyond_table(study: dict) -> list[list[str]]:
                 f"{_mean(r['train_seconds']):.2f}",
             ]
         )
-    for r in study["results"]:  # smoothed along each drive: a different answer, in rows of its own
+    for r in study.results:  # smoothed along each drive: a different answer, in rows of its own
         sm = (r.get("drives") or {}).get("smoothed")
         if sm:
             rows.append(
@@ -138,35 +132,35 @@ def _md_table(header, rows) -> str:
     return "\n".join(lines)
 
 
-def _settings_rows(doc: dict) -> list[list[str]]:
-    rows = [["profile", doc["profile"]["name"]]]
-    rows += [[f"reduction: {k}", str(v)] for k, v in doc["profile"]["reductions"].items()]
-    m = doc["machine"]
+def _settings_rows(doc: Report) -> list[list[str]]:
+    rows = [["profile", doc.profile["name"]]]
+    rows += [[f"reduction: {k}", str(v)] for k, v in doc.profile["reductions"].items()]
+    m = doc.machine
     rows += [
         ["CPU", f"{m['cpu']} ({m['cores']} cores)"],
         ["GPU", m["gpu"] or "none"],
-        ["device", doc["device"]],
-        ["training precision", doc.get("precision", "fp32")],
+        ["device", doc.device],
+        ["training precision", doc.precision],
     ]
-    rows += [[f"version: {k}", v] for k, v in doc["versions"].items()]
-    rows += [["seed", str(doc["seed"])]]
-    rows += [[f"data: {k}", f"{v['source']} (sha256 {v['sha256'][:16]}…)"] for k, v in doc["data"].items()]
-    rows += [["wall time", f"{doc['wall_seconds']:.0f} s"]]
+    rows += [[f"version: {k}", v] for k, v in doc.versions.items()]
+    rows += [["seed", str(doc.seed)]]
+    rows += [[f"data: {k}", f"{v['source']} (sha256 {v['sha256'][:16]}…)"] for k, v in doc.data.items()]
+    rows += [["wall time", f"{doc.wall_seconds:.0f} s"]]
     return rows
 
 
 def write_report(
-    doc: dict,
+    doc: Report,
     figures: list[tuple[str, Path]],
     out: Path,
-    beyond: list[tuple[str, dict]] = (),
+    beyond: list[tuple[str, StudyResults]] = (),
     beyond_figures: list[tuple[str, Path]] = (),
 ) -> tuple[Path, Path]:
     """``figures``: (caption, PNG path) in display order; ``beyond``: (caption, results document) of each
     "beyond the paper" study, the caption written by the study. Returns the paths of report.md and report.html."""
     out = Path(out)
-    rows = results_table(doc["studies"])
-    notes = reading(doc["studies"])
+    rows = results_table(doc.studies)
+    notes = reading(doc.studies)
     md = [
         "# DeepTerramechanics, reproduced by deepterra",
         "",
@@ -188,10 +182,10 @@ def write_report(
             md += [caption, "", _md_table(BEYOND_HEADER, beyond_table(s)), ""]
         md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in beyond_figures]
     md += ["## Settings and provenance", "", _md_table(["what", "value"], _settings_rows(doc)), ""]
-    for s in doc["studies"]:
-        ds = s["dataset"]
+    for s in doc.studies:
+        ds = s.dataset
         md.append(
-            f"- {s['study']} ({s['protocol']['split']} split): {ds['name']}, {ds['n_samples']} samples, "
+            f"- {s.study} ({s.protocol['split']} split): {ds['name']}, {ds['n_samples']} samples, "
             f"classes {', '.join(f'{k} {v}' for k, v in ds['class_counts'].items())}"
             + (f"; signals: {', '.join(f'{k} ← {v}' for k, v in ds['signals'].items())}" if "signals" in ds else "")
         )

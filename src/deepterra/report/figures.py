@@ -12,6 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..documents import StudyResults  # noqa: E402
+
 _COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]
 
 
@@ -298,14 +300,12 @@ def best_result(results: list[dict]) -> dict:
     return max(results, key=lambda r: r["accuracy_mean"])
 
 
-def study_figures(study: dict, folder: Path) -> list[Path]:
-    """Every figure of one study's results object, written into ``folder``."""
+def study_figures(study: StudyResults, folder: Path) -> list[Path]:
+    """Every figure of one study's results, written into ``folder``."""
     folder = Path(folder)
-    results, names = study["results"], study["dataset"]["classes"]
-    split = study["protocol"]["split"]
-    label = f"{study['study']} on {study['dataset']['name']}, {split} split, {study['protocol']['runs']} runs"
-    counts = list(study["dataset"]["class_counts"].values())
-    majority = max(counts) / sum(counts) if sum(counts) else None
+    results, names, split = study.results, study.classes, study.protocol["split"]
+    label = f"{study.study} on {study.dataset['name']}, {split} split, {study.protocol['runs']} runs"
+    majority = study.majority if sum(study.dataset["class_counts"].values()) else None
     paths = [
         accuracy_bars(results, f"Accuracy — {label}", folder / "accuracy.png", majority),
         accuracy_time_figure(
@@ -329,7 +329,7 @@ def study_figures(study: dict, folder: Path) -> list[Path]:
         drives_figure(
             best,
             names,
-            study["dataset"].get("stride_seconds", 1.0),
+            study.dataset.get("stride_seconds", 1.0),
             f"Per drive: {best['model'].upper()} ({best['input']}), predicted terrain along each held-out "
             f"drive — {label}",
             folder / "drives.png",

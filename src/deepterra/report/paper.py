@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..documents import StudyResults
 from .figures import best_result
 
 #: (study, model, input) -> accuracy the paper states in its text (Gonzalez & Iagnemma, Results section).
@@ -29,8 +30,8 @@ def paper_figure(study: str, model: str, input: str) -> str:
     return PAPER_NOTES.get((study, model, input), "—")
 
 
-def _acc(study: dict, model: str, input: str) -> float | None:
-    r = next((r for r in study["results"] if r["model"] == model and r["input"] == input), None)
+def _acc(study: StudyResults, model: str, input: str) -> float | None:
+    r = study.result(model, input)
     return None if r is None else r["accuracy_mean"]
 
 
@@ -38,15 +39,14 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
-def reading(studies: list[dict]) -> list[str]:
+def reading(studies: list[StudyResults]) -> list[str]:
     """Sentences about where the paper's claims hold on this data, computed from the numbers."""
     out = []
-    by = {(s["study"], s["protocol"]["split"]): s for s in studies}
+    by = {(s.study, s.protocol["split"]): s for s in studies}
     for split in ("random", "grouped"):
         slip = by.get(("slip", split))
         if slip:
-            counts = list(slip["dataset"]["class_counts"].values())
-            majority = max(counts) / sum(counts)
+            majority = slip.majority
             gaps = {m: (_acc(slip, m, "filtered"), _acc(slip, m, "raw")) for m in ("svm", "mlp", "dnn", "cnn1d")}
             gaps = {m: abs(a - b) for m, (a, b) in gaps.items() if a is not None and b is not None}
             if gaps:
@@ -64,9 +64,9 @@ def reading(studies: list[dict]) -> list[str]:
                     f"Slip, {split} split: the paper finds deep nets insensitive to filtered vs raw inputs "
                     f"while SVM/MLP lose > 30 points on raw. Here the largest deep-net gap is "
                     f"{100 * deep:.1f} points and the largest SVM/MLP gap {100 * shallow:.1f} points: the "
-                    f"claim {verdict} on {slip['dataset']['name']}."
+                    f"claim {verdict} on {slip.dataset['name']}."
                 )
-            best = best_result(slip["results"])
+            best = best_result(slip.results)
             out.append(
                 f"Slip, {split} split: best is {best['model'].upper()} on {best['input']} inputs at "
                 f"{_pct(best['accuracy_mean'])}, against {_pct(majority)} for always answering the most "
@@ -77,10 +77,10 @@ def reading(studies: list[dict]) -> list[str]:
             cnn = max(
                 (a for a in (_acc(terr, "cnn1", "raw"), _acc(terr, "cnn2", "raw")) if a is not None), default=None
             )
-            hog = max((r["accuracy_mean"] for r in terr["results"] if r["input"] == "hog"), default=None)
+            hog = max((r["accuracy_mean"] for r in terr.results if r["input"] == "hog"), default=None)
             if cnn is not None and hog is not None:
                 close = cnn >= hog - 0.07
-                chance = 1 / len(terr["dataset"]["classes"])
+                chance = 1 / len(terr.classes)
                 out.append(
                     f"Terrain, {split} split: the paper's CNNs on raw pixels come within ~5 points of the best "
                     f"HOG model (87 vs 92 %). Here the best CNN reaches {_pct(cnn)} and the best HOG model "
@@ -99,12 +99,12 @@ def reading(studies: list[dict]) -> list[str]:
                     f"Terrain, {split} split: MLP 15+15 {_pct(b)} vs MLP 30 {_pct(a)} (paper: 24 vs 90 %): "
                     f"{'the deeper narrow MLP is much worse here too' if b < a - 0.2 else 'no such collapse here'}."
                 )
-    for study in dict.fromkeys(s["study"] for s in studies):
+    for study in dict.fromkeys(s.study for s in studies):
         r, g = by.get((study, "random")), by.get((study, "grouped"))
         if r and g:
             drops = [
                 (x["model"], x["input"], x["accuracy_mean"] - _acc(g, x["model"], x["input"]))
-                for x in r["results"]
+                for x in r.results
                 if _acc(g, x["model"], x["input"]) is not None
             ]
             if drops:

@@ -8,7 +8,7 @@ its constructor's parameters, each declared once with its help (:mod:`.options`)
 them. A new study is one file: a subclass with ``@register_study``::
 
     study = get_study("proprio", protocol="borealtc")
-    doc = study.run(data, models=["gbm"], runs=5)             # the results document (results.json's schema)
+    doc = study.run(data, models=["gbm"], runs=5)             # the results document (deepterra.documents)
     doc = study.evaluate(data, out, models=["gbm"], runs=5)   # the same, written to out with its figures
     study.fit(data, out, model="gbm", input="proprio")        # one model on every sample, saved
     study.score(model_dir, data)                              # {accuracy, confusion, classes, n}
@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..documents import StudyResults
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol
 from ..evaluation.runner import Runner
@@ -192,7 +193,7 @@ class Study:
 
     # -- the pipeline --------------------------------------------------------------------------------------------
 
-    def run(self, data, models=None, inputs=None, options: RunOptions | None = None, **settings) -> dict:
+    def run(self, data, models=None, inputs=None, options: RunOptions | None = None, **settings) -> StudyResults:
         """The results document: every (model, input) pair under this study's protocol, on the same splits. The run
         options come as one value, or as keywords (``runs=5``) beside or instead of it."""
         opts = run_options(options, settings)
@@ -262,7 +263,9 @@ class Study:
             calibration=opts.calibration,
         )
 
-    def evaluate(self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings) -> dict:
+    def evaluate(
+        self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings
+    ) -> StudyResults:
         """Claim ``out`` (writable, no other run on it), run, then write results.json and the figures."""
         with claim(Path(out)):
             doc = self.run(data, models, inputs, options, **settings)
@@ -326,38 +329,38 @@ class Study:
         or, without, on an embedded default it may prepare under ``out``; none by default."""
         return []
 
-    def caption(self, doc: dict) -> str:
+    def caption(self, doc: StudyResults) -> str:
         """One paragraph saying what a "beyond the paper" run of this study compared, on what data."""
         raise NotImplementedError
 
-    def report_figures(self, doc: dict, paths: dict[str, Path]) -> list[tuple[str, Path]]:
+    def report_figures(self, doc: StudyResults, paths: dict[str, Path]) -> list[tuple[str, Path]]:
         """(caption, figure) of this study's "beyond the paper" section, from its figures by file name:
         accuracy, then reliability and selective prediction."""
-        group = doc["protocol"].get("group")
-        where = doc["dataset"]["name"] + (f", grouped by {group}" if group else "")
+        group = doc.protocol.get("group")
+        where = doc.dataset["name"] + (f", grouped by {group}" if group else "")
         figs = [(f"{self.title} — {where}", paths["accuracy.png"])]
         if "reliability.png" in paths:
             figs.append(
                 (
-                    f"{self.title}: reliability of the class probabilities — {doc['dataset']['name']}",
+                    f"{self.title}: reliability of the class probabilities — {doc.dataset['name']}",
                     paths["reliability.png"],
                 )
             )
         if "selective.png" in paths:
             figs.append(
                 (
-                    f"{self.title}: accuracy on the answers each model is surest of — {doc['dataset']['name']}",
+                    f"{self.title}: accuracy on the answers each model is surest of — {doc.dataset['name']}",
                     paths["selective.png"],
                 )
             )
         return figs
 
-    def best_confusion(self, doc: dict, paths: dict[str, Path]) -> tuple[str, Path]:
+    def best_confusion(self, doc: StudyResults, paths: dict[str, Path]) -> tuple[str, Path]:
         from ..report.figures import best_result
 
-        best = best_result(doc["results"])
+        best = best_result(doc.results)
         return (
-            f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — {doc['dataset']['name']}",
+            f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — {doc.dataset['name']}",
             paths[f"confusion_{best['model']}_{best['input']}.png"],
         )
 

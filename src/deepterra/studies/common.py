@@ -8,13 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..documents import StudyResults
 from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..evaluation.runner import SERIAL, Runner
 from ..models import create
 from ..models.calibration import CALIBRATION_FRACTION, check_method
 from ..models.compute import resolve_precision
-from ..paths import staged_dir, write_json_atomic
+from ..paths import staged_dir
 from ..progress import progress_bar
 from ..provenance import environment
 from .options import RunOptions
@@ -242,30 +243,21 @@ def score_classes(y: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
 
 def study_document(
     study: str, dataset: dict, protocol: dict, inputs: dict, results: list[dict], seconds: float, **settings
-) -> dict:
-    """A study's results object (the results.json schema), with the run's settings and environment.
-    ``protocol["runs"]`` is the number of runs made (a leave-one-out or fold split sets it, not ``--runs``)."""
+) -> StudyResults:
+    """A study's results document, with the run's settings and environment. ``protocol["runs"]`` is the number of
+    runs made (a leave-one-out or fold split sets it, not the runs asked for)."""
     if results:
         protocol = {**protocol, "runs": len(results[0]["accuracies"])}
-    return {
-        "study": study,
-        "dataset": dataset,
-        "protocol": protocol,
-        "inputs": inputs,
-        **settings,
-        "results": results,
-        "wall_seconds": seconds,
-        "environment": environment(),
-    }
+    return StudyResults(study, dataset, protocol, inputs, results, settings, seconds, environment())
 
 
-def write_study(study: dict, out: Path) -> Path:
+def write_study(study: StudyResults, out: Path) -> Path:
     """results.json and figures, staged and moved into ``out`` only once all are written."""
     from ..report.figures import study_figures  # matplotlib: only where figures are drawn
 
     with staged_dir(out) as stage:
         study_figures(study, stage)
-        write_json_atomic(stage / "results.json", study)
+        study.write(stage / "results.json")
     return Path(out) / "results.json"
 
 

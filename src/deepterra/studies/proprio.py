@@ -345,7 +345,7 @@ class ProprioStudy(SignalLogStudy):
         ]
 
     def caption(self, doc) -> str:
-        ds, pr = doc["dataset"], doc["protocol"]
+        ds, pr = doc.dataset, doc.protocol
         text = (
             f"Terrain from proprioception on {ds['name']} ({ds['n_samples']} windows of {ds['window_samples']} "
             f"samples ({ds.get('window_seconds', float('nan')):.2f} s) from {ds['n_experiments']} runs, "
@@ -365,7 +365,7 @@ class ProprioStudy(SignalLogStudy):
         drives = (
             [
                 (
-                    f"{self.title}: the best model's answer along each held-out drive — {doc['dataset']['name']}",
+                    f"{self.title}: the best model's answer along each held-out drive — {doc.dataset['name']}",
                     paths["drives.png"],
                 )
             ]

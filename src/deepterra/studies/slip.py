@@ -398,11 +398,11 @@ class SlipStudy(SignalLogStudy):
         return [*paper, beyond]
 
     def caption(self, doc) -> str:
-        ds, pr = doc["dataset"], doc["protocol"]
+        ds, pr = doc.dataset, doc.protocol
         return (
             f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out "
             f"runs split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every "
-            f"proprioceptive channel and the derived ones, last {doc['inputs'].get('proprio', {}).get('window', '?')} "
+            f"proprioceptive channel and the derived ones, last {doc.inputs.get('proprio', {}).get('window', '?')} "
             "samples), with the paper's models and the project's (GBM, TCN)."
         )
 

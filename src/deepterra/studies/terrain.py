@@ -355,7 +355,7 @@ class TerrainStudy(Study):
         return rows
 
     def caption(self, doc) -> str:
-        ds, pr = doc["dataset"], doc["protocol"]
+        ds, pr = doc.dataset, doc.protocol
         return (
             f"Terrain from images on {ds['name']} ({ds['n_samples']} images, {len(ds['classes'])} classes, "
             f"{ds['color']}), {pr['runs']} hold-out runs split by {pr['group']}: the paper's models on HOG and raw "
@@ -370,7 +370,7 @@ class TerrainStudy(Study):
     def report_figures(self, doc, paths):
         accuracy, *rest = super().report_figures(doc, paths)
         timing = (
-            f"{self.title}: accuracy against training time — {doc['dataset']['name']}",
+            f"{self.title}: accuracy against training time — {doc.dataset['name']}",
             paths["accuracy_vs_training_time.png"],
         )
         return [accuracy, timing, self.best_confusion(doc, paths), *rest]
