@@ -157,7 +157,7 @@ def _fit(cls: type[Study]) -> Callable:
     fixed = [
         _option("data", str, ..., "--data", cls.data_help),
         _option("out", Path, ..., "--out", "model folder to write (model.json + weights; no pickle)"),
-        _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, "")),
+        _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, cls.about_models)),
         _option("input", str, input, "--input", _names_help(cls.inputs, cls.about_inputs)),
     ]
 

@@ -48,7 +48,8 @@ class Runner:
                 from dask.distributed import Client
             except ImportError:
                 raise DeepterraError(
-                    "--scheduler: needs Dask's distributed scheduler (pip install 'dask[distributed]')"
+                    "scheduler: needs Dask's distributed scheduler (pip install 'dask[distributed]')",
+                    parameter="scheduler",
                 ) from None
             try:
                 self._client = Client(self.scheduler, timeout="10s", set_as_default=False)

@@ -249,8 +249,9 @@ class SlipStudy(SignalLogStudy):
     def groups(self, inp) -> np.ndarray:
         if self.group == "terrain" and not all(inp.terrains):
             raise DeepterraError(
-                "--group terrain: the data does not say which terrain each run is on "
-                "(DRIVE does; for your own logs, split by session instead)"
+                "group terrain: the data does not say which terrain each run is on "
+                "(DRIVE does; for your own logs, split by session instead)",
+                parameter="group",
             )
         return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[self.group]
 
