@@ -1,9 +1,8 @@
-"""``deepterra reproduce``: both studies of the paper, both splits, one report; then "beyond the paper":
-the slip study's paper inputs against ``proprio`` (every proprioceptive channel) with the paper's models
-and the project's (gbm, tcn), on the same data, under the split grouped by session; the terrain study's paper
-models against the texture input, the frozen ImageNet embedding, dtnet and the fine-tuned ImageNet net (lite0) under
-the grouped split (the paper models' runs are those of the paper section, reused); and, with BorealTC, terrain
-from proprioception.
+"""``deepterra reproduce``: every registered study's sections (:meth:`deepterra.studies.base.Study.sections`) run,
+then one report. The paper's two studies give its comparison — both splits, uncalibrated — and each study its
+"beyond the paper" section: the slip study's paper inputs against ``proprio`` with every model, split by session;
+the terrain study's paper models against texture, the frozen ImageNet embedding, dtnet and the fine-tuned lite0,
+split by source image; with BorealTC, terrain from proprioception.
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
@@ -88,7 +87,7 @@ def reproduce(
     precision: str = "fp32",
     jobs: int = 1,
     scheduler: str | None = None,
-) -> dict:
+) -> Report:
     """Both studies, both splits, the beyond-the-paper studies and the report into ``out``; the runs one at a
     time, in ``jobs`` processes or on a Dask ``scheduler`` (see :mod:`deepterra.evaluation.runner`)."""
     with claim(Path(out)):
@@ -105,7 +104,7 @@ def _reproduce(
     precision: str,
     jobs: int,
     scheduler: str | None,
-) -> dict:
+) -> Report:
     if profile not in PROFILES:
         raise DeepterraError(f"profile {profile!r}: expected one of {', '.join(PROFILES)}", parameter="profile")
     if device not in ("cpu", "cuda"):
@@ -117,7 +116,7 @@ def _reproduce(
             raise DeepterraError("device cuda: no CUDA device is available to PyTorch here", parameter="device")
     prof = PROFILES[profile]
     cnn_precision = resolve_precision(precision, device)  # bf16 without the hardware: refused before any work
-    Runner(jobs, scheduler)  # and --jobs 0
+    Runner(jobs, scheduler)  # and jobs 0
     out = Path(out)
     t0 = time.perf_counter()
     if profile == "paper" and device == "cpu":

@@ -35,7 +35,7 @@ class Param:
 
     name: str
     annotation: object
-    info: object  # typer.Option(...) or typer.Argument(...)
+    info: object  # what typer.Option(...) returns
 
 
 def _option(name: str, annotation, default, flag: str, help: str) -> Param:
@@ -44,7 +44,10 @@ def _option(name: str, annotation, default, flag: str, help: str) -> Param:
 
 def _plain(annotation) -> tuple[list, bool]:
     """The types a declared annotation allows, None taken out, and whether None was one."""
-    args = typing.get_args(annotation) if isinstance(annotation, types.UnionType) else (annotation,)
+    union = (
+        isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union
+    )  # X | None, Optional
+    args = typing.get_args(annotation) if union else (annotation,)
     return [a for a in args if a is not type(None)], type(None) in args
 
 

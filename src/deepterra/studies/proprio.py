@@ -41,9 +41,7 @@ PARTITION = 5.0  # s, BorealTC's partitions
 PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 #: The project's settings for its models on this task (spectral band energies matter for terrain).
 MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
-#: Terrain from proprioception in the report: the paper's SVM, BorealTC's CNN and the project's GBM, and the answer
-#: smoothed along each drive over this span.
-REPORT_MODELS = ("svm", "mcs_cnn", "gbm")
+#: The report's terrain-from-proprioception section also shows the answer smoothed along each drive over this span.
 REPORT_SMOOTH = "5s"
 
 
@@ -93,6 +91,7 @@ class ProprioStudy(SignalLogStudy):
     name, kind = "proprio", "terrain-from-proprioception"
     summary = "Terrain classification from proprioception: IMU, motor current, wheel odometry, from any robot's logs."
     models, inputs = MODELS, INPUTS
+    #: The paper's SVM, BorealTC's CNN and the project's GBM (the report's section too).
     default_models, default_inputs = ("svm", "mcs_cnn", "gbm"), ("proprio",)
     about_models = "svm, mlp, dnn, cnn1d: the paper's; mcs_cnn: BorealTC's spectrogram CNN; gbm, tcn: the project's"
     about_inputs = "proprio: every channel and derived ones; signals: the measured channels"
@@ -336,7 +335,7 @@ class ProprioStudy(SignalLogStudy):
             Section(
                 "proprio",
                 data=boreal,
-                models=REPORT_MODELS,
+                models=cls.default_models,
                 inputs=None,
                 runs=profile.proprio_runs,
                 config={"max_samples": profile.proprio_max_samples, "smooth": REPORT_SMOOTH},

@@ -1,5 +1,6 @@
-"""The signal-log pipeline that the slip study and terrain from proprioception share: the same loaders, window
-inputs, models and protocol. A subclass differs only where its label differs — which samples it wants, how they
+"""What the slip study and terrain from proprioception share beyond the study template: signal logs and their
+column mapping, the channels a saved model was trained on (checked against new data), and what the results record
+about what the loaders left out. A subclass differs only where its label differs — which samples it wants, how they
 are labelled and grouped, what it records about the data."""
 
 from __future__ import annotations
@@ -24,18 +25,11 @@ class SignalLogStudy(Study):
     """A study of signal logs: what they share beyond the template — the channels a saved model was trained on,
     checked against new data, and what the results record about the logs the loaders left out."""
 
-    data_help = "a data set name, or a CSV/Parquet log file or folder of them"
     input_builder = (
         "deepterra.features.streaming.StreamingInputs(meta['input'], meta.get('signals'), meta.get('n_w', 1), "
         "meta['window'], channels=meta['channels']): push(t, sample) per sample gives one input row; "
         "deepterra.features.signals.build_inputs does whole logs"
     )
-
-    def load(self, data, everything: bool = False) -> SignalDataset:
-        raise NotImplementedError
-
-    def build(self, ds: SignalDataset, kind: str, everything: bool = False) -> SignalInputs:
-        raise NotImplementedError
 
     def describe_data(self, ds: SignalDataset, inp: SignalInputs, keep: np.ndarray) -> dict:
         return {"dropped": ds.dropped, "notes": ds.notes}
