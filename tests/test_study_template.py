@@ -162,3 +162,41 @@ def test_the_study_gets_a_reproduce_section(points_study, tmp_path, monkeypatch)
     html = (tmp_path / "report" / "report.html").read_text()
     assert "Points inside or outside the unit circle: 240 points." in html
     assert (tmp_path / "report" / "runs" / "points").is_dir()
+
+
+PLUGIN = """
+from deepterra.studies.base import Study, register_study
+
+
+@register_study
+class PluggedStudy(Study):
+    name, kind, summary, commands = "plugged", "plugged", "A study an installed package adds.", ()
+"""
+
+
+def test_an_installed_package_adds_its_study_through_an_entry_point(tmp_path, monkeypatch):
+    import importlib.metadata
+
+    from deepterra.errors import DeepterraWarning
+    from deepterra.studies import base
+
+    (tmp_path / "plugged_study.py").write_text(PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def entry_points(group):
+        assert group == base.ENTRY_POINTS
+        return [importlib.metadata.EntryPoint("plugged", module, group) for module in modules]
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    try:
+        modules = ["plugged_study"]
+        base._load_plugins.cache_clear()
+        studies = base.load_studies()
+        assert list(studies)[:4] == ["slip", "terrain", "proprio", "terrain-map"] and "plugged" in studies
+        modules = ["no_such_study_module"]
+        base._load_plugins.cache_clear()
+        with pytest.warns(DeepterraWarning, match=r"study plugin plugged \(no_such_study_module\) left out: cannot be"):
+            assert "slip" in base.load_studies()  # the built-in studies still there
+    finally:
+        STUDIES.pop("plugged", None)
+        base._load_plugins.cache_clear()
