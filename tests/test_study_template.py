@@ -150,6 +150,10 @@ def test_a_study_registered_in_one_file_gets_its_commands_and_export(points_stud
         ["points", "evaluate", "--data", data, "--out", tmp_path / "x", "--models", "svm"], capsys, monkeypatch
     )
     assert code == 2 and "--models: unknown svm; expected one of logreg, gbm, dnn" in err  # the parameter, as its flag
+    code, _, err = run_cli(
+        ["points", "fit", "--data", data, "--out", tmp_path / "y", "--model", "svm"], capsys, monkeypatch
+    )
+    assert code == 2 and "--model: unknown svm; expected one of logreg, gbm, dnn" in err  # fit's own option
 
 
 def test_the_study_gets_a_reproduce_section(points_study, tmp_path, monkeypatch):

@@ -179,7 +179,7 @@ def _reproduce(
             [(s, folder / f"{s.study}-{s.protocol['split']}") for s in paper]
             + [(s, folder / f"{s.study}-beyond") for s in beyond]
         )
-        figures = _figures(paper, folder)
+        figures = _figures(paper, studies, folder)
         drawn = [f.result() for f in drawing[len(paper) :]]
         beyond_figures = [
             fig
@@ -194,12 +194,12 @@ def _reproduce(
     return report
 
 
-def _figures(docs: list[StudyResults], folder: Path) -> list[tuple[str, Path]]:
+def _figures(docs: list[StudyResults], studies: dict, folder: Path) -> list[tuple[str, Path]]:
     """The paper's result figures, regenerated, in the order the paper shows them: each paper study's accuracy by
     split, its confusion matrices, then the CNNs' accuracy against epochs (random split)."""
     folder.mkdir(parents=True, exist_ok=True)
     by = {(s.study, s.protocol["split"]): s for s in docs}
-    studies = {name: cls for name, cls in load_studies().items() if cls.paper_title}
+    studies = {name: cls for name, cls in studies.items() if cls.paper_title}
     figs = []
 
     def result(study, model, inp, split="random"):

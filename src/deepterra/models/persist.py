@@ -110,9 +110,8 @@ def load_model(folder: Path, threads: int | None = None):
     verify(Path(folder), doc)
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
     # the task: its own field, or (saved before regressors were classes of their own) a parameter
-    task = doc.get("task", params.pop("task", "classify"))
-    params.pop("task", None)
-    model = create(doc["model"], task=task, **params)
+    legacy = params.pop("task", "classify")
+    model = create(doc["model"], task=doc.get("task", legacy), **params)
     if "input_shape" in doc:  # a net also reads it from its weights file
         model.input_shape_ = tuple(doc["input_shape"])
     model.load_files(Path(folder))

@@ -41,7 +41,7 @@ from .common import (
     warn_svm_cost,
     write_study,
 )
-from .options import RunOptions, run_options
+from .options import EVALUATE, FIT, PREDICT, SCORE, RunOptions, run_options
 from .profiles import Profile
 
 #: The paper's two splits, in the order its comparison shows them.
@@ -107,7 +107,7 @@ class Study:
     data_help: ClassVar[str]
     sample_unit: ClassVar[str] = "samples"
     #: The commands of its CLI group that are generated; a study may add its own beside them.
-    commands: ClassVar[tuple[str, ...]] = ("evaluate", "fit", "score", "predict")
+    commands: ClassVar[tuple[str, ...]] = (EVALUATE, FIT, SCORE, PREDICT)
     #: Help of a generated command where the study says more than the template's.
     command_help: ClassVar[dict[str, str]] = {}
     #: The columns ``predict`` writes, for its ``--out`` help.
@@ -222,7 +222,8 @@ class Study:
                     )
                 groups = self.groups(first)[keep]
                 X = {k: b.X[keep] for k, b in built.items()}
-                warn_svm_cost(pairs, X, y, proto.splits(y, groups), calibration=opts.calibration)
+                splits = proto.splits(y, groups)
+                warn_svm_cost(pairs, X, y, splits, calibration=opts.calibration)
                 results = run_grid(
                     pairs,
                     X,
@@ -232,6 +233,7 @@ class Study:
                     len(classes),
                     bar,
                     opts,
+                    splits=splits,
                     model_params=self.model_params,
                     runner=runner,
                     **self.grid_options(first, keep),
@@ -276,7 +278,8 @@ class Study:
     def fit(self, data, out, model: str, input: str, options: RunOptions | None = None, **settings) -> Path:
         """Train one model on every sample this study uses and save it with what rebuilds its input."""
         opts = run_options(options, settings)
-        self._choices([model], [input])
+        check_names("model", [model], self.models)
+        check_names("input", [input], self.inputs)
         check_fit_options(opts.precision, opts.device, opts.calibration)
         ds = self.load(data)
         classes = self.classes(ds)
@@ -426,9 +429,7 @@ def load_studies() -> dict[str, type[Study]]:
 
     _load_plugins()
     order = ("slip", "terrain", "proprio", "terrain-map")
-    for name in sorted(STUDIES, key=lambda n: order.index(n) if n in order else len(order)):
-        STUDIES[name] = STUDIES.pop(name)
-    return STUDIES
+    return {n: STUDIES[n] for n in sorted(STUDIES, key=lambda n: order.index(n) if n in order else len(order))}
 
 
 def get_study(name: str, **config) -> Study:

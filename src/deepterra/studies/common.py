@@ -63,6 +63,7 @@ def run_grid(
     bar,
     options: RunOptions | None = None,
     *,
+    splits: list | None = None,
     model_params: dict | None = None,
     runner: Runner = SERIAL,
     target: np.ndarray | None = None,
@@ -73,9 +74,10 @@ def run_grid(
     """Every (model, input) pair under the protocol, on the same splits; one progress task over all fits.
     With ``target`` the models are regressors of it (see :func:`deepterra.evaluation.protocol.evaluate`);
     ``with_open_set`` adds each pair's leave-one-class-out runs (:func:`deepterra.evaluation.protocol.open_set`);
-    ``drives`` each run's per-drive scores (:class:`deepterra.evaluation.drives.DriveScores`)."""
+    ``drives`` each run's per-drive scores (:class:`deepterra.evaluation.drives.DriveScores`); ``splits``: the
+    protocol's, where the caller has them already."""
     opts, model_params = options or RunOptions(), model_params or {}
-    splits = protocol.splits(y, groups)
+    splits = protocol.splits(y, groups) if splits is None else splits
     n_runs = len(splits)
     task = bar.add_task("evaluating", total=len(pairs) * n_runs * (2 if with_open_set else 1))
     held_out = protocol.held_out(groups)

@@ -110,11 +110,7 @@ class RunOptions:
     store: Any = None
 
     def with_settings(self, **changes) -> RunOptions:
-        """These options with some changed; an unknown name is refused, naming it."""
-        known = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - known)
-        if unknown:
-            raise TypeError(f"unknown run option(s) {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+        """These options with some changed (an unknown name is a TypeError naming it)."""
         return dataclasses.replace(self, **changes)
 
 
