@@ -7,6 +7,7 @@ import functools
 import hashlib
 import http.server
 import pickle
+import re
 import threading
 from pathlib import Path
 
@@ -84,21 +85,37 @@ def _fetch(args, capsys, monkeypatch):
     return run_cli(["data", "fetch", *args, "--quiet"], capsys, monkeypatch)
 
 
+def _assert_same_table(mine: pd.DataFrame, theirs: pd.DataFrame, name: str) -> None:
+    """Numbers to the last bits the CSV round trip keeps (all at once: a slip table has 1,218 columns); text as text,
+    a CSV's empty field as missing."""
+    assert list(mine.columns) == list(theirs.columns) and mine.shape == theirs.shape, name
+    numbers = [c for c in mine.columns if mine[c].dtype.kind == "f"]
+    a, b = mine[numbers].to_numpy(float), theirs[numbers].to_numpy(float)
+    close = np.isclose(a, b, rtol=1e-12, atol=0, equal_nan=True).all(axis=0)
+    assert close.all(), f"{name}: {[c for c, ok in zip(numbers, close) if not ok][:5]} differ"
+    text = lambda col: col.astype(object).where(col.notna(), "").astype(str)  # noqa: E731
+    for col in (c for c in mine.columns if c not in numbers):
+        assert text(mine[col]).equals(text(theirs[col])), f"{name}: {col}"
+
+
 def test_fetch_converts_the_real_drive_pickles_to_the_csv_the_loader_reads(mirror, tmp_path, capsys, monkeypatch):
     out = tmp_path / "root"
-    code, stdout, err = _fetch(["drive", "borealtc", "--out", out, "--mirror", mirror.url], capsys, monkeypatch)
+    code, stdout, err = run_cli(  # with progress: stderr here is no terminal, so lines
+        ["data", "fetch", "drive", "borealtc", "--out", out, "--mirror", mirror.url], capsys, monkeypatch
+    )
     assert code == 0, err
     assert "licence: BSD-3-Clause" in stdout and "licence: CC0" in stdout
+    lines = [ln for ln in err.splitlines() if ln.startswith("downloading drive: ")]
+    size = sum(f.size for f in fetch_module.registry(["drive"])) / 2**20
+    assert lines and all(
+        re.fullmatch(rf"downloading drive: \d+\.\d of {size:.1f} MiB \(\d+ %\), [\d.]+ MiB/s", ln) for ln in lines
+    ), lines
+    assert lines[-1].startswith(f"downloading drive: {size:.1f} of {size:.1f} MiB (100 %)")
+    assert any(ln.startswith("downloading borealtc: ") for ln in err.splitlines())
     shared = _shared("drive")
     for session, kind in SAMPLES:
         name = f"{session}__{kind}.csv.gz"
-        mine, theirs = pd.read_csv(out / "drive" / name), pd.read_csv(shared / name)
-        assert list(mine.columns) == list(theirs.columns) and mine.shape == theirs.shape
-        for col in mine.columns:  # numbers to the last bits the CSV round trip keeps; text as text
-            if mine[col].dtype.kind == "f":
-                np.testing.assert_allclose(mine[col], theirs[col], rtol=1e-12, equal_nan=True, err_msg=col)
-            else:
-                assert mine[col].astype(str).equals(theirs[col].astype(str)), col
+        _assert_same_table(pd.read_csv(out / "drive" / name), pd.read_csv(shared / name), name)
     manifest = pd.read_csv(out / "drive" / "manifest.csv")
     theirs = pd.read_csv(shared / "manifest.csv").set_index("file").loc[manifest["file"]]
     for col in ("blob", "session", "terrain", "kind", "rows", "cols", "has_current"):
@@ -113,6 +130,21 @@ def test_fetch_converts_the_real_drive_pickles_to_the_csv_the_loader_reads(mirro
     assert load_borealtc(out / "borealtc").runs
     code, stdout, err = run_cli(["data", "check", out], capsys, monkeypatch)
     assert code == 0 and "every file intact" in stdout, err
+
+
+def test_every_upstream_drive_pickle_converts_to_the_teams_table_value_by_value():
+    """All 32 pickles behind ../shared/data/drive, written upstream by several pandas versions (blocks rebuilt by
+    new_block or by _unpickle_block), read by the allow-list unpickler as fetch reads them."""
+    from deepterra.data.safe_pickle import load_dataframe
+
+    samples, shared = _shared("upstream-samples") / DRIVE_REPO, _shared("drive")
+    pickles = sorted(samples.glob("*/calib_data/**/*.pkl"))
+    team = pd.read_csv(shared / "manifest.csv")
+    assert len(pickles) == len(team) == 32
+    names = {f"{p.relative_to(samples).parts[2]}__{p.stem}.csv.gz": p for p in pickles}
+    assert sorted(names) == sorted(team["file"])  # the team's copy whole: no session left out
+    for name, path in names.items():
+        _assert_same_table(fetch_module.drive_table(load_dataframe(path)), pd.read_csv(shared / name), name)
 
 
 def test_a_rerun_fetches_only_what_is_missing_or_corrupt_and_check_names_it(mirror, tmp_path, capsys, monkeypatch):

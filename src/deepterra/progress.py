@@ -31,12 +31,16 @@ class _Silent:
         pass
 
 
+MIB = 2**20
+
+
 class _Lines(_Silent):
     """rich's ``Progress`` calls, written as one line each time a task finishes another whole step (a run, an
-    image set, an epoch): a bar redrawn in place shows nothing in a file or a CI log."""
+    image set, an epoch): a bar redrawn in place shows nothing in a file or a CI log. ``transfer``: the tasks count
+    bytes, shown as MiB of MiB, the share and the rate."""
 
-    def __init__(self, stream):
-        self.stream, self.tasks, self.t0 = stream, {}, time.perf_counter()
+    def __init__(self, stream, transfer: bool = False):
+        self.stream, self.transfer, self.tasks, self.t0 = stream, transfer, {}, time.perf_counter()
 
     def add_task(self, description, total=None, step=1, **k):
         """``step``: how much of the task a line stands for (a run; or bytes, a twentieth of a download)."""
@@ -46,6 +50,7 @@ class _Lines(_Silent):
             "completed": 0.0,
             "shown": 0,
             "step": step,
+            "start": time.perf_counter(),
         }
         return len(self.tasks) - 1
 
@@ -56,13 +61,18 @@ class _Lines(_Silent):
         steps = int(t["completed"] / t["step"] + 1e-9)
         if steps > t["shown"]:
             t["shown"] = steps
-            done = int(t["completed"] + 1e-9)
-            total = f"/{t['total']:g}" if t["total"] else ""
-            print(
-                f"{t['description']}: {done}{total} done ({time.perf_counter() - self.t0:.0f} s)",
-                file=self.stream,
-                flush=True,
-            )
+            print(f"{t['description']}: {self._count(t)}", file=self.stream, flush=True)
+
+    def _count(self, t) -> str:
+        now = time.perf_counter()
+        done, total = t["completed"], t["total"]
+        if self.transfer:
+            share = f" ({100 * done / total:.0f} %)" if total else ""
+            rate = done / max(now - t["start"], 1e-9) / MIB
+            speed = f"{rate:.1f}" if rate < 10 else f"{rate:.0f}"
+            return f"{done / MIB:.1f}{f' of {total / MIB:.1f}' if total else ''} MiB{share}, {speed} MiB/s"
+        of = f"/{int(total):,}" if total else ""
+        return f"{int(done + 1e-9):,}{of} done ({now - self.t0:.0f} s)"
 
     def advance(self, task, advance=1):
         self.update(task, advance=advance)
@@ -76,7 +86,7 @@ def progress_bar(enabled: bool = True, transfer: bool = False):
         yield _Silent()
         return
     if not sys.stderr.isatty():
-        yield _Lines(sys.stderr)
+        yield _Lines(sys.stderr, transfer)
         return
     console = Console(file=sys.stderr)
     counts = (DownloadColumn(), TransferSpeedColumn()) if transfer else (MofNCompleteColumn(),)

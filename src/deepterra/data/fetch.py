@@ -103,7 +103,8 @@ def download(files: list[Upstream], root: Path, base: str, workers: int = 8, bar
     pooch.get_logger().setLevel("WARNING")
     missing = [f for f in files if not _intact(root / UPSTREAM / f.key, f)]
     size = sum(f.size for f in missing)
-    task = bar.add_task("downloading", total=size, step=max(1, size // 20)) if bar and missing else None
+    what = f"downloading {', '.join(sorted({f.set for f in missing}))}"
+    task = bar.add_task(what, total=size, step=max(1, size // 20)) if bar and missing else None
 
     def one(file: Upstream) -> None:
         target = root / UPSTREAM / file.key

@@ -61,6 +61,8 @@ ALLOWED = {
     ("pandas.core.frame", "DataFrame"): _Frame,
     ("pandas.core.internals.managers", "BlockManager"): _Manager,
     ("pandas.core.internals.blocks", "new_block"): _Block,
+    # how pandas 2.1 and later rebuild a block (values, placement, ndim): DRIVE's test_husky and test_warthog frames
+    ("pandas._libs.internals", "_unpickle_block"): _Block,
     ("pandas.core.indexes.base", "_new_Index"): _new_index,
     ("pandas.core.indexes.base", "Index"): _IndexKind("Index"),
     ("pandas.core.indexes.range", "RangeIndex"): _IndexKind("RangeIndex"),
