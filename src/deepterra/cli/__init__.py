@@ -19,6 +19,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+#: --quiet of the commands written by hand, as the generated ones declare it (studies.options.RunOptions)
+QUIET = typer.Option(False, "--quiet", help="no progress bar")
 
 
 def _version(value: bool) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import DeepterraError
-from . import app
+from . import QUIET, app
 
 data_app = typer.Typer(
     help="Make data sets: the terrain-11 benchmark, the simulated single-wheel testbed.", no_args_is_help=True
@@ -30,12 +30,12 @@ def build_terrain11(
     pavements: Path = typer.Option(..., "--pavements", help="deep-pavements folder (one folder per class)"),
     out: Path = typer.Option(..., "--out", help="output folder: <class>/*.png, manifest.csv, contact_sheet.png"),
     per_class: str = typer.Option("100", "--per-class", help="images per class, or 'all'"),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the draw of images"),
     color: str = typer.Option(
         "gray", "--color", help="gray (the paper's) or rgb (Earth photos keep colour; NAVCAM frames stay grey)"
     ),
     skip_bad: bool = typer.Option(False, "--skip-bad", help="skip unreadable, truncated or tiny images"),
-    quiet: bool = typer.Option(False, "--quiet"),
+    quiet: bool = QUIET,
 ):
     """The paper-scale eleven-class benchmark: 3 Mars classes from AI4Mars, 8 Earth classes from deep-pavements."""
     from ..data.terrain11 import CLASSES
@@ -66,15 +66,15 @@ def build_terrain11(
 @simulate_app.command("single-wheel")
 def simulate_single_wheel(
     out: Path = typer.Option(..., "--out", help="folder for run_XX.csv and metadata.json"),
-    runs: int = typer.Option(10, "--runs"),
+    runs: int = typer.Option(10, "--runs", help="runs to simulate, one file each"),
     seconds: float = typer.Option(130.0, "--seconds", help="length of each run"),
     soil: str = typer.Option("mars-drift", "--soil", help="soil preset: dry-sand, mars-drift, mars-crusty, cmu-rig"),
     wheel: str = typer.Option("msl", "--wheel", help="wheel preset: msl, k10-mini, k10-mini-grouser"),
-    load: float = typer.Option(550.0, "--load", help="vertical wheel load [N]"),
+    load: float = typer.Option(550.0, "--load", help="vertical wheel load, N"),
     skid: bool = typer.Option(False, "--skid", help="also sweep skid (negative slip, wheel slower than carriage)"),
-    seed: int = typer.Option(0, "--seed"),
-    config: Path | None = typer.Option(None, "--config", help="TOML with [soil], [wheel], [testbed] overrides"),
-    quiet: bool = typer.Option(False, "--quiet"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the commands and the sensor noise"),
+    config: Path | None = typer.Option(None, "--config", help="TOML of overrides: its soil, wheel and testbed tables"),
+    quiet: bool = QUIET,
 ):
     """Simulate single-wheel testbed runs (torque, IMU, encoders at 100 Hz) with ground-truth slip."""
     from ..progress import progress_bar
@@ -139,7 +139,7 @@ def fetch_cmd(
         "../shared/data: 3,600 AI4Mars images, 150 per deep-pavements class, 24 CMU trials, "
         "3 in 4 BorealTC experiments; DRIVE whole)",
     ),
-    quiet: bool = typer.Option(False, "--quiet"),
+    quiet: bool = QUIET,
 ):
     """The public data sets from their upstream repositories, each file pinned to a commit and a SHA-256, written
     in the layout the loaders read (--data OUT/drive, reproduce --data OUT)."""

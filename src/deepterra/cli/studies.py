@@ -39,7 +39,9 @@ class Param:
 
 
 def _option(name: str, annotation, default, flag: str, help: str) -> Param:
-    return Param(name, annotation, typer.Option(default, flag, help=help))
+    from rich.markup import escape  # typer reads help as rich markup: "pip install 'dask[distributed]'" stays whole
+
+    return Param(name, annotation, typer.Option(default, flag, help=escape(help)))
 
 
 def _plain(annotation) -> tuple[list, bool]:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from . import QUIET
 from .studies import GROUPS
 
 terrain_app = GROUPS["terrain"]
@@ -46,7 +47,7 @@ def terrain_map(
         help="folder of label masks with the frames' file stems: also write "
         "metrics.json (pixel accuracy, IoU per class, mIoU) and worst_frames.png",
     ),
-    quiet: bool = typer.Option(False, "--quiet"),
+    quiet: bool = QUIET,
 ):
     """Label every pixel of each frame with its terrain class; with --masks, score the maps."""
     from ..studies import terrain_map as tm
