@@ -51,6 +51,44 @@ def test_every_format_reads_as_the_same_gray_image(tmp_path):
     assert read_image(tmp_path / "d.png", color="rgb").shape == (64, 64, 3)
 
 
+def test_color_auto_reads_colour_photos_in_colour_and_grey_ones_grey(textures, tmp_path, capsys, monkeypatch):
+    """Grey textures (saved as grey, 16-bit and RGB(A) copies) stay grey; one class of real colour photos (the
+    coffee cup, the cat, the astronaut) makes the folder colour, and a model fitted on it answers in colour."""
+    from deepterra.data.images import folder_color
+
+    assert folder_color(textures) == "gray"
+    assert load_image_folder(textures, color="auto").color == "gray"
+    mixed = tmp_path / "mixed"
+    for name in ("brick", "grass"):
+        (mixed / name).mkdir(parents=True)
+        for i, p in enumerate(_patches(getattr(skdata, name)(), n=6)):
+            Image.fromarray(np.dstack([p, p, p])).save(mixed / name / f"{i}.jpg", quality=80)  # grey as RGB JPEG
+    assert folder_color(mixed) == "gray"  # JPEG's chroma noise is no colour
+    (mixed / "photo").mkdir()
+    for i, photo in enumerate((skdata.coffee(), skdata.chelsea(), skdata.astronaut()) * 2):
+        Image.fromarray(photo[::4, ::4]).save(mixed / "photo" / f"{i}.jpg")
+    with pytest.warns(UserWarning, match="colour photos, so read in colour"):
+        ds = load_image_folder(mixed, color="auto")
+    assert ds.color == "rgb" and ds.images.shape[1:] == (128, 128, 3)
+    model = tmp_path / "m"
+    code, _, err = run_cli(
+        ["terrain", "fit", "--data", mixed, "--out", model, "--model", "logreg", "--input", "texture"],
+        capsys,
+        monkeypatch,
+    )
+    assert code == 0, err
+    assert "--color rgb, chosen by auto" in err  # said on the terminal, as its option
+    assert json.loads((model / "model.json").read_text())["meta"]["color"] == "rgb"
+    code, _, err = run_cli(
+        ["terrain", "fit", "--data", mixed, "--out", tmp_path / "g", "--model", "logreg", "--input", "texture"]
+        + ["--color", "gray"],
+        capsys,
+        monkeypatch,
+    )
+    assert code == 0 and "chosen by auto" not in err
+    assert json.loads((tmp_path / "g" / "model.json").read_text())["meta"]["color"] == "gray"
+
+
 def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
     code, _, err = run_cli(

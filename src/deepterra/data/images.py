@@ -17,6 +17,13 @@ from ..errors import DataError, DeepterraError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 COLORS = ("gray", "rgb")
+#: ``color=AUTO``: a folder is read in colour where its photos hold colour (:func:`folder_color`), else grey.
+AUTO = "auto"
+#: Images read a class folder to tell whether the folder is in colour.
+COLOR_SAMPLE = 8
+#: Mean distance of a pixel's channels from their grey (0-255) above which an image is in colour: a grey frame saved
+#: as an RGB JPEG keeps its chroma noise well below it; a colour photo of grass, gravel or asphalt is far above.
+COLOR_SPREAD = 2.0
 MIN_SIDE = 32  # px: smaller images carry no texture worth upscaling to 128 px
 
 
@@ -42,6 +49,30 @@ def read_image(path: Path, color: str = "gray", min_side: int = MIN_SIDE) -> np.
             f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no detail'})"
         ) from None
     return arr
+
+
+def in_color(path: Path) -> bool:
+    """Whether an image holds colour (not grey, nor grey saved as RGB); an unreadable one counts as grey."""
+    try:
+        with Image.open(path) as im:
+            if im.mode in ("1", "L", "LA", "I", "I;16", "I;16B", "I;16L", "F"):
+                return False
+            im.draft("RGB", (64, 64))  # a JPEG decodes at a fraction of its size: enough to see colour
+            rgb = np.asarray(im.convert("RGB").resize((64, 64)), dtype=np.float64)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        return False
+    return float(np.abs(rgb - rgb.mean(axis=2, keepdims=True)).mean()) > COLOR_SPREAD
+
+
+def folder_color(root: Path) -> str:
+    """``rgb`` where any of a few images of any class folder holds colour (grey ones are then read as three equal
+    channels), else ``gray``."""
+    for folder in sorted(p for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith(".")):
+        files = image_files(folder)
+        step = max(1, len(files) // COLOR_SAMPLE)
+        if any(in_color(p) for p in files[::step][:COLOR_SAMPLE]):
+            return "rgb"
+    return "gray"
 
 
 def _to_float(im: Image.Image, color: str) -> np.ndarray:
@@ -89,6 +120,7 @@ class ImageDataset:
     source: str = ""
     notes: list[str] = field(default_factory=list)
     skipped: int = 0
+    color: str = "gray"  # how the images were read: gray, or rgb (three channels)
 
     @property
     def class_counts(self) -> dict[str, int]:
@@ -121,12 +153,13 @@ def load_image_folder(
     classes: list[str] | None = None,
     min_side: int = MIN_SIDE,
 ) -> ImageDataset:
-    """Every image under ``root/<class>/``; ``classes`` fixes the class order (e.g. a model's)."""
+    """Every image under ``root/<class>/``; ``classes`` fixes the class order (e.g. a model's); ``color``: gray, rgb,
+    or auto (:func:`folder_color`)."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(root, "not a folder: expected one sub-folder of images per class")
-    if color not in COLORS:
-        raise DeepterraError(f"color {color!r}: expected one of {', '.join(COLORS)}")
+    if color not in (*COLORS, AUTO):
+        raise DeepterraError(f"color {color!r}: expected one of {', '.join((*COLORS, AUTO))}", parameter="color")
     folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     empty = [p.name for p in folders if not image_files(p)]
     if empty and len(empty) < len(folders):
@@ -139,6 +172,20 @@ def load_image_folder(
     found = [p.name for p in folders if p.name not in empty]
     if not found:
         raise DataError(root, "no class folders with images (.png, .jpg, .tif) inside")
+    if color == AUTO:
+        color = folder_color(root)
+        if color == "rgb":  # not the paper's grey: said where it is chosen
+            import warnings
+
+            from ..errors import DeepterraWarning
+
+            warnings.warn(
+                DeepterraWarning(
+                    f"{root}: colour photos, so read in colour (color rgb, chosen by auto); gray reads them grey, "
+                    "as the paper did",
+                    parameter="color",
+                )
+            )
     names = list(classes) if classes else found
     unknown = [c for c in found if c not in names]
     if unknown:
@@ -177,4 +224,5 @@ def load_image_folder(
         paths,
         source=str(root),
         skipped=len(bad),
+        color=color,
     )

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 
+from ..data.images import AUTO
 from ..errors import DeepterraError
 from ..evaluation.novelty import unknown_score
 from ..evaluation.protocol import Protocol
@@ -149,7 +150,13 @@ class TerrainStudy(Study):
         split: Annotated[
             str, Opt("grouped (by source image, default) or random (the paper's)", (EVALUATE,))
         ] = "grouped",
-        color: Annotated[str, Opt("gray (the paper's) or rgb")] = "gray",
+        color: Annotated[
+            str,
+            Opt(
+                "gray (the paper's), rgb, or auto: rgb where the folder's photos hold colour, else gray (a model "
+                "answers in the colour it was fitted in)"
+            ),
+        ] = AUTO,
         raw_size: Annotated[int | None, Opt("downsample raw pixels to N x N (a CPU reduction; default 128)")] = None,
         skip_bad: Annotated[
             bool, Opt("skip unreadable or tiny images, reporting the count", (EVALUATE, FIT, SCORE))
@@ -176,8 +183,13 @@ class TerrainStudy(Study):
         ] = False,
         name: str | None = None,
         encoder: Annotated[
-            str, Opt("dtseg's encoder: dtnet (from scratch) or lite0 (ImageNet-pretrained)", (FIT,))
-        ] = "dtnet",
+            str | None,
+            Opt(
+                "dtseg's encoder: lite0 (ImageNet-pretrained; the default where its weights package is installed) "
+                "or dtnet (from scratch; the default without it)",
+                (FIT,),
+            ),
+        ] = None,
     ):
         self.split, self.color, self.raw_size, self.skip_bad, self.encoder = split, color, raw_size, skip_bad, encoder
         self.all_pairs, self.batch_size, self.open_set, self.data_name = all_pairs, batch_size, open_set, name
@@ -239,7 +251,7 @@ class TerrainStudy(Study):
         return self.data_name or Path(data).name
 
     def describe_data(self, ds, inp, keep) -> dict:
-        return {"skipped_bad": ds.skipped, "image_size": SIZE, "color": self.color}
+        return {"skipped_bad": ds.skipped, "image_size": SIZE, "color": ds.color}
 
     def document_settings(self) -> dict:
         return {"batch_size": self.batch_size}
@@ -247,7 +259,7 @@ class TerrainStudy(Study):
     def model_meta(self, ds, inp) -> dict:
         return {
             "classes": list(ds.classes),
-            "color": self.color,
+            "color": ds.color,
             "image_size": SIZE,
             "raw_size": self.raw_size,
             "input_params": inp.params,
@@ -258,7 +270,8 @@ class TerrainStudy(Study):
         in the AI4Mars layout (see :mod:`deepterra.studies.terrain_map`) — and save it."""
         check_names("model", [model], self.fit_models)
         if model == terrain_map.MODEL:
-            mapper = terrain_map.TerrainMapStudy(color=self.color, batch_size=self.batch_size, encoder=self.encoder)
+            color = "gray" if self.color == AUTO else self.color  # AI4Mars' NAVCAM frames are grey
+            mapper = terrain_map.TerrainMapStudy(color=color, batch_size=self.batch_size, encoder=self.encoder)
             return mapper.fit(data, out, model, input, options, **settings)
         return super().fit(data, out, model, input, options, **settings)
 
@@ -292,6 +305,7 @@ class TerrainStudy(Study):
             where = {"ai4mars": {"source": str(mars), "sha256": sha256_file(mars / "manifest.csv")}}
         where[name] = {"source": str(images), "sha256": sha256_file(images / "manifest.csv")}
         config = {
+            "color": "gray",  # the paper's, whatever the photos hold
             "raw_size": profile.terrain_raw_size,
             "skip_bad": True,
             "name": name,
