@@ -188,6 +188,11 @@ class EfficientNetLite(nn.Module):
         return self._fc(self._dropout(self.features(x)))
 
 
+def weights_installed(name: str = "lite0") -> bool:
+    """Whether the package that ships the backbone's weights is installed (:func:`weights_file` checks the file)."""
+    return importlib.util.find_spec(BACKBONES[name].module) is not None
+
+
 def weights_file(name: str) -> Path:
     """The weights file the backbone's package installed, its SHA-256 checked; one line naming the package where
     it is missing or the hash where the file differs."""
