@@ -10,7 +10,7 @@
                                                      # and maps on AI4Mars (pretrained.py)
 .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
                                                      # BorealTC drives: candidates and smoothing (proprio.py)
-.venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
+.venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--folds 3,5] [--json]
                                                      # none / temperature / isotonic on each study's leak-free
                                                      # split: the default calibration (calibration.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
@@ -174,8 +174,12 @@ if __name__ == "__main__":
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif CALIBRATION:
             studies = sys.argv[sys.argv.index("--studies") + 1].split(",") if "--studies" in sys.argv else None
+            folds = sys.argv[sys.argv.index("--folds") + 1].split(",") if "--folds" in sys.argv else ["3", "5"]
             import_module("calibration").run(
-                as_json="--json" in sys.argv, runs=runs, **({"studies": tuple(studies)} if studies else {})
+                as_json="--json" in sys.argv,
+                runs=runs,
+                folds=tuple(int(k) for k in folds),
+                **({"studies": tuple(studies)} if studies else {}),
             )
         elif PRETRAINED:
             stages = tuple(a for a in sys.argv[2:] if a in ("embed", "recipe", "latency", "openset", "maps")) or (

@@ -1,6 +1,6 @@
 """Calibrated probabilities: which calibration the studies default to, measured on each study's leak-free split.
 
-    python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--json]
+    python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--folds 3,5] [--json]
 
 For the best classical model of each study, on its headline split (the first N runs):
 
@@ -9,12 +9,18 @@ For the best classical model of each study, on its headline split (the first N r
 * **terrain**: colour terrain-11 (built from the shared AI4Mars and Deep Pavements folders) split by source image,
   logistic regression on the frozen ImageNet embedding (``embed``), the best classical row there.
 
-Each run fits the model once on the inner training part (80 % of the training side, whole groups held out, as
-:mod:`deepterra.models.calibration` does) and once on the whole training side. The held-out 20 % fits each
-calibration; each is scored on the test side: none, temperature and isotonic on the refitted model (the studies'
-way), and temperature on the inner model kept as it is (no refit: what the probe alone would give, to show what the
-refit buys). Every row: accuracy, balanced accuracy, macro-F1, the majority baseline, ECE, the negative
-log-likelihood, accuracy on the surest 50 %, and the fit time.
+Each run fits the model once on the whole training side (the refit, whose answers every row scores) and fits probes
+on parts of it to calibrate, in each of two ways, the probes' probabilities on what they did not see fitting each
+calibration (temperature, isotonic):
+
+* **inner split**: one probe on 80 % of the training side, whole groups held out (the studies' way before issue 34);
+* **k grouped folds** (``--folds``, 3 and 5 by default): a probe per fold, fitted without the fold's groups, so every
+  training group is answered once by a model that never saw it (:func:`deepterra.models.calibration.grouped_folds`,
+  ``out_of_fold_proba``: the library's own functions).
+
+Each is scored on the test side. Every row: accuracy, balanced accuracy, macro-F1, the majority baseline, ECE, the
+negative log-likelihood, accuracy on the surest 50 %; the fit times and the temperatures fitted on each run (their
+swing) are above each table.
 """
 
 from __future__ import annotations
@@ -106,38 +112,57 @@ def _scores(y, proba, majority) -> dict:
     return m
 
 
-def measure(name: str, runs: int) -> dict:
-    from deepterra.models.calibration import CALIBRATION_FRACTION, Isotonic, Temperature, inner_split
+def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
+    from deepterra.models.calibration import (
+        CALIBRATION_FRACTION,
+        Isotonic,
+        Temperature,
+        grouped_folds,
+        inner_split,
+        out_of_fold_proba,
+    )
     from deepterra.studies.common import make_factory
     from deepterra.studies.options import RunOptions
 
     title, model, params, X, y, groups, splits_of = {"slip": _slip, "proprio": _proprio, "terrain": _terrain}[name]()
     splits = splits_of(y, groups)[:runs]
     factory = make_factory(model, int(y.max()) + 1, 0, RunOptions(calibration="none", precision="fp32"), **params)
-    rows = {k: [] for k in ("none", "temperature", "isotonic", "temperature, no refit")}
-    seconds = {"inner fit": [], "refit": []}
+    schemes = ["inner split", *(f"{k} grouped folds" for k in folds)]
+    rows = {"none": []} | {f"{m}, {s}": [] for s in schemes for m in ("temperature", "isotonic")}
+    seconds = {"refit": []} | {s: [] for s in schemes}
+    temperatures = {s: [] for s in schemes}
     for i, (tr, te) in enumerate(splits):
-        inner, val = inner_split(y[tr], groups[tr], CALIBRATION_FRACTION, i)
+        Xtr, ytr = X[tr], y[tr]
         t0 = time.perf_counter()
-        probe = factory(i).fit(X[tr][inner], y[tr][inner])
-        t1 = time.perf_counter()
-        final = factory(i).fit(X[tr], y[tr])
-        seconds["inner fit"].append(t1 - t0)
-        seconds["refit"].append(time.perf_counter() - t1)
-        held = probe.raw_proba(X[tr][val]), y[tr][val]
-        raw, raw_probe = final.raw_proba(X[te]), probe.raw_proba(X[te])
-        majority = float(np.mean(y[te] == np.bincount(y[tr]).argmax()))
-        temperature = Temperature().fit(*held)
+        final = factory(i).fit(Xtr, ytr)
+        seconds["refit"].append(time.perf_counter() - t0)
+        raw = final.raw_proba(X[te])
+        majority = float(np.mean(y[te] == np.bincount(ytr).argmax()))
         rows["none"].append(_scores(y[te], raw, majority))
-        rows["temperature"].append(_scores(y[te], temperature.transform(raw), majority))
-        rows["isotonic"].append(_scores(y[te], Isotonic().fit(*held).transform(raw), majority))
-        rows["temperature, no refit"].append(_scores(y[te], temperature.transform(raw_probe), majority))
-        print(f"  {name} run {i + 1}/{len(splits)}: T = {temperature.temperature:.2f}", file=sys.stderr)
+        for scheme in schemes:
+            if scheme == "inner split":  # the studies' way before: one grouped fold of 20 %
+                chosen = [inner_split(ytr, groups[tr], CALIBRATION_FRACTION, i)]
+            else:
+                chosen = grouped_folds(ytr, groups[tr], int(scheme.split()[0]), i)
+            t0 = time.perf_counter()
+            val, proba = out_of_fold_proba(lambda part: factory(i).fit(Xtr[part], ytr[part]), Xtr, ytr, chosen)
+            seconds[scheme].append(time.perf_counter() - t0)
+            temperature = Temperature().fit(proba, ytr[val])
+            temperatures[scheme].append(temperature.temperature)
+            rows[f"temperature, {scheme}"].append(_scores(y[te], temperature.transform(raw), majority))
+            rows[f"isotonic, {scheme}"].append(_scores(y[te], Isotonic().fit(proba, ytr[val]).transform(raw), majority))
+        print(
+            f"  {name} run {i + 1}/{len(splits)}: T = "
+            + ", ".join(f"{t[-1]:.2f} ({s})" for s, t in temperatures.items()),
+            file=sys.stderr,
+            flush=True,
+        )
     out = {
         "title": title,
         "n_samples": int(len(y)),
         "runs": len(splits),
         "seconds": {k: float(np.mean(v)) for k, v in seconds.items()},
+        "temperatures": temperatures,
         "rows": {},
     }
     for label, per_run in rows.items():
@@ -150,9 +175,11 @@ def measure(name: str, runs: int) -> dict:
 def _markdown(results: list[dict]) -> str:
     lines = []
     for res in results:
+        probes = "; ".join(f"{k} {v:.1f} s" for k, v in res["seconds"].items() if k != "refit")
+        swings = "; ".join(f"{k} {min(t):.2f}–{max(t):.2f}" for k, t in res["temperatures"].items())
         lines += [
-            f"**{res['title']}** ({res['n_samples']:,} samples, {res['runs']} runs; a fit on the inner 80 % "
-            f"{res['seconds']['inner fit']:.1f} s, on the whole training side {res['seconds']['refit']:.1f} s)",
+            f"**{res['title']}** ({res['n_samples']:,} samples, {res['runs']} runs; the refit on the whole training "
+            f"side {res['seconds']['refit']:.1f} s, the probes: {probes}; temperatures fitted: {swings})",
             "",
             "| calibration | accuracy % | balanced % | macro-F1 | majority % | ECE | NLL | surest 50 % |",
             "|---|---|---|---|---|---|---|---|",
@@ -167,11 +194,11 @@ def _markdown(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run(as_json: bool = False, runs: int = 3, studies: tuple[str, ...] = STUDIES):
+def run(as_json: bool = False, runs: int = 3, studies: tuple[str, ...] = STUDIES, folds: tuple[int, ...] = (3, 5)):
     unknown = [s for s in studies if s not in STUDIES]
     if unknown:
         raise SystemExit(f"--studies: unknown {', '.join(unknown)}; expected among {', '.join(STUDIES)}")
     results = []
     for name in studies:  # each study's table as it finishes: a long run that fails late keeps the others
-        results.append(measure(name, runs))
+        results.append(measure(name, runs, folds))
         print(json.dumps(results[-1]) if as_json else _markdown(results[-1:]), flush=True)

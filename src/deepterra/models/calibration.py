@@ -12,9 +12,10 @@ calibrated ones on it:
 
 A net calibrates on the validation split it holds out of its training: its own where it has one (early stopping),
 else one of :data:`CALIBRATION_FRACTION` (which then also picks its best epoch): training a net twice would double
-the costliest fits. Any other model is fitted once on the inner training part to calibrate (the probe), then again
-on the whole training side, so its answers are those of the uncalibrated model. The map is saved with the model and
-is inside its ONNX graph (:func:`deepterra.models.onnx.calibrated_graph`).
+the costliest fits. Any other model is fitted on each of :data:`CALIBRATION_FOLDS` grouped folds of its training
+side (the probes); the map is fitted on the probabilities each probe gives the fold it did not see, and the model
+is then fitted once more on the whole training side, so its answers are those of the uncalibrated model. The map
+is saved with the model and is inside its ONNX graph (:func:`deepterra.models.onnx.calibrated_graph`).
 """
 
 from __future__ import annotations
@@ -27,8 +28,13 @@ METHODS = ("none", "temperature", "isotonic")
 #: What the studies calibrate with unless told otherwise: measured by ``python benchmarks/bench.py calibration``
 #: (BENCHMARKS.md, "Calibrated probabilities").
 DEFAULT = "temperature"
-#: Share of the training side the probe leaves out to calibrate on.
+#: Share of the training side a net leaves out to calibrate on (and to pick its best epoch).
 CALIBRATION_FRACTION = 0.2
+#: Grouped folds of the training side whose out-of-fold probabilities fit the map of a model that holds out no split
+#: of its own: each probe is fitted without its fold's groups, so every training group is scored once by a model that
+#: never saw it (k probe fits, then the one refit). Measured by ``python benchmarks/bench.py calibration``
+#: (BENCHMARKS.md, "Calibration where groups are few").
+CALIBRATION_FOLDS = 3
 #: Probabilities are floored here before their log is taken to fit a temperature (a zero would be an infinite loss).
 TINY = 1e-12
 #: Weight of the raw probabilities added to the isotonic ones before normalising: a row every class map sends to 0
@@ -69,6 +75,39 @@ def inner_split(y: np.ndarray, groups, share: float, seed: int, stratify: bool =
         return max(folds, key=lambda tv: (len(np.unique(classes[tv[1]])), -abs(len(tv[1]) / len(y) - share)))
     kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
     return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
+
+
+def grouped_folds(y: np.ndarray, groups, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``folds`` (train, validation) index pairs whose validation sides cover the training side once; groups stay on
+    one side where there are two or more (then no more folds than groups), class-stratified where the rarest class
+    has a sample for every fold."""
+    from sklearn import model_selection as ms
+
+    idx, y = np.arange(len(y)), np.asarray(y)
+    counts = np.unique(y, return_counts=True)[1] if y.ndim == 1 else [0]
+    n_groups = len(np.unique(groups)) if groups is not None else 0
+    folds = max(2, min(folds, n_groups)) if n_groups >= 2 else max(2, min(folds, len(y)))
+    stratify = min(counts) >= folds
+    if n_groups >= 2:
+        kind = ms.StratifiedGroupKFold if stratify else ms.GroupKFold
+        return list(kind(folds, shuffle=True, random_state=seed).split(idx, y if stratify else None, groups))
+    kind = ms.StratifiedKFold if stratify else ms.KFold
+    return list(kind(folds, shuffle=True, random_state=seed).split(idx, y if stratify else None))
+
+
+def out_of_fold_proba(fit_probe, X, y, folds) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, probabilities): each fold's validation side answered by ``fit_probe(train_indices)``, a model
+    fitted without it (its ``raw_proba``). A sample whose class its probe never saw is left out: the probe gives
+    it probability 0, which the model fitted on everything would not."""
+    val, proba = [], []
+    for tr, v in folds:
+        v = v[np.isin(y[v], y[tr])] if np.asarray(y).ndim == 1 else v
+        if len(v):
+            val.append(v)
+            proba.append(fit_probe(tr).raw_proba(X[v]))
+    if not val:
+        return np.zeros(0, int), np.zeros((0, 0))
+    return np.concatenate(val), np.concatenate(proba)
 
 
 def fit_temperature(logits, y) -> float:
@@ -190,7 +229,7 @@ class CalibratedProbabilities:
     task = "classify"
     regresses = True
     #: Whether the model holds out a validation split inside its own fit (a net, see ``validation_``), which then
-    #: fits the calibration; otherwise a probe is fitted on the inner training part, then the model on everything.
+    #: fits the calibration; otherwise probes are fitted on grouped folds, then the model on everything.
     holds_out_validation = False
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
@@ -221,11 +260,15 @@ class CalibratedProbabilities:
             val = self.validation_
             proba = self.raw_proba(X[val])
         else:
-            train, val = inner_split(y, groups, CALIBRATION_FRACTION, self.random_state)
             from sklearn.base import clone
 
-            probe = clone(self)._fit_model(X[train], y[train], groups=None if groups is None else groups[train])
-            proba = probe.raw_proba(X[val])
+            folds = grouped_folds(y, groups, CALIBRATION_FOLDS, self.random_state)
+            val, proba = out_of_fold_proba(
+                lambda tr: clone(self)._fit_model(X[tr], y[tr], groups=None if groups is None else groups[tr]),
+                X,
+                y,
+                folds,
+            )
             self._fit_model(X, y, eval_set, groups)
         if len(val):
             self.calibrator_ = CALIBRATORS[self.calibration]().fit(proba, y[val])

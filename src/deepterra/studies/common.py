@@ -13,7 +13,7 @@ from ..errors import DeepterraError
 from ..evaluation.protocol import Protocol, evaluate, open_set
 from ..evaluation.runner import SERIAL, Runner
 from ..models import create
-from ..models.calibration import CALIBRATION_FRACTION, check_method
+from ..models.calibration import CALIBRATION_FOLDS, check_method
 from ..models.compute import resolve_precision
 from ..paths import staged_dir
 from ..progress import progress_bar
@@ -174,8 +174,8 @@ def warn_svm_cost(
     calibration: str = "none",
 ) -> float | None:
     """Where an RBF SVM will fit on many samples, time it on a few and say up front (a warning line) how long its
-    runs take: the fit scaled with the square of each run's training side, the answers (test side, and the held-out
-    part a calibration probes) with the training side times their number; the estimate in minutes, or None."""
+    runs take: the fit scaled with the square of each run's training side, the answers (test side, and each fold a
+    calibration probe answers) with the training side times their number; the estimate in minutes, or None."""
     import warnings
 
     from ..errors import DeepterraWarning
@@ -200,9 +200,9 @@ def warn_svm_cost(
         for tr, te in splits:
             scale = len(tr) / SVM_PROBE
             seconds += fit * scale**2 + answer * scale * len(te)
-            if calibration != "none":  # the probe fits on the inner part first and answers its held-out part
-                inner = 1 - CALIBRATION_FRACTION
-                seconds += fit * (inner * scale) ** 2 + answer * inner * scale * CALIBRATION_FRACTION * len(tr)
+            if calibration != "none":  # a probe per fold fits without it, then answers it
+                inner = 1 - 1 / CALIBRATION_FOLDS
+                seconds += CALIBRATION_FOLDS * fit * (inner * scale) ** 2 + answer * inner * scale * len(tr)
     minutes = seconds / 60
     warnings.warn(
         DeepterraWarning(

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
+from ..models.calibration import CALIBRATION_FOLDS
 from ..models.calibration import DEFAULT as CALIBRATION
 
 #: The commands every study has, in the order ``--help`` lists their options' declarations.
@@ -92,8 +93,10 @@ class RunOptions:
     calibration: Annotated[
         str,
         Opt(
-            "how classifiers calibrate their probabilities, fitted on an inner validation split grouped as the "
-            "protocol is: none, temperature or isotonic (the default measured; see BENCHMARKS.md)"
+            "how classifiers calibrate their probabilities, fitted on what a model never saw (a net's own "
+            f"validation split; else {CALIBRATION_FOLDS} grouped folds of the training side, each probe fitted "
+            "without its fold): "
+            "none, temperature or isotonic (the default measured; see BENCHMARKS.md)"
         ),
     ] = CALIBRATION
     jobs: Annotated[int, Opt("run the protocol's runs in N local processes (same results as serial)", (EVALUATE,))] = 1
