@@ -5,7 +5,7 @@
 The mirror is built in a temporary folder from the team's copies (``$DEEPTERRA_DATA`` or ``../shared/data``): every
 registry file of the team's subset whose bytes can be recovered from them, checked against the registry's SHA-256
 (AI4Mars images and masks as they are, BorealTC's CSVs un-gzipped, deep-pavements' images not scaled down, the CMU
-files as they are, DRIVE's two upstream pickles in ``upstream-samples/``). It is served on 127.0.0.1 with a registry
+files as they are, every DRIVE pickle, at its own commit, in ``upstream-samples/``). It is served on 127.0.0.1 with a registry
 of those files alone, and ``fetch`` takes all of them (the draw is made here, once: drawn again from the smaller
 registry it would take three in four of what is left), eight downloads at a time, into an empty root; and each converted set is compared, file by
 file, with the team's: equal bytes, equal content (gzip's header aside), differing, and files on one side only.

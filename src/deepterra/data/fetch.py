@@ -196,7 +196,8 @@ def _drive(src: Path, files: list[Upstream], stage: Path) -> None:
             f"{name},{_git_blob(path.read_bytes())[:8]},{session},{terrain},{kind},{len(df)},"
             f"{len(df.columns)},{'left_wheel_current' in df.columns}"
         )
-    _write(stage / "manifest.csv", ("\n".join(manifest) + "\n").encode())
+    rows = sorted(manifest[1:], key=lambda row: row.split(",")[1])  # by blob, as the team's copy lists them
+    _write(stage / "manifest.csv", ("\n".join(manifest[:1] + rows) + "\n").encode())
 
 
 BOREALTC_TERRAINS = ("ASPHALT", "FLOORING", "ICE", "SANDY_LOAM", "SNOW")  # MIXED/ holds no one terrain: no label
