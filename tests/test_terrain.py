@@ -54,16 +54,13 @@ def test_every_format_reads_as_the_same_gray_image(tmp_path):
 def test_color_auto_reads_colour_photos_in_colour_and_grey_ones_grey(textures, tmp_path, capsys, monkeypatch):
     """Grey textures (saved as grey, 16-bit and RGB(A) copies) stay grey; one class of real colour photos (the
     coffee cup, the cat, the astronaut) makes the folder colour, and a model fitted on it answers in colour."""
-    from deepterra.data.images import folder_color
-
-    assert folder_color(textures) == "gray"
     assert load_image_folder(textures, color="auto").color == "gray"
     mixed = tmp_path / "mixed"
     for name in ("brick", "grass"):
         (mixed / name).mkdir(parents=True)
         for i, p in enumerate(_patches(getattr(skdata, name)(), n=6)):
             Image.fromarray(np.dstack([p, p, p])).save(mixed / name / f"{i}.jpg", quality=80)  # grey as RGB JPEG
-    assert folder_color(mixed) == "gray"  # JPEG's chroma noise is no colour
+    assert load_image_folder(mixed, color="auto").color == "gray"  # JPEG's chroma noise is no colour
     (mixed / "photo").mkdir()
     for i, photo in enumerate((skdata.coffee(), skdata.chelsea(), skdata.astronaut()) * 2):
         Image.fromarray(photo[::4, ::4]).save(mixed / "photo" / f"{i}.jpg")

@@ -64,11 +64,10 @@ def in_color(path: Path) -> bool:
     return float(np.abs(rgb - rgb.mean(axis=2, keepdims=True)).mean()) > COLOR_SPREAD
 
 
-def folder_color(root: Path) -> str:
-    """``rgb`` where any of a few images of any class folder holds colour (grey ones are then read as three equal
-    channels), else ``gray``."""
-    for folder in sorted(p for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith(".")):
-        files = image_files(folder)
+def folder_color(files_per_class) -> str:
+    """``rgb`` where any of a few images of any class (its image files, one list a class) holds colour (grey ones
+    are then read as three equal channels), else ``gray``."""
+    for files in files_per_class:
         step = max(1, len(files) // COLOR_SAMPLE)
         if any(in_color(p) for p in files[::step][:COLOR_SAMPLE]):
             return "rgb"
@@ -161,7 +160,8 @@ def load_image_folder(
     if color not in (*COLORS, AUTO):
         raise DeepterraError(f"color {color!r}: expected one of {', '.join((*COLORS, AUTO))}", parameter="color")
     folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
-    empty = [p.name for p in folders if not image_files(p)]
+    files = {p.name: image_files(p) for p in folders}  # listed once: the checks, the colour and the reading
+    empty = [p.name for p in folders if not files[p.name]]
     if empty and len(empty) < len(folders):
         more = f" (and {len(empty) - 1} more)" if len(empty) > 1 else ""
         raise DataError(
@@ -173,7 +173,7 @@ def load_image_folder(
     if not found:
         raise DataError(root, "no class folders with images (.png, .jpg, .tif) inside")
     if color == AUTO:
-        color = folder_color(root)
+        color = folder_color(files[name] for name in found)
         if color == "rgb":  # not the paper's grey: said where it is chosen
             import warnings
 
@@ -202,7 +202,7 @@ def load_image_folder(
             groups_of = dict(zip(m["file"], m["group"].astype(str)))
     images, labels, groups, paths, bad = [], [], [], [], []
     for name in found:
-        for p in image_files(root / name):
+        for p in files[name]:
             try:
                 img = read_image(p, color, min_side)
             except BadImage as exc:
