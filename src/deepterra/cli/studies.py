@@ -188,13 +188,16 @@ def _score(cls: type[Study]) -> Callable:
     return _generated(cls, "score", fixed, body, "Accuracy and confusion matrix of a saved model on labelled data.")
 
 
+#: --min-confidence of every command that answers (predict here, ros run beside)
+MIN_CONFIDENCE_HELP = "answer 'abstain' where the top class probability is below this (0-1)"
+
+
 def _predict(cls: type[Study]) -> Callable:
-    confidence = "answer 'abstain' where the top class probability is below this (0-1)"
     fixed = [
         _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit' (or its ONNX export)"),
         _option("data", str, ..., "--data", cls.data_help + " (labels optional)"),
         _option("out", Path, ..., "--out", cls.predict_columns),
-        _option("min_confidence", float | None, None, "--min-confidence", confidence),
+        _option("min_confidence", float | None, None, "--min-confidence", MIN_CONFIDENCE_HELP),
     ]
 
     def body(study, v, options):

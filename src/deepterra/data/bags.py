@@ -114,8 +114,9 @@ def _stamp(msg, topic: str, where) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
-def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]:
-    """Per mapped topic: its message times [s] and each mapped field's values, in the bag's order."""
+def _read(bag: Path, specs: list[FieldSpec], time_source: str, types: dict[str, str]):
+    """Per mapped topic: its message times [s] and each mapped field's values, in the bag's order; each mapped
+    topic's message type is put in ``types``."""
     from rosbags.highlevel import AnyReader
 
     by_topic: dict[str, list[FieldSpec]] = {}
@@ -132,6 +133,7 @@ def _read(bag: Path, specs: list[FieldSpec], time_source: str) -> dict[str, tupl
                 role = by_topic[missing[0]][0].role
                 raise DataError(bag, f"no topic {missing[0]} (for {role}); the bag has {listing}")
             connections = [c for c in reader.connections if c.topic in topics]
+            types.update({c.topic: c.msgtype for c in connections})
             for conn, received, raw in reader.messages(connections=connections):
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
@@ -228,9 +230,9 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         raise DataError(path, f"[log] clock = {clock!r}: not a mapped topic ({', '.join(mapped)})")
     names = {s.role: s.text for s in specs if s.role != "slip"}
 
-    runs, dropped, sources, clocks = [], {"slip_outside_0_1": 0, "before_every_topic": 0}, {}, {}
+    runs, dropped, sources, clocks, types = [], {"slip_outside_0_1": 0, "before_every_topic": 0}, {}, {}, {}
     for bag in bags:
-        topics = _read(bag, specs, time_source)
+        topics = _read(bag, specs, time_source, types)
         busiest = clock or max(topics, key=lambda tp: (len(topics[tp][0]), tp))
         t, data, early = _on_one_clock(bag, topics, busiest)
         dropped["before_every_topic"] += early
@@ -258,7 +260,7 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         )
     ]
     what = f"field {mapping.slip!r}" if mapping.slip else "derived from ground_speed and wheel_speed"
-    return signal_dataset(
+    ds = signal_dataset(
         path.stem,
         runs,
         path,
@@ -271,3 +273,5 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         where=path,
         notes=notes,
     )
+    ds.topics = {"time": time_source, "clock": next(iter(clocks)), "fields": names, "types": types}
+    return ds

@@ -107,6 +107,9 @@ class SignalDataset:
     sources: dict[str, list[str]] = field(default_factory=dict)
     label_sources: frozenset[str] = frozenset()
     layout: str = ""  # a public data set's own layout ("borealtc", "drive"); "" for a user's logs
+    #: Read from ROS 2 bags: the mapping a live node needs ({"time", "clock", "fields": role -> TOPIC:FIELD,
+    #: "types": topic -> message type}), saved with a model trained on them.
+    topics: dict = field(default_factory=dict)
 
     @property
     def roles(self) -> set[str]:

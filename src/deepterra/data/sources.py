@@ -137,4 +137,5 @@ def _merged(path: Path, parts: list[SignalDataset]) -> SignalDataset:
         dropped=dropped,
         sources=sources,
         label_sources=frozenset().union(*(ds.label_sources for ds in parts)),
+        topics=next((ds.topics for ds in parts if ds.topics), {}),  # one mapping serves every terrain folder
     )

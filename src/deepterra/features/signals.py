@@ -330,7 +330,8 @@ class SignalInputs:
         return d
 
 
-def _used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
+def used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
+    """The measured roles an input reads (of ``roles``, those the log has): what a live node subscribes to."""
     if kind in CHANNEL_INPUTS:
         return proprio_roles(channels, roles)
     return {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
@@ -359,7 +360,7 @@ def build_inputs(
             raise DeepterraError(f"{run.meta.get('file', ds.source)}: input {kind}: {exc}") from None
     roles = ds.roles
     choice, channels = channel_choice(kind, roles)
-    used = _used_roles(kind, choice, channels, roles)
+    used = used_roles(kind, choice, channels, roles)
     sources = sorted({c for r in used for c in ds.sources.get(r, [r])})
     leaked = (used & LABEL_ROLES) | (set(sources) & ds.label_sources)
     if leaked:  # a loader or stand-in bug, never the user's: say exactly what

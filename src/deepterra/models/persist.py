@@ -83,6 +83,27 @@ def verify(folder: Path, doc: dict) -> None:
             )
 
 
+def model_identity(path: Path) -> tuple[str | None, str]:
+    """The study that made a saved model (a folder or its ``.onnx``) and the SHA-256 of its model.json or ONNX file,
+    as ``sha256sum`` gives it; read without loading the model (:func:`load_model` checks it whole)."""
+    path = Path(path)
+    onnx = path.suffix.lower() == ".onnx"
+    if onnx:
+        from .onnx import read_onnx
+
+        data, doc = read_onnx(path)
+    else:
+        try:
+            data = (path / MODEL_JSON).read_bytes()
+            doc = json.loads(data)
+        except FileNotFoundError:
+            raise DeepterraError(f"{path}: not a model folder (no {MODEL_JSON}) nor an .onnx export") from None
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise DeepterraError(f"{path / MODEL_JSON}: unreadable ({exc})") from None
+    meta = doc.get("meta") if isinstance(doc, dict) else None
+    return (meta.get("study") if isinstance(meta, dict) else None), hashlib.sha256(data).hexdigest()
+
+
 def load_model(folder: Path, threads: int | None = None):
     """The fitted estimator and its ``meta`` (whatever the study stored: inputs, classes, thresholds). An ``.onnx``
     file written by ``deepterra export`` loads as an ONNX Runtime model with the same contract, on at most

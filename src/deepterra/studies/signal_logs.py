@@ -35,7 +35,8 @@ class SignalLogStudy(Study):
         return {"dropped": ds.dropped, "notes": ds.notes}
 
     def model_meta(self, ds: SignalDataset, inp: SignalInputs) -> dict:
-        return {"channels": inp.channels}
+        # Trained on bags: the topics a live node (deepterra.ros) subscribes to, without a --config on the robot.
+        return {"channels": inp.channels, **({"topics": ds.topics} if ds.topics else {})}
 
     def for_model(self, meta: dict) -> SignalLogStudy:
         """This study configured as the saved model was (its window lengths, thresholds)."""

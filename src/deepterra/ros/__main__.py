@@ -1,0 +1,8 @@
+"""``python -m deepterra.ros --model M [--ros-args ...]``: the node, as ``deepterra ros run``."""
+
+import sys
+
+from ..cli import main
+
+sys.argv = ["deepterra", "ros", "run", *sys.argv[1:]]
+main()

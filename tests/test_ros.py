@@ -1,0 +1,197 @@
+"""The ROS 2 node on real DDS (kept on this machine, see ros_helpers): a bag played with ``ros play --fast`` into
+``ros run`` answers what ``predict`` answers on the same bag; the faults a robot has, through real topics."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="the ros extra is not installed: pip install 'deepterra[ros]'")
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+
+from bag_helpers import TOML, drive, write_bag  # noqa: E402
+from deepterra.ros.node import to_time  # noqa: E402
+from ros_helpers import Answers, NodeProcess, deepterra, refusing, ros_env  # noqa: E402
+
+TIMEOUT = 60  # s: the longest any wait here may take
+REPLAY = ("-p", "reliable:=true", "-p", "hold:=10.0")  # the node's settings for an exact replay of a bag played --fast
+
+
+def _cli(*args, env, timeout=TIMEOUT) -> subprocess.CompletedProcess:
+    return subprocess.run(deepterra(*args), env=env, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory) -> dict:
+    return ros_env(tmp_path_factory.mktemp("ros_log"))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, env) -> dict[str, Path]:
+    """A slip model and a terrain-from-proprioception model fitted on bags (each with its ONNX export), and a bag
+    neither saw."""
+    root = tmp_path_factory.mktemp("ros")
+    slip_bags = root / "slip_bags"
+    slip_bags.mkdir()
+    for seed in (0, 1):
+        write_bag(slip_bags / f"drive{seed}", drive(seconds=6.0, seed=seed))
+    (slip_bags / "deepterra.toml").write_text(TOML)
+    terrain_bags = root / "terrain_bags"
+    for seed, terrain in ((2, "gravel"), (3, "sand"), (4, "gravel"), (5, "sand")):
+        (terrain_bags / terrain).mkdir(parents=True, exist_ok=True)
+        write_bag(terrain_bags / terrain / f"drive{seed}", drive(seconds=4.0, seed=seed + (terrain == "sand") * 10))
+    (terrain_bags / "deepterra.toml").write_text(TOML)
+    new = write_bag(root / "new", drive(seconds=4.0, seed=7))
+    fits = {
+        "slip": ("slip", "fit", "--data", slip_bags, "--model", "svm", "--input", "filtered"),
+        "proprio": ("proprio", "fit", "--data", terrain_bags, "--model", "svm", "--window", "16", "--stride", "8"),
+    }
+    # the node's topics alone (no odometry: the label's source), for the batch answers to compare with
+    inputs_only = root / "inputs.toml"
+    inputs_only.write_text("\n".join(line for line in TOML.splitlines() if not line.startswith("ground_speed")))
+    out = {"bag": new, "config": inputs_only}
+    for name, args in fits.items():
+        res = _cli(*args, "--out", root / name, "--quiet", env=env, timeout=600)
+        assert res.returncode == 0, res.stderr
+        res = _cli("export", root / name, "--out", root / f"{name}.onnx", env=env)
+        assert res.returncode == 0, res.stderr
+        out[name], out[f"{name}.onnx"] = root / name, root / f"{name}.onnx"
+    return out
+
+
+def _batch(trained, study: str, model: Path):
+    """What ``predict`` answers on the new bag, unrounded: each answer's time, label and probabilities; the
+    classes; the samples on the bag's clock (the node answers each)."""
+    from deepterra.data.mapping import LogMapping
+    from deepterra.data.sources import load_signal_dataset
+    from deepterra.studies.common import answers
+    from deepterra.studies.proprio import ProprioStudy
+    from deepterra.studies.slip import SlipStudy
+
+    mapping = LogMapping.from_toml(trained["config"])
+    cls = {"slip": SlipStudy, "proprio": ProprioStudy}[study]
+    est, meta, inp, _ = cls(mapping=mapping).model_inputs(model, trained["bag"], everything=True)
+    proba = est.predict_proba(inp.X)
+    samples = len(load_signal_dataset(trained["bag"], mapping, require_slip=False).runs[0])
+    return inp.time, answers(proba, meta["classes"]), proba, meta["classes"], samples
+
+
+def _play_into_node(model: Path, tmp_path: Path, env, node_args=(), ros_args=()) -> tuple[Answers, NodeProcess]:
+    answers = Answers()
+    node = NodeProcess(["--model", model, *node_args, "--ros-args", *REPLAY, *ros_args], env, tmp_path / "node.log")
+    try:
+        assert answers.wait(
+            lambda: answers.subscribers("/imu/data") and answers.subscribers("/wheel/state"), TIMEOUT
+        ), node.output()
+        res = _cli(
+            "ros", "play", trained_bag(model), "--fast", "--wait", "20", "--topics", "/imu/data,/wheel/state", env=env
+        )
+        assert res.returncode == 0, res.stderr
+    except BaseException:
+        node.stop()
+        answers.close()
+        raise
+    return answers, node
+
+
+def trained_bag(model: Path) -> Path:
+    return model.parent / "new"
+
+
+@pytest.mark.parametrize("study, model", [("slip", "slip"), ("slip", "slip.onnx"), ("proprio", "proprio.onnx")])
+def test_a_bag_played_fast_into_the_node_gets_the_answers_predict_gives(study, model, trained, tmp_path, env):
+    """A model folder, and its ONNX export in a process that cannot import PyTorch or scikit-learn."""
+    times, labels, proba, classes, n = _batch(trained, study, trained[model])
+    onnx = model.endswith(".onnx")
+    answers, node = _play_into_node(trained[model], tmp_path, {**env, **refusing(tmp_path)} if onnx else env)
+    try:
+        assert answers.wait(lambda: len(answers.labels) >= n, TIMEOUT), (len(answers.labels), n, node.output())
+        answers.wait(lambda: False, 0.5)  # and no more
+    finally:
+        rc = node.stop(signal.SIGTERM)
+        answers.close()
+    assert rc == 0, node.output()
+    assert not (tmp_path / "refused.txt").exists(), "the ONNX node imported the training stack"
+    stamps = np.array([s for s, _, _ in answers.probabilities])
+    assert np.all(np.diff(stamps) > 0) and len(stamps) == len(answers.labels)
+    at = {round(t, 6): i for i, t in enumerate(stamps - stamps[0])}  # the node answers every sample
+    rows = [at[round(t, 6)] for t in times]
+    assert [answers.labels[i] for i in rows] == labels
+    names = answers.probabilities[0][1]
+    got = np.array([answers.probabilities[i][2] for i in rows])
+    assert names == classes
+    np.testing.assert_allclose(got, proba, atol=1e-6, rtol=0)
+
+
+def _imu(stamp: float, accel_x: float = 0.1):
+    msg = Imu()
+    msg.header.stamp = to_time(stamp)
+    msg.linear_acceleration.x, msg.linear_acceleration.z, msg.angular_velocity.y = accel_x, 9.81, 0.01
+    return msg
+
+
+def _joints(stamp: float):
+    return JointState(header=_imu(stamp).header, name=["wheel"], position=[0.0], velocity=[2.0], effort=[12.0])
+
+
+def test_faults_a_robot_has_are_skipped_counted_and_diagnosed(trained, tmp_path, env):
+    """NaN in a mapped field and a stamp that goes back are skipped and counted; a topic that stops turns its
+    diagnostics WARN then STALE and the node answers nothing on it until it returns; SIGTERM ends it cleanly."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    answers = Answers()
+    args = ["-p", "stale_after:=0.5", "-p", "warn_after:=0.15", "-p", "diagnostics_period:=0.1"]
+    node = NodeProcess(["--model", trained["slip.onnx"], "--ros-args", *args], env, tmp_path / "node.log")
+    imu, joints = answers.publisher(Imu, "/imu/data"), answers.publisher(JointState, "/wheel/state")
+    clock = {"t": 1000.0}
+
+    levels = set()  # of /wheel/state's diagnostics, as they come
+
+    def drive(seconds: float, with_joints: bool = True):  # 200 Hz IMU, 50 Hz joints, at their own pace
+        for _ in range(int(seconds * 200)):
+            clock["t"] += 0.005
+            if with_joints and round(clock["t"] * 200) % 4 == 0:
+                joints.publish(_joints(clock["t"]))
+            imu.publish(_imu(clock["t"]))
+            answers.wait(lambda: False, 0.004)
+            levels.add((answers.status("/wheel/state") or DiagnosticStatus()).level)
+
+    def skipped(reason: str) -> int:
+        status = answers.status(": answers")
+        values = {kv.key: kv.value for kv in status.values} if status else {}
+        return int(values.get(f"skipped_{reason}", 0))
+
+    try:
+        assert answers.wait(lambda: answers.subscribers("/imu/data") and answers.subscribers("/wheel/state"), TIMEOUT)
+        drive(0.5)
+        assert answers.wait(lambda: len(answers.labels) > 50, 5), node.output()
+        assert answers.wait(
+            lambda: (answers.status("/wheel/state") or DiagnosticStatus()).level == DiagnosticStatus.OK, 5
+        )
+
+        imu.publish(_imu(clock["t"] + 0.005, accel_x=math.nan))
+        imu.publish(_imu(clock["t"] - 0.1))  # back in time, by less than stale_after: skipped
+        assert answers.wait(lambda: skipped("not_finite") == 1 and skipped("stamp_back") == 1, 5), node.output()
+
+        before = len(answers.labels)
+        levels.clear()
+        drive(1.2, with_joints=False)
+        assert {DiagnosticStatus.WARN, DiagnosticStatus.STALE} <= levels
+        answered_alone = len(answers.labels) - before
+        assert answered_alone <= 0.5 * 200 + 5  # answers end once the held joint state is stale_after old
+        assert skipped("stale") > 0
+        assert (answers.status(": answers") or DiagnosticStatus()).level == DiagnosticStatus.WARN
+
+        before = len(answers.labels)
+        drive(0.4)
+        assert answers.wait(lambda: len(answers.labels) - before > 50, 5), "answers did not resume"
+        assert answers.wait(lambda: answers.status("/wheel/state").level == DiagnosticStatus.OK, 5)
+    finally:
+        rc = node.stop(signal.SIGTERM)
+        answers.close()
+    assert rc == 0, node.output()
