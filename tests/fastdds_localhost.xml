@@ -1,11 +1,13 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- The DDS of the ROS tests and benchmarks stays on this machine: shared memory, and UDP on 127.0.0.1 only
-     (no built-in transports, so no other interface and no multicast off the host). -->
+     (no built-in transports, so no other interface and no multicast off the host). The shared-memory segment holds
+     a 640x480 colour frame (0.9 MB) whole: the default 0.5 MB drops such a frame to a best-effort subscriber. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
       <transport_id>shared_memory</transport_id>
       <type>SHM</type>
+      <segment_size>16777216</segment_size>
     </transport_descriptor>
     <transport_descriptor>
       <transport_id>loopback</transport_id>

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import subprocess
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy", reason="the ros extra is not installed: pip install 'deepterra[ros]'")
-from sensor_msgs.msg import Imu, JointState  # noqa: E402
+from sensor_msgs.msg import Image, Imu, JointState  # noqa: E402
 
 from bag_helpers import TOML, drive, write_bag  # noqa: E402
 from deepterra.ros.node import to_time  # noqa: E402
@@ -195,3 +196,102 @@ def test_faults_a_robot_has_are_skipped_counted_and_diagnosed(trained, tmp_path,
         rc = node.stop(signal.SIGTERM)
         answers.close()
     assert rc == 0, node.output()
+
+
+@pytest.fixture(scope="module")
+def image_model(tmp_path_factory, env) -> Path:
+    """A terrain classifier fitted on scikit-image's texture photos, exported to ONNX."""
+    from deepterra.studies.terrain import textures_folder
+
+    root = tmp_path_factory.mktemp("ros_images")
+    folder = textures_folder(root / "textures")
+    res = _cli(
+        "terrain",
+        "fit",
+        "--data",
+        folder,
+        "--model",
+        "svm",
+        "--input",
+        "hog",
+        "--out",
+        root / "m",
+        "--quiet",
+        env=env,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr
+    res = _cli("export", root / "m", "--out", root / "m.onnx", env=env)
+    assert res.returncode == 0, res.stderr
+    return root / "m.onnx"
+
+
+def _frame(pixels: np.ndarray, encoding: str) -> Image:
+    pixels = np.ascontiguousarray(pixels)
+    return Image(
+        height=pixels.shape[0], width=pixels.shape[1], encoding=encoding, step=pixels.strides[0], data=pixels.tobytes()
+    )
+
+
+def test_an_image_node_answers_raw_and_compressed_frames_of_any_size_and_counts_what_it_cannot_read(
+    image_model, tmp_path, env
+):
+    """What terrain predict answers, for a 640x480 rgb8 frame, its bgr8 and mono8 copies and a PNG; a frame of
+    an unknown encoding, a tiny one and a broken stream are skipped and counted; the node lives on."""
+    import io
+
+    from PIL import Image as PILImage
+    from sensor_msgs.msg import CompressedImage
+    from skimage import data as skdata
+    from std_msgs.msg import Float32
+
+    rgb = np.asarray(PILImage.fromarray(skdata.brick()).convert("RGB").resize((640, 480)))
+    photo = tmp_path / "brick.png"
+    PILImage.fromarray(rgb).save(photo)
+    res = _cli("terrain", "predict", photo, "--model", image_model, "--json", env=env)
+    assert res.returncode == 0, res.stderr
+    expected = json.loads(res.stdout)[0]
+
+    answers = Answers()
+    unknown = []
+    answers.node.create_subscription(Float32, "/deepterra/unknown_score", lambda m: unknown.append(m.data), 100)
+    raw, compressed = (
+        answers.publisher(Image, "/camera/image"),
+        answers.publisher(CompressedImage, "/camera/image/compressed"),
+    )
+    remap = ["-r", "image:=/camera/image", "-r", "image/compressed:=/camera/image/compressed"]
+    node = NodeProcess(
+        ["--model", image_model, "--ros-args", *remap], {**env, **refusing(tmp_path / "refuse")}, tmp_path / "node.log"
+    )
+    try:
+        assert answers.wait(
+            lambda: answers.subscribers("/camera/image") and answers.subscribers("/camera/image/compressed"), TIMEOUT
+        ), node.output()
+        answers.wait(lambda: False, 0.5)
+        png = io.BytesIO()
+        PILImage.fromarray(rgb).save(png, format="PNG")
+        raw.publish(_frame(rgb, "rgb8"))
+        raw.publish(_frame(rgb[..., ::-1], "bgr8"))
+        raw.publish(_frame(np.zeros((480, 640, 2), np.uint8), "yuv422"))  # not converted: skipped
+        raw.publish(_frame(rgb[:8, :8], "rgb8"))  # too small
+        compressed.publish(CompressedImage(format="png", data=png.getvalue()))
+        compressed.publish(CompressedImage(format="jpeg", data=b"\xff\xd8 not a jpeg"))
+        assert answers.wait(lambda: len(answers.labels) >= 3 and len(unknown) >= 3, TIMEOUT), node.output()
+
+        def skips():
+            status = answers.status(": answers")
+            return {kv.key: kv.value for kv in status.values} if status else {}
+
+        assert answers.wait(
+            lambda: all(skips().get(f"skipped_{k}") == "1" for k in ("encoding", "too_small", "undecodable")), 5
+        ), skips()
+    finally:
+        rc = node.stop(signal.SIGTERM)
+        answers.close()
+    assert rc == 0, node.output()
+    assert not (tmp_path / "refuse" / "refused.txt").exists()
+    assert answers.labels == [expected["class"]] * 3
+    for _, names, proba in answers.probabilities:
+        got = dict(zip(names, proba))
+        assert all(abs(got[c] - p) <= 1e-6 for c, p in expected["probabilities"].items())
+    assert all(abs(u - expected["unknown_score"]) <= 1e-6 for u in unknown)

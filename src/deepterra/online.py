@@ -11,6 +11,9 @@ probabilities. :class:`OnlineTerrainEstimator` does the same for a ``deepterra p
 sample with the latest wheel-service values held (as the batch loader holds them).
 
 Call :meth:`reset` at the start of each new recording (the causal features restart there).
+
+:class:`OnlineImageEstimator` answers a camera frame at a time: a ``terrain`` model its class, probabilities and
+unknown score, as ``terrain predict`` does; a ``dtseg`` map model the class of every pixel, as ``terrain map``.
 """
 
 from __future__ import annotations
@@ -25,9 +28,17 @@ from threadpoolctl import ThreadpoolController
 
 from .errors import DeepterraError
 from .features.streaming import StreamingInputs
+from .models.persist import load_model
 from .studies.common import answers
 from .studies.proprio import ProprioStudy, smoothing_span
 from .studies.slip import load_slip_model
+
+
+def one_thread(model):
+    """What an answer runs under: one sample is too little work to share. A thread pool's wake-up (OpenMP in
+    gradient boosting, BLAS) would cost more than the model itself, and the control loop owns the other cores. An
+    ONNX model was opened on one thread already (it says so); limiting the pools again would cost it ~10 us."""
+    return nullcontext if getattr(model, "threads_set", False) else partial(ThreadpoolController().limit, limits=1)
 
 
 class _OnlineEstimator:
@@ -38,12 +49,7 @@ class _OnlineEstimator:
 
     def __init__(self, model, meta: dict):
         self.model, self.meta = model, meta
-        # One sample is too little work to share: a thread pool's wake-up (OpenMP in gradient boosting, BLAS)
-        # would cost more than the model itself, and the control loop owns the other cores. An ONNX model was
-        # opened on one thread already (it says so); limiting the pools again would cost it ~10 us per sample.
-        self._one_thread = (
-            nullcontext if getattr(model, "threads_set", False) else partial(ThreadpoolController().limit, limits=1)
-        )
+        self._one_thread = one_thread(model)
         self.reset()
 
     def reset(self) -> None:
@@ -120,3 +126,42 @@ class OnlineTerrainEstimator(_OnlineEstimator):
             return label, proba
         mean = np.mean([p for _, p in self._recent], axis=0)
         return self._label(mean), mean
+
+
+class OnlineImageEstimator:
+    """A saved image model (folder or ``.onnx``), a frame at a time. ``frame``: float in [0, 1], (H, W) grey or
+    (H, W, 3) RGB, any size (a classifier centre-crops and resizes it as ``terrain predict`` does)."""
+
+    def __init__(self, model_dir: Path, min_confidence: float | None = None, unknown_above: float | None = None):
+        from .studies import terrain, terrain_map
+
+        self.model, self.meta = load_model(Path(model_dir), threads=1)
+        study = self.meta.get("study")
+        if study not in (terrain.TerrainStudy.name, terrain_map.STUDY):
+            raise DeepterraError(f"{model_dir}: a {study} model, not a terrain image model")
+        self.is_map = study == terrain_map.STUDY
+        self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
+        self.min_confidence, self.unknown_above = min_confidence, unknown_above
+        self._one_thread = one_thread(self.model)
+
+    def update(self, frame: np.ndarray) -> tuple[str, np.ndarray, float]:
+        """A classifier's answer (class, "abstain" or "unknown"), its probabilities and its unknown score."""
+        from .data.images import square_resize
+        from .evaluation.novelty import unknown_score
+        from .features.images import image_inputs
+        from .studies.terrain import SIZE, UNKNOWN
+
+        x = image_inputs(
+            square_resize(frame, SIZE).astype(np.float32)[None], self.meta["input"], self.meta.get("raw_size")
+        )
+        with self._one_thread():
+            proba = self.model.predict_proba(x)[0]
+        unknown = float(unknown_score(proba[None])[0])
+        if self.unknown_above is not None and unknown > self.unknown_above:
+            return UNKNOWN, proba, unknown
+        return answers(proba[None], self.classes, self.min_confidence)[0], proba, unknown
+
+    def label_map(self, frame: np.ndarray) -> np.ndarray:
+        """A map model's class of every pixel (uint8, the frame's size)."""
+        with self._one_thread():
+            return self.model.predict(frame.astype(np.float32)[None])[0].astype(np.uint8)

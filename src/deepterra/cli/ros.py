@@ -43,9 +43,13 @@ def ros_run(
         None, "--smooth", help="terrain: answer the mean probabilities of the windows since at most this long ago (5s)"
     ),
     min_confidence: float | None = typer.Option(None, "--min-confidence", help=MIN_CONFIDENCE_HELP),
+    unknown_above: float | None = typer.Option(
+        None, "--unknown-above", help="terrain images: answer 'unknown' where 1 - top probability exceeds this"
+    ),
 ):
-    """Subscribe to the model's topics and publish its answers (~/label, ~/probabilities) and /diagnostics, until
-    SIGINT or SIGTERM. Parameters and remapping: --ros-args -p min_confidence:=0.6 -r __ns:=/rover."""
+    """Subscribe to the model's topics (an image model: image and image/compressed) and publish its answers
+    (~/label, ~/probabilities; a map model ~/labels) and /diagnostics, until SIGINT or SIGTERM. Parameters and
+    remapping: --ros-args -p min_confidence:=0.6 -r __ns:=/rover -r image:=/camera/image_raw."""
     from ..ros import require_rclpy
 
     require_rclpy()
@@ -53,7 +57,7 @@ def ros_run(
     from ..ros.node import build_node, spin
 
     mapping = LogMapping.from_toml(config) if config else None
-    raise typer.Exit(spin(build_node(model, mapping, smooth, min_confidence, _ros_args(ctx))))
+    raise typer.Exit(spin(build_node(model, mapping, smooth, min_confidence, unknown_above, _ros_args(ctx))))
 
 
 @ros_app.command("play", context_settings=PASS_ROS_ARGS)

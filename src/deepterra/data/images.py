@@ -41,7 +41,7 @@ def read_image(path: Path, color: str = "gray", min_side: int = MIN_SIDE) -> np.
             im.load()  # decodes fully: truncated files fail here
             if min(im.size) < min_side:
                 raise BadImage(f"tiny: {im.size[0]}x{im.size[1]} px, expected at least {min_side} px a side")
-            arr = _to_float(im, color)
+            arr = to_float(im, color)
     except BadImage:
         raise
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
@@ -74,7 +74,8 @@ def folder_color(files_per_class) -> str:
     return "gray"
 
 
-def _to_float(im: Image.Image, color: str) -> np.ndarray:
+def to_float(im: Image.Image, color: str) -> np.ndarray:
+    """A decoded image as float in [0, 1], grey (H, W) or RGB (H, W, 3); transparency composited on black."""
     if im.mode in ("I;16", "I;16B", "I;16L", "I"):
         a = np.asarray(im, dtype=np.float64)
         a = a / (65535.0 if a.max() > 255 else 255.0)

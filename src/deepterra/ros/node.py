@@ -100,20 +100,26 @@ class Topics:
         return cls(by_topic, clock, time_source, {t: types[t] for t in by_topic if t in types})
 
 
-def load_answerer(model: Path, smooth, min_confidence):
+def load_answerer(model: Path, smooth, min_confidence, unknown_above):
     """The online estimator of a saved model (folder or ``.onnx``), its study and its SHA-256."""
     study, sha = model_identity(model)
+    if smooth is not None and study != "proprio":
+        raise DeepterraError(f"smooth: for terrain-from-proprioception models, not {study}", parameter="smooth")
+    if unknown_above is not None and study != "terrain":
+        raise DeepterraError(f"unknown_above: for terrain image models, not {study}", parameter="unknown_above")
     if study == "slip":
         from ..online import OnlineSlipEstimator
 
-        if smooth is not None:
-            raise DeepterraError("smooth: for terrain models; a slip model answers every sample", parameter="smooth")
         return OnlineSlipEstimator(model, min_confidence), study, sha
     if study == "proprio":
         from ..online import OnlineTerrainEstimator
 
         return OnlineTerrainEstimator(model, smooth, min_confidence), study, sha
-    raise DeepterraError(f"{model}: a {study} model; the signal node answers slip and proprio models")
+    if study in ("terrain", "terrain-map"):
+        from ..online import OnlineImageEstimator
+
+        return OnlineImageEstimator(model, min_confidence, unknown_above), study, sha
+    raise DeepterraError(f"{model}: a {study} model; the node answers slip, proprio, terrain and dtseg models")
 
 
 def input_qos(reliable: bool, depth: int) -> QoSProfile:
@@ -212,6 +218,9 @@ class AnsweringNode(Node):
         proba.position = [float(v) for v in values]
         self.pub_proba.publish(proba)
         self.pub_label.publish(String(data=label))
+        self.count_answer(label, arrived_ns)
+
+    def count_answer(self, label: str, arrived_ns: int) -> None:
         self.answered += 1
         self.abstained += label == ABSTAIN
         self.latencies.append(time.time() - arrived_ns * 1e-9)
@@ -451,14 +460,23 @@ def to_time(seconds: float) -> Time:
     return Time(sec=sec, nanosec=min(int(round((seconds - sec) * 1e9)), 999_999_999))
 
 
-def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, args: list[str] | None):
+def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, unknown_above, args: list[str] | None):
     """The node, ready to spin (rclpy initialised with ``args``, the ``--ros-args`` part of the command line);
-    ``smooth`` and ``min_confidence`` are the defaults of its parameters."""
-    answerer, study, sha = load_answerer(model, smooth, min_confidence)
+    ``smooth``, ``min_confidence`` and ``unknown_above`` are the defaults of its parameters."""
+    answerer, study, sha = load_answerer(model, smooth, min_confidence, unknown_above)
+    defaults = {"min_confidence": float(min_confidence or 0.0)}
+    if study in ("terrain", "terrain-map"):
+        from .images import ImageNode
+
+        if mapping is not None:
+            raise DeepterraError("config: a mapping of topics is for signal models; an image model reads image")
+        rclpy.init(args=["deepterra", "--ros-args", *(args or [])])
+        return ImageNode(model, answerer, study, sha, {**defaults, "unknown_above": float(unknown_above or 0.0)})
     topics = Topics.for_model(answerer.meta, mapping, str(model))
     rclpy.init(args=["deepterra", "--ros-args", *(args or [])])
-    defaults = {"min_confidence": float(min_confidence or 0.0), "smooth": "" if smooth is None else str(smooth)}
-    return SignalNode(model, answerer, study, sha, topics, defaults)
+    return SignalNode(
+        model, answerer, study, sha, topics, {**defaults, "smooth": "" if smooth is None else str(smooth)}
+    )
 
 
 def spin(node) -> int:
