@@ -36,11 +36,23 @@ def deepterra(*args) -> list[str]:
     return [str(Path(sys.executable).with_name("deepterra")), *map(str, args)]
 
 
-class Answers:
-    """The node's answers (``~/probabilities`` with ``~/label``) and ``/diagnostics``, collected in this process on
-    an rclpy context of its own."""
+class Stream:
+    """One node's answers, in order: (stamp, class names, probabilities) and labels."""
 
-    def __init__(self, node_name: str = "/deepterra"):
+    def __init__(self, node_name: str):
+        self.topics = (f"{node_name}/probabilities", f"{node_name}/label")
+        self.probabilities, self.labels = [], []
+
+    def on_probabilities(self, msg):
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.probabilities.append((stamp, list(msg.name), list(msg.position)))
+
+
+class Answers:
+    """Nodes' answers (``~/probabilities`` with ``~/label``) and ``/diagnostics``, collected in this process on
+    one rclpy context of its own (one executor: every node's answers are taken while any is waited for)."""
+
+    def __init__(self, *node_names: str):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -53,15 +65,15 @@ class Answers:
         self.node = rclpy.create_node("test_collector", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.probabilities, self.labels, self.diagnostics = [], [], []
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
-        self.node.create_subscription(JointState, f"{node_name}/probabilities", self._on_proba, qos)
-        self.node.create_subscription(String, f"{node_name}/label", lambda m: self.labels.append(m.data), qos)
+        self.streams = {name: Stream(name) for name in node_names or ("/deepterra",)}
+        for stream in self.streams.values():
+            self.node.create_subscription(JointState, stream.topics[0], stream.on_probabilities, qos)
+            self.node.create_subscription(String, stream.topics[1], lambda m, s=stream: s.labels.append(m.data), qos)
+        self.diagnostics = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 100)
-
-    def _on_proba(self, msg):
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self.probabilities.append((stamp, list(msg.name), list(msg.position)))
+        first = next(iter(self.streams.values()))
+        self.probabilities, self.labels = first.probabilities, first.labels  # one node's, the usual case
 
     def wait(self, done, timeout: float) -> bool:
         """Spin until ``done()`` or ``timeout`` seconds; whether it came."""
@@ -71,6 +83,10 @@ class Answers:
                 return True
             self.executor.spin_once(timeout_sec=0.05)
         return done()
+
+    def connected(self) -> bool:
+        """Whether every node's answer topics have their publisher (answers made before would be lost)."""
+        return all(self.node.count_publishers(t) for s in self.streams.values() for t in s.topics)
 
     def publisher(self, cls, topic: str):
         from rclpy.qos import QoSProfile, ReliabilityPolicy

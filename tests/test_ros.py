@@ -57,7 +57,7 @@ def trained(tmp_path_factory, env) -> dict[str, Path]:
     inputs_only.write_text("\n".join(line for line in TOML.splitlines() if not line.startswith("ground_speed")))
     out = {"bag": new, "config": inputs_only}
     for name, args in fits.items():
-        res = _cli(*args, "--out", root / name, "--quiet", env=env, timeout=600)
+        res = _cli(*args, "--out", root / name, "--calibration", "none", "--quiet", env=env, timeout=600)
         assert res.returncode == 0, res.stderr
         res = _cli("export", root / name, "--out", root / f"{name}.onnx", env=env)
         assert res.returncode == 0, res.stderr
@@ -65,7 +65,7 @@ def trained(tmp_path_factory, env) -> dict[str, Path]:
     return out
 
 
-def _batch(trained, study: str, model: Path):
+def _batch(trained, study: str, model: Path, min_confidence: float | None = None):
     """What ``predict`` answers on the new bag, unrounded: each answer's time, label and probabilities; the
     classes; the samples on the bag's clock (the node answers each)."""
     from deepterra.data.mapping import LogMapping
@@ -79,54 +79,56 @@ def _batch(trained, study: str, model: Path):
     est, meta, inp, _ = cls(mapping=mapping).model_inputs(model, trained["bag"], everything=True)
     proba = est.predict_proba(inp.X)
     samples = len(load_signal_dataset(trained["bag"], mapping, require_slip=False).runs[0])
-    return inp.time, answers(proba, meta["classes"]), proba, meta["classes"], samples
+    return inp.time, answers(proba, meta["classes"], min_confidence), proba, meta["classes"], samples
 
 
-def _play_into_node(model: Path, tmp_path: Path, env, node_args=(), ros_args=()) -> tuple[Answers, NodeProcess]:
-    answers = Answers()
-    node = NodeProcess(["--model", model, *node_args, "--ros-args", *REPLAY, *ros_args], env, tmp_path / "node.log")
+#: name -> (study, model, node arguments): one bag played into three nodes at once
+NODES = {
+    "slip_folder": ("slip", "slip", []),
+    "slip_onnx": ("slip", "slip.onnx", []),
+    "terrain_onnx": ("proprio", "proprio.onnx", ["--min-confidence", "0.8"]),
+}
+
+
+def test_a_bag_played_fast_into_nodes_gets_the_answers_predict_gives(trained, tmp_path, env):
+    """A model folder, and ONNX exports in processes that cannot import PyTorch or scikit-learn; named and put in a
+    namespace by remapping; terrain with a confidence floor (abstentions)."""
+    nodes = {}
+    collector = Answers(*(f"/rover/{name}" for name in NODES))
     try:
-        assert answers.wait(
-            lambda: answers.subscribers("/imu/data") and answers.subscribers("/wheel/state"), TIMEOUT
-        ), node.output()
+        for name, (_, model, args) in NODES.items():
+            onnx = model.endswith(".onnx")
+            ros_args = ["--ros-args", *REPLAY, "-r", f"__node:={name}", "-r", "__ns:=/rover"]
+            node_env = {**env, **refusing(tmp_path / name)} if onnx else env
+            nodes[name] = NodeProcess(["--model", trained[model], *args, *ros_args], node_env, tmp_path / f"{name}.log")
+        everyone = lambda: all(collector.subscribers(t) == len(NODES) for t in ("/imu/data", "/wheel/state"))  # noqa: E731
+        assert collector.wait(everyone, TIMEOUT), [n.output() for n in nodes.values()]
+        assert collector.wait(collector.connected, TIMEOUT)
+        collector.wait(lambda: False, 0.5)  # the data paths match after the graph shows them
+        topics = ["--topics", "/imu/data,/wheel/state"]
         res = _cli(
-            "ros", "play", trained_bag(model), "--fast", "--wait", "20", "--topics", "/imu/data,/wheel/state", env=env
+            "ros", "play", trained["bag"], "--fast", "--wait", "20", "--subscribers", len(NODES), *topics, env=env
         )
         assert res.returncode == 0, res.stderr
-    except BaseException:
-        node.stop()
-        answers.close()
-        raise
-    return answers, node
-
-
-def trained_bag(model: Path) -> Path:
-    return model.parent / "new"
-
-
-@pytest.mark.parametrize("study, model", [("slip", "slip"), ("slip", "slip.onnx"), ("proprio", "proprio.onnx")])
-def test_a_bag_played_fast_into_the_node_gets_the_answers_predict_gives(study, model, trained, tmp_path, env):
-    """A model folder, and its ONNX export in a process that cannot import PyTorch or scikit-learn."""
-    times, labels, proba, classes, n = _batch(trained, study, trained[model])
-    onnx = model.endswith(".onnx")
-    answers, node = _play_into_node(trained[model], tmp_path, {**env, **refusing(tmp_path)} if onnx else env)
-    try:
-        assert answers.wait(lambda: len(answers.labels) >= n, TIMEOUT), (len(answers.labels), n, node.output())
-        answers.wait(lambda: False, 0.5)  # and no more
+        for name, (study, model, args) in NODES.items():
+            times, labels, proba, classes, n = _batch(trained, study, trained[model], *map(float, args[1:]))
+            answers = collector.streams[f"/rover/{name}"]
+            assert collector.wait(lambda: len(answers.labels) >= n, TIMEOUT), (name, len(answers.labels), n)
+            collector.wait(lambda: False, 0.3)  # and no more
+            stamps = np.array([s for s, _, _ in answers.probabilities])
+            assert len(stamps) == len(answers.labels) == n and np.all(np.diff(stamps) > 0), name
+            at = {round(t, 6): i for i, t in enumerate(stamps - stamps[0])}  # the node answers every sample
+            rows = [at[round(t, 6)] for t in times]
+            assert [answers.labels[i] for i in rows] == labels, name
+            assert answers.probabilities[0][1] == classes
+            got = np.array([answers.probabilities[i][2] for i in rows])
+            np.testing.assert_allclose(got, proba, atol=1e-6, rtol=0, err_msg=name)
+        assert "abstain" in collector.streams["/rover/terrain_onnx"].labels
     finally:
-        rc = node.stop(signal.SIGTERM)
-        answers.close()
-    assert rc == 0, node.output()
-    assert not (tmp_path / "refused.txt").exists(), "the ONNX node imported the training stack"
-    stamps = np.array([s for s, _, _ in answers.probabilities])
-    assert np.all(np.diff(stamps) > 0) and len(stamps) == len(answers.labels)
-    at = {round(t, 6): i for i, t in enumerate(stamps - stamps[0])}  # the node answers every sample
-    rows = [at[round(t, 6)] for t in times]
-    assert [answers.labels[i] for i in rows] == labels
-    names = answers.probabilities[0][1]
-    got = np.array([answers.probabilities[i][2] for i in rows])
-    assert names == classes
-    np.testing.assert_allclose(got, proba, atol=1e-6, rtol=0)
+        codes = {name: node.stop(signal.SIGTERM) for name, node in nodes.items()}
+        collector.close()
+    assert codes == dict.fromkeys(NODES, 0), [n.output() for n in nodes.values()]
+    assert not list(tmp_path.glob("*/refused.txt")), "an ONNX node imported the training stack"
 
 
 def _imu(stamp: float, accel_x: float = 0.1):
@@ -295,3 +297,45 @@ def test_an_image_node_answers_raw_and_compressed_frames_of_any_size_and_counts_
         got = dict(zip(names, proba))
         assert all(abs(got[c] - p) <= 1e-6 for c, p in expected["probabilities"].items())
     assert all(abs(u - expected["unknown_score"]) <= 1e-6 for u in unknown)
+
+
+def test_a_topic_of_another_type_than_the_mapping_stops_the_node_with_one_line(trained, tmp_path, env):
+    answers = Answers()
+    wrong = answers.publisher(Imu, "/wheel/state")
+    node = NodeProcess(["--model", trained["slip.onnx"]], env, tmp_path / "node.log")
+    try:
+        rc = node.proc.wait(TIMEOUT)
+    finally:
+        node.stop()
+        answers.close()
+    del wrong
+    assert rc == 2, node.output()
+    last = node.output().strip().splitlines()[-1]
+    assert last.startswith("deepterra: error: topic /wheel/state: expected sensor_msgs/msg/JointState"), last
+    assert "found sensor_msgs/msg/Imu" in last
+
+
+@pytest.mark.parametrize("case", ["edited folder", "edited onnx", "not a model", "image mapping"])
+def test_a_tampered_or_unknown_model_is_refused_at_start_with_one_line(case, trained, tmp_path, env):
+    import shutil
+
+    if case == "edited folder":
+        model = shutil.copytree(trained["slip"], tmp_path / "m")
+        doc = json.loads((model / "model.json").read_text())
+        doc["meta"]["classes"] = ["high", "moderate", "low"]
+        (model / "model.json").write_text(json.dumps(doc))
+        args, expected = ["--model", model], "model.json"
+    elif case == "edited onnx":
+        model = tmp_path / "m.onnx"
+        data = bytearray(trained["slip.onnx"].read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        model.write_bytes(bytes(data))
+        args, expected = ["--model", model], str(model)
+    elif case == "not a model":
+        args, expected = ["--model", tmp_path], "not a model folder"
+    else:
+        args, expected = ["--model", trained["slip.onnx"], "--unknown-above", "0.5"], "--unknown-above"
+    res = _cli("ros", "run", *args, env=env)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("deepterra: error:") and expected in lines[0], res.stderr

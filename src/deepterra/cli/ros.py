@@ -68,9 +68,8 @@ def ros_play(
     fast: bool = typer.Option(False, "--fast", help="as fast as the subscribers acknowledge, not at recorded timing"),
     loop: bool = typer.Option(False, "--loop", help="start again at the end, until SIGINT"),
     topics: str | None = typer.Option(None, "--topics", help="play only these topics (comma-separated)"),
-    wait: float = typer.Option(
-        0.0, "--wait", help="first wait up to this many seconds for a subscriber on every topic"
-    ),
+    wait: float = typer.Option(0.0, "--wait", help="first wait up to this many seconds for subscribers on every topic"),
+    subscribers: int = typer.Option(1, "--subscribers", help="with --wait: how many subscribers each topic waits for"),
 ):
     """Publish a bag's messages on their own topics with their recorded types and timing (raw CDR, as 'ros2 bag
     play')."""
@@ -80,5 +79,6 @@ def ros_play(
     from ..ros.play import play
     from .common import csv_list
 
-    n = play(bag, rate, fast, loop, csv_list(topics) if topics else None, wait, _ros_args(ctx), log=typer.echo)
+    chosen = csv_list(topics) if topics else None
+    n = play(bag, rate, fast, loop, chosen, wait, subscribers, _ros_args(ctx), log=typer.echo)
     typer.echo(f"published {n:,} messages")

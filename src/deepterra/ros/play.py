@@ -60,11 +60,13 @@ def play(
     loop: bool = False,
     topics: list[str] | None = None,
     wait: float = 0.0,
+    subscribers: int = 1,
     args: list[str] | None = None,
     log=print,
 ) -> int:
     """Publish the bag (or the first bag of a folder); returns the number of messages published. ``wait`` [s]:
-    first wait up to this long for a subscriber on every played topic."""
+    first wait up to this long for ``subscribers`` on every played topic (a volatile subscriber matched later
+    misses what was published before)."""
     bags = find_bags(Path(path))
     if not bags:
         raise DataError(path, "no ROS 2 bag (a folder with metadata.yaml, or an .mcap or .db3 file)")
@@ -83,11 +85,13 @@ def play(
     published = 0
     try:
         deadline = time.monotonic() + wait
-        while wait and time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs.values()):
+        few = lambda: sorted(t for t, p in pubs.items() if p.get_subscription_count() < subscribers)  # noqa: E731
+        while wait and time.monotonic() < deadline and few():
             time.sleep(0.01)
-        lonely = sorted(t for t, p in pubs.items() if p.get_subscription_count() == 0)
-        if wait and lonely:
-            log(f"deepterra: no subscriber on {', '.join(lonely)} after {wait:g} s; playing anyway")
+        if wait and few():
+            log(
+                f"deepterra: fewer than {subscribers} subscriber(s) on {', '.join(few())} after {wait:g} s; playing anyway"
+            )
         log(
             f"playing {bags[0].name}: {len(messages):,} messages on {len(pubs)} topics, "
             + ("as fast as the subscribers take them" if fast else f"at {rate:g}x")
