@@ -13,6 +13,8 @@
 .venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--folds 3,5] [--json]
                                                      # none / temperature / isotonic on each study's leak-free
                                                      # split: the default calibration (calibration.py)
+.venv/bin/python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2 node on
+                                                     # one core: samples lost, latency, answers/s (ros.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
                                                      # from ../shared/data: wall time, and the sets it writes
                                                      # against the team's copies (fetch.py)
@@ -30,7 +32,8 @@ PRETRAINED = sys.argv[1:2] == ["pretrained"]
 PROPRIO = sys.argv[1:2] == ["proprio"]
 CALIBRATION = sys.argv[1:2] == ["calibration"]
 FETCH = sys.argv[1:2] == ["fetch"]
-STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH  # every core, in a module of its own
+ROS = sys.argv[1:2] == ["ros"]
+STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS  # every core, in a module of its own
 if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
@@ -170,6 +173,12 @@ if __name__ == "__main__":
             import_module("train").run(as_json="--json" in sys.argv)
         elif FETCH:
             import_module("fetch").run(as_json="--json" in sys.argv)
+        elif ROS:
+            seconds = float(sys.argv[sys.argv.index("--seconds") + 1]) if "--seconds" in sys.argv else 60.0
+            chosen = sys.argv[sys.argv.index("--models") + 1].split(",") if "--models" in sys.argv else None
+            import_module("ros").run(
+                as_json="--json" in sys.argv, seconds=seconds, **({"models": tuple(chosen)} if chosen else {})
+            )
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif CALIBRATION:

@@ -52,7 +52,7 @@ class Answers:
     """Nodes' answers (``~/probabilities`` with ``~/label``) and ``/diagnostics``, collected in this process on
     one rclpy context of its own (one executor: every node's answers are taken while any is waited for)."""
 
-    def __init__(self, *node_names: str):
+    def __init__(self, *node_names: str, answers: bool = True):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -67,7 +67,10 @@ class Answers:
         self.executor.add_node(self.node)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
         self.streams = {name: Stream(name) for name in node_names or ("/deepterra",)}
-        for stream in self.streams.values():
+        # answers=False: diagnostics only (a collector that takes answers slower than a reliable node makes them
+        # paces the node, as any such subscriber would)
+        subscribed = self.streams.values() if answers else ()
+        for stream in subscribed:
             self.node.create_subscription(JointState, stream.topics[0], stream.on_probabilities, qos)
             self.node.create_subscription(String, stream.topics[1], lambda m, s=stream: s.labels.append(m.data), qos)
         self.diagnostics = []

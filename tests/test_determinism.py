@@ -29,7 +29,7 @@ def test_two_runs_with_one_seed_write_the_same_results(log_folder, tmp_path, cap
                 "--out",
                 out,
                 "--models",
-                "svm,gbm,dnn,cnn1d,tcn",
+                "svm,gbm,cnn1d,tcn",  # two of scikit-learn's, two nets (one trainer serves every net)
                 "--inputs",
                 "filtered,window",
                 "--runs",
@@ -58,7 +58,7 @@ def test_two_runs_with_one_seed_write_the_same_results(log_folder, tmp_path, cap
             "--out",
             out,
             "--models",
-            "dnn",
+            "cnn1d",
             "--inputs",
             "window",
             "--runs",
@@ -74,5 +74,5 @@ def test_two_runs_with_one_seed_write_the_same_results(log_folder, tmp_path, cap
     )
     assert code == 0, err
     other = _without_timings(json.loads((out / "results.json").read_text()))["results"][0]
-    mine = next(r for r in a["results"] if r["model"] == "dnn" and r["input"] == "window")
+    mine = next(r for r in a["results"] if r["model"] == "cnn1d" and r["input"] == "window")
     assert other["runs"] != mine["runs"]

@@ -309,6 +309,8 @@ def test_leave_one_out_holds_out_each_group(skid_folder, tmp_path, capsys, monke
             "leave-one-out",
             "--group",
             "session",
+            "--calibration",
+            "none",  # the splits are what is tested: a calibrated fit is 4 fits
             "--quiet",
         ],
         capsys,

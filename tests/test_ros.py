@@ -218,6 +218,8 @@ def image_model(tmp_path_factory, env) -> Path:
         "hog",
         "--out",
         root / "m",
+        "--calibration",
+        "none",
         "--quiet",
         env=env,
         timeout=600,
@@ -339,3 +341,59 @@ def test_a_tampered_or_unknown_model_is_refused_at_start_with_one_line(case, tra
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("deepterra: error:") and expected in lines[0], res.stderr
+
+
+def test_without_the_ros_extra_the_commands_say_how_to_install_it(trained, tmp_path, env):
+    res = _cli("ros", "run", "--model", trained["slip.onnx"], env={**env, **refusing(tmp_path, ("rclpy",))})
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "deepterra: error: the ROS 2 commands need rclpy: pip install 'deepterra[ros]' (ROS 2 Jazzy's client library "
+        "from the package registry)"
+    ]
+
+
+def test_a_map_node_publishes_each_frames_label_map_and_its_overlay(tmp_path, env):
+    """dtseg: ~/labels is the class of every pixel (mono8, the frame's header), as the model answers the frame."""
+    from deepterra.models import create
+    from deepterra.models.persist import load_model, save_model
+
+    rng = np.random.default_rng(0)
+    frames = rng.uniform(size=(6, 48, 64)).astype(np.float32)
+    est = create("dtseg", epochs=1).fit(frames, (frames > 0.5).astype(np.uint8) * 2)
+    save_model(
+        est,
+        tmp_path / "seg",
+        {"study": "terrain-map", "classes": ["soil", "bedrock", "sand", "big rock"], "color": "gray"},
+    )
+    frame = (rng.uniform(size=(48, 64)) * 255).astype(np.uint8)
+    expected = load_model(tmp_path / "seg")[0].predict((frame / 255.0).astype(np.float32)[None])[0]
+
+    answers = Answers()
+    maps, overlays = [], []
+    answers.node.create_subscription(Image, "/deepterra/labels", maps.append, 10)
+    answers.node.create_subscription(Image, "/deepterra/overlay", overlays.append, 10)
+    raw = answers.publisher(Image, "/image")
+    node = NodeProcess(["--model", tmp_path / "seg", "--ros-args", "-p", "overlay:=true"], env, tmp_path / "node.log")
+    try:
+        assert answers.wait(
+            lambda: answers.subscribers("/image") and answers.node.count_publishers("/deepterra/overlay"), TIMEOUT
+        ), node.output()
+        answers.wait(lambda: False, 0.5)
+        msg = _frame(frame, "mono8")
+        msg.header.stamp = to_time(1234.5)
+        raw.publish(msg)
+        assert answers.wait(lambda: maps and overlays, TIMEOUT), node.output()
+    finally:
+        rc = node.stop(signal.SIGTERM)
+        answers.close()
+    assert rc == 0, node.output()
+    got = maps[0]
+    assert (got.encoding, got.height, got.width, got.header.stamp.sec, got.header.stamp.nanosec) == (
+        "mono8",
+        48,
+        64,
+        1234,
+        500_000_000,
+    )
+    np.testing.assert_array_equal(np.frombuffer(bytes(got.data), np.uint8).reshape(48, 64), expected)
+    assert (overlays[0].encoding, overlays[0].height, overlays[0].width) == ("rgb8", 48, 64)

@@ -14,8 +14,9 @@ Image models answer on ``image`` (``sensor_msgs/Image``) and ``image/compressed`
 ``diagnostics_period``: each input topic's rate and age, the answer latency, the shares of abstentions and of
 skipped samples by reason, and the model's SHA-256.
 
-Parameters (``--ros-args -p name:=value``, also set while running): ``min_confidence``, ``smooth`` (terrain),
-``stale_after``, ``warn_after``, ``diagnostics_period``; ``reliable`` and ``queue_size`` at start only.
+Parameters (``--ros-args -p name:=value``, also set while running): ``min_confidence``, ``smooth`` (terrain from
+proprioception), ``unknown_above`` (terrain images), ``stale_after``, ``warn_after``, ``hold``; at start only
+``diagnostics_period``, ``reliable`` and ``queue_size``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -47,9 +48,9 @@ from .live import LiveSamples
 from .messages import field_getter, field_problem, has_header, message_class, stamp_seconds, type_name
 
 NODE_NAME = "deepterra"
-LATENCIES_KEPT = 2000  # answers behind the latency percentiles in the diagnostics
 QUEUE = 50  # input messages kept for a node that is behind (sensor-data QoS keeps 5: a GC pause would drop some)
 ANSWER_QUEUE = 100
+BURST_SECONDS = 0.05  # taken in one callback, before the executor's other work
 
 
 @dataclass
@@ -122,6 +123,29 @@ def load_answerer(model: Path, smooth, min_confidence, unknown_above):
     raise DeepterraError(f"{model}: a {study} model; the node answers slip, proprio, terrain and dtseg models")
 
 
+class LatencyHistogram:
+    """Latencies in log-spaced bins (10 us to 100 s, 2 % wide): O(1) an answer and its quantiles over every answer
+    since start, so the diagnostics cost the control loop nothing (a sort of every latency would)."""
+
+    LOW, HIGH, STEP = 1e-5, 1e2, 1.02
+
+    def __init__(self):
+        self.edges = self.LOW * self.STEP ** np.arange(int(math.log(self.HIGH / self.LOW, self.STEP)) + 2)
+        self.counts = np.zeros(len(self.edges) + 1, np.int64)
+
+    def add(self, seconds: float) -> None:
+        k = 0 if seconds <= self.LOW else int(math.log(seconds / self.LOW, self.STEP)) + 1
+        self.counts[min(k, len(self.counts) - 1)] += 1
+
+    def quantile(self, q: float) -> float:
+        """The upper edge of the bin holding the q-quantile (NaN before the first answer)."""
+        total = int(self.counts.sum())
+        if not total:
+            return math.nan
+        k = int(np.searchsorted(np.cumsum(self.counts), q * total))
+        return float(self.edges[min(k, len(self.edges) - 1)])
+
+
 def input_qos(reliable: bool, depth: int) -> QoSProfile:
     """Sensor-data QoS (best effort, volatile: a late message is worth less than the next), ``depth`` deep; or,
     ``reliable``, every message kept until taken (a bag replayed ``--fast`` loses none)."""
@@ -155,8 +179,9 @@ class AnsweringNode(Node):
 
     def __init__(self, model: Path, study: str, sha: str, inputs: list[str], defaults: dict):
         super().__init__(NODE_NAME)
+        loose = ParameterDescriptor(dynamic_typing=True)  # stale_after:=1 as well as 1.0; smooth:=5 as "5s"
         for name, (default, _, _) in self.LIVE.items():
-            setattr(self, name, self.declare_parameter(name, defaults.get(name, default)).value)
+            setattr(self, name, self.declare_parameter(name, defaults.get(name, default), loose).value)
         period = self.declare_parameter("diagnostics_period", 1.0).value
         reliable = self.declare_parameter("reliable", False).value
         self.qos = input_qos(reliable, self.declare_parameter("queue_size", QUEUE).value)
@@ -164,7 +189,7 @@ class AnsweringNode(Node):
         self.model, self.study, self.sha, self.inputs = Path(model), study, sha, inputs
         self.received_count, self.period_count, self.last_wall = Counter(), Counter(), {}
         self.answered, self.abstained, self.period_skipped = 0, 0, 0
-        self.latencies: deque = deque(maxlen=LATENCIES_KEPT)  # seconds, a message's arrival to its answer
+        self.latencies = LatencyHistogram()  # a message's arrival to its answer, every answer since start
         answers = QoSProfile(  # reliable:=true: a reliable subscriber gets every answer (the node waits for it)
             depth=ANSWER_QUEUE,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -223,10 +248,7 @@ class AnsweringNode(Node):
     def count_answer(self, label: str, arrived_ns: int) -> None:
         self.answered += 1
         self.abstained += label == ABSTAIN
-        self.latencies.append(time.time() - arrived_ns * 1e-9)
-
-    def latency_ms(self, q: float) -> float:
-        return 1e3 * float(np.percentile(self.latencies, q)) if self.latencies else float("nan")
+        self.latencies.add(time.time() - arrived_ns * 1e-9)
 
     # -- diagnostics -----------------------------------------------------------------------------------------------
 
@@ -271,8 +293,8 @@ class AnsweringNode(Node):
                 abstained_share=f"{self.abstained / max(self.answered, 1):.4f}",
                 skipped_share=f"{sum(skipped.values()) / max(seen, 1):.4f}",
                 **{f"skipped_{reason}": str(n) for reason, n in sorted(skipped.items())},
-                latency_p50_ms=f"{self.latency_ms(50):.3f}",
-                latency_p99_ms=f"{self.latency_ms(99):.3f}",
+                latency_p50_ms=f"{1e3 * self.latencies.quantile(0.50):.3f}",
+                latency_p99_ms=f"{1e3 * self.latencies.quantile(0.99):.3f}",
                 model=str(self.model),
                 model_sha256=self.sha,
                 study=self.study,
@@ -314,8 +336,10 @@ class SignalNode(AnsweringNode):
         self.live = LiveSamples(topics.clock, list(topics.fields), self.stale_after)
         self.apply({"smooth": self.smooth, "min_confidence": self.min_confidence})
         self.restarts, self.t0, self.pending = 0, None, deque()
-        if self.hold:  # a message held for later topics is answered when its time is up, whatever else comes
-            self.hold_timer = self.create_timer(min(self.hold / 4, 0.05), self._flush)
+        # One answer before the first sample: its lazy start-up (ONNX Runtime's first run, imports) is not paid by it
+        self.answerer.update(0.0, dict.fromkeys(used_roles_of(topics), 0.0))
+        self.answerer.reset()
+        self.hold_timer = self.create_timer(0.05, self._flush)  # a held sample is answered when its time is up
         self.names = ["slip"] if getattr(answerer, "regressor", False) else list(answerer.classes)
         self.msg_types = {t: message_class(n) for t, n in topics.types.items()}
         self.subs, self.getters = {}, {}
@@ -412,15 +436,16 @@ class SignalNode(AnsweringNode):
         self.live.offer(topic, self._stamp(msg, info), self._values(topic, msg))
 
     def _on_clock(self, msg, info) -> None:
-        """This clock message and any behind it, each after what the other topics have delivered before it."""
-        clock_sub = self.subs[self.topics.clock]
+        """This clock message and those behind it (for at most BURST_SECONDS: the timers' turn comes, a slow model's
+        diagnostics too), each after what the other topics have delivered before it."""
+        clock_sub, until = self.subs[self.topics.clock], time.monotonic() + BURST_SECONDS
         while True:
             for topic, sub in self.subs.items():
                 if topic != self.topics.clock:
                     while (taken := take(sub)) is not None:
                         self._on_held(topic, *taken)
             self._answer(msg, info)
-            taken = take(clock_sub)
+            taken = take(clock_sub) if time.monotonic() < until else None
             if taken is None:
                 return
             msg, info = taken
@@ -453,6 +478,10 @@ class SignalNode(AnsweringNode):
             label, values = self.answerer.update(stamp - self.t0, sample)
             header = msg.header.stamp if self.topics.time == "header" else to_time(stamp)
             self.publish_answer(header, self.names, np.ravel(values), label, info["received_timestamp"])
+
+
+def used_roles_of(topics: Topics) -> list[str]:
+    return [spec.role for specs in topics.fields.values() for spec in specs]
 
 
 def to_time(seconds: float) -> Time:
