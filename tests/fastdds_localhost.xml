@@ -26,4 +26,24 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <!-- A reliable subscriber that keeps all (the node's reliable:=true) holds a whole bag played fast: at Fast DDS's
+       default of 5,000 samples the writer blocks, and then waits on heartbeats (a few hundred messages a second). -->
+  <data_reader profile_name="deepterra_reader" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>
+        <max_samples>200000</max_samples>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
+  </data_reader>
+  <data_writer profile_name="deepterra_writer" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>
+        <max_samples>200000</max_samples>
+        <max_samples_per_instance>200000</max_samples_per_instance>
+        <allocated_samples>100</allocated_samples>
+      </resourceLimitsQos>
+    </topic>
+  </data_writer>
 </profiles>

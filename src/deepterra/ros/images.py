@@ -76,7 +76,10 @@ class ImageNode(AnsweringNode):
         super().__init__(model, study, sha, [RAW, COMPRESSED], defaults)
         self.apply({})
         blank = np.zeros((64, 64, 3) if answerer.color == "rgb" else (64, 64), np.float32)
-        answerer.label_map(blank) if answerer.is_map else answerer.update(blank)  # the first frame's start-up, now
+        if answerer.is_map:  # the first frame's start-up (ONNX Runtime's first run, imports), paid now
+            answerer.label_map(blank)
+        else:
+            answerer.update(blank)
         if answerer.is_map:
             self.overlay = self.declare_parameter("overlay", False).value
             self.pub_map = self.create_publisher(Image, "~/labels", 10)
