@@ -36,8 +36,8 @@ def ros_run(
     config: Path | None = typer.Option(
         None,
         "--config",
-        help="a mapping TOML of topics ([channels] role = 'TOPIC:FIELD', [log] clock); default: "
-        "the one saved with a model trained on bags",
+        help="a mapping TOML of topics: its channels map roles to 'TOPIC:FIELD', its log names the clock topic; "
+        "default: the one saved with a model trained on bags",
     ),
     smooth: str | None = typer.Option(
         None, "--smooth", help="terrain: answer the mean probabilities of the windows since at most this long ago (5s)"
