@@ -188,6 +188,18 @@ def _on_one_clock(bag: Path, topics: dict, clock: str) -> tuple[np.ndarray, dict
     return t[first:], {r: v[first:] for r, v in data.items()}, first
 
 
+def bag_time(mapping: LogMapping, where) -> str:
+    """Which time a mapping's topics are sampled by: ``header`` (also the mapping's default) or ``receive``."""
+    time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
+    if time_source not in TIME_SOURCES:
+        raise DataError(
+            where,
+            f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
+            "receive (the bag's receive time)",
+        )
+    return time_source
+
+
 def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool = True) -> SignalDataset:
     """Each bag ``path`` is or holds as one run, with ``mapping`` (or the ``deepterra.toml`` in or beside it)."""
     path = Path(path)
@@ -204,13 +216,7 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
                 'such as torque = "/wheel/state:effort[0]" beside it, or pass --config',
             )
         mapping = LogMapping.from_toml(config)
-    time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
-    if time_source not in TIME_SOURCES:
-        raise DataError(
-            path,
-            f"[log] time = {mapping.time!r}: for a bag, expected header (message stamps) or "
-            "receive (the bag's receive time)",
-        )
+    time_source = bag_time(mapping, path)
     if not mapping.channels:
         raise DataError(path, "no [channels] mapped: expected roles mapped to TOPIC:FIELD")
     if mapping.terrain:

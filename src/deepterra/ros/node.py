@@ -39,7 +39,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..data.bags import FieldSpec
+from ..data.bags import FieldSpec, bag_time
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
 from ..features.signals import used_roles
@@ -64,15 +64,17 @@ class Topics:
     time: str
     types: dict[str, str]
 
+    @property
+    def roles(self) -> list[str]:
+        return [spec.role for specs in self.fields.values() for spec in specs]
+
     @classmethod
     def for_model(cls, meta: dict, mapping: LogMapping | None, where: str) -> Topics:
         """The topics of the mapping saved with the model, or of ``mapping`` (``--config``) where given; only the
         roles the model's input reads (the label's sources are not needed live)."""
         saved = meta.get("topics") or {}
         if mapping is not None:
-            fields = dict(mapping.channels)
-            clock, time_source, types = mapping.clock, mapping.time, {}
-            time_source = "header" if time_source == "time" else time_source
+            fields, clock, time_source, types = dict(mapping.channels), mapping.clock, bag_time(mapping, where), {}
         elif saved:
             fields, clock, time_source, types = saved["fields"], saved["clock"], saved["time"], saved["types"]
         else:
@@ -80,8 +82,6 @@ class Topics:
                 f"{where}: trained on logs, not bags, so it holds no topics; pass --config with [channels] "
                 'such as accel_x = "/imu/data:linear_acceleration.x" and [log] clock = "/imu/data"'
             )
-        if time_source not in ("header", "receive"):
-            raise DeepterraError(f"[log] time = {time_source!r}: expected header or receive")
         roles = used_roles(meta["input"], meta.get("signals") or {}, meta["channels"], set(fields))
         missing = sorted(roles - set(fields))
         if missing:
@@ -338,7 +338,7 @@ class SignalNode(AnsweringNode):
         self.apply({"smooth": self.smooth, "min_confidence": self.min_confidence})
         self.restarts, self.t0, self.pending = 0, None, deque()
         # One answer before the first sample: its lazy start-up (ONNX Runtime's first run, imports) is not paid by it
-        self.answerer.update(0.0, dict.fromkeys(used_roles_of(topics), 0.0))
+        self.answerer.update(0.0, dict.fromkeys(topics.roles, 0.0))
         self.answerer.reset()
         self.hold_timer = self.create_timer(0.05, self._flush)  # a held sample is answered when its time is up
         self.names = ["slip"] if getattr(answerer, "regressor", False) else list(answerer.classes)
@@ -479,10 +479,6 @@ class SignalNode(AnsweringNode):
             label, values = self.answerer.update(stamp - self.t0, sample)
             header = msg.header.stamp if self.topics.time == "header" else to_time(stamp)
             self.publish_answer(header, self.names, np.ravel(values), label, info["received_timestamp"])
-
-
-def used_roles_of(topics: Topics) -> list[str]:
-    return [spec.role for specs in topics.fields.values() for spec in specs]
 
 
 def to_time(seconds: float) -> Time:
