@@ -125,10 +125,10 @@ def openset_rows(X, y, groups, runs):
     """Leave class i mod K out of run i's training side (the study's --open-set); AUROC of each unknown score."""
     from sklearn.metrics import roc_auc_score
 
-    from deepterra.evaluation.novelty import NeighbourDistance, unknown_score
     from deepterra.features.backbone import embed_features
     from deepterra.features.images import texture_features
     from deepterra.models import create
+    from deepterra.models.novelty import NeighbourDistance, unknown_score
 
     splits, rows = _splits(y, groups, runs), []
     for name, F in (("embed", embed_features(X)), ("texture", texture_features(X))):

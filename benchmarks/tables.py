@@ -2,7 +2,8 @@
 ``deepterra reproduce``'s, which gives one table per study).
 
 One row per (model, input) of each ``OUT_DIR/results.json`` (any study): accuracy, balanced accuracy and
-macro-F1 with the majority baseline beside them, ECE, the open-set AUROC where it was measured, regression errors
+macro-F1 with the majority baseline beside them, ECE, the open-set AUROCs and what the model's threshold finds where
+they were measured, what ``auto`` chose in each run, regression errors
 where the target was slip, per-group
 rows for leave-one-out splits, and train seconds per run — the tables BENCHMARKS.md quotes.
 """
@@ -27,7 +28,11 @@ def table(study: StudyResults) -> str:
     head = ["model", "input", "accuracy %", "balanced acc. %", "macro-F1", "majority %"]
     head += ["MAE", "RMSE", "R²"] if regress else ["ECE"]
     open_set = any(r.get("open_set") for r in study.results)
-    head += ["unknown AUROC"] if open_set else []
+    head += ["unknown AUROC (1 − max p / feature distance)", "found / false alarms at the model's threshold %"] * (
+        1 if open_set else 0
+    )
+    chooses = any(r.get("chosen") for r in study.results)
+    head += ["chosen (runs)"] if chooses else []
     head += ["train s/run"]
     lines = [
         f"**{study.study} · {ds['name']} · {ds['n_samples']} samples · split {pr['split']}"
@@ -48,7 +53,14 @@ def table(study: StudyResults) -> str:
             f"{100 * r['baseline']['accuracy']:.1f}",
         ]
         row += [_pm(r, k, 1, 3) for k in ("mae", "rmse", "r2")] if regress else [_pm(r, "ece", 1, 3)]
-        row += [_pm(r["open_set"], "auroc", 1, 3) if r.get("open_set") else "—"] if open_set else []
+        if open_set:
+            o = r.get("open_set") or {}
+            row += [
+                f"{_pm(o, 'auroc', 1, 3)} / {_pm(o, 'feature_auroc', 1, 3)}",
+                f"{_pm(o, 'detected', 100, 0)} / {_pm(o, 'false_alarm', 100, 0)}",
+            ]
+        if chooses:
+            row += [", ".join(f"{c} {n}" for c, n in (r.get("chosen") or {}).items()) or "—"]
         row += [f"{sum(r['train_seconds']) / len(r['train_seconds']):.1f}"]
         lines.append("| " + " | ".join(row) + " |")
         for group, m in zip(r.get("held_out", []), r["runs"]):

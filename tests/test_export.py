@@ -74,7 +74,7 @@ def _round_trip(est, tmp_path, meta=None):
 
 
 def test_every_registered_model_has_a_case():
-    assert {c[0] for c in CASES} == set(registered())
+    assert {c[0] for c in CASES} == set(registered()) - {"auto"}  # its members' graphs side by side: tests/test_auto.py
 
 
 @pytest.mark.parametrize("name,shape,k,params", CASES, ids=[f"{c[0]}-{'x'.join(map(str, c[1]))}" for c in CASES])

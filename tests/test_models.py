@@ -10,6 +10,7 @@ from deepterra.models import create, registered, training
 from deepterra.models.calibration import fit_temperature
 from deepterra.models.layers import Dropout, largest_activation, multiply_adds
 from deepterra.models.persist import load_model, save_model
+from deepterra.models.registry import REGRESSORS
 from deepterra.models.training import WEIGHTS_FILE
 
 
@@ -37,8 +38,9 @@ IMAGE_MODELS = {"cnn1", "cnn2", "dtnet", "lite0"}
 IMAGE = (20, 20)
 SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one frame (40 samples)
 WINDOW = (64, 3)
-#: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py).
-CLASSIFIERS = sorted(set(registered()) - {"dtseg"})
+#: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py; auto chooses among
+#: models on photos: tests/test_auto.py).
+CLASSIFIERS = sorted(set(registered()) - {"dtseg", "auto"})
 #: lite0 reads pixels in [0, 1] as ImageNet's photos, not blobs of any level: it learns real textures in
 #: tests/test_pretrained.py instead.
 CASES = [
@@ -114,7 +116,7 @@ def test_every_model_regresses_and_round_trips(name, tmp_path):
 @pytest.mark.parametrize("task", ["classify", "regress"])
 def test_a_model_asked_before_it_is_fitted_says_so_in_one_line(task):
     X, _ = _blobs(n=6, shape=(4,))
-    for name in sorted(set(registered()) - ({"dtseg"} if task == "regress" else set())):  # dtseg: classifies only
+    for name in sorted(REGRESSORS if task == "regress" else registered()):
         est = create(name, task=task)
         assert is_classifier(est) == (task == "classify"), name
         for answer in (est.predict,) if task == "regress" else (est.predict, est.predict_proba):

@@ -15,11 +15,11 @@ from skimage.transform import resize
 
 from cli_helpers import run_cli
 from deepterra.errors import DeepterraError
-from deepterra.evaluation.novelty import NeighbourDistance
 from deepterra.evaluation.protocol import Protocol, open_set
 from deepterra.features import backbone
 from deepterra.features.images import image_inputs
 from deepterra.models import create
+from deepterra.models.novelty import NeighbourDistance
 from test_terrain import textures  # noqa: F401  (fixture)
 
 #: ImageNet classes: the domestic cats (tabby, tiger cat, Persian, Siamese, Egyptian cat) and coffee.
@@ -115,10 +115,12 @@ def test_the_feature_distance_is_the_kth_neighbours_cosine_distance():
     train = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]])
     query = np.array([[2.0, 0.0]])  # cosine similarities 1, 0, 1/sqrt(2)
     for k, expected in ((1, 0.0), (2, 1 - 1 / np.sqrt(2)), (3, 1.0)):
-        np.testing.assert_allclose(NeighbourDistance(k=k).fit(train).score(query), [expected], atol=1e-12)
+        np.testing.assert_allclose(
+            NeighbourDistance(k=k).fit(train).score(query), [expected], atol=1e-6
+        )  # float32, as the ONNX graph computes it
 
 
-def test_open_set_adds_the_feature_auroc_for_feature_vectors_only():
+def test_open_set_adds_the_feature_auroc_where_the_model_has_a_feature_space():
     rng = np.random.default_rng(1)
     y = np.repeat(np.arange(3), 40)
     X = rng.normal(0, 3, size=(3, 8))[y] + rng.normal(size=(120, 8))
@@ -126,9 +128,12 @@ def test_open_set_adds_the_feature_auroc_for_feature_vectors_only():
     splits = Protocol(runs=3, split="grouped").splits(y, groups)
     res = open_set(lambda i: create("logreg", n_classes=3), X, y, splits, 3, groups=groups)
     assert len(res["feature_auroc"]) == 3 and res["feature_auroc_mean"] > 0.9
-    images = rng.random((120, 8, 8, 3)).astype(np.float32)
-    res = open_set(lambda i: create("dnn", n_classes=3, epochs=1), images, y, splits, 3, groups=groups)
+    assert all(0 <= d <= 1 for d in res["detected"] + res["false_alarm"])
+    images = rng.random((120, 40, 40, 3)).astype(np.float32)  # 4,800 raw values: no feature space
+    res = open_set(lambda i: create("svm", n_classes=3), images, y, splits, 3, groups=groups)
     assert "feature_auroc" not in res and len(res["auroc"]) == 3
+    res = open_set(lambda i: create("dnn", n_classes=3, epochs=1), images, y, splits, 3, groups=groups)
+    assert len(res["feature_auroc"]) == 3  # a net's own features
 
 
 def test_lite0_learns_textures_it_has_not_seen(textures):  # noqa: F811

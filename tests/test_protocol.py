@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from deepterra.evaluation.novelty import unknown_score
 from deepterra.evaluation.protocol import Protocol, open_set, stratified_group_split
 from deepterra.models import create
+from deepterra.models.novelty import unknown_score
 
 
 def _data(n_groups=40, per=25, seed=0):

@@ -158,7 +158,7 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     assert code == 0, err
     rows = json.loads(stdout)
     assert len(rows) == 13 and all(0 < r["probability"] <= 1 for r in rows)
-    assert all(abs(r["unknown_score"] - (1 - r["probability"])) < 1e-9 and r["class"] != "unknown" for r in rows)
+    assert all(r["unknown_score"] >= 0 and r["class"] != "unknown" for r in rows)  # HOG's distance (test_novelty)
     cut = sorted(r["unknown_score"] for r in rows)[6]
     code, stdout, err = run_cli(
         [
@@ -179,7 +179,7 @@ def test_evaluate_fit_score_predict(textures, tmp_path, capsys, monkeypatch):
     answered = json.loads(stdout)
     assert [a["class"] == "unknown" for a in answered] == [r["unknown_score"] > cut for r in rows]
     code, _, err = run_cli(
-        ["terrain", "predict", "--model", model, textures / "brick", "--unknown-above", "1.5"], capsys, monkeypatch
+        ["terrain", "predict", "--model", model, textures / "brick", "--unknown-above", "-1"], capsys, monkeypatch
     )
     assert code == 2 and "--unknown-above" in err
 

@@ -132,7 +132,8 @@ class OnlineImageEstimator:
     """A saved image model (folder or ``.onnx``), a frame at a time. ``frame``: float in [0, 1], (H, W) grey or
     (H, W, 3) RGB, any size (a classifier centre-crops and resizes it as ``terrain predict`` does)."""
 
-    def __init__(self, model_dir: Path, min_confidence: float | None = None, unknown_above: float | None = None):
+    def __init__(self, model_dir: Path, min_confidence: float | None = None, unknown_above: float | str | None = None):
+        from .models.novelty import unknown_threshold
         from .studies import terrain, terrain_map
 
         self.model, self.meta = load_model(Path(model_dir), threads=1)
@@ -141,13 +142,13 @@ class OnlineImageEstimator:
             raise DeepterraError(f"{model_dir}: a {study} model, not a terrain image model")
         self.is_map = study == terrain_map.STUDY
         self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
-        self.min_confidence, self.unknown_above = min_confidence, unknown_above
+        self.min_confidence = min_confidence
+        self.unknown_above = unknown_threshold(unknown_above, self.model, model_dir) if not self.is_map else None
         self._one_thread = one_thread(self.model)
 
     def update(self, frame: np.ndarray) -> tuple[str, np.ndarray, float]:
         """A classifier's answer (class, "abstain" or "unknown"), its probabilities and its unknown score."""
         from .data.images import square_resize
-        from .evaluation.novelty import unknown_score
         from .features.images import image_inputs
         from .studies.terrain import SIZE, UNKNOWN
 
@@ -155,8 +156,8 @@ class OnlineImageEstimator:
             square_resize(frame, SIZE).astype(np.float32)[None], self.meta["input"], self.meta.get("raw_size")
         )
         with self._one_thread():
-            proba = self.model.predict_proba(x)[0]
-        unknown = float(unknown_score(proba[None])[0])
+            proba, score = self.model.predict_unknown(x)
+        proba, unknown = proba[0], float(score[0])
         if self.unknown_above is not None and unknown > self.unknown_above:
             return UNKNOWN, proba, unknown
         return answers(proba[None], self.classes, self.min_confidence)[0], proba, unknown

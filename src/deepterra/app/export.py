@@ -34,7 +34,7 @@ def export_model(model_dir: Path, out: Path) -> Path:
         )
     study = studies[meta["study"]]
     meta = study.upgrade_meta(meta)
-    regress = est.task == "regress"
+    regress, novelty = est.task == "regress", getattr(est, "novelty_", None)
     doc = {
         "model": est.registry_name,
         "params": est.get_params(),
@@ -44,7 +44,7 @@ def export_model(model_dir: Path, out: Path) -> Path:
         "input_shape": list(est.input_shape_),
         "any_size": bool(getattr(est, "onnx_any_size", ())),
         "input_builder": study.input_builder,
-        "outputs": ["value"] if regress else ["probabilities", "label"],
+        "outputs": ["value"] if regress else ["probabilities", "label", *(["unknown_score"] if novelty else [])],
         "exported_from": {
             "folder": str(model_dir),
             "sha256": json.loads((model_dir / MODEL_JSON).read_text())["sha256"],
@@ -52,4 +52,6 @@ def export_model(model_dir: Path, out: Path) -> Path:
     }
     if est.calibrator_ is not None:
         doc["calibration"] = est.calibrator_.to_dict()
+    if novelty is not None:
+        doc["novelty"] = novelty.to_dict()
     return write_onnx(est.to_onnx(), json.loads(json.dumps(doc)), out)

@@ -36,7 +36,13 @@ def print_table(study) -> None:
     cols = ["model", "input", "accuracy", "balanced acc.", "macro-F1", "majority baseline"]
     cols += ["MAE", "R²"] if regress else ["ECE (before calibration)", "acc. on surest 50 %"]
     open_set = any(r.get("open_set") for r in study.results)
-    cols += ["unknown AUROC (1 − max p)", "unknown AUROC (feature distance)"] if open_set else []
+    unknown_cols = {
+        "auroc_mean": "unknown AUROC (1 − max p)",
+        "feature_auroc_mean": "unknown AUROC (feature distance)",
+        "detected_mean": "left-out class found at the model's threshold",
+        "false_alarm_mean": "known called unknown",
+    }
+    cols += list(unknown_cols.values()) if open_set else []
     for col in cols + ["train s/run", "test s/run"]:
         t.add_column(col)
     for r in study.results:
@@ -54,9 +60,9 @@ def print_table(study) -> None:
             else [ece_cell(r), f"{100 * r.get('selective_0.5_mean', float('nan')):.1f} %"]
         )
         if open_set:
-            for key in ("auroc_mean", "feature_auroc_mean"):
-                auroc = (r.get("open_set") or {}).get(key)
-                row.append("—" if auroc is None else f"{auroc:.3f}")
+            for key in unknown_cols:
+                value = (r.get("open_set") or {}).get(key)
+                row.append("—" if value is None else f"{value:.3f}" if "auroc" in key else f"{100 * value:.0f} %")
         t.add_row(
             *row,
             f"{sum(r['train_seconds']) / len(r['train_seconds']):.2f}",

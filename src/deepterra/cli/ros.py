@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from . import app
-from .studies import MIN_CONFIDENCE_HELP
+from .studies import MIN_CONFIDENCE_HELP, UNKNOWN_ABOVE_HELP
 
 ros_app = typer.Typer(
     help="On the robot, live: answer a model on the robot's topics (run), play a bag onto them (play). Needs the "
@@ -43,9 +43,7 @@ def ros_run(
         None, "--smooth", help="terrain: answer the mean probabilities of the windows since at most this long ago (5s)"
     ),
     min_confidence: float | None = typer.Option(None, "--min-confidence", help=MIN_CONFIDENCE_HELP),
-    unknown_above: float | None = typer.Option(
-        None, "--unknown-above", help="terrain images: answer 'unknown' where 1 - top probability exceeds this"
-    ),
+    unknown_above: str | None = typer.Option(None, "--unknown-above", help=f"terrain images: {UNKNOWN_ABOVE_HELP}"),
 ):
     """Subscribe to the model's topics (an image model: image and image/compressed) and publish its answers
     (~/label, ~/probabilities; a map model ~/labels) and /diagnostics, until SIGINT or SIGTERM. Parameters and

@@ -163,12 +163,20 @@ def _fit(cls: type[Study]) -> Callable:
         _option("data", str, ..., "--data", cls.data_help),
         _option("out", Path, ..., "--out", "model folder to write (model.json + weights; no pickle)"),
         _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, cls.about_models)),
-        _option("input", str, input, "--input", _names_help(cls.inputs, cls.about_inputs)),
+        _option(
+            "input",
+            str | None,
+            None,
+            "--input",
+            _names_help(cls.inputs, cls.about_inputs)
+            + f"; default: the model's own input where it reads one, else {input}",
+        ),
     ]
 
     def body(study, v, options):
-        path = study.fit(v["data"], v["out"], v["model"], v["input"], options)
-        typer.echo(f"saved {v['model']} ({v['input']}) to {path}")
+        input = v["input"] or study.fit_input(v["model"])
+        path = study.fit(v["data"], v["out"], v["model"], input, options)
+        typer.echo(f"saved {v['model']} ({input}) to {path}")
 
     doc = "Train one model on every labelled sample and save it with what rebuilds its input."
     return _generated(cls, "fit", fixed, body, doc)
@@ -190,6 +198,11 @@ def _score(cls: type[Study]) -> Callable:
 
 #: --min-confidence of every command that answers (predict here, ros run beside)
 MIN_CONFIDENCE_HELP = "answer 'abstain' where the top class probability is below this (0-1)"
+UNKNOWN_ABOVE_HELP = (
+    "answer 'unknown' where the unknown score exceeds this: a number, or 'auto', the threshold the model chose on its "
+    "inner validation split (5 % of known terrain called unknown). The score: the cosine distance to the 10th nearest "
+    "training image in the model's feature space where it keeps one, else 1 - top probability"
+)
 
 
 def _predict(cls: type[Study]) -> Callable:

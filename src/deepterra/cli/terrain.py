@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from . import QUIET
-from .studies import GROUPS
+from .studies import GROUPS, UNKNOWN_ABOVE_HELP
 
 terrain_app = GROUPS["terrain"]
 
@@ -18,9 +18,7 @@ terrain_app = GROUPS["terrain"]
 def terrain_predict(
     paths: list[Path] = typer.Argument(..., help="image files or folders"),
     model: Path = typer.Option(..., "--model", help="a folder written by 'deepterra terrain fit'"),
-    unknown_above: float | None = typer.Option(
-        None, "--unknown-above", help="answer 'unknown' where the unknown score (1 - top probability) exceeds this"
-    ),
+    unknown_above: str | None = typer.Option(None, "--unknown-above", help=UNKNOWN_ABOVE_HELP),
     as_json: bool = typer.Option(
         False, "--json", help="print a JSON list of {path, class, probability, unknown_score, probabilities}"
     ),

@@ -15,8 +15,10 @@ selective accuracy (on the most confident 50 %, 80 % and all answers, and the ar
 regressors (a continuous target) MAE, RMSE and R², and the class metrics of the classes their predictions fall in.
 
 Open set (:func:`open_set`): run i leaves class i mod K out of its training side and asks how well the
-unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC); for
-feature-vector inputs also the distance to the nearest known training samples (:mod:`.novelty`).
+unknown score (1 − the top class probability) tells that class's test samples from the known ones (AUROC); where the
+model has a feature space (a feature-vector input, or a net's own features) also the distance to the nearest known
+training samples, and what the threshold a saved model would keep does on the test side
+(:mod:`deepterra.models.novelty`).
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DeepterraError  # scikit-learn loads where a function needs it: the CLI reads this module
+from ..models.novelty import FEATURE_SCORE, attach_novelty, unknown_score
 from .drives import DriveScores, pool_drives
-from .novelty import NeighbourDistance, feature_space, unknown_score
 from .runner import SERIAL, Runner
 
 TEST_FRACTIONS = (0.3, 0.4, 0.5)
@@ -208,6 +210,7 @@ class RunRecord:
     drives: dict | None = None  # per-drive scores (see .drives), where the study asks for them
     selective: list[float] | None = None  # the risk-coverage curve (classifiers; see selective_scores)
     uncalibrated_reliability: dict | None = None  # the reliability before calibration, where the model calibrates
+    choice: dict | None = None  # what a model that chooses among candidates chose, and its inner scores (auto)
 
     @property
     def accuracy(self) -> float:
@@ -226,6 +229,7 @@ class RunRecord:
             "drives": self.drives,
             "selective": self.selective,
             "uncalibrated_reliability": self.uncalibrated_reliability,
+            "choice": self.choice,
         }
 
     @classmethod
@@ -241,6 +245,7 @@ class RunRecord:
             d.get("drives"),
             d.get("selective"),
             d.get("uncalibrated_reliability"),
+            d.get("choice"),
         )
 
 
@@ -295,6 +300,12 @@ class Evaluation:
                 **self.extra,
             }
         )
+        choices = [r.choice for r in self.records if r.choice]
+        if choices:
+            out["choices"] = choices
+            out["chosen"] = {
+                c: sum(r["choice"] == c for r in choices) for c in dict.fromkeys(r["choice"] for r in choices)
+            }
         drives = [r.drives for r in self.records if r.drives]
         if drives:
             out["drives"] = pool_drives(drives)
@@ -383,7 +394,16 @@ def fit_and_score(task: RunTask) -> RunRecord:
         drives=drives,
         selective=selective,
         uncalibrated_reliability=raw_rel,
+        choice=model_choice(est),
     )
+
+
+def model_choice(est) -> dict | None:
+    """What a model that chooses among candidates on its inner split chose (``choice_``), with the scores it chose
+    by (``inner_``) and the candidates it left out; None for any other model."""
+    if not hasattr(est, "choice_"):
+        return None
+    return {"choice": est.choice_, **est.inner_, "left_out": est.left_out_}
 
 
 def evaluate(
@@ -440,26 +460,35 @@ def open_set(
 ) -> dict:
     """Leave one class out: run i fits a fresh model on its training side without class i mod K, then scores
     :func:`unknown_score` on the whole test side; the AUROC of that score for "is the left-out class" (0.5 is
-    chance), and the accuracy on the known classes. Feature vectors also get the AUROC of :class:`NeighbourDistance`
-    to the same known training samples (``feature_auroc``). A run whose test side lacks the class records
-    ``None``."""
+    chance), and the accuracy on the known classes. A model with a feature space (see
+    :func:`deepterra.models.novelty.attach_novelty`) also gets the AUROC of the distance to the same known training
+    samples there (``feature_auroc``), and, at the threshold it chose on its inner split, the share of the left-out
+    class called unknown (``detected``) and of known test samples (``false_alarm``). A run whose test side lacks the
+    class records ``None``."""
     from sklearn.metrics import roc_auc_score
 
-    held, aurocs, feature_aurocs, known = [], [], [], []
-    with_features = feature_space(X)
+    held, aurocs, known = [], [], []
+    feature = {"feature_auroc": [], "detected": [], "false_alarm": []}
     for i, (tr, te) in enumerate(splits):
         k = i % n_classes
         tr = tr[y[tr] != k]
         est = make_model(i)
-        est.fit(X[tr], y[tr], groups=None if groups is None else groups[tr])
-        proba = est.predict_proba(X[te])
+        train_groups = None if groups is None else groups[tr]
+        est.fit(X[tr], y[tr], groups=train_groups)
+        attach_novelty(est, X[tr], y[tr], train_groups, seed=i)
+        proba, distance = est.predict_unknown(X[te])
         novel = y[te] == k
         held.append(k)
         scorable = 0 < novel.sum() < len(novel)
         aurocs.append(float(roc_auc_score(novel, unknown_score(proba))) if scorable else None)
-        if with_features:
-            distance = NeighbourDistance().fit(X[tr]).score(X[te])
-            feature_aurocs.append(float(roc_auc_score(novel, distance)) if scorable else None)
+        if est.novelty_ is not None:
+            threshold = est.novelty_.threshold
+            flagged = distance > threshold if threshold is not None else None
+            feature["feature_auroc"].append(float(roc_auc_score(novel, distance)) if scorable else None)
+            feature["detected"].append(float(flagged[novel].mean()) if flagged is not None and novel.any() else None)
+            feature["false_alarm"].append(
+                float(flagged[~novel].mean()) if flagged is not None and (~novel).any() else None
+            )
         known.append(float((proba[~novel].argmax(1) == y[te][~novel]).mean()) if (~novel).any() else None)
         if on_run:
             on_run(i)
@@ -470,14 +499,10 @@ def open_set(
         **_mean_std_valid("auroc", aurocs),
         "known_accuracy": known,
     }
-    if with_features:
-        out.update(
-            {
-                "feature_score": NeighbourDistance.name,
-                "feature_auroc": feature_aurocs,
-                **_mean_std_valid("feature_auroc", feature_aurocs),
-            }
-        )
+    if feature["feature_auroc"]:
+        out["feature_score"] = FEATURE_SCORE
+        for key, values in feature.items():
+            out.update({key: values, **_mean_std_valid(key, values)})
     return out
 
 

@@ -231,6 +231,10 @@ class CalibratedProbabilities:
     #: Whether the model holds out a validation split inside its own fit (a net, see ``validation_``), which then
     #: fits the calibration; otherwise probes are fitted on grouped folds, then the model on everything.
     holds_out_validation = False
+    #: The feature-space unknown score a study attached (:func:`.novelty.attach_novelty`); None: 1 − top probability.
+    novelty_ = None
+    #: Whether the model learns its own feature space (a net: what its last layer reads); else its input is one.
+    has_own_features = False
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
         raise NotImplementedError
@@ -289,10 +293,29 @@ class CalibratedProbabilities:
         self.check_fitted()
         return self.calibrated(self.raw_proba(X))
 
+    def embedding(self, X) -> np.ndarray | None:
+        """The feature vectors the unknown score measures distances in: here the input itself, flattened."""
+        return np.asarray(X).reshape(len(X), -1)
+
+    def predict_unknown(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """(probabilities, unknown score): the feature-space score where the model keeps one (``novelty_``), else
+        1 − the top probability."""
+        from .novelty import unknown_score
+
+        proba = self.predict_proba(X)
+        return proba, (unknown_score(proba) if self.novelty_ is None else self.novelty_.score(self.embedding(X)))
+
+    @property
+    def unknown_threshold(self) -> float | None:
+        """The unknown score above which the model calls a sample unknown, as its inner split chose it."""
+        return None if self.novelty_ is None else self.novelty_.threshold
+
     def to_onnx(self):
         """One graph from the model's own input to its answer, as :meth:`predict_proba` gives it: the calibration
-        inside (see :mod:`deepterra.models.onnx`)."""
-        from .onnx_graphs import calibrated_graph
+        inside (see :mod:`deepterra.models.onnx`), and the unknown score where the model keeps one."""
+        from .onnx_graphs import INPUT, calibrated_graph, novelty_graph
 
         graph = self._raw_graph()
+        if self.novelty_ is not None:
+            graph = novelty_graph(graph, "embedding" if self.has_own_features else INPUT, self.novelty_)
         return graph if self.calibrator_ is None else calibrated_graph(graph, self.calibrator_)

@@ -117,18 +117,32 @@ class OnnxModel:
             raise DeepterraError(f"{path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
         self.input_shape_ = tuple(self.doc["input_shape"])
 
-    def _run(self, name: str, X) -> np.ndarray:
+    def _run(self, X, *names: str) -> list[np.ndarray]:
         X = np.ascontiguousarray(X, dtype=np.float32)
         if X.shape[1:] != self.input_shape_ and not self.doc.get("any_size"):
             raise DeepterraError(f"{self.path}: input of shape {X.shape[1:]}, the model takes {self.input_shape_}")
-        return self.session.run([name], {INPUT: X})[0]
+        return self.session.run(list(names), {INPUT: X})
 
     def predict_proba(self, X) -> np.ndarray:
         if self.task == "regress":
             raise DeepterraError(f"{self.path}: a regressor has no class probabilities")
-        return self._run("probabilities", X).astype(float)
+        return self._run(X, "probabilities")[0].astype(float)
+
+    @property
+    def unknown_threshold(self) -> float | None:
+        return (self.doc.get("novelty") or {}).get("threshold")
+
+    def predict_unknown(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """(probabilities, unknown score), as the model folder's ``predict_unknown`` gives them."""
+        from .novelty import unknown_score
+
+        if "unknown_score" not in self.doc.get("outputs", ()):
+            proba = self.predict_proba(X)
+            return proba, unknown_score(proba)
+        proba, score = self._run(X, "probabilities", "unknown_score")
+        return proba.astype(float), score.astype(float)
 
     def predict(self, X) -> np.ndarray:
         if self.task == "regress":
-            return self._run("value", X).astype(float)
-        return self._run("label", X)
+            return self._run(X, "value")[0].astype(float)
+        return self._run(X, "label")[0]

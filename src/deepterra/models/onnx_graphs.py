@@ -310,4 +310,132 @@ def calibrated_graph(model, calibrator):
     return model
 
 
-# -- files -------------------------------------------------------------------------------------------------------
+def novelty_graph(model, features: str, novelty):
+    """``model``'s graph with the output ``unknown_score``: :class:`deepterra.models.novelty.NeighbourDistance` of
+    the tensor ``features`` (the input itself, or a net's ``embedding`` output, which then leaves the outputs), in
+    float32 as the model computes it."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    g = model.graph
+    train = np.ascontiguousarray(novelty.train_.T, np.float32)  # (features, stored)
+    k = min(novelty.k, train.shape[1])
+    for name, value in (
+        ("novelty.train", train),
+        ("novelty.axis1", np.array([1], np.int64)),
+        ("novelty.k", np.array([k], np.int64)),
+        ("novelty.kth", np.array(k - 1, np.int64)),
+        ("novelty.tiny", np.array([1e-12], np.float32)),
+        ("novelty.one", np.array([1.0], np.float32)),
+    ):
+        g.initializer.append(numpy_helper.from_array(value, name))
+    g.node.extend(
+        [
+            helper.make_node("Flatten", [features], ["novelty.flat"], axis=1),
+            helper.make_node("ReduceL2", ["novelty.flat", "novelty.axis1"], ["novelty.norm"], keepdims=1),
+            helper.make_node("Max", ["novelty.norm", "novelty.tiny"], ["novelty.safe_norm"]),
+            helper.make_node("Div", ["novelty.flat", "novelty.safe_norm"], ["novelty.unit"]),
+            helper.make_node("MatMul", ["novelty.unit", "novelty.train"], ["novelty.similarity"]),
+            helper.make_node("TopK", ["novelty.similarity", "novelty.k"], ["novelty.top", "novelty.top_index"], axis=1),
+            helper.make_node("Gather", ["novelty.top", "novelty.kth"], ["novelty.kth_similarity"], axis=1),
+            helper.make_node("Sub", ["novelty.one", "novelty.kth_similarity"], ["unknown_score"]),
+        ]
+    )
+    kept = [o for o in g.output if o.name != "embedding"]
+    del g.output[:]
+    g.output.extend([*kept, helper.make_tensor_value_info("unknown_score", TensorProto.FLOAT, ["n"])])
+    return model
+
+
+def _rename(model, old: str, new: str) -> None:
+    """Every use of the value ``old`` in ``model``'s graph (nodes, inputs, outputs) renamed ``new``."""
+    g = model.graph
+    for node in g.node:
+        node.input[:] = [new if n == old else n for n in node.input]
+        node.output[:] = [new if n == old else n for n in node.output]
+    for value in (*g.input, *g.output):
+        if value.name == old:
+            value.name = new
+
+
+def _union_opsets(models) -> list:
+    from onnx import helper
+
+    versions = {}
+    for m in models:
+        for op in m.opset_import:
+            versions[op.domain] = max(versions.get(op.domain, 0), op.version)
+    return [helper.make_opsetid(d, v) for d, v in versions.items()]
+
+
+def embedding_front(input_shape: tuple[int, ...], head):
+    """The frozen ImageNet backbone's ``embed`` features of the images (:func:`deepterra.features.backbone.
+    embed_features`) in front of ``head``, a model whose input is those features; the graph answers what ``head``
+    answers, from the images."""
+    import torch
+    from onnx import compose
+
+    from ..features.backbone import EMBED, as_rgb_batch, pretrained
+
+    class Embedding(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = pretrained(EMBED["backbone"])
+
+        def forward(self, x):
+            x = as_rgb_batch(x)
+            if tuple(x.shape[-2:]) != (EMBED["size"], EMBED["size"]):
+                x = torch.nn.functional.interpolate(
+                    x, size=(EMBED["size"],) * 2, mode="bilinear", align_corners=False, antialias=True
+                )
+            return self.net.features(x)
+
+    front = torch_graph(Embedding(), input_shape, ["features"])
+    head = compose.add_prefix(head, "head.")
+    _rename(head, "head." + INPUT, "features")
+    for name in [o.name for o in head.graph.output]:
+        _rename(head, name, name.removeprefix("head."))
+    ir = max(front.ir_version, head.ir_version)
+    front.ir_version = head.ir_version = ir
+    for m in (front, head):  # merge_models asks both for the same opsets
+        del m.opset_import[:]
+        m.opset_import.extend(_union_opsets([front, head]))
+    return compose.merge_models(front, head, io_map=[("features", "features")])
+
+
+def mean_graph(models, n_classes: int):
+    """Models with the same ``input`` side by side: ``probabilities`` their mean, ``label`` its most probable class;
+    the first model's ``unknown_score`` where it has one."""
+    from onnx import TensorProto, compose, helper
+
+    if len(models) == 1:
+        return models[0]
+    parts = []
+    for i, m in enumerate(models):
+        m = compose.add_prefix(m, f"m{i}.")
+        _rename(m, f"m{i}.{INPUT}", INPUT)
+        parts.append(m)
+    first = parts[0].graph
+    nodes = [n for p in parts for n in p.graph.node]
+    nodes += [
+        helper.make_node("Mean", [f"m{i}.probabilities" for i in range(len(parts))], ["probabilities"]),
+        helper.make_node("ArgMax", ["probabilities"], ["label"], axis=1, keepdims=0),
+    ]
+    outputs = [
+        helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["n", n_classes]),
+        helper.make_tensor_value_info("label", TensorProto.INT64, ["n"]),
+    ]
+    if any(o.name == "m0.unknown_score" for o in first.output):
+        nodes.append(helper.make_node("Identity", ["m0.unknown_score"], ["unknown_score"]))
+        outputs.append(helper.make_tensor_value_info("unknown_score", TensorProto.FLOAT, ["n"]))
+    graph = helper.make_graph(
+        nodes,
+        "mean",
+        [first.input[0]],
+        outputs,
+        [t for p in parts for t in p.graph.initializer],
+        value_info=[v for p in parts for v in p.graph.value_info],
+    )
+    model = helper.make_model(graph, opset_imports=_union_opsets(parts))
+    model.ir_version = max(p.ir_version for p in parts)
+    model.functions.extend([f for p in parts for f in p.functions])
+    return model

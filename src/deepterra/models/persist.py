@@ -1,5 +1,6 @@
-"""Saved models: a folder with ``model.json`` (name, parameters, preprocessing, classes, calibration) and the
-estimator's own files (safetensors weights or a skops file). Nothing in it runs code on load.
+"""Saved models: a folder with ``model.json`` (name, parameters, preprocessing, classes, calibration, unknown-score
+threshold) and the estimator's own files (safetensors weights or a skops file; the unknown score's training features
+in safetensors). Nothing in it runs code on load.
 
 ``model.json`` records the SHA-256 of every estimator file and of its own content, so a folder whose weights or
 description were edited, truncated or swapped for another model's is refused on load."""
@@ -17,6 +18,7 @@ from ..errors import DeepterraError
 from ..paths import sha256_file
 from ..provenance import versions
 from .calibration import calibrator_from_dict
+from .novelty import NeighbourDistance
 from .registry import create
 
 MODEL_JSON = "model.json"
@@ -36,6 +38,9 @@ def save_model(model, folder: Path, meta: dict) -> None:
     stage = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.staging."))
     try:
         model.save_files(stage)
+        novelty = getattr(model, "novelty_", None)
+        if novelty is not None:
+            novelty.save(stage)
         doc = {
             "format": FORMAT,
             "deepterra": __version__,
@@ -45,6 +50,7 @@ def save_model(model, folder: Path, meta: dict) -> None:
             "input_shape": list(model.input_shape_),
             "meta": meta,
             "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
+            "novelty": None if novelty is None else novelty.to_dict(),
             "files": {p.name: sha256_file(p) for p in sorted(stage.iterdir()) if p.is_file()},
             "versions": versions(),
         }
@@ -138,4 +144,6 @@ def load_model(folder: Path, threads: int | None = None):
     model.load_files(Path(folder))
     if doc.get("calibration") is not None:
         model.calibrator_ = calibrator_from_dict(doc["calibration"])
+    if doc.get("novelty") is not None:
+        model.novelty_ = NeighbourDistance.load(Path(folder), doc["novelty"])
     return model, doc["meta"]

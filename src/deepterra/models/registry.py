@@ -14,7 +14,7 @@ REGRESSORS: dict[str, type] = {}
 TASKS = ("classify", "regress")
 #: The modules whose classes register themselves, imported on first need: a command line that only lists what the
 #: studies run does not load PyTorch or scikit-learn.
-MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation")
+MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto")
 
 
 def register(name: str):

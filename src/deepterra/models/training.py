@@ -222,12 +222,47 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     def _outputs(self, X) -> np.ndarray:
         return self._logits(self._prepare(X)).cpu().numpy().astype(float)
 
+    def _proba(self, logits: np.ndarray) -> np.ndarray:
+        logits = logits / self.temperature_
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+
     def raw_proba(self, X):
         if self.task == "regress":
             raise ValueError(f"{self.registry_name}: a regressor has no class probabilities")
-        logits = self._outputs(X) / self.temperature_
-        e = np.exp(logits - logits.max(axis=1, keepdims=True))
-        return e / e.sum(axis=1, keepdims=True)
+        return self._proba(self._outputs(X))
+
+    has_own_features = True
+
+    def _last_linear(self) -> nn.Linear | None:
+        """The layer that maps the net's features to its answer: its last linear layer, if that gives the output."""
+        last = [m for m in self.net_.modules() if isinstance(m, nn.Linear)]
+        return last[-1] if last and last[-1].out_features == self.n_outputs else None
+
+    def _outputs_and_features(self, X) -> tuple[np.ndarray, np.ndarray | None]:
+        """Raw outputs and what the last linear layer read (None for a net without one), in one pass."""
+        layer, seen = self._last_linear(), []
+        if layer is None:
+            return self._outputs(X), None
+        hook = layer.register_forward_pre_hook(lambda module, args: seen.append(args[0].detach().float().cpu()))
+        try:
+            out = self._outputs(X)
+        finally:
+            hook.remove()
+        return out, torch.cat(seen).reshape(len(out), -1).numpy()
+
+    def embedding(self, X) -> np.ndarray | None:
+        """The net's own features of each sample: what its last linear layer reads (after the pooling of an image
+        net; dropout is off); None for a net without such a layer."""
+        self.check_fitted()
+        return self._outputs_and_features(X)[1]
+
+    def predict_unknown(self, X):
+        if self.novelty_ is None:
+            return super().predict_unknown(X)
+        self.check_fitted()
+        logits, features = self._outputs_and_features(X)
+        return self.calibrated(self._proba(logits)), self.novelty_.score(features)
 
     def predict(self, X):
         self.check_fitted()
@@ -243,10 +278,10 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         from .onnx_graphs import torch_graph
 
         regress = self.task == "regress"
-        answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress)
-        return torch_graph(
-            answer, self.input_shape_, ["value"] if regress else ["probabilities", "label"], self.onnx_any_size
-        )
+        embedding = self._last_linear() if self.novelty_ is not None else None
+        answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress, embedding)
+        outputs = ["value"] if regress else ["probabilities", "label", *(["embedding"] if embedding else [])]
+        return torch_graph(answer, self.input_shape_, outputs, self.onnx_any_size)
 
     # -- persistence: plain tensors, no code -------------------------------------------------
     def save_files(self, folder: Path) -> None:
@@ -332,15 +367,30 @@ class _Answer(nn.Module):
     """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
     and the most probable class, or a regressor's value."""
 
-    def __init__(self, net: nn.Module, mean: np.ndarray, scale: np.ndarray, temperature: float, regress: bool):
+    def __init__(
+        self,
+        net: nn.Module,
+        mean: np.ndarray,
+        scale: np.ndarray,
+        temperature: float,
+        regress: bool,
+        embedding: nn.Linear | None = None,
+    ):
         super().__init__()
-        self.net, self.temperature, self.regress = net, float(temperature), regress
+        self.net, self.temperature, self.regress, self.embedding = net, float(temperature), regress, embedding
         self.register_buffer("mean", torch.from_numpy(np.ascontiguousarray(mean, np.float32)))
         self.register_buffer("scale", torch.from_numpy(np.ascontiguousarray(scale, np.float32)))
 
     def forward(self, x):
-        out = self.net((x - self.mean) / self.scale)
+        seen, hook = [], None
+        if self.embedding is not None:  # also answer what the layer reads: the unknown score's features
+            hook = self.embedding.register_forward_pre_hook(lambda module, args: seen.append(args[0]))
+        try:
+            out = self.net((x - self.mean) / self.scale)
+        finally:
+            if hook is not None:
+                hook.remove()
         if self.regress:
             return out[:, 0]
         proba = torch.softmax(out / self.temperature, dim=1)
-        return proba, proba.argmax(1)
+        return (proba, proba.argmax(1), *[f.flatten(1) for f in seen])

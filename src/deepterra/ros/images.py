@@ -2,7 +2,8 @@
 (``sensor_msgs/CompressedImage``), remapped to the robot's camera as any ROS node's (``-r image:=/camera/image_raw``).
 
 - a terrain classifier publishes ``~/probabilities`` and ``~/label`` as the signal node does (``unknown`` where the
-  unknown score is above ``unknown_above``), and ``~/unknown_score`` (``std_msgs/Float32``, 1 − top probability);
+  unknown score is above ``unknown_above``), and ``~/unknown_score`` (``std_msgs/Float32``: the distance to the nearest
+  training images in the model's feature space where it keeps them, else 1 − top probability);
 - a ``dtseg`` map model publishes ``~/labels`` (``sensor_msgs/Image``, mono8, each pixel's class id, with the
   frame's header) and, with ``-p overlay:=true``, ``~/overlay`` (rgb8, the frame tinted by class).
 
@@ -69,7 +70,7 @@ def decode(msg) -> PILImage.Image:
 class ImageNode(AnsweringNode):
     """Answers each frame as it comes (see the module's text)."""
 
-    LIVE = {**AnsweringNode.LIVE, "unknown_above": (0.0, lambda v: 0 <= v < 1, "expected [0, 1); 0: off")}
+    LIVE = {**AnsweringNode.LIVE, "unknown_above": (0.0, lambda v: v >= 0, "expected a number >= 0; 0: off")}
 
     def __init__(self, model: Path, answerer: OnlineImageEstimator, study: str, sha: str, defaults: dict):
         self.answerer, self.skips = answerer, Counter()

@@ -497,7 +497,7 @@ def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, 
         if mapping is not None:
             raise DeepterraError("config: a mapping of topics is for signal models; an image model reads image")
         rclpy.init(args=["deepterra", "--ros-args", *(args or [])])
-        return ImageNode(model, answerer, study, sha, {**defaults, "unknown_above": float(unknown_above or 0.0)})
+        return ImageNode(model, answerer, study, sha, {**defaults, "unknown_above": answerer.unknown_above or 0.0})
     topics = Topics.for_model(answerer.meta, mapping, str(model))
     rclpy.init(args=["deepterra", "--ros-args", *(args or [])])
     return SignalNode(

@@ -25,8 +25,9 @@ import numpy as np
 
 from ..documents import StudyResults
 from ..errors import DeepterraError
-from ..evaluation.protocol import Protocol
+from ..evaluation.protocol import Protocol, model_choice
 from ..evaluation.runner import Runner
+from ..models.novelty import attach_novelty
 from ..models.persist import load_model, save_model
 from ..paths import claim
 from ..progress import progress_bar
@@ -127,6 +128,8 @@ class Study:
     model_params: ClassVar[dict] = {}
     #: What the models do with the label: "classify", or "regress" (the slip study's ``target="slip"``).
     task = "classify"
+    #: Whether its saved classifiers keep the feature-space unknown score (:func:`deepterra.models.novelty.attach_novelty`).
+    keeps_novelty: ClassVar[bool] = False
 
     # -- hooks ---------------------------------------------------------------------------------------------------
 
@@ -181,6 +184,10 @@ class Study:
     def model_meta(self, ds, inp) -> dict:
         """What a saved model needs to rebuild its input and name its classes."""
         raise NotImplementedError
+
+    def fit_input(self, model: str) -> str:
+        """The input ``fit`` trains ``model`` on where none is given: the study's default input."""
+        return self.default_fit[1]
 
     def score(self, model_dir, data) -> dict:
         raise NotImplementedError
@@ -290,13 +297,16 @@ class Study:
         est = make_factory(model, len(classes), opts.seed, opts, task=self.task, **params)(0)
         target = self.training_target(inp, keep, y)
         # a net's inner validation split stays leak-free: grouped as the protocol groups
-        fit_with_progress(
-            est, inp.X[keep], target, f"fitting {model} on {input}", opts.show_progress, groups=self.groups(inp)[keep]
-        )
+        groups = self.groups(inp)[keep]
+        fit_with_progress(est, inp.X[keep], target, f"fitting {model} on {input}", opts.show_progress, groups=groups)
+        if self.keeps_novelty:
+            attach_novelty(est, inp.X[keep], y, groups, opts.seed)
+        choice = model_choice(est)
         meta = {
             "study": self.name,
             "input": input,
             **self.model_meta(ds, inp),
+            **({"choice": choice} if choice else {}),
             "trained_on": {
                 "source": ds.source,
                 "n_samples": int(len(keep)),

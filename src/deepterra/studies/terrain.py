@@ -16,9 +16,9 @@ import numpy as np
 
 from ..data.images import AUTO
 from ..errors import DeepterraError
-from ..evaluation.novelty import unknown_score
 from ..evaluation.protocol import Protocol
 from ..features.images import INPUTS, image_inputs, input_params
+from ..models.novelty import unknown_threshold
 from ..paths import sha256_file, staged_dir
 from . import terrain_map
 from .base import Section, Study, check_names, paper_sections, register_study
@@ -30,7 +30,9 @@ if TYPE_CHECKING:
     from ..data.images import ImageDataset
 
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
-MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0")
+MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0", "auto")
+#: ``auto`` fits lite0 and every head on its inner split: run only when asked for.
+DEFAULT_MODELS = MODELS[:-1]
 #: The paper's pairs: SVM and DNN on both inputs, the MLPs on HOG, the CNNs on raw pixels.
 PAPER_PAIRS = (
     ("svm", "hog"),
@@ -54,8 +56,9 @@ PAIRS = (
     ("svm", "embed"),
     ("logreg", "embed"),
     ("lite0", "raw"),
+    ("auto", "raw"),
 )
-NETS = ("dnn", "cnn1", "cnn2", "dtnet", "lite0")
+NETS = ("dnn", "cnn1", "cnn2", "dtnet", "lite0", "auto")
 #: The study's settings for a (model, input) beyond the paper's defaults: an RBF SVM on the 136-value texture
 #: descriptor wants a looser margin than the paper's C = 1 (BENCHMARKS.md, "Terrain from images beyond the paper").
 PAIR_PARAMS = {("svm", "texture"): {"C": 10.0}}
@@ -107,16 +110,19 @@ class TerrainStudy(Study):
     """The class folder of each image, split by source image (``split="grouped"``) or at random (the paper's)."""
 
     name, kind = "terrain", "terrain"
+    keeps_novelty = True
     summary = (
         "Terrain classification from camera images (128 x 128, grey or colour): the paper's models on HOG or raw "
         "pixels, its classical learners on a texture descriptor and on a frozen ImageNet embedding, deepterra's own "
         "net (dtnet) and an ImageNet-pretrained EfficientNet-Lite0 fine-tuned (lite0)."
     )
     models, inputs = MODELS, INPUTS
-    default_models, default_inputs = MODELS, INPUTS
+    default_models, default_inputs = DEFAULT_MODELS, INPUTS
     about_models = (
         "svm, mlp30, mlp15x15, dnn, cnn1, cnn2: the paper's; dtnet: deepterra's; logreg: a linear probe; lite0: the "
-        "ImageNet EfficientNet-Lite0 fine-tuned; fit also trains dtseg (whole-frame terrain maps)"
+        "ImageNet EfficientNet-Lite0 fine-tuned; auto: the best on the folder's inner split of heads on embed or "
+        "texture, lite0 and their ensemble (on raw; not run unless asked); fit also trains dtseg (whole-frame terrain "
+        "maps)"
     )
     about_inputs = "embed: the frozen ImageNet Lite0's pooled features"
     default_fit = ("svm", "hog")
@@ -176,8 +182,8 @@ class TerrainStudy(Study):
             bool,
             Opt(
                 "also run leave-one-class-out fits and report how well the unknown score (1 - top probability) finds "
-                "the left-out terrain (AUROC), and for feature inputs the distance to the nearest known training "
-                "images",
+                "the left-out terrain (AUROC), and where the model has a feature space (a feature input, a net's own) "
+                "the distance to the nearest known training images there, with what the model's threshold finds",
                 (EVALUATE,),
             ),
         ] = False,
@@ -227,6 +233,11 @@ class TerrainStudy(Study):
 
     def describe_protocol(self, protocol) -> dict:
         return {**protocol.to_dict(), "group": "source image" if self.split == "grouped" else None}
+
+    def fit_input(self, model: str) -> str:
+        """The one input the study pairs ``model`` with (raw for the nets and auto, embed for logreg), else HOG."""
+        own = {k for m, k in PAIRS if m == model}
+        return own.pop() if len(own) == 1 else super().fit_input(model)
 
     def pairs(self, models: list[str], inputs: list[str]) -> list[tuple[str, str]]:
         """Every (model, input), or only the study's combinations (:data:`PAIRS`) among them."""
@@ -314,7 +325,7 @@ class TerrainStudy(Study):
         common = dict(data=images, runs=profile.terrain_runs, epochs=profile.terrain_epochs, provenance=where)
         paper = paper_sections("terrain", PAPER_MODELS, ("hog", "raw"), config, **common)
         beyond = Section(
-            "terrain-beyond", models=MODELS, inputs=INPUTS, config={**config, "split": "grouped"}, **common
+            "terrain-beyond", models=DEFAULT_MODELS, inputs=INPUTS, config={**config, "split": "grouped"}, **common
         )
         return [*paper, beyond]
 
@@ -326,16 +337,15 @@ class TerrainStudy(Study):
         pred = est.predict(image_inputs(ds.images, meta["input"], meta.get("raw_size")))
         return score_classes(ds.labels, pred, meta["classes"])
 
-    def predict(self, model_dir, paths: list[Path], unknown_above: float | None = None) -> list[dict]:
-        """Class, probability and unknown score (1 − top probability) per image file (folders are expanded); with
-        ``unknown_above`` the class is ``"unknown"`` where the unknown score exceeds it."""
-        if unknown_above is not None and not 0 <= unknown_above < 1:
-            raise DeepterraError(
-                f"unknown_above {unknown_above}: expected a number in [0, 1)", parameter="unknown_above"
-            )
+    def predict(self, model_dir, paths: list[Path], unknown_above: float | str | None = None) -> list[dict]:
+        """Class, probability and unknown score per image file (folders are expanded): the distance to the nearest
+        training images in the model's feature space where it keeps them, else 1 − the top probability. With
+        ``unknown_above`` (a number, or ``"auto"``: the threshold the model chose on its inner split) the class is
+        ``"unknown"`` where the unknown score exceeds it."""
         from ..data.images import IMAGE_SUFFIXES, BadImage, read_image, square_resize
 
         est, meta = self.load_model(model_dir)
+        threshold = unknown_threshold(unknown_above, est, model_dir)
         files = []
         for p in map(Path, paths):
             files += (
@@ -353,10 +363,10 @@ class TerrainStudy(Study):
             raise DeepterraError("; ".join(bad))
         if not imgs:
             raise DeepterraError("no images given")
-        proba = est.predict_proba(image_inputs(np.stack(imgs), meta["input"], meta.get("raw_size")))
+        proba, scores = est.predict_unknown(image_inputs(np.stack(imgs), meta["input"], meta.get("raw_size")))
         rows = []
-        for f, p, u in zip(files, proba, unknown_score(proba)):
-            novel = unknown_above is not None and u > unknown_above
+        for f, p, u in zip(files, proba, scores):
+            novel = threshold is not None and u > threshold
             rows.append(
                 {
                     "path": str(f),
