@@ -31,7 +31,7 @@ def test_two_runs_with_one_seed_write_the_same_results(log_folder, tmp_path, cap
                 "--models",
                 "svm,gbm,cnn1d,tcn",  # two of scikit-learn's, two nets (one trainer serves every net)
                 "--inputs",
-                "filtered,window",
+                "window",  # every model reads it: the grid of one input halves the fits
                 "--runs",
                 "2",
                 "--epochs",

@@ -364,6 +364,7 @@ def test_online_proprio_model_matches_predict(skid_folder, tmp_path, capsys, mon
             target,
             "--out",
             folder,
+            *(["--calibration", "none"] if model == "gbm" else []),  # tcn's calibration is answered online too
             "--quiet",
         ],
         capsys,

@@ -29,13 +29,17 @@ def tiny(monkeypatch):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """One uninterrupted run of the tiny profile, made once for the module: its folder, and its results and stored
-    runs as written (a test that goes on to resume in the folder changes them)."""
-    out = tmp_path_factory.mktemp("reproduce") / "rep"
+    """One uninterrupted run of the tiny profile, made once for the module: its folder, its results and the names of
+    its stored runs as written, and a copy of those runs (a test that goes on to resume in the folder changes them)."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("reproduce")
+    out = root / "rep"
     with pytest.MonkeyPatch.context() as mp:
         mp.setitem(rp.PROFILES, "quick", rp.Profile("quick", **TINY))
         rp.reproduce(out=out, show_progress=False, warn=lambda m: None)  # the API's precision: fp32
-    return out, (out / "results.json").read_text(), _runs(out)
+    shutil.copytree(out / "runs", root / "runs")
+    return out, (out / "results.json").read_text(), _runs(out), root / "runs"
 
 
 def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, monkeypatch):
@@ -144,8 +148,14 @@ def _assert_same(a, b, where: str, path: str = "") -> None:
         assert a == b, f"{where}: {path} {a!r} != {b!r}"
 
 
+#: Runs the killed process has left to do: a random draw of the reference's, so that every kind of run (a net's, a
+#: classical model's, either study's) can be the one cut off, at a fraction of a whole run's time.
+TO_DO = 8
+
+
 def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(reference, tmp_path):
     import random
+    import shutil
     import signal
     import subprocess
     import sys
@@ -156,22 +166,27 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_results(reference, 
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     killed = tmp_path / "killed"
-    folder, reference_results, expected = reference
-    kill_after = random.randint(1, len(expected) - 1)  # any moment must do; the message names the one drawn
+    folder, reference_results, expected, runs = reference
+    shutil.copytree(runs, killed / "runs")  # as a process killed earlier left it
+    to_do = random.sample(expected, TO_DO)
+    for run in to_do:
+        (killed / run).unlink()
+    kill_after = len(expected) - TO_DO + random.randint(1, TO_DO - 1)  # any moment must do; the message names it
+    where = f"killed after {kill_after} runs, {', '.join(to_do)} to do"
     child = subprocess.Popen([sys.executable, script, killed])
     while len(_runs(killed)) < kill_after and child.poll() is None:
         time.sleep(0.05)
     child.send_signal(signal.SIGKILL)
     child.wait()
-    assert not (killed / "results.json").exists(), f"killed after {kill_after} runs, yet finished"
+    assert not (killed / "results.json").exists(), f"{where}, yet finished"
     subprocess.run([sys.executable, script, killed], check=True, timeout=600)  # the same --out: resumes
-    assert _runs(killed) == expected, f"killed after {kill_after} runs"  # none lost, none counted twice
+    assert _runs(killed) == expected, where  # none lost, none counted twice
     # the embedded terrain default is built under each --out: its path is the one difference allowed
     a, b = (
         _without_timings(json.loads(text.replace(str(d), "OUT")))
         for d, text in ((folder, reference_results), (killed, (killed / "results.json").read_text()))
     )
-    _assert_same(a, b, f"killed after {kill_after} runs")
+    _assert_same(a, b, where)
     assert not list(killed.parent.glob(".killed.staging.*")) and not list(killed.rglob("*.tmp"))
 
 

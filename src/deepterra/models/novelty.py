@@ -123,9 +123,9 @@ def attach_novelty(model, X, y, groups=None, seed: int = 0, false_alarm: float =
         if len(train):
             inner = NeighbourDistance().fit(features[train])
             threshold = threshold_at(inner.score(features[val]), false_alarm)
-    rng = np.random.default_rng(seed)
-    keep = np.sort(rng.choice(len(features), MAX_STORED, replace=False)) if len(features) > MAX_STORED else ...
-    model.novelty_ = NeighbourDistance(threshold=threshold, false_alarm=false_alarm).fit(features[keep])
+    if len(features) > MAX_STORED:
+        features = features[np.sort(np.random.default_rng(seed).choice(len(features), MAX_STORED, replace=False))]
+    model.novelty_ = NeighbourDistance(threshold=threshold, false_alarm=false_alarm).fit(features)
     return model
 
 
