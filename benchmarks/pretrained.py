@@ -11,7 +11,8 @@ read by logistic regression (two penalties) and the RBF SVM; seconds to embed th
 recipe: ``lite0`` fine-tuned with its defaults against one change at a time (batch norms learning their statistics,
 training on whole 128 px images instead of 96 px crops, the backbone at the head's learning rate); accuracy and fit
 seconds per run, on the same splits.
-latency: one 128 px colour frame through ``lite0``, PyTorch against ONNX Runtime, one core and one thread.
+latency: one 128 px colour frame through ``lite0`` and through ``auto``'s ensemble (with the unknown score), PyTorch
+against ONNX Runtime, one core and one thread.
 openset: the unknown scores on the frozen embedding and on texture, each left-out class of the protocol's runs
 (its --open-set): logistic regression's 1 - max probability, the Mahalanobis distance to the nearest class, and the
 cosine distance to the k-th nearest training image for several k.
@@ -164,35 +165,46 @@ def openset_rows(X, y, groups, runs):
 
 
 def latency_rows(X, y):
+    """One frame through lite0 and through auto's ensemble (lite0 beside a head on the frozen embedding, with the
+    unknown score), PyTorch against ONNX Runtime, one thread."""
     import torch
 
     from deepterra.app.export import export_model
     from deepterra.models import create
+    from deepterra.models.novelty import attach_novelty
     from deepterra.models.persist import load_model, save_model
 
     torch.set_num_threads(1)
-    est = create("lite0", n_classes=11, epochs=1).fit(X[:64], y[:64])
-    one = X[:1]
-    with tempfile.TemporaryDirectory() as tmp:
-        save_model(est, Path(tmp) / "m", {"study": "terrain", "classes": [str(i) for i in range(11)]})
-        onnx_model = load_model(export_model(Path(tmp) / "m", Path(tmp) / "m.onnx"), threads=1)[0]
-        times = {}
-        for name, model in (("pytorch", est), ("onnxruntime", onnx_model)):
-            model.predict_proba(one)
-            laps = []
-            for _ in range(50):
-                t0 = time.perf_counter()
-                model.predict_proba(one)
-                laps.append(time.perf_counter() - t0)
-            times[name] = float(np.median(laps))
-    row = {
-        "stage": "latency",
-        "frame": "128 px colour",
-        "pytorch_ms": times["pytorch"] * 1e3,
-        "onnxruntime_ms": times["onnxruntime"] * 1e3,
+    auto = create("auto", n_classes=11, epochs=1, candidates=("ensemble",))
+    auto.calibration = "temperature"
+    fitted = {
+        "lite0": create("lite0", n_classes=11, epochs=1).fit(X[:64], y[:64]),
+        "auto (ensemble, unknown score)": attach_novelty(auto.fit(X[:96], y[:96]), X[:96], y[:96]),
     }
-    print(json.dumps(row), file=sys.stderr, flush=True)
-    return [row]
+    one, rows = X[:1], []
+    for label, est in fitted.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            save_model(est, Path(tmp) / "m", {"study": "terrain", "classes": [str(i) for i in range(11)]})
+            onnx_model = load_model(export_model(Path(tmp) / "m", Path(tmp) / "m.onnx"), threads=1)[0]
+            times = {}
+            for name, model in (("pytorch", est), ("onnxruntime", onnx_model)):
+                model.predict_unknown(one)
+                laps = []
+                for _ in range(50):
+                    t0 = time.perf_counter()
+                    model.predict_unknown(one)
+                    laps.append(time.perf_counter() - t0)
+                times[name] = float(np.median(laps))
+        row = {
+            "stage": "latency",
+            "model": label,
+            "frame": "128 px colour",
+            "pytorch_ms": times["pytorch"] * 1e3,
+            "onnxruntime_ms": times["onnxruntime"] * 1e3,
+        }
+        print(json.dumps(row), file=sys.stderr, flush=True)
+        rows.append(row)
+    return rows
 
 
 def map_rows(encoders, epochs=None):
@@ -278,7 +290,7 @@ def run(
             continue
         if r["stage"] == "latency":
             print(
-                f"| latency | {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
+                f"| latency | {r['model']}, {r['frame']}, one thread | — | PyTorch {r['pytorch_ms']:.1f} ms, "
                 f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |"
             )
             continue

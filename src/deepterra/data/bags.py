@@ -24,6 +24,7 @@ topic has spoken are dropped.
 from __future__ import annotations
 
 import re
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -114,47 +115,53 @@ def _stamp(msg, topic: str, where) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
+@contextmanager
+def reading(bag: Path):
+    """rosbags' reader of a bag (a folder, an .mcap or a .db3); whatever it raises on a truncated or foreign file
+    (SQLite, MCAP and YAML errors of several types) becomes one line naming the bag."""
+    from rosbags.highlevel import AnyReader
+
+    try:
+        with AnyReader([bag]) as reader:
+            yield reader
+    except DeepterraError:
+        raise
+    except Exception as exc:
+        detail = str(exc).splitlines()[0][:120] if str(exc) else "no detail"
+        raise DataError(bag, f"cannot read as a ROS 2 bag ({type(exc).__name__}: {detail})") from None
+
+
 def _read(bag: Path, specs: list[FieldSpec], time_source: str, types: dict[str, str]):
     """Per mapped topic: its message times [s] and each mapped field's values, in the bag's order; each mapped
     topic's message type is put in ``types``."""
-    from rosbags.highlevel import AnyReader
-
     by_topic: dict[str, list[FieldSpec]] = {}
     for s in specs:
         by_topic.setdefault(s.topic, []).append(s)
     topics = set(by_topic)
     out: dict[str, tuple[list, dict[str, list]]] = {t: ([], {s.role: [] for s in by_topic[t]}) for t in topics}
-    try:
-        with AnyReader([bag]) as reader:
-            have = {c.topic: c.msgtype for c in reader.connections}
-            missing = sorted(topics - set(have))
-            if missing:
-                listing = ", ".join(f"{t} ({m})" for t, m in sorted(have.items())) or "none"
-                role = by_topic[missing[0]][0].role
-                raise DataError(bag, f"no topic {missing[0]} (for {role}); the bag has {listing}")
-            connections = [c for c in reader.connections if c.topic in topics]
-            types.update({c.topic: c.msgtype for c in connections})
-            for conn, received, raw in reader.messages(connections=connections):
-                try:
-                    msg = reader.deserialize(raw, conn.msgtype)
-                except Exception as exc:  # rosbags' own error types, and struct errors of broken data
-                    raise DataError(
-                        bag,
-                        f"topic {conn.topic}: cannot decode a {conn.msgtype} message "
-                        f"({type(exc).__name__}: {str(exc)[:80]})",
-                    ) from None
-                times, fields = out[conn.topic]
-                n = len(times)
-                times.append(received * 1e-9 if time_source == "receive" else _stamp(msg, conn.topic, bag))
-                for s in by_topic[conn.topic]:
-                    fields[s.role].append(s.value(msg, bag, n))
-    except DeepterraError:
-        raise
-    except Exception as exc:  # a truncated or foreign file: SQLite, MCAP and YAML errors of several types
-        raise DataError(
-            bag,
-            f"cannot read as a ROS 2 bag ({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else 'no detail'})",
-        ) from None
+    with reading(bag) as reader:
+        have = {c.topic: c.msgtype for c in reader.connections}
+        missing = sorted(topics - set(have))
+        if missing:
+            listing = ", ".join(f"{t} ({m})" for t, m in sorted(have.items())) or "none"
+            role = by_topic[missing[0]][0].role
+            raise DataError(bag, f"no topic {missing[0]} (for {role}); the bag has {listing}")
+        connections = [c for c in reader.connections if c.topic in topics]
+        types.update({c.topic: c.msgtype for c in connections})
+        for conn, received, raw in reader.messages(connections=connections):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as exc:  # rosbags' own error types, and struct errors of broken data
+                raise DataError(
+                    bag,
+                    f"topic {conn.topic}: cannot decode a {conn.msgtype} message "
+                    f"({type(exc).__name__}: {str(exc)[:80]})",
+                ) from None
+            times, fields = out[conn.topic]
+            n = len(times)
+            times.append(received * 1e-9 if time_source == "receive" else _stamp(msg, conn.topic, bag))
+            for s in by_topic[conn.topic]:
+                fields[s.role].append(s.value(msg, bag, n))
     return {t: (np.asarray(ts, float), {r: np.asarray(v, float) for r, v in f.items()}) for t, (ts, f) in out.items()}
 
 

@@ -12,7 +12,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..data.bags import find_bags
+from ..data.bags import find_bags, reading
 from ..errors import DataError, DeepterraError
 from .messages import message_class
 
@@ -23,20 +23,13 @@ ACK_SECONDS, ACK_SECONDS_PER_MESSAGE = 10.0, 1e-3
 
 def _read_all(bag: Path, topics: list[str] | None) -> tuple[dict[str, str], list[tuple[int, str, bytes]]]:
     """Each played topic's message type, and every message (receive time [ns], topic, raw CDR) in bag order."""
-    from rosbags.highlevel import AnyReader
-
-    try:
-        with AnyReader([bag]) as reader:
-            have = {c.topic: c.msgtype for c in reader.connections}
-            missing = sorted(set(topics or []) - set(have))
-            if missing:
-                raise DataError(bag, f"no topic {missing[0]}; the bag has {', '.join(sorted(have)) or 'none'}")
-            chosen = [c for c in reader.connections if topics is None or c.topic in topics]
-            messages = [(t, c.topic, bytes(raw)) for c, t, raw in reader.messages(connections=chosen)]
-    except DeepterraError:
-        raise
-    except Exception as exc:  # rosbags' own types, SQLite and MCAP errors
-        raise DataError(bag, f"cannot read as a ROS 2 bag ({type(exc).__name__}: {str(exc)[:120]})") from None
+    with reading(bag) as reader:
+        have = {c.topic: c.msgtype for c in reader.connections}
+        missing = sorted(set(topics or []) - set(have))
+        if missing:
+            raise DataError(bag, f"no topic {missing[0]}; the bag has {', '.join(sorted(have)) or 'none'}")
+        chosen = [c for c in reader.connections if topics is None or c.topic in topics]
+        messages = [(t, c.topic, bytes(raw)) for c, t, raw in reader.messages(connections=chosen)]
     return {c.topic: c.msgtype for c in chosen}, messages
 
 

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 PAPER_MODELS = ("svm", "mlp30", "mlp15x15", "dnn", "cnn1", "cnn2")
 MODELS = (*PAPER_MODELS, "dtnet", "logreg", "lite0", "auto")
 #: ``auto`` fits lite0 and every head on its inner split: run only when asked for.
-DEFAULT_MODELS = MODELS[:-1]
+DEFAULT_MODELS = tuple(m for m in MODELS if m != "auto")
 #: The paper's pairs: SVM and DNN on both inputs, the MLPs on HOG, the CNNs on raw pixels.
 PAPER_PAIRS = (
     ("svm", "hog"),
