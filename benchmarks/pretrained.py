@@ -177,9 +177,10 @@ def latency_rows(X, y):
     torch.set_num_threads(1)
     auto = create("auto", n_classes=11, epochs=1, candidates=("ensemble",))
     auto.calibration = "temperature"
+    some = np.linspace(0, len(y) - 1, 96).astype(int)  # every class (the set is in class order)
     fitted = {
-        "lite0": create("lite0", n_classes=11, epochs=1).fit(X[:64], y[:64]),
-        "auto (ensemble, unknown score)": attach_novelty(auto.fit(X[:96], y[:96]), X[:96], y[:96]),
+        "lite0": create("lite0", n_classes=11, epochs=1).fit(X[some], y[some]),
+        "auto (ensemble, unknown score)": attach_novelty(auto.fit(X[some], y[some]), X[some], y[some]),
     }
     one, rows = X[:1], []
     for label, est in fitted.items():
