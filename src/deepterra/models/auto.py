@@ -22,7 +22,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
 from ..errors import DeepterraError, DeepterraWarning
-from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, calibrator_from_dict, inner_split
+from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, inner_split
 from .registry import create, register
 
 #: (name, model, input); ``ensemble`` is lite0 with the best head on ``embed``.
@@ -53,14 +53,9 @@ class _Member:
         self.name, self.input, self.model = name, input, model
 
     def to_dict(self) -> dict:
-        m = self.model
-        return {
-            "model": self.name,
-            "input": self.input,
-            "params": m.get_params(),
-            "input_shape": list(m.input_shape_),
-            "calibration": None if m.calibrator_ is None else m.calibrator_.to_dict(),
-        }
+        from .persist import estimator_record
+
+        return {**estimator_record(self.model), "input": self.input}
 
 
 @register("auto")
@@ -168,38 +163,24 @@ class AutoTerrainClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstima
         return self
 
     # -- answering ----------------------------------------------------------------------------------------------
-    def _answers(self, X, with_features: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-        """The mean of the members' probabilities, and the features of the first member (the net where it is one)."""
-        X = np.asarray(X, np.float32)
-        inputs = _inputs(X, {m.input for m in self.members_})
-        probas, features = [], None
-        for i, m in enumerate(self.members_):
-            x = inputs[m.input]
-            if i == 0 and with_features:
-                if m.model.has_own_features:
-                    logits, features = m.model._outputs_and_features(x)
-                    probas.append(m.model.calibrated(m.model._proba(logits)))
-                    continue
-                features = m.model.embedding(x)
-            probas.append(m.model.predict_proba(x))
-        return np.mean(probas, axis=0), features
+    def proba_and_embedding(self, X):
+        """The mean of the members' probabilities, and the first member's features (the net's where it is one)."""
+        self.check_fitted()
+        inputs = _inputs(np.asarray(X, np.float32), {m.input for m in self.members_})
+        first, *rest = self.members_
+        proba, features = first.model.proba_and_embedding(inputs[first.input])
+        return np.mean([proba, *[m.model.predict_proba(inputs[m.input]) for m in rest]], axis=0), features
 
     def raw_proba(self, X):
-        return self._answers(X)[0]
+        inputs = _inputs(np.asarray(X, np.float32), {m.input for m in self.members_})
+        return np.mean([m.model.predict_proba(inputs[m.input]) for m in self.members_], axis=0)
 
     def predict(self, X):
         return self.predict_proba(X).argmax(axis=1)
 
     def embedding(self, X):
         """The features of the first member: the fine-tuned net's own, or the head's input (embedding, texture)."""
-        return self._answers(X, with_features=True)[1]
-
-    def predict_unknown(self, X):
-        if self.novelty_ is None:
-            return super().predict_unknown(X)
-        self.check_fitted()
-        proba, features = self._answers(X, with_features=True)
-        return proba, self.novelty_.score(features)
+        return self.proba_and_embedding(X)[1]
 
     # -- persistence: the members' own files (a net's weights, a head's skops file) and auto.json --------------------
     def save_files(self, folder: Path) -> None:
@@ -214,21 +195,17 @@ class AutoTerrainClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstima
         (Path(folder) / AUTO_FILE).write_text(json.dumps(doc, indent=1) + "\n")
 
     def load_files(self, folder: Path) -> None:
+        from .persist import estimator_from_record
+
         doc = json.loads((Path(folder) / AUTO_FILE).read_text())
         self.choice_, self.inner_, self.left_out_ = doc["choice"], doc["inner"], doc["left_out"]
-        self.classes_, self.members_ = np.arange(self.n_classes), []
-        for m in doc["members"]:
-            params = {k: tuple(v) if isinstance(v, list) else v for k, v in m["params"].items()}
-            est = create(m["model"], **params)
-            est.input_shape_ = tuple(m["input_shape"])
-            est.load_files(Path(folder))
-            if m["calibration"] is not None:
-                est.calibrator_ = calibrator_from_dict(m["calibration"])
-            self.members_.append(_Member(m["model"], m["input"], est))
+        self.classes_ = np.arange(self.n_classes)
+        self.members_ = [_Member(m["model"], m["input"], estimator_from_record(m, folder)) for m in doc["members"]]
 
-    def to_onnx(self):
-        """The members' graphs side by side on the same input, their probabilities averaged; a head on the embedding
-        behind the frozen backbone's graph. A head on the texture descriptor (built outside any graph) is refused."""
+    def graph_with(self, novelty):
+        """The members' graphs side by side on the same input, their probabilities averaged, ``novelty`` over the
+        first member's features; a head on the embedding behind the frozen backbone's graph. A head on the texture
+        descriptor (built outside any graph) is refused."""
         from .onnx_graphs import embedding_front, mean_graph
 
         graphs = []
@@ -238,10 +215,6 @@ class AutoTerrainClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstima
                     f"auto chose {m.name} on texture, whose descriptor is computed outside the graph: it has no ONNX "
                     "export; fit with --model svm --input texture to export that model"
                 )
-            m.model.novelty_ = self.novelty_ if i == 0 else None  # the unknown score: the first member's features
-            try:
-                graph = m.model.to_onnx()
-            finally:
-                m.model.novelty_ = None
+            graph = m.model.graph_with(novelty if i == 0 else None)
             graphs.append(graph if m.input == "raw" else embedding_front(self.input_shape_, graph))
         return mean_graph(graphs, self.n_classes)

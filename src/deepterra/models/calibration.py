@@ -243,7 +243,8 @@ class CalibratedProbabilities:
         raise NotImplementedError
 
     def _raw_graph(self):
-        """The ONNX graph of :meth:`raw_proba` (and the label), or of a regressor's value."""
+        """The ONNX graph of :meth:`raw_proba` (and the label), or of a regressor's value; a model with its own
+        features is also asked ``with_embedding=True``: its :meth:`embedding` as the output ``embedding``."""
         raise NotImplementedError
 
     @property
@@ -297,13 +298,20 @@ class CalibratedProbabilities:
         """The feature vectors the unknown score measures distances in: here the input itself, flattened."""
         return np.asarray(X).reshape(len(X), -1)
 
+    def proba_and_embedding(self, X) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`predict_proba` and :meth:`embedding` of the same samples (a net gives both in one pass)."""
+        return self.predict_proba(X), self.embedding(X)
+
     def predict_unknown(self, X) -> tuple[np.ndarray, np.ndarray]:
         """(probabilities, unknown score): the feature-space score where the model keeps one (``novelty_``), else
         1 − the top probability."""
         from .novelty import unknown_score
 
-        proba = self.predict_proba(X)
-        return proba, (unknown_score(proba) if self.novelty_ is None else self.novelty_.score(self.embedding(X)))
+        if self.novelty_ is None:
+            proba = self.predict_proba(X)
+            return proba, unknown_score(proba)
+        proba, features = self.proba_and_embedding(X)
+        return proba, self.novelty_.score(features)
 
     @property
     def unknown_threshold(self) -> float | None:
@@ -313,9 +321,17 @@ class CalibratedProbabilities:
     def to_onnx(self):
         """One graph from the model's own input to its answer, as :meth:`predict_proba` gives it: the calibration
         inside (see :mod:`deepterra.models.onnx`), and the unknown score where the model keeps one."""
+        return self.graph_with(self.novelty_)
+
+    def graph_with(self, novelty):
+        """:meth:`to_onnx`'s graph with the unknown score of ``novelty`` (a :class:`.novelty.NeighbourDistance` over
+        this model's :meth:`embedding`; None: none), whichever the model keeps."""
         from .onnx_graphs import INPUT, calibrated_graph, novelty_graph
 
-        graph = self._raw_graph()
-        if self.novelty_ is not None:
-            graph = novelty_graph(graph, "embedding" if self.has_own_features else INPUT, self.novelty_)
+        if novelty is None:
+            graph = self._raw_graph()
+        elif self.has_own_features:
+            graph = novelty_graph(self._raw_graph(with_embedding=True), "embedding", novelty)
+        else:
+            graph = novelty_graph(self._raw_graph(), INPUT, novelty)
         return graph if self.calibrator_ is None else calibrated_graph(graph, self.calibrator_)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DeepterraError
+
 #: Feature vectors longer than this get no feature-space score (raw pixels are no feature space).
 MAX_FEATURES = 4096
 #: The share of known terrain a saved model's threshold calls unknown (on its inner validation split).
@@ -136,8 +138,6 @@ AUTO = "auto"
 def unknown_threshold(unknown_above, model, where) -> float | None:
     """The unknown score above which ``model`` answers unknown: None (never), a number, or :data:`AUTO` (the
     threshold it keeps, refused in one line naming ``where`` if it keeps none)."""
-    from ..errors import DeepterraError
-
     if unknown_above is None:
         return None
     if unknown_above == AUTO:

@@ -232,11 +232,9 @@ def chain(front, body, seen: np.ndarray | None, n_classes: int):
     """``front`` (``input`` -> ``features``) then ``body`` (``features`` -> ``probabilities`` or ``variable``), then
     the contract's outputs: probabilities over all ``n_classes`` (a column of zeros for a class the training side
     lacked; ``seen`` the classes it had) and the label, or the value as a vector."""
-    from onnx import TensorProto, compose, helper, numpy_helper
+    from onnx import TensorProto, helper, numpy_helper
 
-    ir = max(front.ir_version, body.ir_version)
-    front.ir_version = body.ir_version = ir
-    model = compose.merge_models(front, body, io_map=[("features", "features")], prefix2="body.")
+    model = _merged(front, body, "features", "body.")
     g = model.graph
     answer = "body." + ("variable" if seen is None else "probabilities")
     del g.output[:]
@@ -367,12 +365,25 @@ def _union_opsets(models) -> list:
     return [helper.make_opsetid(d, v) for d, v in versions.items()]
 
 
+def _merged(front, body, body_input: str, prefix: str):
+    """``front``'s output ``features`` into ``body``'s input ``body_input``, the body's names prefixed ``prefix``;
+    both brought to one IR version and one set of opsets first, as merging asks."""
+    from onnx import compose
+
+    ir = max(front.ir_version, body.ir_version)
+    opsets = _union_opsets([front, body])
+    for m in (front, body):
+        m.ir_version = ir
+        del m.opset_import[:]
+        m.opset_import.extend(opsets)
+    return compose.merge_models(front, body, io_map=[("features", body_input)], prefix2=prefix)
+
+
 def embedding_front(input_shape: tuple[int, ...], head):
     """The frozen ImageNet backbone's ``embed`` features of the images (:func:`deepterra.features.backbone.
     embed_features`) in front of ``head``, a model whose input is those features; the graph answers what ``head``
     answers, from the images."""
     import torch
-    from onnx import compose
 
     from ..features.backbone import EMBED, as_rgb_batch, pretrained
 
@@ -389,17 +400,10 @@ def embedding_front(input_shape: tuple[int, ...], head):
                 )
             return self.net.features(x)
 
-    front = torch_graph(Embedding(), input_shape, ["features"])
-    head = compose.add_prefix(head, "head.")
-    _rename(head, "head." + INPUT, "features")
-    for name in [o.name for o in head.graph.output]:
-        _rename(head, name, name.removeprefix("head."))
-    ir = max(front.ir_version, head.ir_version)
-    front.ir_version = head.ir_version = ir
-    for m in (front, head):  # merge_models asks both for the same opsets
-        del m.opset_import[:]
-        m.opset_import.extend(_union_opsets([front, head]))
-    return compose.merge_models(front, head, io_map=[("features", "features")])
+    model = _merged(torch_graph(Embedding(), input_shape, ["features"]), head, INPUT, "head.")
+    for name in [o.name for o in model.graph.output]:
+        _rename(model, name, name.removeprefix("head."))
+    return model
 
 
 def mean_graph(models, n_classes: int):

@@ -31,6 +31,32 @@ def _doc_hash(doc: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
+def estimator_record(model) -> dict:
+    """What rebuilds a fitted estimator from its own files (:func:`estimator_from_record`): its name, task,
+    parameters, input shape and calibration."""
+    return {
+        "model": model.registry_name,
+        "task": model.task,
+        "params": model.get_params(),
+        "input_shape": list(model.input_shape_),
+        "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
+    }
+
+
+def estimator_from_record(record: dict, folder: Path):
+    """The estimator :func:`estimator_record` described, its files read from ``folder``."""
+    params = {k: tuple(v) if isinstance(v, list) else v for k, v in record["params"].items()}
+    # the task: its own field, or (saved before regressors were classes of their own) a parameter
+    legacy = params.pop("task", "classify")
+    model = create(record["model"], task=record.get("task", legacy), **params)
+    if "input_shape" in record:  # a net also reads it from its weights file
+        model.input_shape_ = tuple(record["input_shape"])
+    model.load_files(Path(folder))
+    if record.get("calibration") is not None:
+        model.calibrator_ = calibrator_from_dict(record["calibration"])
+    return model
+
+
 def save_model(model, folder: Path, meta: dict) -> None:
     """Write atomically: the folder appears whole or not at all (an old one is replaced)."""
     folder = Path(folder)
@@ -44,12 +70,8 @@ def save_model(model, folder: Path, meta: dict) -> None:
         doc = {
             "format": FORMAT,
             "deepterra": __version__,
-            "model": model.registry_name,
-            "task": model.task,
-            "params": model.get_params(),
-            "input_shape": list(model.input_shape_),
+            **estimator_record(model),
             "meta": meta,
-            "calibration": None if model.calibrator_ is None else model.calibrator_.to_dict(),
             "novelty": None if novelty is None else novelty.to_dict(),
             "files": {p.name: sha256_file(p) for p in sorted(stage.iterdir()) if p.is_file()},
             "versions": versions(),
@@ -135,15 +157,7 @@ def load_model(folder: Path, threads: int | None = None):
             f"{path}: model format {doc.get('format')!r}, this deepterra reads {FORMAT}; refit the model"
         )
     verify(Path(folder), doc)
-    params = {k: tuple(v) if isinstance(v, list) else v for k, v in doc["params"].items()}
-    # the task: its own field, or (saved before regressors were classes of their own) a parameter
-    legacy = params.pop("task", "classify")
-    model = create(doc["model"], task=doc.get("task", legacy), **params)
-    if "input_shape" in doc:  # a net also reads it from its weights file
-        model.input_shape_ = tuple(doc["input_shape"])
-    model.load_files(Path(folder))
-    if doc.get("calibration") is not None:
-        model.calibrator_ = calibrator_from_dict(doc["calibration"])
+    model = estimator_from_record(doc, Path(folder))
     if doc.get("novelty") is not None:
         model.novelty_ = NeighbourDistance.load(Path(folder), doc["novelty"])
     return model, doc["meta"]

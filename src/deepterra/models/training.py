@@ -257,12 +257,10 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         self.check_fitted()
         return self._outputs_and_features(X)[1]
 
-    def predict_unknown(self, X):
-        if self.novelty_ is None:
-            return super().predict_unknown(X)
+    def proba_and_embedding(self, X):
         self.check_fitted()
         logits, features = self._outputs_and_features(X)
-        return self.calibrated(self._proba(logits)), self.novelty_.score(features)
+        return self.calibrated(self._proba(logits)), features
 
     def predict(self, X):
         self.check_fitted()
@@ -273,12 +271,12 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     #: Input axes beyond the batch that take any size in the exported graph (a segmentation net's frame).
     onnx_any_size: tuple[int, ...] = ()
 
-    def _raw_graph(self):
+    def _raw_graph(self, with_embedding: bool = False):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
         from .onnx_graphs import torch_graph
 
         regress = self.task == "regress"
-        embedding = self._last_linear() if self.novelty_ is not None else None
+        embedding = self._last_linear() if with_embedding else None
         answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress, embedding)
         outputs = ["value"] if regress else ["probabilities", "label", *(["embedding"] if embedding else [])]
         return torch_graph(answer, self.input_shape_, outputs, self.onnx_any_size)
