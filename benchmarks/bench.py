@@ -68,6 +68,8 @@ def main():
 
     with tempfile.TemporaryDirectory() as tmp:
         t_sim = best_of(lambda: simulate(f"{tmp}/s", soil, wheel, Testbed(), runs=10, seed=0), 2)
+        steered = Testbed(skid=True, slip_angles=(0, 15, 30, 45, 60, 75, 90))
+        t_steered = best_of(lambda: simulate(f"{tmp}/b", soil, wheel, steered, runs=10, seed=0), 2)
     rng = np.random.default_rng(0)
     n = 2000
     s, load = rng.uniform(0, 0.95, n), rng.uniform(300, 900, n)
@@ -83,13 +85,20 @@ def main():
     )
     rows.append(
         (
+            "the same, braked and driven (--skid), steered at 0-90 deg (seven slip angles, a table each)",
+            f"{t_steered:.2f} s",
+            f"{1300 / t_steered:.0f}x real time",
+        )
+    )
+    rows.append(
+        (
             "terramechanics look-up per sample: table vs direct solve",
             f"{t_table * 1e9:.0f} ns vs {t_direct * 1e6:.0f} us",
             f"{t_direct / t_table:.0f}x faster",
         )
     )
-    z, dp, tq, _ = solve_sinkage(load, s, soil, wheel)
-    zt, dpt, tt = table(s, load)
+    z, dp, _, tq, _ = solve_sinkage(load, s, soil, wheel)
+    zt, dpt, _, tt, _ = table(s, load)
     rows.append(
         (
             "table error (2,000 random slip/load points), max abs. error / range",

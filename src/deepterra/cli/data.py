@@ -71,7 +71,12 @@ def simulate_single_wheel(
     soil: str = typer.Option("mars-drift", "--soil", help="soil preset: dry-sand, mars-drift, mars-crusty, cmu-rig"),
     wheel: str = typer.Option("msl", "--wheel", help="wheel preset: msl, k10-mini, k10-mini-grouser"),
     load: float = typer.Option(550.0, "--load", help="vertical wheel load, N"),
-    skid: bool = typer.Option(False, "--skid", help="also sweep skid (negative slip, wheel slower than carriage)"),
+    skid: bool = typer.Option(
+        False, "--skid", help="also sweep skid (negative slip, down to -0.5: a braked wheel slower than the carriage)"
+    ),
+    slip_angle: str = typer.Option(
+        "0", "--slip-angle", help="steering angle(s) against the travel, deg; a list (0,15,30) steers run i at the i-th"
+    ),
     seed: int = typer.Option(0, "--seed", help="random seed of the commands and the sensor noise"),
     config: Path | None = typer.Option(None, "--config", help="TOML of overrides: its soil, wheel and testbed tables"),
     quiet: bool = QUIET,
@@ -84,7 +89,15 @@ def simulate_single_wheel(
     cfg = read_config(config)
     soil_m, wheel_m = configured(soil, wheel, cfg)
     try:
-        tb = Testbed(**{"seconds": seconds, "load": load, "skid": skid, **cfg.get("testbed", {})})
+        angles = tuple(float(a) for a in slip_angle.split(","))
+    except ValueError:
+        raise DeepterraError(
+            f"--slip-angle {slip_angle!r}: expected degrees, or a comma-separated list of them", parameter="slip_angle"
+        ) from None
+    try:
+        tb = Testbed(
+            **{"seconds": seconds, "load": load, "skid": skid, "slip_angles": angles, **cfg.get("testbed", {})}
+        )
     except TypeError as exc:
         raise DeepterraError(f"{config}: [testbed] {exc}") from None
     with progress_bar(not quiet) as bar:
@@ -96,22 +109,30 @@ def simulate_single_wheel(
 @sim_app.command("calibrate")
 def sim_calibrate(
     data: Path = typer.Option(..., "--data", help="the CMU single-wheel rig folder (raw-data-processing/*.mat)"),
-    out: Path = typer.Option(..., "--out", help="folder for calibration.json and calibration.png"),
-    test_repetition: int = typer.Option(
-        2, "--test-repetition", help="which repeat of each condition is held out (0-based; default the third)"
-    ),
+    out: Path = typer.Option(..., "--out", help="folder for calibration.json, holdout.md and the figures"),
+    folds: int = typer.Option(5, "--folds", help="folds of whole (slip, slip angle) conditions held out in turn"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the conditions' deal into folds"),
+    jobs: int = typer.Option(1, "--jobs", help="fit in N local processes (the same results as one)"),
+    quiet: bool = QUIET,
 ):
-    """Fit the soil to part of a real rig's trials; report RMSE and R² on the trials left out."""
-    from ..sim.calibrate import calibrate
+    """Fit the soil to a real rig's trials; report R², RMSE and normalised errors on conditions held out."""
+    from ..progress import progress_bar
+    from ..sim.calibrate import MODELS, calibrate
 
-    rep = calibrate(data, out, test_repetition=test_repetition)
+    with progress_bar(not quiet) as bar:
+        task = bar.add_task("fitting the soil, conditions held out", total=2 * (2 * folds + 1))
+        rep = calibrate(data, out, folds=folds, seed=seed, jobs=jobs, on_step=lambda: bar.advance(task))
     for wheel, r in rep["wheels"].items():
-        t = r["test"]
-        typer.echo(
-            f"{wheel}: held-out drawbar pull RMSE {t['drawbar_pull']['rmse']:.2f} N, R² {t['drawbar_pull']['r2']:.2f}; "
-            f"sinkage RMSE {1000 * t['sinkage']['rmse']:.1f} mm, R² {t['sinkage']['r2']:.2f} (n = {r['n_test']})"
-        )
-    typer.echo(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")
+        for model in MODELS:
+            h = r["held_out"][model]
+            typer.echo(
+                f"{wheel}, {model}: held-out R² drawbar pull {h['drawbar_pull']['r2']:.2f}, lateral force "
+                f"{h['lateral_force']['r2']:.2f}, sinkage {h['sinkage']['r2']:.2f} (n = {r['n_trials']})"
+            )
+    typer.echo(
+        f"wrote {out / 'calibration.json'}, {out / 'holdout.md'}, {out / 'holdout_predictions.csv'} and the "
+        "figures calibration_<wheel>.png"
+    )
 
 
 @data_app.command("fetch")

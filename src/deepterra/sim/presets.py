@@ -46,18 +46,25 @@ SOILS = {
     ),
     "cmu-rig": Soil(
         "cmu-rig",
-        n=1.147,
+        n=2.5,
         k_c=0.0,
-        k_phi=1.03e6,
-        c=2.10e3,
-        phi_deg=32.1,
-        K=0.0138,
-        a0=0.358,
-        a1=0.048,
-        n1=0.227,
-        source="Fitted by 'deepterra sim calibrate' to the CMU Robomechanics single-wheel rig (grousered K10-mini "
-        "wheel, straight driving trials; robomechanics/3d-terramechanics). The source does not name its "
-        "soil. Held-out drawbar-pull RMSE 0.7 N; sinkage is not well fitted (see BENCHMARKS.md).",
+        k_phi=6.56e8,
+        c=457.0,
+        phi_deg=27.6,
+        K=0.0378,
+        a0=0.246,
+        a1=-0.866,
+        a2=0.387,
+        rebound=0.0,
+        n1=0.573,
+        n2=-0.006,
+        n3=1.48,
+        fade=0.313,
+        rho=1.0e5,
+        source="Fitted by 'deepterra sim calibrate' to every trial of the CMU Robomechanics single-wheel rig "
+        "(grousered K10-mini wheel, slip angles 0-90 deg, braked and driven; robomechanics/3d-terramechanics). "
+        "The source does not name its soil; these are effective values of the 3-D model on a 58 mm wheel "
+        "(n and rho at their fitting bounds), not measured soil properties. Held-out errors: BENCHMARKS.md.",
     ),
 }
 
@@ -86,6 +93,29 @@ WHEELS = {
         grousers=12,
         source="As k10-mini, with 5 mm grousers (same source; grouser count assumed).",
     ),
+}
+
+# The rig authors' hand-tuned soil for each K10-mini wheel (robomechanics/3d-terramechanics, set_soil_params.m:
+# k = 8e3 kN/m^(n+2), c = 1 kPa, K = 21 mm, n0 = 1.46, n1 = 0.01, n2 = 0.74 grousered / 0.55 smooth, phi = 29 deg,
+# 1.33 t/m^3). Their maximum-stress and rear angles were tuned per trial condition and are not shipped: a0, a1
+# are the slip-angle-free terms of their linear fit (a_c, a_s), the rear angle is 0.
+RIG_AUTHORS_SOILS = {
+    wheel: Soil(
+        f"rig-authors-{wheel}",
+        n=1.46,
+        k_c=0.0,
+        k_phi=8e6,
+        c=1e3,
+        phi_deg=29.0,
+        K=0.021,
+        a0=a0,
+        a1=a1,
+        n1=0.01,
+        n2=n2,
+        rho=1.33e3 * 9.8,
+        source="robomechanics/3d-terramechanics set_soil_params.m, hand tuned by the rig's authors",
+    )
+    for wheel, a0, a1, n2 in (("grouser", 0.2365, 0.6892, 0.74), ("smooth", 0.4045, 0.4198, 0.55))
 }
 
 

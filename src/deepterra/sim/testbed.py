@@ -5,8 +5,8 @@ The model, per run (internally at 1 kHz, then averaged to the output rate as the
 
 * Kinematics: carriage speed ``v``; a slip profile of held levels with ramps sweeps 0–95 % (or, with
   skid, -50–95 %); the wheel rate follows from it, ``omega = v / (r (1 - s))`` (skid: ``v (1 + s) / r``).
-* Terramechanics: steady-state sinkage, drawbar pull and torque from :class:`WheelTable` at the
-  instantaneous slip and the dynamic load ``m (g + z'')``.
+* Terramechanics: steady-state sinkage, drawbar pull, lateral force and torque from :class:`WheelTable` at
+  the instantaneous slip, the run's slip angle and the dynamic load ``m (g + z'')``.
 * Vertical dynamics: the wheel mass on the soil's linearised stiffness ``k = dW/dz`` (from the same
   model) with damping ratio ``zeta``, excited by the ripple profile under the contact, the change of
   static sinkage with slip (slip-sinkage), the grousers' polygon effect ``r (1 - cos(pi / N))``
@@ -47,6 +47,8 @@ COLUMNS = (
     "slip",
     "sinkage",
     "drawbar_pull",
+    "lateral_force",
+    "slip_angle",
 )
 
 
@@ -62,7 +64,8 @@ class Testbed:
     load: float = 550.0  # N, vertical load on the wheel
     slip_min: float = 0.0
     slip_max: float = 0.95
-    skid: bool = False  # also sweep negative (skid) slip down to -0.5
+    skid: bool = False  # also sweep negative (skid) slip down to -0.5: a braked wheel
+    slip_angles: tuple[float, ...] = (0.0,)  # deg; run i is steered at slip_angles[i % len]
     hold_seconds: float = 6.0  # each slip level is held this long (plus a 1 s ramp)
     ripple_wavelength: float = 0.25
     ripple_height: float = 0.01  # m, peak to trough
@@ -95,6 +98,10 @@ class Testbed:
             raise DeepterraError(
                 f"testbed slip sweep [{self.slip_min}, {self.slip_max}]: expected "
                 f"{lo} <= slip_min < slip_max <= 0.99" + ("" if self.skid else " (skid off)")
+            )
+        if not self.slip_angles or any(not -90 <= a <= 90 for a in self.slip_angles):
+            raise DeepterraError(
+                f"testbed slip angles {list(self.slip_angles)}: expected one or more angles in [-90, 90] deg"
             )
         if self.hz > INTERNAL_HZ or INTERNAL_HZ % self.hz:
             raise DeepterraError(f"testbed parameter hz = {self.hz}: expected a divisor of {INTERNAL_HZ}")
@@ -154,15 +161,16 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     x = v * t
 
     # Soil stiffness about the nominal load, for the vertical dynamics.
-    z_lo, *_ = solve_sinkage(0.9 * tb.load, 0.3, soil, wheel)
-    z_hi, *_ = solve_sinkage(1.1 * tb.load, 0.3, soil, wheel)
+    beta = np.radians(table.slip_angle)
+    z_lo = solve_sinkage(0.9 * tb.load, 0.3, soil, wheel, beta).sinkage
+    z_hi = solve_sinkage(1.1 * tb.load, 0.3, soil, wheel, beta).sinkage
     k_soil = 0.2 * tb.load / max(z_hi - z_lo, 1e-9)
     mass = tb.load / G
     wn = np.sqrt(k_soil / mass)
 
     ripple = 0.5 * tb.ripple_height * np.sin(2 * np.pi * x / tb.ripple_wavelength + rng.uniform(0, 2 * np.pi))
     ripple += _lowpass(rng.normal(0, 0.1 * tb.ripple_height + 1e-9, len(t)), 2 * v / tb.ripple_wavelength, fs)
-    z_static, _, _ = table(s, np.full_like(s, tb.load))
+    z_static = table(s, np.full_like(s, tb.load)).sinkage
     polygon = 0.0
     if wheel.grousers:
         amp = r * (1 - np.cos(np.pi / wheel.grousers)) * tb.grouser_attenuation
@@ -177,7 +185,7 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
     y = signal.lfilter(bz, az, base - base[0]) + base[0]
     acc_z = np.gradient(np.gradient(y, dt), dt)
     load = np.clip(mass * (G + acc_z), 0.2 * tb.load, 3 * tb.load)
-    sink, dp, torque = table(s, load)
+    sink, dp, lateral, torque, _ = table(s, load)
     if wheel.grousers:
         torque = torque * (1 + 0.05 * np.sin(wheel.grousers * phase))
 
@@ -213,6 +221,8 @@ def simulate_run(tb: Testbed, soil: Soil, wheel: Wheel, table: WheelTable, rng: 
         "slip": slip_meas,
         "sinkage": dec(sink),
         "drawbar_pull": dec(dp),
+        "lateral_force": dec(lateral),
+        "slip_angle": np.full(len(pitch_d), table.slip_angle),
     }
 
 
@@ -222,13 +232,20 @@ def simulate(
     """Write ``run_XX.csv`` per run and ``metadata.json`` into ``out`` (atomically). Same seed, same bytes."""
     if runs < 1:
         raise DeepterraError(f"runs {runs}: expected at least 1", parameter="runs")
-    table = WheelTable.build(
-        soil, wheel, load=(0.2 * testbed.load, 3 * testbed.load), slip=(-0.6 if testbed.skid else -0.05, 0.99)
-    )
+    tables = {
+        angle: WheelTable.build(
+            soil,
+            wheel,
+            load=(0.2 * testbed.load, 3 * testbed.load),
+            slip=(-0.6 if testbed.skid else -0.05, 0.99),
+            slip_angle=angle,
+        )
+        for angle in set(testbed.slip_angles)
+    }
     with staged_dir(Path(out)) as stage:
         for i in range(runs):
             rng = np.random.default_rng([seed, i])
-            cols = simulate_run(testbed, soil, wheel, table, rng)
+            cols = simulate_run(testbed, soil, wheel, tables[testbed.slip_angles[i % len(testbed.slip_angles)]], rng)
             data = np.column_stack([cols[c] for c in COLUMNS])
             with open(stage / f"run_{i:02d}.csv", "w") as fh:
                 fh.write(",".join(COLUMNS) + "\n")
@@ -253,7 +270,9 @@ def simulate(
                 "ground_speed": "m/s carriage (encoder)",
                 "slip": "fraction, from the encoders as the rig measures it; skid negative",
                 "sinkage": "m (model truth)",
-                "drawbar_pull": "N (model truth)",
+                "drawbar_pull": "N (model truth), along the wheel's heading",
+                "lateral_force": "N (model truth), across the wheel, positive for a positive slip angle",
+                "slip_angle": "deg, the run's steering angle against the carriage's travel",
             },
         }
         (stage / "metadata.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
