@@ -5,7 +5,8 @@
                                                      # against Keras where '.[bench]' is installed
 .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
                                                      # latency on one core in ONNX Runtime (export.py)
-.venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json] ...
+.venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json]
+                                                     # [--recipes defaults,bn,... --folders terrain-11,...] ...
                                                      # the pretrained backbone's defaults on colour terrain-11,
                                                      # and maps on AI4Mars (pretrained.py)
 .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
@@ -211,8 +212,18 @@ if __name__ == "__main__":
                 else ("dtnet", "lite0")
             )
             epochs = int(sys.argv[sys.argv.index("--epochs") + 1]) if "--epochs" in sys.argv else None
-            import_module("pretrained").run(
-                as_json="--json" in sys.argv, stages=stages, runs=runs, encoders=encoders, epochs=epochs
+            pretrained = import_module("pretrained")
+            listed = {
+                k: sys.argv[sys.argv.index(k) + 1].split(",") for k in ("--recipes", "--folders") if k in sys.argv
+            }
+            pretrained.run(
+                as_json="--json" in sys.argv,
+                stages=stages,
+                runs=runs,
+                encoders=encoders,
+                epochs=epochs,
+                recipes=tuple(listed.get("--recipes", pretrained.DEFAULT_RECIPES)),
+                folders=tuple(listed.get("--folders", pretrained.FOLDERS)),
             )
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")

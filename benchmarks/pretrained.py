@@ -1,16 +1,17 @@
 """The pretrained backbone's defaults, measured:
 
     python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--encoders dtnet,lite0]
-                                          [--epochs N] [--json]
+                                          [--epochs N] [--recipes defaults,bn,...] [--folders terrain-11,...] [--json]
 
 (embed, recipe and latency by default) on colour terrain-11 built from the public data ($DEEPTERRA_DATA or
 ../shared/data), split by source image as the study's headline is.
 
 embed: the frozen Lite0's pooled features at the images' own 128 px against 224 px (the size it was trained at),
 read by logistic regression (two penalties) and the RBF SVM; seconds to embed the set.
-recipe: ``lite0`` fine-tuned with its defaults against one change at a time (batch norms learning their statistics,
-training on whole 128 px images instead of 96 px crops, the backbone at the head's learning rate); accuracy and fit
-seconds per run, on the same splits.
+recipe: ``lite0`` fine-tuned with its defaults against one change at a time (:data:`RECIPES`: batch norms, crops,
+layer-wise rates, augmentation strength, epochs with early stopping, the input size), on colour terrain-11 and on
+deep-pavements' ten classes alone (:data:`FOLDERS`); accuracy and fit seconds per run, on the same splits within a
+folder.
 latency: one 128 px colour frame through ``lite0`` and through ``auto``'s ensemble (with the unknown score), PyTorch
 against ONNX Runtime, one core and one thread.
 openset: the unknown scores on the frozen embedding and on texture, each left-out class of the protocol's runs
@@ -34,25 +35,54 @@ import numpy as np
 
 from deepterra.paths import data_root
 
+#: Fine-tuning recipes against lite0's defaults, one change each: name -> (what it changes, the size the images are
+#: read at (None: the folder's default), lite0's parameters).
 RECIPES = {
-    "defaults": {},
-    "batch norms learning their statistics": {"freeze_bn": False},
-    "trained on whole 128 px images": {"crop_size": None},
-    "backbone at the head's rate": {"backbone_rate": 1.0},
+    "defaults": ("defaults", None, {}),
+    "bn": ("batch norms learning their statistics", None, {"freeze_bn": False}),
+    "whole": ("trained on whole images, no crops", None, {"crop_size": None}),
+    "head-rate": ("backbone at the head's rate", None, {"backbone_rate": 1.0}),
+    "slow-backbone": ("backbone at 0.1x the head's rate (layer-wise)", None, {"backbone_rate": 0.1}),
+    "light-aug": ("lighter augmentation (crops of >= 60 %, jitter 0.05)", None, {"crop_scale": 0.6, "jitter": 0.05}),
+    "long": ("24 epochs, stopping 4 epochs after the inner split's best", None, {"epochs": 24, "patience": 4}),
+    "read-224": ("images read at 224 px (Lite0's training size), 160 px crops", 224, {"crop_size": 160}),
 }
+DEFAULT_RECIPES = ("defaults", "bn", "whole", "head-rate")
+#: The folders the recipes are measured on: terrain-11 in colour, and deep-pavements' ten classes alone (real road
+#: photos, 150 a class, larger than terrain-11's crops), each split as the terrain study splits it.
+FOLDERS = ("terrain-11", "deep-pavements")
+
+
+def _data_root() -> Path:
+    root = data_root()
+    if root is None or not (root / "ai4mars").exists():
+        sys.exit("benchmarks/pretrained.py: needs the public data (set DEEPTERRA_DATA or place it in ../shared/data)")
+    return root
 
 
 def _terrain11(tmp: Path):
     from deepterra.data.images import load_image_folder
     from deepterra.data.terrain11 import build_terrain11
 
-    root = data_root()
-    if root is None or not (root / "ai4mars").exists():
-        sys.exit("benchmarks/pretrained.py: needs the public data (set DEEPTERRA_DATA or place it in ../shared/data)")
+    root = _data_root()
     build_terrain11(
         root / "ai4mars", root / "deep-pavements", tmp / "t11", per_class=100, seed=0, skip_bad=True, color="rgb"
     )
     ds = load_image_folder(tmp / "t11", size=128, color="rgb", skip_bad=True)
+    return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
+
+
+def _folder(name: str, tmp: Path, size: int | None):
+    """(X, y, groups) of one of :data:`FOLDERS`, read at ``size`` px (None: 128)."""
+    from deepterra.data.images import load_image_folder
+
+    if name == "terrain-11":
+        if size is None:
+            return _terrain11(tmp)
+        _terrain11(tmp)
+        ds = load_image_folder(tmp / "t11", size=size, color="rgb", skip_bad=True)
+    else:
+        ds = load_image_folder(_data_root() / "deep-pavements", size=size or 128, color="rgb", skip_bad=True)
     return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
 
 
@@ -97,14 +127,25 @@ def embed_rows(X, y, groups, runs):
     return rows
 
 
-def recipe_rows(X, y, groups, runs):
+def recipe_rows(tmp: Path, runs: int, recipes=DEFAULT_RECIPES, folders=FOLDERS):
+    """lite0 under each recipe on each folder, on the same splits within a folder."""
     from deepterra.models import create
 
-    splits, rows = _splits(y, groups, runs), []
-    for label, params in RECIPES.items():
-        res = _accuracy(lambda i: create("lite0", n_classes=11, random_state=i, **params), X, y, splits, groups)
-        rows.append({"stage": "recipe", "recipe": label, "params": params, **res})
-        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    rows = []
+    for folder in folders:
+        cache = {}
+        for key in recipes:
+            label, size, params = RECIPES[key]
+            if size not in cache:
+                cache[size] = _folder(folder, tmp, size)
+            X, y, groups = cache[size]
+            n_classes = int(y.max()) + 1
+            splits = _splits(y, groups, runs)
+            res = _accuracy(
+                lambda i: create("lite0", n_classes=n_classes, random_state=i, **params), X, y, splits, groups
+            )
+            rows.append({"stage": "recipe", "folder": folder, "recipe": label, "size": size, "params": params, **res})
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     return rows
 
 
@@ -258,17 +299,20 @@ def run(
     runs: int = 3,
     encoders=("dtnet", "lite0"),
     epochs: int | None = None,
+    recipes=DEFAULT_RECIPES,
+    folders=FOLDERS,
 ):
     rows = []
     if "maps" in stages:
         rows += map_rows(encoders, epochs)
-    if {"embed", "recipe", "latency", "openset"} & set(stages):
+    if "recipe" in stages:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows += recipe_rows(Path(tmp), runs, recipes, folders)
+    if {"embed", "latency", "openset"} & set(stages):
         with tempfile.TemporaryDirectory() as tmp:
             X, y, groups = _terrain11(Path(tmp))
         if "embed" in stages:
             rows += embed_rows(X, y, groups, runs)
-        if "recipe" in stages:
-            rows += recipe_rows(X, y, groups, runs)
         if "latency" in stages:
             rows += latency_rows(X, y)
         if "openset" in stages:
@@ -295,7 +339,7 @@ def run(
                 f"ONNX Runtime {r['onnxruntime_ms']:.1f} ms |"
             )
             continue
-        setting = r.get("recipe") or f"{r['size']} px, {r['model']} {r['params']}"
+        setting = f"{r['folder']}: {r['recipe']}" if "recipe" in r else f"{r['size']} px, {r['model']} {r['params']}"
         seconds = f"fit {r['fit_seconds_mean']:.1f}" + (
             f", embed {r['embed_seconds']:.1f}" if "embed_seconds" in r else ""
         )
