@@ -32,8 +32,8 @@ Sources of the formulas (angles from the vertical through the axle, positive for
   ``W = r b ∫ (sigma cos theta + tau_x sin theta) dtheta``,
   ``DP = r b ∫ (tau_x cos theta - sigma sin theta) dtheta``,
   ``F_y = r b ∫ tau_y dtheta + sin beta ∫ R_b (r - h cos theta) dtheta``, ``T = r_s^2 b ∫ tau_x dtheta``.
-* Sinkage: the ``z`` at which ``W(z, s, beta)`` equals the load (vertical force balance), by bisection up to
-  ``Z_MAX`` radii (a braked or sideways-dragged wheel buries itself beyond its axle on the rig).
+* Sinkage: the ``z`` at which ``W(z, s, beta)`` equals the load (vertical force balance), by regula falsi
+  (Illinois) up to ``Z_MAX`` radii (a braked or sideways-dragged wheel buries itself beyond its axle on the rig).
 
 Slip as the rig defines it, on the travel speed ``V``: driving ``s = 1 - V / (omega r)`` (0..1); skid
 ``s = (omega r - V) / V`` (-1..0, -1 locked). Positive ``beta`` and ``F_y`` as the CMU rig reports them (its
@@ -220,15 +220,16 @@ def contact_forces(z, s, soil: Soil, wheel: Wheel, slip_angle=0.0) -> Contact:
     W = r * b * ((sigma * cos + tau_x * sin) * weight).sum(-1)
     DP = r * b * ((tau_x * cos - sigma * sin) * weight).sum(-1)
     T = rs * rs * b * (tau_x * weight).sum(-1)
-    # Side-wall bulldozing on its own nodes: the wall reaches no higher than the axle (|theta| <= 90 deg).
+    # Side-wall bulldozing on its own nodes: the wall reaches no higher than the axle (|theta| <= 90 deg), as
+    # the rig authors' R_b.m has it, front and rear alike.
     phi = np.radians(soil.phi_deg)
     x_c = np.pi / 4 - phi / 2
     d1 = 1 / np.tan(x_c) + np.tan(x_c + phi)
     d2 = 1 / np.tan(x_c) + np.tan(phi) / np.tan(x_c) ** 2
-    top = np.minimum(theta1, np.pi / 2)
-    wall = theta2 + (top - theta2) * t
+    top, bottom = np.minimum(theta1, np.pi / 2), np.maximum(theta2, -np.pi / 2)
+    wall = bottom + (top - bottom) * t
     h = r * np.maximum(np.cos(wall) - cos1, 0.0)
-    bulldoze = (d1 * (soil.c * h + d2 * soil.rho * h * h / 2) * (r - h * np.cos(wall)) * (top - theta2) * wt).sum(-1)
+    bulldoze = (d1 * (soil.c * h + d2 * soil.rho * h * h / 2) * (r - h * np.cos(wall)) * (top - bottom) * wt).sum(-1)
     Fy = r * b * (tau_y * weight).sum(-1) + np.sin(beta) * bulldoze
     return Contact(W, DP, Fy, T)
 
