@@ -62,7 +62,7 @@ class Lite0Classifier(ModernRecipe, TorchNet):
         random_state: int = 0,
         device: str = "cpu",
         precision: str = "fp32",
-        backbone_rate: float = 0.25,
+        backbone_rate: float = 0.1,  # the recipe table on two folders (BENCHMARKS.md, issue 35)
         image_size: int | None = None,
         dropout: float = 0.2,
         weight_decay: float = 0.01,
