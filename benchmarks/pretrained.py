@@ -42,7 +42,7 @@ RECIPES = {
     "bn": ("batch norms learning their statistics", None, {"freeze_bn": False}),
     "whole": ("trained on whole images, no crops", None, {"crop_size": None}),
     "head-rate": ("backbone at the head's rate", None, {"backbone_rate": 1.0}),
-    "slow-backbone": ("backbone at 0.1x the head's rate (layer-wise)", None, {"backbone_rate": 0.1}),
+    "quarter-backbone": ("backbone at 0.25x the head's rate (the default before 0.1x)", None, {"backbone_rate": 0.25}),
     "light-aug": ("lighter augmentation (crops of >= 60 %, jitter 0.05)", None, {"crop_scale": 0.6, "jitter": 0.05}),
     "long": ("24 epochs, stopping 4 epochs after the inner split's best", None, {"epochs": 24, "patience": 4}),
     "read-224": ("images read at 224 px (Lite0's training size), 160 px crops", 224, {"crop_size": 160}),
