@@ -170,7 +170,11 @@ def test_lite0_fits_predicts_and_exports(textures, tmp_path, capsys, monkeypatch
     )
     assert code == 0, err
     meta = json.loads((model / "model.json").read_text())
-    assert meta["model"] == "lite0" and meta["params"]["backbone_rate"] == 0.25 and meta["params"]["freeze_bn"]
+    from deepterra.models.pretrained import Lite0Classifier
+
+    recipe = Lite0Classifier()  # the model file records the recipe it was fitted with
+    assert meta["model"] == "lite0" and meta["params"]["backbone_rate"] == recipe.backbone_rate
+    assert meta["params"]["freeze_bn"] is recipe.freeze_bn is True
     code, stdout, err = run_cli(
         ["terrain", "predict", "--model", model, textures / "grass", "--json"], capsys, monkeypatch
     )
