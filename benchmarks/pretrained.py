@@ -60,30 +60,28 @@ def _data_root() -> Path:
     return root
 
 
-def _terrain11(tmp: Path):
-    from deepterra.data.images import load_image_folder
+def _terrain11(tmp: Path, size: int = 128):
     from deepterra.data.terrain11 import build_terrain11
 
     root = _data_root()
     build_terrain11(
         root / "ai4mars", root / "deep-pavements", tmp / "t11", per_class=100, seed=0, skip_bad=True, color="rgb"
     )
-    ds = load_image_folder(tmp / "t11", size=128, color="rgb", skip_bad=True)
+    return _read(tmp / "t11", size)
+
+
+def _read(folder: Path, size: int):
+    from deepterra.data.images import load_image_folder
+
+    ds = load_image_folder(folder, size=size, color="rgb", skip_bad=True)
     return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
 
 
 def _folder(name: str, tmp: Path, size: int | None):
     """(X, y, groups) of one of :data:`FOLDERS`, read at ``size`` px (None: 128)."""
-    from deepterra.data.images import load_image_folder
-
     if name == "terrain-11":
-        if size is None:
-            return _terrain11(tmp)
-        _terrain11(tmp)
-        ds = load_image_folder(tmp / "t11", size=size, color="rgb", skip_bad=True)
-    else:
-        ds = load_image_folder(_data_root() / "deep-pavements", size=size or 128, color="rgb", skip_bad=True)
-    return ds.images.astype(np.float32), np.asarray(ds.labels), np.asarray(ds.groups)
+        return _terrain11(tmp, size or 128)
+    return _read(_data_root() / "deep-pavements", size or 128)
 
 
 def _splits(y, groups, runs):

@@ -2,9 +2,10 @@
 
 Every trial of the CMU rig (both wheels, slip angles 0-90 deg, braked and driven slip) gives
 (slip, slip angle, measured load) -> predicted drawbar pull, lateral force and sinkage. Fitted per wheel:
-k_phi, n and its driving and skid slip-sinkage coefficients n1, n2, c, phi, K, the maximum-stress-angle
-coefficients a0, a1, the rear contact angle (rebound) and the bulldozed soil's unit weight rho (k_c is held
-at 0: one wheel width cannot separate k_c / b from k_phi). Residuals are scaled by each quantity's spread
+k_phi, n and its driving, skid and slip-angle sinkage coefficients n1, n2, n3, c, phi, K, the maximum-stress-angle
+coefficients a0, a1 (driving) and a2 (skid), the rear contact angle (rebound), the fade of the contact's fore-aft
+asymmetry under a slip angle and the bulldozed soil's unit weight rho (k_c is held at 0: one wheel width cannot
+separate k_c / b from k_phi). Residuals are scaled by each quantity's spread
 and minimised by trust-region least squares from a few starts.
 
 Held out by condition: the (slip, slip angle) cells are dealt into folds; each fold's trials are predicted
@@ -53,9 +54,9 @@ LOG = {"k_phi", "K", "rho"}  # fitted on a log scale
 STARTS = (  # from dry sand; the second sinks a braked wheel and keeps the contact's asymmetry under a slip angle
     {"rebound": 0.3},
     {"k_phi": 5e6, "n": 1.4, "n2": 0.6, "a0": 0.2, "a2": 0.4, "rebound": 0.5, "fade": 0.3},
-)  # from dry sand; the second start sinks a braked wheel
+)
 WHEEL_OF = {"smooth": "k10-mini", "grouser": "k10-mini-grouser"}
-TARGETS = {"drawbar_pull": "N", "lateral_force": "N", "sinkage": "m"}
+TARGETS = ("drawbar_pull", "lateral_force", "sinkage")  # N, N, m
 MODELS = ("3-D", "longitudinal", "rig authors' soil")
 
 
