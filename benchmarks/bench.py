@@ -6,7 +6,8 @@
 .venv/bin/python benchmarks/bench.py onnx [parity|latency] [--json]  # exported models on real data: parity,
                                                      # latency on one core in ONNX Runtime (export.py)
 .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json]
-                                                     # [--recipes defaults,bn,... --folders terrain-11,...] ...
+                                                     # [--recipes defaults,bn,... --folders terrain-11,...]
+                                                     # [--encoders dtnet,lite0 --losses focal,...] ...
                                                      # the pretrained backbone's defaults on colour terrain-11,
                                                      # and maps on AI4Mars (pretrained.py)
 .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
@@ -214,7 +215,9 @@ if __name__ == "__main__":
             epochs = int(sys.argv[sys.argv.index("--epochs") + 1]) if "--epochs" in sys.argv else None
             pretrained = import_module("pretrained")
             listed = {
-                k: sys.argv[sys.argv.index(k) + 1].split(",") for k in ("--recipes", "--folders") if k in sys.argv
+                k: sys.argv[sys.argv.index(k) + 1].split(",")
+                for k in ("--recipes", "--folders", "--losses")
+                if k in sys.argv
             }
             pretrained.run(
                 as_json="--json" in sys.argv,
@@ -224,6 +227,7 @@ if __name__ == "__main__":
                 epochs=epochs,
                 recipes=tuple(listed.get("--recipes", pretrained.DEFAULT_RECIPES)),
                 folders=tuple(listed.get("--folders", pretrained.FOLDERS)),
+                losses=tuple(listed.get("--losses", ("cross-entropy",))),
             )
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")

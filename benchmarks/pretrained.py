@@ -1,7 +1,8 @@
 """The pretrained backbone's defaults, measured:
 
     python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--encoders dtnet,lite0]
-                                          [--epochs N] [--recipes defaults,bn,...] [--folders terrain-11,...] [--json]
+                                          [--losses cross-entropy,focal,lovasz] [--epochs N]
+                                          [--recipes defaults,bn,...] [--folders terrain-11,...] [--json]
 
 (embed, recipe and latency by default) on colour terrain-11 built from the public data ($DEEPTERRA_DATA or
 ../shared/data), split by source image as the study's headline is.
@@ -17,8 +18,8 @@ against ONNX Runtime, one core and one thread.
 openset: the unknown scores on the frozen embedding and on texture, each left-out class of the protocol's runs
 (its --open-set): logistic regression's 1 - max probability, the Mahalanobis distance to the nearest class, and the
 cosine distance to the k-th nearest training image for several k.
-maps: ``terrain fit --model dtseg --encoder E [--epochs N]`` on the AI4Mars ``train`` rows for each encoder (wall
-time), then
+maps: ``terrain fit --model dtseg --encoder E [--epochs N]`` on the AI4Mars ``train`` rows for each encoder and
+each of dtseg's losses (wall time), then
 ``terrain map`` of the ``val`` frames against their masks: all of them, and the leak-free ones (those whose
 camera-clock hour has no ``train`` frame).
 """
@@ -247,11 +248,11 @@ def latency_rows(X, y):
     return rows
 
 
-def map_rows(encoders, epochs=None):
+def map_rows(encoders, epochs=None, losses=("cross-entropy",)):
     import pandas as pd
 
     from deepterra.data.ai4mars import load_ai4mars
-    from deepterra.studies.terrain_map import fit, map_frames
+    from deepterra.studies.terrain_map import TerrainMapStudy, map_frames
 
     root, rows = data_root() / "ai4mars", []
     train_hours = set(load_ai4mars(root, "train").groups)
@@ -259,17 +260,17 @@ def map_rows(encoders, epochs=None):
     manifest = pd.read_csv(root / "manifest.csv").set_index("id")
     leak_free = [i for i, g in zip(val.ids, val.groups) if g not in train_hours]
     with tempfile.TemporaryDirectory() as tmp:
-        for encoder in encoders:
-            model = Path(tmp) / encoder
+        for encoder, loss in ((e, k) for e in encoders for k in losses):
+            model = Path(tmp) / f"{encoder}-{loss}"
             t0 = time.perf_counter()
-            fit(root, model, encoder=encoder, epochs=epochs, show_progress=False)
+            TerrainMapStudy(encoder=encoder, loss=loss).fit(root, model, epochs=epochs, show_progress=False)
             fit_seconds = time.perf_counter() - t0
             for frames, ids in (("all val", val.ids), ("leak-free val", leak_free)):
                 t0 = time.perf_counter()
                 m = map_frames(
                     model,
                     [root / manifest.loc[i, "image"] for i in ids],
-                    Path(tmp) / f"maps-{encoder}",
+                    Path(tmp) / f"maps-{encoder}-{loss}",
                     masks=root / "masks",
                     show_progress=False,
                 )
@@ -277,6 +278,7 @@ def map_rows(encoders, epochs=None):
                     {
                         "stage": "maps",
                         "encoder": encoder,
+                        "loss": loss,
                         "epochs": epochs,
                         "frames": frames,
                         "n_frames": m["n_frames"],
@@ -297,12 +299,13 @@ def run(
     runs: int = 3,
     encoders=("dtnet", "lite0"),
     epochs: int | None = None,
+    losses=("cross-entropy",),
     recipes=DEFAULT_RECIPES,
     folders=FOLDERS,
 ):
     rows = []
     if "maps" in stages:
-        rows += map_rows(encoders, epochs)
+        rows += map_rows(encoders, epochs, losses)
     if "recipe" in stages:
         with tempfile.TemporaryDirectory() as tmp:
             rows += recipe_rows(Path(tmp), runs, recipes, folders)
@@ -326,7 +329,7 @@ def run(
         if r["stage"] == "maps":
             iou = ", ".join(f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in r["iou"].items())
             print(
-                f"| maps | dtseg on {r['encoder']}, {r['frames']} ({r['n_frames']} frames) | pixels "
+                f"| maps | dtseg on {r['encoder']}, {r['loss']}, {r['frames']} ({r['n_frames']} frames) | pixels "
                 f"{100 * r['pixel_accuracy']:.1f}, mIoU {r['miou']:.3f} ({iou}) | fit {r['fit_seconds']:.0f}, "
                 f"map {r['map_seconds']:.1f} |"
             )

@@ -13,6 +13,7 @@ from conftest import _shared
 from deepterra.data.ai4mars import load_ai4mars
 from deepterra.models import create
 from deepterra.models.layers import multiply_adds
+from deepterra.models.segmentation import LOSSES, focal_loss, lovasz_softmax
 from deepterra.studies.terrain_map import confusion, map_metrics
 
 SIDE = 64
@@ -134,6 +135,34 @@ def test_map_metrics_ignore_unlabelled_pixels():
     m = map_metrics(confusion(truth, pred, 4), ["a", "b", "c", "d"])
     assert m["pixel_accuracy"] == pytest.approx(2 / 3) and m["labelled_pixels"] == 3
     assert m["iou"] == {"a": 0.5, "b": 0.5, "c": None, "d": None} and m["miou"] == pytest.approx(0.5)
+
+
+def test_the_rare_class_losses_reduce_to_what_they_stand_for():
+    """Focal at gamma 0 is the weighted cross-entropy; the Lovász-softmax at a sure (one-hot) answer is the mean
+    over present classes of 1 - IoU, as the measured maps count it; unlabelled pixels count in neither."""
+    torch = pytest.importorskip("torch")
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 4, 6, 7, generator=gen)
+    target = torch.randint(0, 3, (2, 6, 7), generator=gen)
+    target[0, :2] = 255
+    weight = torch.tensor([1.0, 2.0, 0.5, 3.0])
+    ce = torch.nn.functional.cross_entropy(logits, target, weight=weight, ignore_index=255)
+    assert float(focal_loss(logits, target, weight, 255, gamma=0.0)) == pytest.approx(float(ce), rel=1e-5)
+    assert float(focal_loss(logits, target, weight, 255)) < float(ce)  # easy pixels count less
+    pred = torch.randint(0, 4, (2, 6, 7), generator=gen)
+    sure = torch.nn.functional.one_hot(pred, 4).permute(0, 3, 1, 2).float() * 50
+    m = map_metrics(confusion(target.numpy().astype(np.uint8), pred.numpy(), 4), ["a", "b", "c", "d"])
+    present = [1 - m["iou"][c] for c in "abc"]  # d is never the truth: Lovász leaves it out, as IoU over truth does
+    assert float(lovasz_softmax(sure, target, 255)) == pytest.approx(np.mean(present), abs=1e-5)
+
+
+@pytest.mark.parametrize("loss", LOSSES[1:])
+def test_dtseg_fits_with_each_loss_and_refuses_an_unknown_one(loss):
+    X, y = map(np.stack, zip(*(_frame(k) for k in range(8))))
+    est = create("dtseg", epochs=1, crop_size=32, loss=loss).fit(X / 255.0, y, groups=np.arange(8) % 4)
+    assert np.isfinite(est.history_["val_loss"]).all() and est.predict(X[:1] / 255.0).shape == (1, SIDE, SIDE)
+    with pytest.raises(Exception, match="loss 'dice'; expected one of cross-entropy"):
+        create("dtseg", loss="dice").fit(X, y)
 
 
 def test_dtseg_is_small_and_maps_any_frame_size():

@@ -18,6 +18,41 @@ from .training import ModernRecipe, TorchNet, as_given
 
 #: The encoders dtseg builds on: dtnet's, learned from scratch, or the ImageNet-pretrained EfficientNet-Lite0's.
 ENCODERS = ("dtnet", "lite0")
+#: dtseg's losses over the labelled pixels, each with the same class weights: cross-entropy; focal (Lin et al.,
+#: ICCV 2017: each pixel's term scaled by (1 - p)^gamma, so the many easy pixels count less); and lovasz, the
+#: cross-entropy plus Berman et al.'s Lovász-softmax (CVPR 2018), a surrogate of the mean IoU itself.
+LOSSES = ("cross-entropy", "focal", "lovasz")
+FOCAL_GAMMA = 2.0
+
+
+def focal_loss(logits, target, weight, ignore: int, gamma: float = FOCAL_GAMMA):
+    """The class-weighted focal loss over the pixels whose target is not ``ignore``, normalised as weighted
+    cross-entropy is (by the labelled pixels' summed weight), so gamma = 0 gives cross-entropy."""
+    keep = target != ignore
+    t = torch.where(keep, target, torch.zeros_like(target))
+    logp = nn.functional.log_softmax(logits, 1).gather(1, t.unsqueeze(1)).squeeze(1)
+    w = weight[t] * keep
+    return -(w * (1 - logp.exp()).pow(gamma) * logp).sum() / w.sum().clamp(min=1e-12)
+
+
+def lovasz_softmax(logits, target, ignore: int):
+    """Berman, Rannen Triki & Blaschko (CVPR 2018), eq. 9 over the batch's labelled pixels: for each class present,
+    the pixels' errors |1[c] - p_c| sorted from the largest, dotted with the steps of the Jaccard loss along that
+    order (the Lovász extension's gradient); the mean over the classes present."""
+    k = logits.shape[1]
+    keep = (target != ignore).reshape(-1)
+    p = logits.softmax(1).permute(0, 2, 3, 1).reshape(-1, k)[keep]
+    t = target.reshape(-1)[keep]
+    terms = []
+    for c in range(k):
+        fg = (t == c).float()
+        if not fg.any():
+            continue
+        errors, order = (fg - p[:, c]).abs().sort(descending=True)
+        fg = fg[order]
+        jaccard = 1 - (fg.sum() - fg.cumsum(0)) / (fg.sum() + (1 - fg).cumsum(0))
+        terms.append(errors @ torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]]))
+    return torch.stack(terms).mean() if terms else logits.sum() * 0.0
 
 
 def _pointwise(cin: int, cout: int, act: bool = True) -> nn.Sequential:
@@ -95,8 +130,8 @@ class _DTSeg(nn.Module):
 @register("dtseg")
 class DTSegModel(ModernRecipe, TorchNet):
     """Terrain maps from whole frames. Trained on random ``crop_size`` crops (frames keep their scale) with flips
-    and brightness/contrast jitter; cross-entropy over the labelled pixels, each class weighted by the inverse square
-    root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
+    and brightness/contrast jitter; ``loss`` (one of :data:`LOSSES`) over the labelled pixels, each class weighted by
+    the inverse square root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
     validation split (by group) picks the best epoch and fits the softmax temperature.
 
     ``encoder="dtnet"`` learns dtnet's encoder from scratch; ``"lite0"`` starts from EfficientNet-Lite0's ImageNet
@@ -132,6 +167,7 @@ class DTSegModel(ModernRecipe, TorchNet):
         encoder: str = "dtnet",
         backbone_rate: float = 0.25,
         unlabelled: int = 255,
+        loss: str = "cross-entropy",
     ):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
         self.random_state, self.device, self.precision = random_state, device, precision
@@ -140,10 +176,13 @@ class DTSegModel(ModernRecipe, TorchNet):
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
         self.encoder, self.backbone_rate = encoder, backbone_rate
         self.unlabelled = unlabelled  # the mask value of pixels nobody labelled: no loss, no score
+        self.loss = loss
 
     def fit(self, X, y, eval_set=None, groups=None):
         if self.encoder not in ENCODERS:
             raise DeepterraError(f"dtseg: encoder {self.encoder!r}; expected one of {', '.join(ENCODERS)}")
+        if self.loss not in LOSSES:
+            raise DeepterraError(f"dtseg: loss {self.loss!r}; expected one of {', '.join(LOSSES)}")
         y = np.asarray(y)
         counts = np.bincount(y[y != self.unlabelled].ravel(), minlength=self.n_classes)[: self.n_classes].astype(float)
         share = counts / max(counts.sum(), 1)
@@ -198,9 +237,13 @@ class DTSegModel(ModernRecipe, TorchNet):
         return {("net.encoder." + k[4:] if k.startswith(moved) else k): v for k, v in tensors.items()}
 
     def _loss(self):
-        return nn.CrossEntropyLoss(
-            weight=torch.from_numpy(self.class_weight_).to(self.device), ignore_index=self.unlabelled
-        )
+        weight = torch.from_numpy(self.class_weight_).to(self.device)
+        cross_entropy = nn.CrossEntropyLoss(weight=weight, ignore_index=self.unlabelled)
+        if self.loss == "focal":
+            return lambda out, y: focal_loss(out, y, weight, self.unlabelled)
+        if self.loss == "lovasz":
+            return lambda out, y: cross_entropy(out, y) + lovasz_softmax(out, y, self.unlabelled)
+        return cross_entropy
 
     def _score(self, out, y):
         """Sum over the batch of each frame's pixel accuracy (labelled pixels only; a frame with none counts 0)."""

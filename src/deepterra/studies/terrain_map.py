@@ -62,8 +62,11 @@ class TerrainMapStudy(Study):
         "frames as read by deepterra.data.ai4mars.read_frame(path, meta['color']): any size of 16 px a side or more"
     )
 
-    def __init__(self, color: str = "gray", batch_size: int | None = None, encoder: str | None = None):
+    def __init__(
+        self, color: str = "gray", batch_size: int | None = None, encoder: str | None = None, loss: str | None = None
+    ):
         self.color, self.batch_size, self.encoder = color, batch_size, encoder  # None: default_encoder() at fit
+        self.loss = loss  # None: dtseg's own
 
     def fit(self, data, out, model: str = MODEL, input: str = "frames", options: RunOptions | None = None, **settings):
         """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
@@ -73,7 +76,7 @@ class TerrainMapStudy(Study):
         check_fit_options(opts.precision, opts.device, opts.calibration)
         frames = load_ai4mars(Path(data), split="train", color=self.color)
         encoder = self.encoder or default_encoder()
-        given = {"epochs": opts.epochs or ENCODER_EPOCHS.get(encoder), "batch_size": self.batch_size}
+        given = {"epochs": opts.epochs or ENCODER_EPOCHS.get(encoder), "batch_size": self.batch_size, "loss": self.loss}
         est = create(
             MODEL,
             n_classes=len(CLASSES),
@@ -94,6 +97,7 @@ class TerrainMapStudy(Study):
             "color": self.color,
             "unlabelled": UNLABELLED,
             "encoder": encoder,
+            "loss": est.loss,
             "trained_on": {
                 "source": frames.source,
                 "split": frames.split,
