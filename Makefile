@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,ros]'
+	$(BIN)/pip install --quiet -e '.[test,ros,backbones]'
 	touch $(STAMP)
 
 install: $(STAMP)

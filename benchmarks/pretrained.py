@@ -10,9 +10,10 @@
 embed: the frozen Lite0's pooled features at the images' own 128 px against 224 px (the size it was trained at),
 read by logistic regression (two penalties) and the RBF SVM; seconds to embed the set.
 recipe: ``lite0`` fine-tuned with its defaults against one change at a time (:data:`RECIPES`: batch norms, crops,
-layer-wise rates, augmentation strength, epochs with early stopping, the input size), on colour terrain-11 and on
-deep-pavements' ten classes alone (:data:`FOLDERS`); accuracy and fit seconds per run, on the same splits within a
-folder.
+layer-wise rates, augmentation strength, epochs with early stopping, the input size, weight averaging, the larger
+Lites), on colour terrain-11 and on deep-pavements' ten classes alone (:data:`FOLDERS`); accuracy and fit seconds
+per run, on the same splits within a folder, and each fit's accuracy again with flip test-time augmentation (the
+same weights answering for the mean of each image and its mirror image).
 latency: one 128 px colour frame through ``lite0`` and through ``auto``'s ensemble (with the unknown score), PyTorch
 against ONNX Runtime, one core and one thread.
 openset: the unknown scores on the frozen embedding and on texture, each left-out class of the protocol's runs
@@ -47,6 +48,13 @@ RECIPES = {
     "light-aug": ("lighter augmentation (crops of >= 60 %, jitter 0.05)", None, {"crop_scale": 0.6, "jitter": 0.05}),
     "long": ("24 epochs, stopping 4 epochs after the inner split's best", None, {"epochs": 24, "patience": 4}),
     "read-224": ("images read at 224 px (Lite0's training size), 160 px crops", 224, {"crop_size": 160}),
+    "average": (
+        "weights averaged over the last 4 epochs (where the inner split's loss agrees)",
+        None,
+        {"average_epochs": 4},
+    ),
+    "lite1": ("EfficientNet-Lite1's ImageNet weights", None, {"backbone": "lite1"}),
+    "lite2": ("EfficientNet-Lite2's ImageNet weights", None, {"backbone": "lite2"}),
 }
 DEFAULT_RECIPES = ("defaults", "bn", "whole", "head-rate")
 #: The folders the recipes are measured on: terrain-11 in colour, and deep-pavements' ten classes alone (real road
@@ -91,15 +99,20 @@ def _splits(y, groups, runs):
     return Protocol(runs=runs, split="grouped").splits(y, groups)
 
 
-def _accuracy(make, X, y, splits, groups=None):
-    accs, fits = [], []
+def _accuracy(make, X, y, splits, groups=None, flipped=False):
+    accs, fits, flips = [], [], []
     for i, (tr, te) in enumerate(splits):
         est = make(i)
         t0 = time.perf_counter()
         est.fit(X[tr], y[tr], groups=None if groups is None else groups[tr])
         fits.append(time.perf_counter() - t0)
         accs.append(float((est.predict(X[te]) == y[te]).mean()))
+        if flipped:  # the same weights, answering as lite0's flip_test does
+            est.net_.flip_test = True
+            flips.append(float((est.predict(X[te]) == y[te]).mean()))
+    extra = {"flip_accuracy_mean": float(np.mean(flips)), "flip_accuracies": flips} if flipped else {}
     return {
+        **extra,
         "accuracy_mean": float(np.mean(accs)),
         "accuracy_std": float(np.std(accs)),
         "accuracies": accs,
@@ -141,7 +154,12 @@ def recipe_rows(tmp: Path, runs: int, recipes=DEFAULT_RECIPES, folders=FOLDERS):
             n_classes = int(y.max()) + 1
             splits = _splits(y, groups, runs)
             res = _accuracy(
-                lambda i: create("lite0", n_classes=n_classes, random_state=i, **params), X, y, splits, groups
+                lambda i: create("lite0", n_classes=n_classes, random_state=i, **params),
+                X,
+                y,
+                splits,
+                groups,
+                flipped=True,
             )
             rows.append({"stage": "recipe", "folder": folder, "recipe": label, "size": size, "params": params, **res})
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
@@ -341,6 +359,8 @@ def run(
             )
             continue
         setting = f"{r['folder']}: {r['recipe']}" if "recipe" in r else f"{r['size']} px, {r['model']} {r['params']}"
+        if "flip_accuracy_mean" in r:
+            setting += f" (flip test-time augmentation: {100 * r['flip_accuracy_mean']:.1f})"
         seconds = f"fit {r['fit_seconds_mean']:.1f}" + (
             f", embed {r['embed_seconds']:.1f}" if "embed_seconds" in r else ""
         )

@@ -43,6 +43,7 @@ CASES = [
     ("logreg", (16,), 3, {}),
     ("lite0", (32, 32), 3, {"crop_size": None}),
     ("lite0", (32, 32, 3), 3, {"image_size": 48}),
+    ("lite0", (32, 32, 3), 3, {"crop_size": None, "flip_test": True}),
 ]
 REGRESSORS = [("svm", (4,)), ("mlp30", (32, 4)), ("gbm", (32, 4)), ("cnn1d", (32, 4)), ("logreg", (16,))]
 

@@ -34,8 +34,11 @@ def _centre_square(img, size=224):
     return resize(crop, (size, size), anti_aliasing=True).astype(np.float32)
 
 
-def test_the_weights_are_imagenets():
-    net = backbone.pretrained("lite0")
+@pytest.mark.parametrize("name", list(backbone.BACKBONES))
+def test_the_weights_are_imagenets(name):
+    if not backbone.weights_installed(name):  # lite1 and lite2: the optional extra deepterra[backbones]
+        pytest.skip(f"{backbone.BACKBONES[name].package} is not installed")
+    net = backbone.pretrained(name)
     x = torch.from_numpy(np.stack([_centre_square(skdata.chelsea()), _centre_square(skdata.coffee())]))
     with torch.no_grad():
         top5 = net(backbone.as_rgb_batch(x)).topk(5).indices.tolist()
@@ -189,6 +192,35 @@ def test_lite0_fits_predicts_and_exports(textures, tmp_path, capsys, monkeypatch
     assert code == 0, err
     for a, b in zip(rows, json.loads(stdout_onnx)):
         assert a["class"] == b["class"] and abs(a["probability"] - b["probability"]) < 1e-4
+
+
+def test_flip_test_answers_an_image_and_its_mirror_alike():  # and so does its graph: tests/test_export.py
+    rng = np.random.default_rng(0)
+    X = rng.random((24, 32, 32, 3)).astype(np.float32)
+    y = (X[:, :, :16].mean(axis=(1, 2, 3)) > X[:, :, 16:].mean(axis=(1, 2, 3))).astype(int)  # brighter on the left
+    plain = create("lite0", n_classes=2, epochs=1, crop_size=None).fit(X, y)
+    flipped = create("lite0", n_classes=2, epochs=1, crop_size=None, flip_test=True).fit(X, y)
+    mirror = X[:, :, ::-1].copy()
+    assert np.abs(plain.predict_proba(X) - plain.predict_proba(mirror)).max() > 1e-3  # no symmetry of its own
+    np.testing.assert_allclose(flipped.predict_proba(X), flipped.predict_proba(mirror), atol=1e-5)
+
+
+def test_weight_averaging_keeps_the_mean_of_the_last_epochs_where_the_inner_split_agrees():
+    from deepterra.models.training import _running_mean
+
+    states = [{"w": torch.tensor([float(i), 2.0 * i]), "n": torch.tensor(i)} for i in range(1, 4)]
+    mean = None
+    for n, state in enumerate(states):
+        mean = _running_mean(mean, state, n)
+    torch.testing.assert_close(mean["w"], torch.tensor([2.0, 4.0]))
+    assert int(mean["n"]) == 3  # a batch count is not averaged
+    rng = np.random.default_rng(1)
+    X = rng.random((30, 32, 32, 3)).astype(np.float32)
+    y = np.arange(30) % 2
+    X[y == 1] *= 0.5
+    est = create("lite0", n_classes=2, epochs=3, crop_size=None, average_epochs=2).fit(X, y)
+    h = est.history_
+    assert h["averaged"] == (h["averaged_val_loss"] <= min(h["val_loss"]))
 
 
 def test_a_saved_lite0_loads_without_the_package(textures, tmp_path, capsys, monkeypatch):  # noqa: F811

@@ -96,6 +96,10 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     #: calibration (:mod:`.calibration`) is fitted on it.
     validation_fraction = 0.0
     holds_out_validation = True
+    #: The last epochs whose weights are averaged (stochastic weight averaging along the schedule's tail, Izmailov et
+    #: al., UAI 2018); 0: none. The average replaces the best epoch where the inner split's loss is no worse.
+    #: Batch-norm statistics are averaged too, which is exact only where they are frozen (lite0's).
+    average_epochs = 0
     #: Whether the net fits a softmax temperature of its own on that split (a segmentation net's, per pixel) instead.
     own_temperature = False
     patience: int | None = None
@@ -159,6 +163,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             history[f"test_{metric}"] = []
             Xe, ye = self._prepare(eval_set[0]), np.asarray(eval_set[1])
         best, best_state, since_best = np.inf, None, 0
+        averaged, n_averaged = None, 0
         for epoch in range(self.epochs):
             self.net_.train()
             order = torch.randperm(len(Xt), generator=gen)
@@ -196,10 +201,20 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
                 history[f"test_{metric}"].append(
                     float(np.abs(out[:, 0] - ye).mean() if regress else (out.argmax(1) == ye).mean())
                 )
+            if self.average_epochs and epoch >= self.epochs - self.average_epochs:
+                averaged, n_averaged = _running_mean(averaged, self.net_.state_dict(), n_averaged), n_averaged + 1
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
             if self.patience is not None and since_best > self.patience:
                 break
+        if n_averaged > 1:
+            self.net_.load_state_dict(averaged)
+            if len(val):
+                with torch.no_grad():
+                    history["averaged_val_loss"] = float(loss_fn(self._logits(Xv, warm=True), yv.to(self.device)))
+            if not len(val) or history["averaged_val_loss"] <= best:
+                best_state = averaged
+            history["averaged"] = best_state is averaged
         if best_state is not None:
             self.net_.load_state_dict(best_state)
             if self.own_temperature:
@@ -352,6 +367,16 @@ class ModernRecipe:
         return torch.optim.lr_scheduler.OneCycleLR(
             opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
         )
+
+
+def _running_mean(mean: dict | None, state: dict, n: int) -> dict:
+    """The mean of n + 1 state dicts from the mean of the first n; integer buffers (batch counts) take the last."""
+    if mean is None:
+        return {k: v.detach().clone() for k, v in state.items()}
+    return {
+        k: (m + (v.detach() - m) / (n + 1)) if m.is_floating_point() else v.detach().clone()
+        for (k, m), v in zip(mean.items(), state.values())
+    }
 
 
 def as_given(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
