@@ -7,7 +7,7 @@
                                                      # latency on one core in ONNX Runtime (export.py)
 .venv/bin/python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--json]
                                                      # [--recipes defaults,bn,... --folders terrain-11,...]
-                                                     # [--encoders dtnet,lite0 --losses focal,...] ...
+                                                     # [--encoders dtnet,lite0 --variants focal,...] ...
                                                      # the pretrained backbone's defaults on colour terrain-11,
                                                      # and maps on AI4Mars (pretrained.py)
 .venv/bin/python benchmarks/bench.py proprio [--runs N] [--json]  # terrain from proprioception on unseen
@@ -216,7 +216,7 @@ if __name__ == "__main__":
             pretrained = import_module("pretrained")
             listed = {
                 k: sys.argv[sys.argv.index(k) + 1].split(",")
-                for k in ("--recipes", "--folders", "--losses")
+                for k in ("--recipes", "--folders", "--variants")
                 if k in sys.argv
             }
             pretrained.run(
@@ -227,7 +227,7 @@ if __name__ == "__main__":
                 epochs=epochs,
                 recipes=tuple(listed.get("--recipes", pretrained.DEFAULT_RECIPES)),
                 folders=tuple(listed.get("--folders", pretrained.FOLDERS)),
-                losses=tuple(listed.get("--losses", ("cross-entropy",))),
+                variants=tuple(listed.get("--variants", ("cross-entropy",))),
             )
         else:
             stages = tuple(a for a in sys.argv[2:] if a in ("parity", "latency")) or ("parity", "latency")

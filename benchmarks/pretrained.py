@@ -1,7 +1,7 @@
 """The pretrained backbone's defaults, measured:
 
     python benchmarks/bench.py pretrained [embed|recipe|latency|openset|maps] [--runs N] [--encoders dtnet,lite0]
-                                          [--losses cross-entropy,focal,lovasz] [--epochs N]
+                                          [--variants cross-entropy,focal,...] [--epochs N]
                                           [--recipes defaults,bn,...] [--folders terrain-11,...] [--json]
 
 (embed, recipe and latency by default) on colour terrain-11 built from the public data ($DEEPTERRA_DATA or
@@ -20,7 +20,7 @@ openset: the unknown scores on the frozen embedding and on texture, each left-ou
 (its --open-set): logistic regression's 1 - max probability, the Mahalanobis distance to the nearest class, and the
 cosine distance to the k-th nearest training image for several k.
 maps: ``terrain fit --model dtseg --encoder E [--epochs N]`` on the AI4Mars ``train`` rows for each encoder and
-each of dtseg's losses (wall time), then
+each of :data:`MAP_VARIANTS` asked (dtseg's losses and crops for the rare class; wall time), then
 ``terrain map`` of the ``val`` frames against their masks: all of them, and the leak-free ones (those whose
 camera-clock hour has no ``train`` frame).
 """
@@ -55,6 +55,13 @@ RECIPES = {
     ),
     "lite1": ("EfficientNet-Lite1's ImageNet weights", None, {"backbone": "lite1"}),
     "lite2": ("EfficientNet-Lite2's ImageNet weights", None, {"backbone": "lite2"}),
+}
+#: dtseg against its rare class (AI4Mars' big rocks): name -> dtseg's parameters.
+MAP_VARIANTS = {
+    "cross-entropy": {},
+    "focal": {"loss": "focal"},
+    "lovasz": {"loss": "lovasz"},
+    "rare-crops": {"rare_crops": 0.5},
 }
 DEFAULT_RECIPES = ("defaults", "bn", "whole", "head-rate")
 #: The folders the recipes are measured on: terrain-11 in colour, and deep-pavements' ten classes alone (real road
@@ -266,7 +273,7 @@ def latency_rows(X, y):
     return rows
 
 
-def map_rows(encoders, epochs=None, losses=("cross-entropy",)):
+def map_rows(encoders, epochs=None, variants=("cross-entropy",)):
     import pandas as pd
 
     from deepterra.data.ai4mars import load_ai4mars
@@ -278,17 +285,18 @@ def map_rows(encoders, epochs=None, losses=("cross-entropy",)):
     manifest = pd.read_csv(root / "manifest.csv").set_index("id")
     leak_free = [i for i, g in zip(val.ids, val.groups) if g not in train_hours]
     with tempfile.TemporaryDirectory() as tmp:
-        for encoder, loss in ((e, k) for e in encoders for k in losses):
-            model = Path(tmp) / f"{encoder}-{loss}"
+        for encoder, variant in ((e, v) for e in encoders for v in variants):
+            model = Path(tmp) / f"{encoder}-{variant}"
             t0 = time.perf_counter()
-            TerrainMapStudy(encoder=encoder, loss=loss).fit(root, model, epochs=epochs, show_progress=False)
+            study = TerrainMapStudy(encoder=encoder, params=MAP_VARIANTS[variant])
+            study.fit(root, model, epochs=epochs, show_progress=False)
             fit_seconds = time.perf_counter() - t0
             for frames, ids in (("all val", val.ids), ("leak-free val", leak_free)):
                 t0 = time.perf_counter()
                 m = map_frames(
                     model,
                     [root / manifest.loc[i, "image"] for i in ids],
-                    Path(tmp) / f"maps-{encoder}-{loss}",
+                    Path(tmp) / f"maps-{encoder}-{variant}",
                     masks=root / "masks",
                     show_progress=False,
                 )
@@ -296,7 +304,7 @@ def map_rows(encoders, epochs=None, losses=("cross-entropy",)):
                     {
                         "stage": "maps",
                         "encoder": encoder,
-                        "loss": loss,
+                        "variant": variant,
                         "epochs": epochs,
                         "frames": frames,
                         "n_frames": m["n_frames"],
@@ -317,13 +325,13 @@ def run(
     runs: int = 3,
     encoders=("dtnet", "lite0"),
     epochs: int | None = None,
-    losses=("cross-entropy",),
+    variants=("cross-entropy",),
     recipes=DEFAULT_RECIPES,
     folders=FOLDERS,
 ):
     rows = []
     if "maps" in stages:
-        rows += map_rows(encoders, epochs, losses)
+        rows += map_rows(encoders, epochs, variants)
     if "recipe" in stages:
         with tempfile.TemporaryDirectory() as tmp:
             rows += recipe_rows(Path(tmp), runs, recipes, folders)
@@ -347,7 +355,7 @@ def run(
         if r["stage"] == "maps":
             iou = ", ".join(f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in r["iou"].items())
             print(
-                f"| maps | dtseg on {r['encoder']}, {r['loss']}, {r['frames']} ({r['n_frames']} frames) | pixels "
+                f"| maps | dtseg on {r['encoder']}, {r['variant']}, {r['frames']} ({r['n_frames']} frames) | pixels "
                 f"{100 * r['pixel_accuracy']:.1f}, mIoU {r['miou']:.3f} ({iou}) | fit {r['fit_seconds']:.0f}, "
                 f"map {r['map_seconds']:.1f} |"
             )

@@ -165,6 +165,28 @@ def test_dtseg_fits_with_each_loss_and_refuses_an_unknown_one(loss):
         create("dtseg", loss="dice").fit(X, y)
 
 
+def test_rare_crops_land_on_the_rarest_class():
+    torch = pytest.importorskip("torch")
+    y = np.zeros((64, 96, 80), np.int64)
+    y[:, :, 40:] = 1
+    for k in range(0, 64, 2):  # one 3 x 3 patch of class 2 in every other frame, anywhere
+        r, c = (k * 7) % 93, (k * 11) % 77
+        y[k, r : r + 3, c : c + 3] = 2
+    X = torch.from_numpy(y.astype(np.float32))
+    holds = torch.from_numpy((y == 2).any(axis=(1, 2)))
+    gen = torch.Generator().manual_seed(0)
+    for share, expected in ((1.0, 1.0), (0.0, None)):
+        est = create("dtseg", crop_size=16, rare_crops=share, jitter=0.0)
+        est.rare_class_ = 2
+        _, yb = est._augment(X, torch.from_numpy(y), gen)
+        seen = (yb == 2).flatten(1).any(1)
+        assert yb.shape == (64, 16, 16)
+        if expected:
+            assert bool(seen[holds].all())  # every crop of a frame that holds it shows it
+        else:
+            assert float(seen[holds].float().mean()) < 0.5  # a random 16 px crop shows it with p ~ 0.06
+
+
 def test_dtseg_is_small_and_maps_any_frame_size():
     est = create("dtseg")
     net = est._network((256, 256))

@@ -168,6 +168,7 @@ class DTSegModel(ModernRecipe, TorchNet):
         backbone_rate: float = 0.25,
         unlabelled: int = 255,
         loss: str = "cross-entropy",
+        rare_crops: float = 0.0,
     ):
         self.n_classes, self.epochs, self.batch_size, self.learning_rate = n_classes, epochs, batch_size, learning_rate
         self.random_state, self.device, self.precision = random_state, device, precision
@@ -176,7 +177,7 @@ class DTSegModel(ModernRecipe, TorchNet):
         self.crop_size, self.jitter, self.balance = crop_size, jitter, balance
         self.encoder, self.backbone_rate = encoder, backbone_rate
         self.unlabelled = unlabelled  # the mask value of pixels nobody labelled: no loss, no score
-        self.loss = loss
+        self.loss, self.rare_crops = loss, rare_crops
 
     def fit(self, X, y, eval_set=None, groups=None):
         if self.encoder not in ENCODERS:
@@ -188,6 +189,7 @@ class DTSegModel(ModernRecipe, TorchNet):
         share = counts / max(counts.sum(), 1)
         weight = np.where(counts > 0, 1 / np.sqrt(np.maximum(share, 1e-6)), 0.0) if self.balance else (counts > 0) * 1.0
         self.class_weight_ = (weight / max(weight[counts > 0].mean(), 1e-12)).astype(np.float32)
+        self.rare_class_ = int(np.where(counts > 0, counts, np.inf).argmin())  # the fewest labelled pixels
         return self._fit_model(X, y, eval_set=eval_set, groups=groups)  # per-pixel: its own temperature, below
 
     def _norm_axes(self, ndim):
@@ -252,11 +254,21 @@ class DTSegModel(ModernRecipe, TorchNet):
         return (correct / labelled.flatten(1).sum(1).clamp(min=1)).sum()
 
     def _augment(self, xb, yb, gen):
-        """The same random crop and flips for frame and mask; brightness and contrast jitter of the frame."""
+        """The same random crop and flips for frame and mask; brightness and contrast jitter of the frame. A share
+        ``rare_crops`` of the crops, among frames that hold the rarest class, is placed over one of its pixels."""
         n, h, w = yb.shape
         size = min(self.crop_size, h, w)
-        tops = torch.randint(0, h - size + 1, (n,), generator=gen).tolist()
-        lefts = torch.randint(0, w - size + 1, (n,), generator=gen).tolist()
+        tops = torch.randint(0, h - size + 1, (n,), generator=gen)
+        lefts = torch.randint(0, w - size + 1, (n,), generator=gen)
+        if self.rare_crops:
+            rare = (yb == self.rare_class_).flatten(1).float()
+            pick = (torch.rand(n, generator=gen) < self.rare_crops) & (rare.sum(1) > 0)
+            if pick.any():
+                at = torch.multinomial(rare[pick], 1, generator=gen).squeeze(1)
+                offset = torch.randint(0, size, (2, int(pick.sum())), generator=gen)
+                tops[pick] = (at // w - offset[0]).clamp(0, h - size)
+                lefts[pick] = (at % w - offset[1]).clamp(0, w - size)
+        tops, lefts = tops.tolist(), lefts.tolist()
         xb = torch.stack([x[t : t + size, s : s + size] for x, t, s in zip(xb, tops, lefts)])
         yb = torch.stack([y[t : t + size, s : s + size] for y, t, s in zip(yb, tops, lefts)])
         u = torch.rand(n, 2, generator=gen)

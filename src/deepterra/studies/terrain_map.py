@@ -63,10 +63,10 @@ class TerrainMapStudy(Study):
     )
 
     def __init__(
-        self, color: str = "gray", batch_size: int | None = None, encoder: str | None = None, loss: str | None = None
+        self, color: str = "gray", batch_size: int | None = None, encoder: str | None = None, params: dict | None = None
     ):
         self.color, self.batch_size, self.encoder = color, batch_size, encoder  # None: default_encoder() at fit
-        self.loss = loss  # None: dtseg's own
+        self.params = params or {}  # more of dtseg's parameters (its loss, its crops), as benchmarks set them
 
     def fit(self, data, out, model: str = MODEL, input: str = "frames", options: RunOptions | None = None, **settings):
         """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
@@ -76,7 +76,7 @@ class TerrainMapStudy(Study):
         check_fit_options(opts.precision, opts.device, opts.calibration)
         frames = load_ai4mars(Path(data), split="train", color=self.color)
         encoder = self.encoder or default_encoder()
-        given = {"epochs": opts.epochs or ENCODER_EPOCHS.get(encoder), "batch_size": self.batch_size, "loss": self.loss}
+        given = {"epochs": opts.epochs or ENCODER_EPOCHS.get(encoder), "batch_size": self.batch_size}
         est = create(
             MODEL,
             n_classes=len(CLASSES),
@@ -86,6 +86,7 @@ class TerrainMapStudy(Study):
             precision=opts.precision,
             encoder=encoder,
             **{k: v for k, v in given.items() if v},
+            **self.params,
         )
         fit_with_progress(
             est, frames.images, frames.masks, f"fitting {MODEL}", opts.show_progress, groups=frames.groups
@@ -98,6 +99,7 @@ class TerrainMapStudy(Study):
             "unlabelled": UNLABELLED,
             "encoder": encoder,
             "loss": est.loss,
+            "rare_crops": est.rare_crops,
             "trained_on": {
                 "source": frames.source,
                 "split": frames.split,
