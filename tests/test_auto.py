@@ -101,3 +101,20 @@ def test_the_ensemble_answers_the_same_from_its_folder_and_its_onnx(patches, tmp
         np.testing.assert_allclose(u, unknown, atol=1e-5)
     members = [est.members_[0].model.predict_proba(X), est.members_[1].model.predict_proba(embed_features(X))]
     np.testing.assert_allclose(proba, np.mean(members, axis=0), atol=1e-9)  # the mean of its members
+
+
+def test_a_larger_backbone_reaches_lite0_or_leaves_it_out_with_a_line(patches, monkeypatch):
+    from deepterra.features import backbone
+
+    X, y = patches
+    est = create("auto", n_classes=3, epochs=1, candidates=("lite0",), backbone="lite1")
+    if backbone.weights_installed("lite1"):
+        est.fit(X, y)
+        assert est.members_[0].model.backbone == "lite1" and est.left_out_ == {}
+    monkeypatch.setattr(backbone, "weights_installed", lambda name="lite0": name == "lite0")
+    est = create("auto", n_classes=3, candidates=("logreg.embed", "lite0", "ensemble"), backbone="lite1")
+    with pytest.warns(
+        UserWarning, match=r"lite0, ensemble left out: the lite1 backbone's weights .*deepterra\[backbones\]"
+    ):
+        est.fit(X, y)
+    assert est.choice_ == "logreg.embed" and set(est.left_out_) == {"lite0", "ensemble"}

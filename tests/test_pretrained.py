@@ -253,3 +253,15 @@ def test_a_saved_lite0_loads_without_the_package(textures, tmp_path, capsys, mon
     )
     assert code == 0, err
     assert json.loads(stdout)["n"] == 36
+
+
+def test_terrain_fit_takes_a_larger_backbone_and_refuses_an_unknown_one(textures, tmp_path, capsys, monkeypatch):  # noqa: F811
+    args = ["terrain", "fit", "--data", textures, "--model", "lite0", "--epochs", "1", "--quiet"]
+    code, _, err = run_cli([*args, "--backbone", "resnet50", "--out", tmp_path / "bad"], capsys, monkeypatch)
+    assert code == 2 and "backbone 'resnet50'; expected one of lite0, lite1, lite2" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
+    if not backbone.weights_installed("lite1"):
+        pytest.skip(f"{backbone.BACKBONES['lite1'].package} is not installed")
+    code, _, err = run_cli([*args, "--backbone", "lite1", "--out", tmp_path / "m"], capsys, monkeypatch)
+    assert code == 0, err
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["params"]["backbone"] == "lite1"
