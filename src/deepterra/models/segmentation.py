@@ -131,8 +131,8 @@ class _DTSeg(nn.Module):
 class DTSegModel(ModernRecipe, TorchNet):
     """Terrain maps from whole frames. Trained on random ``crop_size`` crops (frames keep their scale) with flips
     and brightness/contrast jitter; ``loss`` (one of :data:`LOSSES`) over the labelled pixels, each class weighted by
-    the inverse square root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle schedule; the inner
-    validation split (by group) picks the best epoch and fits the softmax temperature.
+    the inverse square root of its pixel share (rare classes such as big rocks count); AdamW with a one-cycle
+    schedule; the inner validation split (by group) picks the best epoch and fits the softmax temperature.
 
     ``encoder="dtnet"`` learns dtnet's encoder from scratch; ``"lite0"`` starts from EfficientNet-Lite0's ImageNet
     weights (read from their package when fitting; a saved model holds every weight), whose pixels are scaled as
