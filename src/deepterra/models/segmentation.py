@@ -192,6 +192,13 @@ class DTSegModel(ModernRecipe, TorchNet):
         self.rare_class_ = int(np.where(counts > 0, counts, np.inf).argmin())  # the fewest labelled pixels
         return self._fit_model(X, y, eval_set=eval_set, groups=groups)  # per-pixel: its own temperature, below
 
+    @property
+    def keeps_heap(self) -> bool:
+        """Not under Lovász, whose sorted per-class temporaries change size every batch: with the heap kept, a
+        400-frame probe peaked 2.46 GB above its start against 0.64 GB without, and the full AI4Mars fit was killed
+        at 24 GB (BENCHMARKS.md, "The rare class on the maps")."""
+        return self.loss != "lovasz"
+
     def _norm_axes(self, ndim):
         return (0, 1, 2)  # one statistic over all pixels (per colour channel)
 

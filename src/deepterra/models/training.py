@@ -9,6 +9,7 @@ eval set is given. The nets themselves: :mod:`.signal_nets`, :mod:`.image_nets`;
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -100,6 +101,9 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     #: al., UAI 2018); 0: none. The average replaces the best epoch where the inner split's loss is no worse.
     #: Batch-norm statistics are averaged too, which is exact only where they are frozen (lite0's).
     average_epochs = 0
+    #: Whether training keeps large blocks in the heap (``heap_allocations``): faster for tensors of the same sizes
+    #: batch after batch; a loss whose temporaries change size every batch fragments it instead.
+    keeps_heap = True
     #: Whether the net fits a softmax temperature of its own on that split (a segmentation net's, per pixel) instead.
     own_temperature = False
     patience: int | None = None
@@ -130,7 +134,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     def _fit_model(self, X, y, eval_set=None, groups=None):
         """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
         validation split (nets that have one) leak-free."""
-        with heap_allocations():
+        with heap_allocations() if self.keeps_heap else contextlib.nullcontext():
             return self._fit(X, y, eval_set, groups)
 
     def _fit(self, X, y, eval_set, groups):
