@@ -194,12 +194,17 @@ def weights_installed(name: str = "lite0") -> bool:
     return found is not None and found.origin is not None
 
 
+def backbone_spec(name: str) -> Backbone:
+    """The backbone of that name; one line naming the known ones where there is none."""
+    if name not in BACKBONES:
+        raise DeepterraError(f"unknown backbone {name!r}; expected one of {', '.join(BACKBONES)}")
+    return BACKBONES[name]
+
+
 def weights_file(name: str) -> Path:
     """The weights file the backbone's package installed, its SHA-256 checked; one line naming the package where
     it is missing or the hash where the file differs."""
-    if name not in BACKBONES:
-        raise DeepterraError(f"unknown backbone {name!r}; expected one of {', '.join(BACKBONES)}")
-    spec = BACKBONES[name]
+    spec = backbone_spec(name)
     if not weights_installed(name):
         raise DeepterraError(
             f"the {name} backbone's ImageNet weights come from the package {spec.package}, which is "

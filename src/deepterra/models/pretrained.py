@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from ..errors import DeepterraError
-from ..features.backbone import BACKBONES, HEAD, EfficientNetLite, as_rgb_batch, imagenet_state
+from ..features.backbone import HEAD, EfficientNetLite, as_rgb_batch, backbone_spec, imagenet_state
 from .layers import Dropout, augment_images
 from .registry import register
 from .training import ModernRecipe, TorchNet, as_given
@@ -109,12 +108,8 @@ class Lite0Classifier(ModernRecipe, TorchNet):
     def _network(self, input_shape):
         if len(input_shape) == 3 and input_shape[2] != 3:
             raise ValueError(f"{self.registry_name}: expected grey or RGB images, got {input_shape[2]} channels")
-        if self.backbone not in BACKBONES:
-            raise DeepterraError(
-                f"{self.registry_name}: backbone {self.backbone!r}; expected one of {', '.join(BACKBONES)}"
-            )
         return _Finetuned(
-            EfficientNetLite(BACKBONES[self.backbone]),
+            EfficientNetLite(backbone_spec(self.backbone)),
             self.n_outputs,
             self.image_size,
             self.dropout,

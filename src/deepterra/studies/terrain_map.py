@@ -66,7 +66,7 @@ class TerrainMapStudy(Study):
         self, color: str = "gray", batch_size: int | None = None, encoder: str | None = None, params: dict | None = None
     ):
         self.color, self.batch_size, self.encoder = color, batch_size, encoder  # None: default_encoder() at fit
-        self.params = params or {}  # more of dtseg's parameters (its loss, its crops), as benchmarks set them
+        self.params = params or {}  # more of dtseg's parameters (its loss, its crops; model.json records them)
 
     def fit(self, data, out, model: str = MODEL, input: str = "frames", options: RunOptions | None = None, **settings):
         """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
@@ -98,8 +98,6 @@ class TerrainMapStudy(Study):
             "color": self.color,
             "unlabelled": UNLABELLED,
             "encoder": encoder,
-            "loss": est.loss,
-            "rare_crops": est.rare_crops,
             "trained_on": {
                 "source": frames.source,
                 "split": frames.split,
