@@ -80,8 +80,9 @@ def _glibc():
 
 
 @contextlib.contextmanager
-def heap_allocations():
-    """While training: large blocks from the heap, kept for reuse, instead of a fresh mmap per tensor.
+def heap_allocations(keep: bool = True):
+    """While training: large blocks from the heap, kept for reuse, instead of a fresh mmap per tensor (``keep``
+    False: glibc's defaults, for temporaries whose sizes change every batch and would fragment the kept heap).
 
     glibc serves every block over 32 MiB with mmap and returns it on free, so each batch's activations
     (100 MB for CNN1) arrive as new pages the kernel must fault in and zero, which slows training
@@ -89,7 +90,7 @@ def heap_allocations():
     caching allocator on CPU; glibc's own knobs give one. Restored to glibc's defaults afterwards; elsewhere
     than glibc (macOS, musl) nothing changes."""
     libc = _glibc()
-    if libc is None:
+    if libc is None or not keep:
         yield
         return
     libc.mallopt(_M_MMAP_MAX, 0)

@@ -194,9 +194,8 @@ class DTSegModel(ModernRecipe, TorchNet):
 
     @property
     def keeps_heap(self) -> bool:
-        """Not under Lovász, whose sorted per-class temporaries change size every batch: with the heap kept, a
-        400-frame probe peaked 2.46 GB above its start against 0.64 GB without, and the full AI4Mars fit was killed
-        at 24 GB (BENCHMARKS.md, "The rare class on the maps")."""
+        """Not under Lovász, whose sorted per-class temporaries change size every batch and fragment the kept heap
+        (memory measured in BENCHMARKS.md, "The rare class on the maps")."""
         return self.loss != "lovasz"
 
     def _norm_axes(self, ndim):

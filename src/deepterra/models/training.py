@@ -9,7 +9,6 @@ eval set is given. The nets themselves: :mod:`.signal_nets`, :mod:`.image_nets`;
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -134,7 +133,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     def _fit_model(self, X, y, eval_set=None, groups=None):
         """Train on (X, y); ``eval_set`` is scored each epoch for the history only; ``groups`` keep the inner
         validation split (nets that have one) leak-free."""
-        with heap_allocations() if self.keeps_heap else contextlib.nullcontext():
+        with heap_allocations(self.keeps_heap):
             return self._fit(X, y, eval_set, groups)
 
     def _fit(self, X, y, eval_set, groups):
