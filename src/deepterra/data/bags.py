@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import DataError, DeepterraError
 from .mapping import LogMapping
 from .signals import Run, SignalDataset
-from .tabular import CONFIG_NAME, signal_dataset, with_derived
+from .tabular import CONFIG_NAME, constant_channels, finish_dataset, signal_dataset, with_derived
 from .timebase import step_back
 
 BAG_FILES = (".mcap", ".db3")
@@ -207,8 +207,11 @@ def bag_time(mapping: LogMapping, where) -> str:
     return time_source
 
 
-def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool = True) -> SignalDataset:
-    """Each bag ``path`` is or holds as one run, with ``mapping`` (or the ``deepterra.toml`` in or beside it)."""
+def load_bags(
+    path: Path, mapping: LogMapping | None = None, require_slip: bool = True, finish: bool = True
+) -> SignalDataset:
+    """Each bag ``path`` is or holds as one run, with ``mapping`` (or the ``deepterra.toml`` in or beside it);
+    ``finish``: as :func:`deepterra.data.tabular.load_logs`."""
     path = Path(path)
     bags = find_bags(path)
     if not bags:
@@ -258,7 +261,12 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
                 time=t - t[0],
                 channels=data,
                 slip=slip,
-                meta={"file": str(bag), "time": time_source, "clock": busiest},
+                meta={
+                    "file": str(bag),
+                    "time": time_source,
+                    "clock": busiest,
+                    "constant": constant_channels(data, names),
+                },
             )
         )
         clocks[busiest] = clocks.get(busiest, []) + [(len(t) - 1) / (t[-1] - t[0])]
@@ -287,4 +295,4 @@ def load_bags(path: Path, mapping: LogMapping | None = None, require_slip: bool 
         notes=notes,
     )
     ds.topics = {"time": time_source, "clock": next(iter(clocks)), "fields": names, "types": types}
-    return ds
+    return finish_dataset(ds) if finish else ds

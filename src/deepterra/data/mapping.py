@@ -11,6 +11,14 @@ from ..paths import read_toml, toml_table
 from .signals import ROLES
 
 TIME_SCALE = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: How a units row under a log's header may write a time unit (``[ms]``, ``(s)``, ``µs``, ``sec``).
+TIME_UNIT_NAMES = {
+    **{name: name for name in TIME_SCALE},
+    **dict.fromkeys(("sec", "secs", "second", "seconds"), "s"),
+    **dict.fromkeys(("msec", "msecs", "millisecond", "milliseconds"), "ms"),
+    **dict.fromkeys(("µs", "μs", "usec", "usecs", "microsecond", "microseconds"), "us"),
+    **dict.fromkeys(("nsec", "nanosecond", "nanoseconds"), "ns"),
+}
 SLIP_SCALE = {"fraction": 1.0, "percent": 0.01}
 
 
@@ -27,6 +35,7 @@ LOG_KEYS = {
     "clock": str,
     "terrain": str,
     "rate": (int, float),
+    "header_rows": int,
 }
 
 
@@ -36,7 +45,7 @@ class LogMapping:
 
     channels: dict[str, str] = field(default_factory=dict)
     time: str = "time"
-    time_unit: str = "s"
+    time_unit: str | None = None  # None: a units row's, else seconds
     run: str | None = None
     slip: str | None = None
     slip_unit: str = "fraction"
@@ -46,12 +55,13 @@ class LogMapping:
     clock: str | None = None  # bags: the topic that sets the samples
     terrain: str | None = None  # a label column: each sample's terrain
     rate: float | None = None  # Hz: every run resampled onto one clock
+    header_rows: int | None = None  # rows under a table's header that are not data (units); None: recognised
 
     def __post_init__(self):
         for role in self.channels:
             if role not in ROLES:
                 raise DeepterraError(f"log mapping: unknown role {role!r}; expected one of {', '.join(ROLES)}")
-        if self.time_unit not in TIME_SCALE:
+        if self.time_unit is not None and self.time_unit not in TIME_SCALE:
             raise DeepterraError(f"log mapping: time_unit {self.time_unit!r}; expected one of {', '.join(TIME_SCALE)}")
         if self.slip_unit not in SLIP_SCALE:
             raise DeepterraError(f"log mapping: slip_unit {self.slip_unit!r}; expected fraction or percent")
@@ -63,6 +73,8 @@ class LogMapping:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise DeepterraError(f"log mapping: {name} must be > 0 {unit}, got {value}")
+        if self.header_rows is not None and not 0 <= self.header_rows <= 100:
+            raise DeepterraError(f"log mapping: header_rows = {self.header_rows}: expected 0 to 100 rows")
         seen = {}
         for role, column in self.channels.items():
             if column in seen:
@@ -84,7 +96,8 @@ class LogMapping:
         for key, value in log.items():
             kind = LOG_KEYS[key]
             if isinstance(value, bool) or not isinstance(value, kind):
-                raise DataError(path, f"[log] {key} = {value!r}: expected {'a number' if kind is not str else 'text'}")
+                expected = {str: "text", int: "a whole number"}.get(kind, "a number")
+                raise DataError(path, f"[log] {key} = {value!r}: expected {expected}")
         for role, column in channels.items():
             if not isinstance(column, str):
                 raise DataError(path, f"[channels] {role} = {column!r}: expected a column name (text)")

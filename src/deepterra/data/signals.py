@@ -39,6 +39,8 @@ ROLES = (
 
 #: Roles that measure the robot's true motion: they define the slip label and never enter an input.
 LABEL_ROLES = frozenset({"ground_speed"})
+#: Roles that are set points, not sensors: constant through a constant-speed trial, and rightly so.
+COMMAND_ROLES = frozenset({"cmd_speed", "cmd_speed_left", "cmd_speed_right"})
 
 
 @dataclass

@@ -11,7 +11,7 @@ from .borealtc import is_borealtc_folder, load_borealtc
 from .drive import is_drive_folder, load_drive
 from .mapping import LogMapping
 from .signals import SignalDataset
-from .tabular import CONFIG_NAME, LOG_SUFFIXES, load_logs
+from .tabular import CONFIG_NAME, LOG_SUFFIXES, finish_dataset, load_logs
 from .timebase import resample
 
 #: Named public data sets, as folders under the data root.
@@ -32,18 +32,19 @@ def resolve(spec: str) -> Path:
 
 
 def load_signal_dataset(
-    spec: str | Path, mapping: LogMapping | None = None, require_slip: bool = True
+    spec: str | Path, mapping: LogMapping | None = None, require_slip: bool = True, finish: bool = True
 ) -> SignalDataset:
     """DRIVE folders are recognised by their file names and ROS 2 bags by their layout; anything else goes through
     the generic log loader. ``require_slip=False`` (prediction, terrain) accepts logs without ground truth. A
-    mapping's ``rate`` puts every run on one clock."""
+    mapping's ``rate`` puts every run on one clock. ``finish=False``: part of a larger data set, which the caller
+    finishes (:func:`deepterra.data.tabular.finish_dataset`)."""
     path = resolve(str(spec))
     if mapping is None and is_drive_folder(path):
         return load_drive(path, with_current=str(spec) == "drive-current")
     if path.exists() and find_bags(path):
-        ds = load_bags(path, mapping, require_slip=require_slip)
+        ds = load_bags(path, mapping, require_slip=require_slip, finish=finish)
     else:
-        ds = load_logs(path, mapping, require_slip=require_slip)
+        ds = load_logs(path, mapping, require_slip=require_slip, finish=finish)
     if mapping is not None and mapping.rate:
         ds.runs = [resample(r, mapping.rate) for r in ds.runs]
         ds.notes.append(f"every run resampled onto one {mapping.rate:g} Hz clock (causal zero-order hold)")
@@ -99,12 +100,12 @@ def load_terrain_dataset(
                 f"holds no log ({', '.join(LOG_SUFFIXES)}, .mcap or a rosbag2 folder): expected "
                 "the runs on this terrain",
             )
-        ds = load_signal_dataset(folder, mapping, require_slip=False)
+        ds = load_signal_dataset(folder, mapping, require_slip=False, finish=False)
         for run in ds.runs:
             run.run_id, run.session = f"{folder.name}/{run.run_id}", f"{folder.name}/{run.session}"
             run.meta["terrain"] = folder.name
         parts.append(ds)
-    return _merged(path, parts)
+    return finish_dataset(_merged(path, parts))
 
 
 def _labelled(ds: SignalDataset, require_label: bool) -> SignalDataset:

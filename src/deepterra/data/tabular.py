@@ -5,7 +5,8 @@ from ``role=column`` pairs on the command line; columns already named like roles
 
     [log]
     time = "t_ms"          # time stamp column
-    time_unit = "ms"       # s | ms | us | ns
+    time_unit = "ms"       # s | ms | us | ns (default: a units row's, else s)
+    header_rows = 2        # rows under the header that are not data (default: rows of units or names, recognised)
     run = "trial"          # optional: splits a file into runs (default: one run per file)
     slip = "slip_pct"      # optional ground truth ...
     slip_unit = "percent"  # fraction | percent
@@ -30,8 +31,8 @@ import numpy as np
 import pandas as pd
 
 from ..errors import DataError, DataWarning
-from .mapping import SLIP_SCALE, TIME_SCALE, LogMapping
-from .signals import LABEL_ROLES, ROLES, Run, SignalDataset
+from .mapping import SLIP_SCALE, TIME_SCALE, TIME_UNIT_NAMES, LogMapping
+from .signals import COMMAND_ROLES, LABEL_ROLES, ROLES, Run, SignalDataset
 from .timebase import step_back
 
 CONFIG_NAME = "deepterra.toml"
@@ -49,9 +50,14 @@ def find_logs(path: Path) -> list[Path]:
 
 
 def load_logs(
-    path: Path, mapping: LogMapping | None = None, name: str | None = None, require_slip: bool = True
+    path: Path,
+    mapping: LogMapping | None = None,
+    name: str | None = None,
+    require_slip: bool = True,
+    finish: bool = True,
 ) -> SignalDataset:
-    """Load one log file or a folder of them. Without a mapping, ``deepterra.toml`` beside the logs is used."""
+    """Load one log file or a folder of them. Without a mapping, ``deepterra.toml`` beside the logs is used.
+    ``finish=False``: the caller pools this folder with others and calls :func:`finish_dataset` on the whole."""
     path = Path(path)
     if not path.exists():
         raise DataError(path, "no such file or folder")
@@ -67,7 +73,7 @@ def load_logs(
     where = files[0] if len(files) == 1 else f"{path} ({len(files)} files)"
     if mapping.terrain:
         sources["terrain"] = [mapping.terrain]  # a label: never an input (see signal_dataset)
-    return signal_dataset(
+    ds = signal_dataset(
         name or path.stem.split(".")[0],
         runs,
         path,
@@ -79,6 +85,7 @@ def load_logs(
         require_slip=require_slip,
         where=where,
     )
+    return finish_dataset(ds) if finish else ds
 
 
 def signal_dataset(
@@ -118,6 +125,59 @@ def signal_dataset(
         ds.notes.append(note)
         warnings.warn(DataWarning(f"{where}: {note}"))
     return ds
+
+
+def finish_dataset(ds: SignalDataset) -> SignalDataset:
+    """What a data set's runs say only together, said once: a measured channel constant in every run that has it is
+    refused (an unplugged sensor), one constant in some runs is kept with a warning naming them; the rows under the
+    headers read as units or names (not data) are one line."""
+    constant: dict[str, list[Run]] = {}
+    for run in ds.runs:
+        for role in run.meta.get("constant", {}):
+            constant.setdefault(role, []).append(run)
+    for role, runs in constant.items():
+        name, value = runs[0].meta["constant"][role]["name"], runs[0].meta["constant"][role]["value"]
+        having = [r for r in ds.runs if role in r.channels]
+        where = runs[0].meta.get("file", runs[0].run_id)
+        if len(runs) == len(having) == 1:
+            raise DataError(
+                where,
+                f"{name!r} ({role}) is constant ({value:g}) in all {len(runs[0])} samples: "
+                "expected a logged signal (unplugged sensor? leave it out of the mapping)",
+            )
+        if len(runs) == len(having):
+            raise DataError(
+                where,
+                f"{name!r} ({role}) is constant in every one of the {len(runs)} runs: expected a logged signal "
+                "(unplugged sensor? leave it out of the mapping)",
+            )
+        named = ", ".join(r.run_id for r in runs[:3]) + (f" and {len(runs) - 3} more" if len(runs) > 3 else "")
+        note = (
+            f"{name!r} ({role}) is constant in {len(runs)} of {len(having)} runs ({named}): kept, though it says "
+            "nothing there (a sensor unplugged for those runs?)"
+        )
+        ds.notes.append(note)
+        warnings.warn(DataWarning(f"{where}: {note}"))
+    _say_header_rows(ds)
+    return ds
+
+
+def _say_header_rows(ds: SignalDataset) -> None:
+    """One line for the rows under the headers skipped as units or names, and the time unit read from them."""
+    read = [r for r in ds.runs if r.meta.get("header_rows")]
+    if not read:
+        return
+    files = sorted({r.meta.get("file", r.run_id) for r in read})
+    first = read[0].meta
+    rows = "; ".join(", ".join(cells[:6]) + (", …" if len(cells) > 6 else "") for cells in first["header_rows"])
+    unit = f"; time in {first['time_unit_read']} from them" if first.get("time_unit_read") else ""
+    more = f" (and {len(files) - 1} other files)" if len(files) > 1 else ""
+    note = (
+        f"{len(first['header_rows'])} row(s) under the header read as units or names, not data, and skipped: "
+        f"{rows}{unit} (set header_rows in [log] to say otherwise)"
+    )
+    ds.notes.append(f"{files[0]}{more}: {note}")
+    warnings.warn(DataWarning(f"{files[0]}{more}: {note}"))
 
 
 def read_manifest(path: Path) -> pd.DataFrame:
@@ -189,6 +249,32 @@ def _read_table(file: Path, delimiter: str) -> pd.DataFrame:
     return df
 
 
+#: At most this many rows under a table's header are recognised as more header (units, short names).
+MAX_HEADER_ROWS = 3
+
+
+def count_header_rows(df: pd.DataFrame, numeric: list[str]) -> int:
+    """How many rows at the top of ``df`` are more header, not data: in each, no cell of the ``numeric`` columns (those
+    the data hold numbers in) is a number, and one at least holds text (a units row, a row of short names)."""
+    k = 0
+    for i in range(min(MAX_HEADER_ROWS, len(df) - 1)):
+        cells = df[numeric].iloc[i]
+        texts = [c for c in cells if isinstance(c, str) and c.strip()]
+        if not texts or pd.to_numeric(cells, errors="coerce").notna().any():
+            break
+        k += 1
+    return k
+
+
+def _time_unit(cells: list[str]) -> str | None:
+    """The standard time unit a header row writes under the time column (``ms``, ``[s]``, ``(us)``), or None."""
+    for cell in cells:
+        unit = TIME_UNIT_NAMES.get(str(cell).strip().strip("[]()").strip().lower())
+        if unit:
+            return unit
+    return None
+
+
 def numeric_column(df: pd.DataFrame, column: str, file: Path, row_base: int = 2) -> np.ndarray:
     """A column as finite floats, or the one-line error naming file, row and column (``row_base``: the file row
     of data row 0; 2 for CSV, whose line 1 is the header)."""
@@ -225,16 +311,8 @@ def with_derived(
     sources: dict[str, list[str]],
 ) -> np.ndarray:
     """What every log loader does once its channels are numbers (``names``: the column or field behind each role):
-    refuse a constant channel, add the wheel odometry, take the slip (``slip``, in the mapping's unit) or derive
-    it from ground and wheel speed; slip outside [0, 1] becomes NaN and is counted in ``dropped``."""
-    for role, name in names.items():
-        values = data[role]
-        if len(values) > 1 and (values == values[0]).all():
-            raise DataError(
-                where,
-                f"{name!r} ({role}) is constant ({values[0]:g}) in all {len(values)} samples: "
-                "expected a logged signal (unplugged sensor? leave it out of the mapping)",
-            )
+    add the wheel odometry, take the slip (``slip``, in the mapping's unit) or derive it from ground and wheel speed;
+    slip outside [0, 1] becomes NaN and is counted in ``dropped``."""
     sources.update({role: [name] for role, name in names.items()})
     _odometry(data, m, sources)
     n = len(next(iter(data.values())))
@@ -253,6 +331,19 @@ def with_derived(
         _refuse_slip_unit(where, slip[finite], int(outside.sum()), given, m)
     dropped["slip_outside_0_1"] += int(outside.sum())
     return np.where(outside, np.nan, slip)
+
+
+def constant_channels(channels: dict[str, np.ndarray], names: dict[str, str]) -> dict:
+    """A run's measured channels that never change (role -> {"name", "value"}), for :func:`finish_dataset` to judge
+    across runs (``names``: the column or field behind each role); a set point (``cmd_speed``) may be constant."""
+    return {
+        role: {"name": name, "value": float(channels[role][0])}
+        for role, name in names.items()
+        if role in channels
+        and role not in COMMAND_ROLES
+        and len(channels[role]) > 1
+        and (channels[role] == channels[role][0]).all()
+    }
 
 
 #: Share of a run's slip outside [0, 1] beyond which its unit, not the ground, is taken to be wrong.
@@ -295,10 +386,17 @@ def _load_file(
     if len(channels) == 0:
         raise DataError(file, f"no channel columns: name columns after roles ({', '.join(ROLES)}) or give a mapping")
 
-    t = numeric_column(df, m.time, file, row_base) * TIME_SCALE[m.time_unit]
+    skip = count_header_rows(df, list(dict.fromkeys(needed.values()))) if m.header_rows is None else m.header_rows
+    if skip >= len(df):
+        raise DataError(file, f"no data rows under the header and its {skip} row(s) of units or names")
+    header_rows = [[str(c) for c in df.iloc[i]] for i in range(skip)]
+    unit_read = _time_unit([row[df.columns.get_loc(m.time)] for row in header_rows]) if m.time_unit is None else None
+    df, row_base = df.iloc[skip:].reset_index(drop=True), row_base + skip
+    t = numeric_column(df, m.time, file, row_base) * TIME_SCALE[m.time_unit or unit_read or "s"]
     data = {role: numeric_column(df, col, file, row_base) for role, col in channels.items()}
     given = numeric_column(df, slip_col, file, row_base) if slip_col else None
     slip = with_derived(file, data, channels, given, m, dropped, {} if sources is None else sources)
+    read = {"header_rows": header_rows, "time_unit_read": unit_read} if skip and m.header_rows is None else {}
 
     if m.run and m.run not in df.columns:
         raise DataError(file, f"missing column {m.run!r} for the run id")
@@ -316,14 +414,16 @@ def _load_file(
                 f"(previous {tr[k - 1]:g} s); expected strictly increasing time stamps within a run",
             )
         name = f"{file.name}/{rid}" if rid else file.name
+        run_channels = {r: v[idx] for r, v in data.items()}
+        constant = constant_channels(run_channels, channels)
         runs.append(
             Run(
                 run_id=name,
                 session=file.name,
                 time=tr - tr[0],
-                channels={r: v[idx] for r, v in data.items()},
+                channels=run_channels,
                 slip=slip[idx],
-                meta={"file": str(file)},
+                meta={"file": str(file), **read, **({"constant": constant} if constant else {})},
                 labels={} if terrain is None else {"terrain": terrain[idx]},
             )
         )

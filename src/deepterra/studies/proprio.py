@@ -8,12 +8,14 @@ label column) — and which windows are cut (every ``stride``, each ``window`` l
     from deepterra.studies.proprio import ProprioStudy
     ProprioStudy().evaluate("borealtc", "out/borealtc", models=["gbm"])                       # by experiment
     ProprioStudy(protocol="borealtc").evaluate("borealtc", "out/b2", models=["gbm"])         # theirs
-    ProprioStudy(window="1.7s", stride="0.1s", smooth="5s").evaluate("my_logs", "out/mine")  # <terrain>/<run>.csv
+    ProprioStudy(window="2s", smooth="5s").evaluate("my_logs", "out/mine")  # <terrain>/<run>.csv
 """
 
 from __future__ import annotations
 
 import csv
+import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from ..data.signals import SignalDataset
 from ..data.timebase import RATE_TOLERANCE, Span, common_rate
-from ..errors import DeepterraError
+from ..errors import DataWarning, DeepterraError
 from ..evaluation.drives import DriveScores, smooth_proba
 from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
@@ -122,8 +124,11 @@ class ProprioStudy(SignalLogStudy):
                 (EVALUATE,),
             ),
         ] = "experiment",
-        window: Annotated[int | str | Span, Opt("window length: samples (170) or seconds (1.7s)")] = 170,
-        stride: Annotated[int | str | Span, Opt("between window ends: samples (10) or seconds (0.1s)")] = 10,
+        window: Annotated[
+            int | str | Span,
+            Opt("window length: seconds (1.7s, BorealTC's), at the logs' measured rate, or samples (170)"),
+        ] = "1.7s",
+        stride: Annotated[int | str | Span, Opt("between window ends: seconds (0.1s) or samples (10)")] = "0.1s",
         max_samples: Annotated[int | None, Opt("random subset of windows; 0 = all", (EVALUATE,))] = None,
         mapping: LogMappingOption = None,
         smooth: Annotated[
@@ -142,6 +147,7 @@ class ProprioStudy(SignalLogStudy):
         self.smooth = smoothing_span(smooth)
         self.protocol_name, self.max_samples, self.mapping = protocol, max_samples or None, mapping
         self.rate_hz = rate_hz  # a saved model's: new data must be on the same clock
+        self.short_runs: dict[str, int] = {}  # runs shorter than a window, left out by build
 
     def load(self, data, everything: bool = False) -> SignalDataset:
         """``"borealtc"`` (under the data root), a folder per terrain, a folder in the BorealTC layout, or logs with
@@ -167,13 +173,28 @@ class ProprioStudy(SignalLogStudy):
         return window, stride, rate
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
-        window, stride, _ = self.spans(ds)
+        """The windows of every run that holds one; shorter runs are left out, counted and named in one line
+        (refused where no run holds a window)."""
+        window, stride, rate = self.spans(ds)
         short = [r for r in ds.runs if len(r) < window]
-        if short:
+        at = f"{window} samples ({window / rate:.2f} s at {rate:.1f} Hz)"
+        if len(short) == len(ds.runs):
+            longest = max(ds.runs, key=len)
             raise DeepterraError(
-                f"{short[0].meta.get('file', short[0].run_id)}: {len(short[0])} samples, shorter "
-                f"than one window of {window}: expected every run to hold at least one window"
+                f"{ds.source}: no run holds one window of {at}; the longest, {longest.run_id}, has {len(longest)} "
+                "samples: expected runs of at least one window (a shorter --window?)"
             )
+        self.short_runs = {r.run_id: len(r) for r in short}
+        if short:
+            named = ", ".join(f"{r.run_id} ({len(r)} samples)" for r in short[:3])
+            more = f" and {len(short) - 3} more" if len(short) > 3 else ""
+            warnings.warn(
+                DataWarning(
+                    f"{ds.source}: left out {len(short)} of {len(ds.runs)} runs shorter than one window of {at}: "
+                    f"{named}{more}"
+                )
+            )
+            ds = replace(ds, runs=[r for r in ds.runs if len(r) >= window])
         partition = PARTITION if self.protocol_name == "borealtc" else None
         self.selection = WindowSelection(window, stride, partition)
         return build_inputs(ds, kind, width=window, select=self.selection)
@@ -226,7 +247,8 @@ class ProprioStudy(SignalLogStudy):
         window, stride, rate = self.spans(ds)
         d = {
             **super().describe_data(ds, inp, keep),
-            "n_experiments": len(ds.runs),
+            "n_experiments": len(ds.runs) - len(self.short_runs),
+            "short_runs_left_out": self.short_runs,
             "window_samples": window,
             "stride_samples": stride,
             "rate_hz": rate,
