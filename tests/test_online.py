@@ -57,3 +57,30 @@ def test_online_estimator_matches_slip_predict(log_folder, tmp_path, capsys, mon
     ]
     assert [c for c, _ in online] == batch["class"].tolist()
     np.testing.assert_allclose([p[0] for _, p in online], batch["p_low"], atol=1e-3)
+
+
+def test_a_folder_compiled_answers_as_the_folder_and_falls_back_with_one_line(log_folder, tmp_path, monkeypatch):
+    """compile=True: the folder's ONNX graph built in memory, checked on a probe batch; where it answers otherwise,
+    the folder itself with one warning. Bursts (update_many) answer as one sample at a time."""
+    from deepterra.app import export
+    from deepterra.errors import DeepterraWarning
+    from deepterra.studies.slip import SlipStudy
+
+    folder = SlipStudy().fit(log_folder, tmp_path / "m", model="gbm", input="proprio", show_progress=False)
+    compiled, plain = OnlineSlipEstimator(folder, compile=True), OnlineSlipEstimator(folder)
+    assert compiled.runtime.startswith("ONNX Runtime") and plain.runtime == "the model folder"
+    log = make_log(60, seed=12)
+    samples = [
+        (row.time, {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")}) for row in log.itertuples()
+    ]
+    one = [compiled.update(t, s) for t, s in samples]
+    compiled.reset()
+    burst = compiled.update_many(samples)
+    folder_answers = [plain.update(t, s) for t, s in samples]
+    assert [a[0] for a in one] == [a[0] for a in burst] == [a[0] for a in folder_answers]
+    np.testing.assert_allclose([a[1] for a in burst], [a[1] for a in one], atol=1e-6)
+    np.testing.assert_allclose([a[1] for a in one], [a[1] for a in folder_answers], atol=1e-4)
+    monkeypatch.setattr(export, "PARITY", -1.0)  # no graph is that close
+    with pytest.warns(DeepterraWarning, match="answers from the folder, at its own speed: its ONNX graph answers"):
+        fallback = OnlineSlipEstimator(folder, compile=True)
+    assert fallback.runtime == "the model folder"

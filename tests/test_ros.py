@@ -397,3 +397,116 @@ def test_a_map_node_publishes_each_frames_label_map_and_its_overlay(tmp_path, en
     )
     np.testing.assert_array_equal(np.frombuffer(bytes(got.data), np.uint8).reshape(48, 64), expected)
     assert (overlays[0].encoding, overlays[0].height, overlays[0].width) == ("rgb8", 48, 64)
+
+
+def _bag_messages(bag: Path, rename: dict[str, str] | None = None) -> list[tuple[str, object, dict]]:
+    """The bag's messages in their recorded order, as a node takes them: (topic, message, info)."""
+    from rosbags.highlevel import AnyReader
+
+    out = []
+    with AnyReader([bag]) as reader:
+        for conn, received, raw in reader.messages():
+            topic = (rename or {}).get(conn.topic, conn.topic)
+            out.append((topic, reader.deserialize(raw, conn.msgtype), {"received_timestamp": received}))
+    return out
+
+
+TYPES = {"imu": "sensor_msgs/msg/Imu", "wheels": "sensor_msgs/msg/JointState"}
+
+
+class _InProcess:
+    """Signal nodes built here on one rclpy context, fed messages by hand (no DDS traffic), their answers kept."""
+
+    def __init__(self):
+        self.nodes = []
+
+    def node(self, model: Path, mapping):
+        import rclpy
+
+        from deepterra.ros.messages import message_class
+        from deepterra.ros.node import SignalNode, Topics, load_answerer
+
+        if not rclpy.ok():
+            rclpy.init(args=["deepterra"])
+        answerer, study, sha = load_answerer(model, None, None, None)
+        node = SignalNode(model, answerer, study, sha, Topics.for_model(answerer.meta, mapping, str(model)), {})
+        node.answers = []
+        node.publish_answer = lambda stamp, names, values, label, arrived: node.answers.append(
+            (stamp.sec + stamp.nanosec * 1e-9, label, list(values))
+        )
+        for topic in node.topics.fields:  # renamed topics: their types as discovery would find them
+            if topic not in node.subs:
+                node.msg_types[topic] = message_class(TYPES[topic.rpartition("/")[2]])
+                node._subscribe(topic)
+        self.nodes.append(node)
+        return node
+
+    def close(self):
+        import rclpy
+
+        for node in self.nodes:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+@pytest.fixture
+def in_process(env):
+    nodes = _InProcess()
+    yield nodes
+    nodes.close()
+
+
+def test_a_folder_answers_on_its_compiled_graph_one_at_a_time_and_in_bursts_alike(trained, in_process):
+    """A mapping without a clock takes the model's own; the folder answers on its ONNX graph built in memory; a burst
+    answered in one call gives the answers and stamps of one message at a time, and predict's."""
+    from deepterra.data.mapping import LogMapping
+
+    mapping = LogMapping.from_toml(trained["config"])
+    assert mapping.clock is None
+    one, burst = in_process.node(trained["slip"], mapping), in_process.node(trained["slip"], mapping)
+    assert one.topics.clock == "/imu/data" and one.topics.clock_source == "the model's own clock"
+    assert one.answerer.runtime.startswith("ONNX Runtime (the folder's graph")
+    assert one.cost_one > 0 and one.cost_burst > 0
+    messages = [m for m in _bag_messages(trained["bag"]) if m[0] in one.topics.fields]
+    for topic, msg, info in messages:
+        one._on_message(topic, msg, info)
+    for topic, msg, info in messages:  # everything waiting, then one call
+        if topic == burst.topics.clock:
+            burst._hold(msg, info)
+            burst._ready()
+        else:
+            burst._on_held(topic, msg, info)
+    assert not burst.answers
+    burst._answer_batch()
+    times, labels, proba, _, n = _batch(trained, "slip", trained["slip"])
+    assert len(one.answers) == len(burst.answers) == n
+    assert [a[0] for a in one.answers] == [a[0] for a in burst.answers]
+    assert [a[1] for a in one.answers] == [a[1] for a in burst.answers] == labels
+    np.testing.assert_allclose([a[2] for a in burst.answers], [a[2] for a in one.answers], atol=1e-6, rtol=0)
+    np.testing.assert_allclose([a[2] for a in one.answers], proba, atol=1e-4, rtol=0)
+
+
+def test_without_the_models_clock_the_busiest_topic_of_the_first_second_is_the_clock(trained, in_process):
+    """Topics renamed on this robot: the saved clock is not among them, so the node counts the first second, takes
+    the busiest, and answers every sample of the bag from its first message, as with the clock given."""
+    from deepterra.data.mapping import LogMapping
+
+    renamed = {"/imu/data": "/rover/imu", "/wheel/state": "/rover/wheels"}
+    saved = LogMapping.from_toml(trained["config"])
+    channels = {role: f"{renamed[t]}:{f}" for role, (t, _, f) in _split(saved.channels).items()}
+    mapping = LogMapping(**{**saved.__dict__, "channels": channels})
+    node = in_process.node(trained["slip.onnx"], mapping)
+    assert node.topics.clock is None and "busiest" in node.topics.clock_source
+    given = in_process.node(trained["slip.onnx"], LogMapping(**{**mapping.__dict__, "clock": "/rover/imu"}))
+    for topic, msg, info in _bag_messages(trained["bag"], renamed):
+        if topic in node.topics.fields:
+            node._on_message(topic, msg, info)
+            given._on_message(topic, msg, info)
+    assert node.topics.clock == "/rover/imu"
+    assert len(node.answers) == len(given.answers) > 0
+    assert [a[:2] for a in node.answers] == [a[:2] for a in given.answers]
+
+
+def _split(channels: dict[str, str]) -> dict[str, tuple[str, str, str]]:
+    return {role: field.partition(":") for role, field in channels.items()}

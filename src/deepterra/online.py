@@ -18,6 +18,7 @@ unknown score, as ``terrain predict`` does; a ``dtseg`` map model the class of e
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from contextlib import nullcontext
 from functools import partial
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .errors import DeepterraError
+from .errors import DeepterraError, DeepterraWarning
 from .features.streaming import StreamingInputs
 from .models.persist import load_model
 from .studies.common import answers
@@ -42,12 +43,25 @@ def one_thread(model):
 
 
 class _OnlineEstimator:
-    """A model and its streaming inputs; subclasses say how a model folder is read and what it answers."""
+    """A model and its streaming inputs; subclasses say how a model folder is read and what it answers.
+
+    ``compile``: a model folder answers on the ONNX graph its export would be, built in memory and checked against
+    the folder on a probe batch (the folder's own model where it cannot be built or answers otherwise, said in one
+    warning); an ``.onnx`` file is one already. :attr:`runtime` says which answers."""
 
     classes: list[str]
     min_confidence: float | None = None  # below it the answer is "abstain"
 
-    def __init__(self, model, meta: dict):
+    def __init__(self, model, meta: dict, path: Path, compile: bool = False):
+        self.runtime = "ONNX Runtime" if getattr(model, "threads_set", False) else "the model folder"
+        if compile and path.suffix.lower() != ".onnx":
+            from .app.export import compile_model
+
+            compiled, why = compile_model(path, model)
+            if compiled is None:
+                warnings.warn(DeepterraWarning(f"{path}: answers from the folder, at its own speed: {why}"))
+            else:
+                model, self.runtime = compiled, "ONNX Runtime (the folder's graph, built in memory)"
         self.model, self.meta = model, meta
         self._one_thread = one_thread(model)
         self.reset()
@@ -59,24 +73,34 @@ class _OnlineEstimator:
             m["input"], m.get("signals"), m.get("n_w", 1), m["window"], channels=m.get("channels")
         )
 
-    def _answer(self, x: np.ndarray) -> tuple[str, np.ndarray]:
-        proba = self.model.predict_proba(x)[0]
-        return self._label(proba), proba
+    def _values(self, X: np.ndarray) -> np.ndarray:
+        """The model's answer for each row: class probabilities (a regressor: its slip)."""
+        return self.model.predict_proba(X)
+
+    def _after(self, t: float, values: np.ndarray) -> tuple[str, np.ndarray]:
+        """One sample's label and values from the model's answer, in order."""
+        return self._label(values), values
 
     def _label(self, proba: np.ndarray) -> str:
         return answers(proba[None], self.classes, self.min_confidence)[0]
 
     def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
         """The class and class probabilities after this sample."""
-        x = self.inputs.push(t, sample)[None]
+        return self.update_many([(t, sample)])[0]
+
+    def update_many(self, samples: list[tuple[float, dict[str, float]]]) -> list[tuple[str, np.ndarray]]:
+        """What :meth:`update` answers for each of these samples in turn, in one call of the model (a backlog, a
+        burst): the same answers, at a fraction of the model's per-call cost."""
+        X = np.stack([self.inputs.push(t, sample) for t, sample in samples])
         with self._one_thread():
-            return self._answer(x)
+            values = self._values(X)
+        return [self._after(t, v) for (t, _), v in zip(samples, values)]
 
 
 class OnlineSlipEstimator(_OnlineEstimator):
     """``min_confidence``: answer "abstain" where the top class probability is below it (classifiers)."""
 
-    def __init__(self, model_dir: Path, min_confidence: float | None = None):
+    def __init__(self, model_dir: Path, min_confidence: float | None = None, compile: bool = False):
         model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1)
         self.classes = list(self.slip_classes.names)
         self.regressor = meta.get("target", "class") == "slip"
@@ -85,13 +109,15 @@ class OnlineSlipEstimator(_OnlineEstimator):
                 f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is for classifiers"
             )
         self.min_confidence = min_confidence
-        super().__init__(model, meta)
+        super().__init__(model, meta, Path(model_dir), compile)
 
-    def _answer(self, x):
+    def _values(self, X):
+        return super()._values(X) if not self.regressor else np.asarray(self.model.predict(X), float)[:, None]
+
+    def _after(self, t, values):
         if not self.regressor:
-            return super()._answer(x)
-        value = self.model.predict(x)
-        return self.classes[int(self.slip_classes.classify(np.clip(value, 0, 1))[0])], value
+            return super()._after(t, values)
+        return self.classes[int(self.slip_classes.classify(np.clip(values, 0, 1))[0])], values
 
 
 class OnlineTerrainEstimator(_OnlineEstimator):
@@ -101,19 +127,25 @@ class OnlineTerrainEstimator(_OnlineEstimator):
     the windows ending every ``stride`` samples since at most ``smooth`` ago — the terrain the robot has been on.
     ``min_confidence``: answer "abstain" where the (smoothed) top probability is below it."""
 
-    def __init__(self, model_dir: Path, smooth: float | str | None = None, min_confidence: float | None = None):
+    def __init__(
+        self,
+        model_dir: Path,
+        smooth: float | str | None = None,
+        min_confidence: float | None = None,
+        compile: bool = False,
+    ):
         model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
         self.classes, self.min_confidence = list(meta["classes"]), min_confidence
         span = smoothing_span(smooth)
         self.smooth = None if span is None else span.value
-        super().__init__(model, meta)
+        super().__init__(model, meta, Path(model_dir), compile)
 
     def reset(self) -> None:
         super().reset()
         self._n, self._recent = 0, deque()  # samples since the reset; (time, proba) of the stride's windows
 
-    def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
-        label, proba = super().update(t, sample)
+    def _after(self, t, proba):
+        label = self._label(proba)
         self._n += 1
         if self.smooth is None:
             return label, proba

@@ -24,12 +24,13 @@ topic has spoken are dropped.
 from __future__ import annotations
 
 import re
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataError, DeepterraError
+from ..errors import DataError, DeepterraError, DeepterraWarning
 from .mapping import LogMapping
 from .signals import Run, SignalDataset
 from .tabular import CONFIG_NAME, constant_channels, finish_dataset, signal_dataset, with_derived
@@ -195,6 +196,29 @@ def _on_one_clock(bag: Path, topics: dict, clock: str) -> tuple[np.ndarray, dict
     return t[first:], {r: v[first:] for r, v in data.items()}, first
 
 
+#: Without ``[log] clock``, the samples are the messages of the mapped topic that speaks most in this first stretch.
+CLOCK_COUNT_SECONDS = 1.0
+
+
+def busiest_topic(times: dict[str, np.ndarray]) -> str:
+    """The clock of a mapping without one: the mapped topic with the most messages in the first
+    :data:`CLOCK_COUNT_SECONDS` after the first message of any (ties: the later name). ``times``: each topic's
+    message times [s], in the order they came; the live node counts the same stretch as it arrives."""
+    spoken = [t for t in times.values() if len(t)]
+    if not spoken:
+        raise DeepterraError("no message on any mapped topic: cannot tell which is the clock")
+    until = min(float(np.min(t)) for t in spoken) + CLOCK_COUNT_SECONDS
+    return max(times, key=lambda topic: (int((np.asarray(times[topic]) < until).sum()), topic))
+
+
+def model_clock(mapping_clock: str | None, saved_clock: str | None, topics) -> str | None:
+    """The clock one rule gives for the bag reader and the node alike: ``[log] clock`` where set; else the clock the
+    model was trained on where the mapping's ``topics`` include it; else None: the busiest (:func:`busiest_topic`)."""
+    if mapping_clock:
+        return mapping_clock
+    return saved_clock if saved_clock in set(topics) else None
+
+
 def bag_time(mapping: LogMapping, where) -> str:
     """Which time a mapping's topics are sampled by: ``header`` (also the mapping's default) or ``receive``."""
     time_source = "header" if mapping.time == "time" else mapping.time  # "time": the mapping's default
@@ -249,7 +273,7 @@ def load_bags(
     runs, dropped, sources, clocks, types = [], {"slip_outside_0_1": 0, "before_every_topic": 0}, {}, {}, {}
     for bag in bags:
         topics = _read(bag, specs, time_source, types)
-        busiest = clock or max(topics, key=lambda tp: (len(topics[tp][0]), tp))
+        busiest = clock or busiest_topic({tp: times for tp, (times, _) in topics.items()})
         t, data, early = _on_one_clock(bag, topics, busiest)
         dropped["before_every_topic"] += early
         given = data.pop("slip", None)
@@ -270,6 +294,14 @@ def load_bags(
             )
         )
         clocks[busiest] = clocks.get(busiest, []) + [(len(t) - 1) / (t[-1] - t[0])]
+    if clock is None:
+        chosen = ", ".join(sorted(clocks))
+        warnings.warn(
+            DeepterraWarning(
+                f"{path}: no [log] clock: samples on {chosen}, the busiest mapped topic over the first "
+                f"{CLOCK_COUNT_SECONDS:g} s (set clock in [log] to choose another)"
+            )
+        )
     stamps = "message header stamps" if time_source == "header" else "the bags' receive times"
     notes = [
         f"{len(bags)} ROS 2 bag(s); times from {stamps}; samples on "

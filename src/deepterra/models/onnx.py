@@ -39,8 +39,8 @@ def _digest(model, doc_text: str) -> str:
     return hashlib.sha256(doc_text.encode() + model.graph.SerializeToString(deterministic=True)).hexdigest()
 
 
-def write_onnx(model, doc: dict, out: Path) -> Path:
-    """The graph with deepterra's metadata and its hash, written atomically."""
+def onnx_bytes(model, doc: dict) -> bytes:
+    """The graph with deepterra's metadata and its hash: the bytes of the file ``deepterra export`` writes."""
     import onnx
 
     from .. import __version__
@@ -51,17 +51,20 @@ def write_onnx(model, doc: dict, out: Path) -> Path:
     del model.metadata_props[:]
     onnx.helper.set_model_props(model, {META_KEY: text, HASH_KEY: _digest(model, text)})
     onnx.checker.check_model(model)
+    return model.SerializeToString()
+
+
+def write_onnx(model, doc: dict, out: Path) -> Path:
+    """The graph with deepterra's metadata and its hash, written atomically."""
+    data = onnx_bytes(model, doc)
     out = Path(out)
     with atomic_open(out, mode="wb") as fh:
-        fh.write(model.SerializeToString())
+        fh.write(data)
     return out
 
 
 def read_onnx(path: Path) -> tuple[bytes, dict]:
     """The file's bytes and its deepterra document, refused unless deepterra wrote both as they are."""
-    import onnx
-    from google.protobuf.message import DecodeError
-
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -69,6 +72,15 @@ def read_onnx(path: Path) -> tuple[bytes, dict]:
         raise DeepterraError(f"{path}: no such file") from None
     except OSError as exc:
         raise DeepterraError(f"{path}: cannot read ({exc.strerror})") from None
+    return data, parse_onnx(data, path)
+
+
+def parse_onnx(data: bytes, path) -> dict:
+    """The deepterra document of an ONNX file's bytes (``path`` names them in errors), refused unless deepterra wrote
+    graph and document as they are."""
+    import onnx
+    from google.protobuf.message import DecodeError
+
     try:
         model = onnx.load_from_string(data)
     except (DecodeError, RuntimeError, ValueError):
@@ -91,21 +103,27 @@ def read_onnx(path: Path) -> tuple[bytes, dict]:
             f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
             f"this deepterra reads {FORMAT}; export the model again"
         )
-    return data, doc
+    return doc
 
 
 class OnnxModel:
     """An exported model run by ONNX Runtime, behind the estimator contract's ``predict`` and ``predict_proba``.
-    ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share)."""
+    ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share).
+    ``source``: the file, or its bytes built in memory (``path`` then names where they came from)."""
 
     #: The session's thread pools are set when it opens: callers need not limit them (see deepterra.online).
     threads_set = True
 
-    def __init__(self, path: Path, threads: int | None = None):
+    def __init__(self, source: Path | bytes, threads: int | None = None, path: Path | None = None):
         import onnxruntime as ort
 
-        data, self.doc = read_onnx(path)
-        self.path, self.meta = Path(path), self.doc["meta"]
+        if isinstance(source, bytes):
+            data, path = source, Path(path or "<in memory>")
+            self.doc = parse_onnx(data, path)
+        else:
+            path = Path(source)
+            data, self.doc = read_onnx(path)
+        self.path, self.meta = path, self.doc["meta"]
         self.registry_name, self.task = self.doc["model"], self.doc.get("task", "classify")
         options = ort.SessionOptions()
         if threads:

@@ -39,7 +39,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..data.bags import FieldSpec, bag_time
+from ..data.bags import CLOCK_COUNT_SECONDS, FieldSpec, bag_time, busiest_topic, model_clock
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
 from ..features.signals import used_roles
@@ -60,9 +60,10 @@ class Topics:
     message type of each topic where known (from the bags the model was trained on)."""
 
     fields: dict[str, list[FieldSpec]]
-    clock: str
+    clock: str | None  # None: the busiest topic over the first second, decided live (deepterra.data.bags)
     time: str
     types: dict[str, str]
+    clock_source: str = "[log] clock"  # how the clock was chosen, for the start line
 
     @property
     def roles(self) -> list[str]:
@@ -74,9 +75,10 @@ class Topics:
         roles the model's input reads (the label's sources are not needed live)."""
         saved = meta.get("topics") or {}
         if mapping is not None:
-            fields, clock, time_source, types = dict(mapping.channels), mapping.clock, bag_time(mapping, where), {}
+            fields, clock, time_source = dict(mapping.channels), mapping.clock, bag_time(mapping, where)
+            types = saved.get("types", {})  # where the mapping names the model's topics, their types are known
         elif saved:
-            fields, clock, time_source, types = saved["fields"], saved["clock"], saved["time"], saved["types"]
+            fields, clock, time_source, types = saved["fields"], None, saved["time"], saved["types"]
         else:
             raise DeepterraError(
                 f"{where}: trained on logs, not bags, so it holds no topics; pass --config with [channels] "
@@ -90,16 +92,19 @@ class Topics:
         by_topic: dict[str, list[FieldSpec]] = {}
         for spec in specs:
             by_topic.setdefault(spec.topic, []).append(spec)
-        if clock is None:
-            raise DeepterraError(
-                f"{where}: no clock topic: set [log] clock to the topic whose messages are the samples "
-                f"(one of {', '.join(sorted(by_topic))})"
-            )
-        if clock not in by_topic:
+        if clock is not None and clock not in by_topic:
             raise DeepterraError(
                 f"[log] clock = {clock!r}: not a topic the model reads ({', '.join(sorted(by_topic))})"
             )
-        return cls(by_topic, clock, time_source, {t: types[t] for t in by_topic if t in types})
+        chosen = model_clock(clock, saved.get("clock"), by_topic)
+        source = (
+            "[log] clock"
+            if clock
+            else "the model's own clock"
+            if chosen
+            else f"the busiest topic over the first {CLOCK_COUNT_SECONDS:g} s"
+        )
+        return cls(by_topic, chosen, time_source, {t: types[t] for t in by_topic if t in types}, source)
 
 
 def load_answerer(model: Path, smooth, min_confidence, unknown_above):
@@ -112,11 +117,11 @@ def load_answerer(model: Path, smooth, min_confidence, unknown_above):
     if study == "slip":
         from ..online import OnlineSlipEstimator
 
-        return OnlineSlipEstimator(model, min_confidence), study, sha
+        return OnlineSlipEstimator(model, min_confidence, compile=True), study, sha
     if study == "proprio":
         from ..online import OnlineTerrainEstimator
 
-        return OnlineTerrainEstimator(model, smooth, min_confidence), study, sha
+        return OnlineTerrainEstimator(model, smooth, min_confidence, compile=True), study, sha
     if study in ("terrain", "terrain-map"):
         from ..online import OnlineImageEstimator
 
@@ -191,6 +196,7 @@ class AnsweringNode(Node):
         self.received_count, self.period_count, self.last_wall = Counter(), Counter(), {}
         self.answered, self.abstained, self.period_skipped = 0, 0, 0
         self.latencies = LatencyHistogram()  # a message's arrival to its answer, every answer since start
+        self.period_latency = 0.0  # the longest this diagnostics period
         answers = QoSProfile(  # reliable:=true: a reliable subscriber gets every answer (the node waits for it)
             depth=ANSWER_QUEUE,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -249,7 +255,16 @@ class AnsweringNode(Node):
     def count_answer(self, label: str, arrived_ns: int) -> None:
         self.answered += 1
         self.abstained += label == ABSTAIN
-        self.latencies.add(time.time() - arrived_ns * 1e-9)
+        latency = time.time() - arrived_ns * 1e-9
+        self.latencies.add(latency)
+        self.period_latency = max(self.period_latency, latency)
+
+    def pace(self) -> tuple[str | None, dict[str, str]]:
+        """Whether the node fell behind this diagnostics period (what to say, or None) and what the diagnostics show
+        of its pace; by default, behind where an answer came later than ``warn_after`` after its message."""
+        if self.period_latency > self.warn_after:
+            return f"falling behind: an answer {1e3 * self.period_latency:.0f} ms after its message", {}
+        return None, {}
 
     # -- diagnostics -----------------------------------------------------------------------------------------------
 
@@ -284,13 +299,16 @@ class AnsweringNode(Node):
             )
         skipped = self.skipped()
         seen = self.answered + sum(skipped.values())
-        level = DiagnosticStatus.WARN if stale or self.period_skipped else DiagnosticStatus.OK
+        behind, pace = self.pace()
+        level = DiagnosticStatus.WARN if stale or self.period_skipped or behind else DiagnosticStatus.OK
+        message = "answering" if self.answered else "no answer yet"
         array.status.append(
             self._status(
                 level,
                 f"{self.get_fully_qualified_name()}: answers",
-                "no answer on stale inputs" if stale else "answering" if self.answered else "no answer yet",
+                "no answer on stale inputs" if stale else behind or message,
                 answered=str(self.answered),
+                **pace,
                 abstained_share=f"{self.abstained / max(self.answered, 1):.4f}",
                 skipped_share=f"{sum(skipped.values()) / max(seen, 1):.4f}",
                 **{f"skipped_{reason}": str(n) for reason, n in sorted(skipped.items())},
@@ -302,7 +320,7 @@ class AnsweringNode(Node):
             )
         )
         self.period_count.clear()
-        self.period_skipped = 0
+        self.period_skipped, self.period_latency = 0, 0.0
         self.pub_diag.publish(array)
 
     def describe_input(self, topic: str) -> dict[str, str]:
@@ -320,7 +338,8 @@ class AnsweringNode(Node):
 
 
 class SignalNode(AnsweringNode):
-    """Samples on the clock topic, answered as they come (see the module's text)."""
+    """Samples on the clock topic, answered as they come; a burst (a backlog, a bag played ``--fast``) in one call of
+    the model, with the answers and stamps of one at a time (see the module's text)."""
 
     LIVE = {
         **AnsweringNode.LIVE,
@@ -330,18 +349,20 @@ class SignalNode(AnsweringNode):
         # the bag reader's samples however the topics interleave on the way (a bag replayed --fast).
         "hold": (0.0, lambda v: v >= 0, "expected seconds >= 0"),
     }
+    #: Clock messages whose stamp steps set the clock's period, from which a gap tells messages lost on the way.
+    PERIOD_STEPS = 20
 
     def __init__(self, model: Path, answerer, study: str, sha: str, topics: Topics, defaults: dict):
         self.answerer, self.topics = answerer, topics
         super().__init__(model, study, sha, list(topics.fields), defaults)
-        self.live = LiveSamples(topics.clock, list(topics.fields), self.stale_after)
+        self.live = LiveSamples(topics.clock or "", list(topics.fields), self.stale_after)
         self.apply({"smooth": self.smooth, "min_confidence": self.min_confidence})
-        self.restarts, self.t0, self.pending = 0, None, deque()
-        # One answer before the first sample: its lazy start-up (ONNX Runtime's first run, imports) is not paid by it
-        self.answerer.update(0.0, dict.fromkeys(topics.roles, 0.0))
-        self.answerer.reset()
-        self.hold_timer = self.create_timer(0.05, self._flush)  # a held sample is answered when its time is up
+        self.restarts, self.t0, self.pending, self.batch = 0, None, deque(), []
+        self.first_second: list = []  # (topic, msg, info, stamp) while the clock is not yet known
+        self.clock_steps, self.last_clock, self.missed, self.period_missed = [], None, 0, 0
         self.names = ["slip"] if getattr(answerer, "regressor", False) else list(answerer.classes)
+        self.cost_one, self.cost_burst = self._measure_cost()
+        self.hold_timer = self.create_timer(0.05, self._flush)  # a held sample is answered when its time is up
         self.msg_types = {t: message_class(n) for t, n in topics.types.items()}
         self.subs, self.getters = {}, {}
         for topic in topics.fields:
@@ -351,10 +372,29 @@ class SignalNode(AnsweringNode):
         if waiting:
             self.get_logger().info(f"waiting for {', '.join(waiting)} to learn their message types")
             self.discover_timer = self.create_timer(0.1, self._discover)
+        clock = topics.clock or f"the busiest of {', '.join(sorted(topics.fields))}"
+        what = "slip" if self.names == ["slip"] else f"{len(self.names)} classes ({', '.join(self.names)})"
         self.get_logger().info(
-            f"{study} model {self.model.name} ({sha[:12]}): samples on {topics.clock}, answers on "
-            f"{self.resolve_topic_name('~/label')} and {self.resolve_topic_name('~/probabilities')}"
+            f"{study} model {self.model.name} ({sha[:12]}) on {answerer.runtime}: answers {what} for each sample on "
+            f"{clock} ({topics.clock_source}); {1e3 * self.cost_one:.2f} ms a sample alone, "
+            f"{1e3 * self.cost_burst:.3f} ms in a burst; on {self.resolve_topic_name('~/label')} and "
+            f"{self.resolve_topic_name('~/probabilities')}"
         )
+
+    def _measure_cost(self, alone: int = 20, burst: int = 200) -> tuple[float, float]:
+        """Seconds an answer costs, alone and in a burst, on blank samples (the first also pays the model's lazy
+        start: ONNX Runtime's first run, imports, so no real sample does); the estimator starts afresh after."""
+        blank = dict.fromkeys(self.topics.roles, 0.0)
+        self.answerer.update(0.0, blank)
+        times = []
+        for k in range(alone):
+            start = time.perf_counter()
+            self.answerer.update(0.01 * (k + 1), blank)
+            times.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        self.answerer.update_many([(0.01 * (alone + k + 1), blank) for k in range(burst)])
+        self.answerer.reset()
+        return float(np.median(times)), (time.perf_counter() - start) / burst
 
     def apply(self, values: dict) -> None:
         if "smooth" in values and values["smooth"] and not hasattr(self.answerer, "smooth"):
@@ -380,12 +420,9 @@ class SignalNode(AnsweringNode):
         if self.topics.time == "header" and not has_header(cls):
             raise DeepterraError(f'topic {topic} ({type_name(cls)}) has no header stamp: set time = "receive"')
         self.getters[topic] = [(spec.role, field_getter(spec)) for spec in self.topics.fields[topic]]
-        if topic == self.topics.clock:
-            callback = self._on_clock
-        else:
 
-            def callback(msg, info, topic=topic):
-                self._on_held(topic, msg, info)
+        def callback(msg, info, topic=topic):
+            self._on_message(topic, msg, info)
 
         self.subs[topic] = self.create_subscription(cls, topic, callback, self.qos)
 
@@ -416,6 +453,28 @@ class SignalNode(AnsweringNode):
     def skipped(self) -> dict[str, int]:
         return dict(self.live.skipped)
 
+    def pace(self) -> tuple[str | None, dict[str, str]]:
+        """The share of clock messages answered since start (those lost on the way counted from the gaps in the
+        clock's stamps), and behind where messages were lost this period or an answer came late."""
+        clock = self.topics.clock
+        messages = (self.received_count[clock] if clock else 0) + self.missed
+        values = {
+            "clock": clock or "not yet chosen",
+            "clock_messages": str(messages),
+            "clock_messages_lost": str(self.missed),
+            "answered_share": f"{self.answered / max(messages, 1):.4f}",
+            "cost_per_sample_ms": f"{1e3 * self.cost_one:.3f}",
+        }
+        if self.period_missed:
+            return f"falling behind: {self.period_missed} clock messages lost this period", values
+        if self.period_latency > self.warn_after + self.hold:
+            return f"falling behind: an answer {1e3 * self.period_latency:.0f} ms after its message", values
+        return None, values
+
+    def _diagnose(self) -> None:
+        super()._diagnose()
+        self.period_missed = 0
+
     # -- answers -------------------------------------------------------------------------------------------------
 
     def _values(self, topic: str, msg) -> dict[str, float]:
@@ -432,33 +491,86 @@ class SignalNode(AnsweringNode):
             return info["received_timestamp"] * 1e-9
         return stamp_seconds(msg.header.stamp)
 
+    def _on_message(self, topic: str, msg, info) -> None:
+        if self.topics.clock is None:
+            self._count_first_second(topic, msg, info)
+        elif topic == self.topics.clock:
+            self._on_clock(msg, info)
+        else:
+            self._on_held(topic, msg, info)
+
+    def _count_first_second(self, topic: str, msg, info) -> None:
+        """No clock yet: keep every message until one is stamped a second after the first, then take the busiest
+        topic of that second as the clock (the bag reader's rule) and answer what was kept."""
+        stamp = self._stamp(msg, info)
+        self.first_second.append((topic, msg, info, stamp))
+        start = min(item[3] for item in self.first_second)
+        if stamp < start + CLOCK_COUNT_SECONDS:
+            return
+        times = {t: np.array([st for tp, _, _, st in self.first_second if tp == t]) for t in self.topics.fields}
+        self.topics.clock = busiest_topic(times)
+        self.live = LiveSamples(self.topics.clock, list(self.topics.fields), self.stale_after)
+        counts = ", ".join(f"{t} {int((v < start + CLOCK_COUNT_SECONDS).sum())}" for t, v in sorted(times.items()))
+        self.get_logger().info(
+            f"no [log] clock: samples on {self.topics.clock}, the busiest topic over the first "
+            f"{CLOCK_COUNT_SECONDS:g} s (messages: {counts})"
+        )
+        kept, self.first_second = self.first_second, []
+        for topic, msg, info, _ in kept:
+            if topic == self.topics.clock:
+                self._hold(msg, info)
+                self._ready()
+            else:
+                self._on_held(topic, msg, info)
+        self._answer_batch()
+
     def _on_held(self, topic: str, msg, info) -> None:
         self.received(topic)
         self.live.offer(topic, self._stamp(msg, info), self._values(topic, msg))
 
     def _on_clock(self, msg, info) -> None:
         """This clock message and those behind it (for at most BURST_SECONDS: the timers' turn comes, a slow model's
-        diagnostics too), each after what the other topics have delivered before it."""
+        diagnostics too), each after what the other topics have delivered before it; then every sample made, in one
+        call of the model."""
         clock_sub, until = self.subs[self.topics.clock], time.monotonic() + BURST_SECONDS
         while True:
             for topic, sub in self.subs.items():
                 if topic != self.topics.clock:
                     while (taken := take(sub)) is not None:
                         self._on_held(topic, *taken)
-            self._answer(msg, info)
+            self._hold(msg, info)
+            self._ready()
             taken = take(clock_sub) if time.monotonic() < until else None
             if taken is None:
-                return
+                break
             msg, info = taken
+        self._answer_batch()
 
-    def _answer(self, msg, info) -> None:
-        """Hold the clock message (up to ``hold`` seconds, until every other topic has spoken after it), then
-        answer every held one whose turn has come, in order."""
+    def _hold(self, msg, info) -> None:
+        """A clock message, held until its sample can be made; a gap in the clock's stamps counts the messages lost
+        on the way (a queue that overflowed while the node was behind)."""
         self.received(self.topics.clock)
         self.pending.append((msg, info, time.monotonic()))
-        self._flush()
+        stamp = self._stamp(msg, info)
+        if self.last_clock is not None and stamp > self.last_clock:
+            step = stamp - self.last_clock
+            if len(self.clock_steps) < self.PERIOD_STEPS:
+                self.clock_steps.append(step)
+            else:
+                period = float(np.median(self.clock_steps))
+                if 1.5 * period < step <= self.stale_after:  # longer: the input stopped (stale), not lost
+                    lost = int(round(step / period)) - 1
+                    self.missed += lost
+                    self.period_missed += lost
+        self.last_clock = stamp
 
     def _flush(self) -> None:
+        self._ready()
+        self._answer_batch()
+
+    def _ready(self) -> None:
+        """Make the sample of every held clock message whose turn has come (up to ``hold`` seconds, until every
+        other topic has spoken after it), in order, for :meth:`_answer_batch`."""
         topic = self.topics.clock
         while self.pending:
             msg, info, arrived = self.pending[0]
@@ -468,6 +580,7 @@ class SignalNode(AnsweringNode):
             self.pending.popleft()
             sample = self.live.sample(stamp, self._values(topic, msg))
             if self.live.restarts != self.restarts:
+                self._answer_batch()  # the old recording's samples, before the estimator starts again
                 self.restarts, self.t0 = self.live.restarts, None
                 self.answerer.reset()
                 self.get_logger().info(f"{topic} went back in time: a new recording, starting again")
@@ -476,9 +589,17 @@ class SignalNode(AnsweringNode):
                 continue
             if self.t0 is None:
                 self.t0 = stamp  # as the bag reader: a run's time from its first sample
-            label, values = self.answerer.update(stamp - self.t0, sample)
             header = msg.header.stamp if self.topics.time == "header" else to_time(stamp)
-            self.publish_answer(header, self.names, np.ravel(values), label, info["received_timestamp"])
+            self.batch.append((stamp - self.t0, sample, header, info["received_timestamp"]))
+
+    def _answer_batch(self) -> None:
+        """Every sample made since the last call, answered in one call of the model and published in order."""
+        if not self.batch:
+            return
+        batch, self.batch = self.batch, []
+        answers = self.answerer.update_many([(t, sample) for t, sample, _, _ in batch])
+        for (_, _, header, arrived), (label, values) in zip(batch, answers):
+            self.publish_answer(header, self.names, np.ravel(values), label, arrived)
 
 
 def to_time(seconds: float) -> Time:

@@ -5,10 +5,12 @@ are labelled and grouped, what it records about the data."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Annotated
 
 import numpy as np
 
+from ..data.bags import model_clock
 from ..data.mapping import LogMapping
 from ..data.signals import SignalDataset
 from ..errors import DeepterraError
@@ -46,6 +48,10 @@ class SignalLogStudy(Study):
         """(model, meta, input) for a saved model on new data, refused where the channels differ."""
         est, meta = self.load_model(model_dir)
         study = self.for_model(meta)
+        if study.mapping is not None:  # a mapping of topics without a clock: the model's own, where it maps it
+            topics = {str(field).partition(":")[0] for field in study.mapping.channels.values()}
+            clock = model_clock(study.mapping.clock, (meta.get("topics") or {}).get("clock"), topics)
+            study.mapping = replace(study.mapping, clock=clock)
         ds = study.load(data, everything)
         inp = study.build(ds, meta["input"], everything)
         if meta.get("signals") and inp.signals != meta["signals"]:
