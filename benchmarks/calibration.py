@@ -15,7 +15,7 @@ calibration (temperature, isotonic):
 
 * **inner split**: one probe on 80 % of the training side, whole groups held out (the studies' way before issue 34);
 * **k grouped folds** (``--folds``, 3 and 5 by default): a probe per fold, fitted without the fold's groups, so every
-  training group is answered once by a model that never saw it (:func:`deepterra.models.calibration.grouped_folds`,
+  training group is answered once by a model that never saw it (:func:`deepterra.models.splits.grouped_folds`,
   ``out_of_fold_proba``: the library's own functions).
 
 Each is scored on the test side. Every row: accuracy, balanced accuracy, macro-F1, the majority baseline, ECE, the
@@ -113,14 +113,8 @@ def _scores(y, proba, majority) -> dict:
 
 
 def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
-    from deepterra.models.calibration import (
-        CALIBRATION_FRACTION,
-        Isotonic,
-        Temperature,
-        grouped_folds,
-        inner_split,
-        out_of_fold_proba,
-    )
+    from deepterra.models.calibration import Isotonic, Temperature, out_of_fold_proba
+    from deepterra.models.splits import CALIBRATION_FRACTION, grouped_folds, inner_split
     from deepterra.studies.common import make_factory
     from deepterra.studies.options import RunOptions
 

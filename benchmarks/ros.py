@@ -2,11 +2,14 @@
 own). ``python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]``.
 
 Slip models are fitted on two simulated drives recorded as bags (IMU 200 Hz, joint states 50 Hz: tests/bag_helpers),
-exported to ONNX, and each node runs on one core (pinned) while ``ros play`` publishes a third bag from another:
+exported to ONNX, and each node runs on one core (pinned) while ``ros play`` publishes a third bag from another. Each
+model runs from its folder (which the node compiles to ONNX in memory at start) and from its export:
 
 - at 1x: the samples lost (the bag's clock messages the node neither answered nor skipped), and the latency from a
   clock message's arrival to its answer's publication, p50 and p99 over every answer (the node's diagnostics);
-- ``--fast`` with ``reliable:=true``: samples answered per second, from the node's answered count over time.
+- ``--fast`` with ``reliable:=true``: samples answered per second, from the node's answered count over time;
+- where the time goes: the node process's CPU time per answered sample at 1x, beside the model's own cost per
+  sample (alone, as the node measures it at start): the rest is the node's (taking, aligning, publishing).
 
 An image model (lite0, one epoch on scikit-image's textures, ONNX) gets 640x480 rgb8 frames at 10 Hz: frames lost,
 latency. Each row names the model file: the folder (scikit-learn or PyTorch in-process) or its ONNX export."""
@@ -66,11 +69,13 @@ def _run_node(model: Path, bag: Path, env: dict, tmp: Path, fast: bool, n_clock:
     node = NodeProcess(["--model", model, "--ros-args", *args], env, log)
     os.sched_setaffinity(node.proc.pid, {NODE_CORE})
     seen = []  # (wall time, answered)
+    cpu_start = None
     try:
         ok = collector.wait(lambda: collector.subscribers("/imu/data") and collector.subscribers("/wheel/state"), 60)
         if not ok:
             raise SystemExit(f"node did not start: {node.output()}")
         collector.wait(lambda: False, 1.0)
+        cpu_start = _cpu_seconds(node.proc.pid)
         player = subprocess.Popen(
             _pinned(PLAYER_CORE)
             + deepterra(
@@ -97,6 +102,7 @@ def _run_node(model: Path, bag: Path, env: dict, tmp: Path, fast: bool, n_clock:
                 break
         collector.wait(lambda: False, 0.5)
         final = _values(collector.status(": answers"))
+        cpu = _cpu_seconds(node.proc.pid) - cpu_start
     finally:
         node.stop()
         collector.close()
@@ -108,12 +114,31 @@ def _run_node(model: Path, bag: Path, env: dict, tmp: Path, fast: bool, n_clock:
         "lost": n_clock - answered - sum(skipped.values()),
         "skipped": skipped,
     }
+    row["runtime"] = _runtime(node.output())
+    row["model_ms_per_sample"] = float(final.get("cost_per_sample_ms", "nan"))
+    row["node_cpu_ms_per_sample"] = 1e3 * cpu / max(answered, 1)
     if fast and len(seen) > 2:  # from the first count that moved to the last: the node's own pace
         (t0, n0), (t1, n1) = seen[0], seen[-1]
         row["answers_per_s"] = (n1 - n0) / (t1 - t0)
     else:
         row["latency_p50_ms"], row["latency_p99_ms"] = float(final["latency_p50_ms"]), float(final["latency_p99_ms"])
     return row
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User and system CPU time of a process so far (/proc/PID/stat's utime and stime)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _runtime(log: str) -> str:
+    """What the node's start line says it answers on."""
+    for line in log.splitlines():
+        if " on ONNX Runtime" in line:
+            return "ONNX (compiled in memory)" if "built in memory" in line else "ONNX"
+        if " on the model folder" in line:
+            return "folder (in-process)"
+    return "?"
 
 
 def run(as_json: bool = False, seconds: float = 60.0, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[dict]:
@@ -151,8 +176,7 @@ def run(as_json: bool = False, seconds: float = 60.0, models=("gbm", "mlp", "cnn
             )
             _cli("export", folder, "--out", tmp / f"{name}.onnx", env=env)
             exported = tmp / f"{name}.onnx"
-            # GBM's folder beside its export, at 1x only: scikit-learn calls its trees one by one (~20 ms a sample)
-            for model, fast in [(exported, False), (exported, True)] + ([(folder, False)] if name == "gbm" else []):
+            for model, fast in [(folder, False), (folder, True), (exported, False), (exported, True)]:
                 row = {
                     "model": name,
                     "input": inputs,
@@ -233,11 +257,17 @@ def _image_row(tmp: Path, env: dict, seconds: float = 20.0, hz: float = 10.0) ->
 
 
 def _table(rows: list[dict]) -> None:
-    print("| model | input | file | played | answered of clock messages | lost | latency p50 / p99 ms | answers/s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| model | input | file | answers on | played | answered of clock messages | lost | latency p50 / p99 ms "
+        "| answers/s | node CPU ms a sample | model ms a sample |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         latency = f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f}" if "latency_p50_ms" in r else "—"
         rate = f"{r['answers_per_s']:,.0f}" if "answers_per_s" in r else "—"
+        cpu = f"{r['node_cpu_ms_per_sample']:.3f}" if "node_cpu_ms_per_sample" in r else "—"
+        own = f"{r['model_ms_per_sample']:.3f}" if "model_ms_per_sample" in r else "—"
         print(
-            f"| {r['model']} | {r['input']} | {r['file']} | {r['played']} | {r['answered']:,} of {r['clock_messages']:,} | {r['lost']} | {latency} | {rate} |"
+            f"| {r['model']} | {r['input']} | {r['file']} | {r.get('runtime', '—')} | {r['played']} | "
+            f"{r['answered']:,} of {r['clock_messages']:,} | {r['lost']} | {latency} | {rate} | {cpu} | {own} |"
         )

@@ -13,15 +13,13 @@ from deepterra.evaluation.protocol import Protocol, evaluate, expected_calibrati
 from deepterra.models import create
 from deepterra.models.calibration import (
     CALIBRATION_FOLDS,
-    CALIBRATION_FRACTION,
     Isotonic,
     Temperature,
     calibrator_from_dict,
-    grouped_folds,
-    inner_split,
     out_of_fold_proba,
 )
 from deepterra.models.persist import load_model
+from deepterra.models.splits import CALIBRATION_FRACTION, grouped_folds, inner_split
 from deepterra.studies.common import make_factory
 from deepterra.studies.options import RunOptions
 from test_export import _fitted, _round_trip

@@ -22,8 +22,9 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 
 from ..errors import DeepterraError, DeepterraWarning
-from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, inner_split
+from .calibration import CalibratedProbabilities
 from .registry import create, register
+from .splits import CALIBRATION_FRACTION, inner_split
 
 #: (name, model, input); ``ensemble`` is lite0 with the best head on ``embed``.
 HEADS = (("logreg.embed", "logreg", "embed"), ("svm.embed", "svm", "embed"), ("svm.texture", "svm", "texture"))
@@ -214,7 +215,7 @@ class AutoTerrainClassifier(CalibratedProbabilities, ClassifierMixin, BaseEstima
         """The members' graphs side by side on the same input, their probabilities averaged, ``novelty`` over the
         first member's features; a head on the embedding behind the frozen backbone's graph. A head on the texture
         descriptor (built outside any graph) is refused."""
-        from .onnx_graphs import embedding_front, mean_graph
+        from .onnx_wrappers import embedding_front, mean_graph
 
         graphs = []
         for i, m in enumerate(self.members_):

@@ -11,11 +11,11 @@ calibrated ones on it:
   normalised over the classes, as scikit-learn's ``CalibratedClassifierCV`` does; it can change an answer.
 
 A net calibrates on the validation split it holds out of its training: its own where it has one (early stopping),
-else one of :data:`CALIBRATION_FRACTION` (which then also picks its best epoch): training a net twice would double
+else one of :data:`.splits.CALIBRATION_FRACTION` (which then also picks its best epoch): training a net twice would double
 the costliest fits. Any other model is fitted on each of :data:`CALIBRATION_FOLDS` grouped folds of its training
 side (the probes); the map is fitted on the probabilities each probe gives the fold it did not see, and the model
 is then fitted once more on the whole training side, so its answers are those of the uncalibrated model. The map
-is saved with the model and is inside its ONNX graph (:func:`deepterra.models.onnx.calibrated_graph`).
+is saved with the model and is inside its ONNX graph (:func:`deepterra.models.onnx_wrappers.calibrated_graph`).
 """
 
 from __future__ import annotations
@@ -23,13 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DeepterraError
+from .splits import grouped_folds
 
 METHODS = ("none", "temperature", "isotonic")
 #: What the studies calibrate with unless told otherwise: measured by ``python benchmarks/bench.py calibration``
 #: (BENCHMARKS.md, "Calibrated probabilities").
 DEFAULT = "temperature"
-#: Share of the training side a net leaves out to calibrate on (and to pick its best epoch).
-CALIBRATION_FRACTION = 0.2
 #: Grouped folds of the training side whose out-of-fold probabilities fit the map of a model that holds out no split
 #: of its own: each probe is fitted without its fold's groups, so every training group is scored once by a model that
 #: never saw it (k probe fits, then the one refit). Measured by ``python benchmarks/bench.py calibration``
@@ -46,53 +45,6 @@ def check_method(method: str) -> str:
     if method not in METHODS:
         raise DeepterraError(f"calibration {method!r}: expected one of {', '.join(METHODS)}")
     return method
-
-
-def inner_split(y: np.ndarray, groups, share: float, seed: int, stratify: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """(train, validation) indices of a training side, ``share`` of it held out; groups (sessions, experiments, source
-    images) stay on one side where there are two or more, class-stratified where every class has samples enough. Of
-    the grouped folds, the one whose validation side holds the most classes, then the nearest to ``share``: with
-    few groups a class (its drives) can miss one fold, and a validation split without it calibrates for the rest."""
-    from sklearn import model_selection as ms
-
-    idx = np.arange(len(y))
-    classes = y if stratify and np.asarray(y).ndim == 1 else None
-    present, counts = np.unique(classes, return_counts=True) if classes is not None else ([], [0])
-    if min(counts) < 2 or share * len(y) < len(present):
-        classes = None  # too few samples to stratify: a class with one, or fewer validation samples than classes
-    if groups is not None and len(np.unique(groups)) >= 2:
-        folds = min(max(2, round(1 / share)), len(np.unique(groups)))
-        if classes is not None:
-            folds = max(2, min(folds, int(min(counts))))  # no more folds than the rarest class has samples
-        kind = (
-            ms.GroupKFold(folds, shuffle=True, random_state=seed)
-            if classes is None
-            else ms.StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
-        )
-        folds = kind.split(idx, classes, groups)
-        if classes is None:
-            return next(folds)
-        return max(folds, key=lambda tv: (len(np.unique(classes[tv[1]])), -abs(len(tv[1]) / len(y) - share)))
-    kind = ms.ShuffleSplit if classes is None else ms.StratifiedShuffleSplit
-    return next(kind(1, test_size=share, random_state=seed).split(idx, classes))
-
-
-def grouped_folds(y: np.ndarray, groups, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``folds`` (train, validation) index pairs whose validation sides cover the training side once; groups stay on
-    one side where there are two or more (then no more folds than groups), class-stratified where the rarest class
-    has a sample for every fold."""
-    from sklearn import model_selection as ms
-
-    idx, y = np.arange(len(y)), np.asarray(y)
-    counts = np.unique(y, return_counts=True)[1] if y.ndim == 1 else [0]
-    n_groups = len(np.unique(groups)) if groups is not None else 0
-    folds = max(2, min(folds, n_groups)) if n_groups >= 2 else max(2, min(folds, len(y)))
-    stratify = min(counts) >= folds
-    if n_groups >= 2:
-        kind = ms.StratifiedGroupKFold if stratify else ms.GroupKFold
-        return list(kind(folds, shuffle=True, random_state=seed).split(idx, y if stratify else None, groups))
-    kind = ms.StratifiedKFold if stratify else ms.KFold
-    return list(kind(folds, shuffle=True, random_state=seed).split(idx, y if stratify else None))
 
 
 def out_of_fold_proba(fit_probe, X, y, folds) -> tuple[np.ndarray, np.ndarray]:
@@ -167,6 +119,7 @@ class Isotonic:
     A class the validation split lacks (or holds alone) keeps its probability (the identity map)."""
 
     method = "isotonic"
+    floor = ISOTONIC_FLOOR  # the graph adds as much of the raw probabilities as the map does
 
     def __init__(self, base=None, lower=None, upper=None, slope=None):
         self.base, self.lower, self.upper, self.slope = (
@@ -326,7 +279,8 @@ class CalibratedProbabilities:
     def graph_with(self, novelty):
         """:meth:`to_onnx`'s graph with the unknown score of ``novelty`` (a :class:`.novelty.NeighbourDistance` over
         this model's :meth:`embedding`; None: none), whichever the model keeps."""
-        from .onnx_graphs import INPUT, calibrated_graph, novelty_graph
+        from .onnx import INPUT
+        from .onnx_wrappers import calibrated_graph, novelty_graph
 
         if novelty is None:
             graph = self._raw_graph()

@@ -85,7 +85,7 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _raw_graph(self):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
-        from .onnx_graphs import chain
+        from .onnx_wrappers import chain
 
         classify = self.task != "regress"
         body = self._onnx_body(int(self.pipeline_.n_features_in_), classify)

@@ -107,7 +107,7 @@ def attach_novelty(model, X, y, groups=None, seed: int = 0, false_alarm: float =
     model) the grouped split calibration uses. A net without a held-out split keeps the score, without a threshold.
     The stored samples are then all training samples (a seeded subset beyond :data:`MAX_STORED`): distances to more
     samples are no larger, so the threshold errs to fewer false alarms. Returns the model."""
-    from .calibration import CALIBRATION_FRACTION, inner_split
+    from .splits import CALIBRATION_FRACTION, inner_split
 
     model.novelty_ = None
     if getattr(model, "task", "classify") != "classify":

@@ -15,8 +15,9 @@ The metadata entry ``deepterra`` holds JSON: the model's name, parameters and me
 order); ``deepterra.sha256`` is the hash of that JSON and of the graph, so a file whose graph or metadata was
 edited is refused, as a model folder is.
 
-This module writes and reads the files and answers from them (:class:`OnnxModel`); the graphs are built in
-:mod:`.onnx_graphs`.
+This module names the contract's input and opsets, writes and reads the files and answers from them
+(:class:`OnnxModel`); the graphs are built in :mod:`.onnx_graphs` (classical models), :mod:`.onnx_nets` (nets) and
+:mod:`.onnx_wrappers` (calibration, unknown score, ensembles).
 """
 
 from __future__ import annotations
@@ -29,9 +30,11 @@ import numpy as np
 
 from ..errors import DeepterraError
 from ..paths import atomic_open
-from .onnx_graphs import INPUT
 
 FORMAT = 1
+OPSET = 18  # the default domain; ai.onnx.ml 3 for the tree and SVM operators
+ML_OPSET = 3
+INPUT = "input"
 META_KEY, HASH_KEY = "deepterra", "deepterra.sha256"
 
 

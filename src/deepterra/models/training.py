@@ -18,9 +18,10 @@ from safetensors.torch import load_file, save_file
 from sklearn.base import BaseEstimator, ClassifierMixin
 from torch import nn
 
-from .calibration import CALIBRATION_FRACTION, CalibratedProbabilities, fit_temperature, inner_split
+from .calibration import CalibratedProbabilities, fit_temperature
 from .compute import heap_allocations, resolve_precision
 from .layers import largest_activation
+from .splits import CALIBRATION_FRACTION, inner_split
 
 WEIGHTS_FILE = "weights.safetensors"
 #: Prediction outside training runs in chunks whose largest activation stays within this: one chunk of hundreds of
@@ -291,7 +292,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _raw_graph(self, with_embedding: bool = False):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
-        from .onnx_graphs import torch_graph
+        from .onnx_nets import torch_graph
 
         regress = self.task == "regress"
         embedding = self._last_linear() if with_embedding else None

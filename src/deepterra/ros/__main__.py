@@ -2,7 +2,7 @@
 
 import sys
 
-from ..cli import main
+import deepterra
 
 sys.argv = ["deepterra", "ros", "run", *sys.argv[1:]]
-main()
+deepterra.main()
