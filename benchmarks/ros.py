@@ -7,7 +7,8 @@ model runs from its folder (which the node compiles to ONNX in memory at start) 
 
 - at 1x: the samples lost (the bag's clock messages the node neither answered nor skipped), and the latency from a
   clock message's arrival to its answer's publication, p50 and p99 over every answer (the node's diagnostics);
-- ``--fast`` with ``reliable:=true``: samples answered per second, from the node's answered count over time;
+- ``--fast`` with ``reliable:=true``: samples answered per second while the bag streams, from the node's answered
+  count over time between 5 % and 95 % of the bag;
 - where the time goes: the node process's CPU time per answered sample at 1x, beside the model's own cost per
   sample (alone, as the node measures it at start): the rest is the node's (taking, aligning, publishing).
 
@@ -117,8 +118,11 @@ def _run_node(model: Path, bag: Path, env: dict, tmp: Path, fast: bool, n_clock:
     row["runtime"] = _runtime(node.output())
     row["model_ms_per_sample"] = float(final.get("cost_per_sample_ms", "nan"))
     row["node_cpu_ms_per_sample"] = 1e3 * cpu / max(answered, 1)
-    if fast and len(seen) > 2:  # from the first count that moved to the last: the node's own pace
-        (t0, n0), (t1, n1) = seen[0], seen[-1]
+    # The pace while the bag streams: from the first count past 5 % of the clock messages to the last below 95 % (the
+    # player's start before, and the last samples held for hold:=5 s after, are not the node's pace).
+    streaming = [(t, n) for t, n in seen if 0.05 * n_clock <= n <= 0.95 * n_clock]
+    if fast and len(streaming) > 2:
+        (t0, n0), (t1, n1) = streaming[0], streaming[-1]
         row["answers_per_s"] = (n1 - n0) / (t1 - t0)
     else:
         row["latency_p50_ms"], row["latency_p99_ms"] = float(final["latency_p50_ms"]), float(final["latency_p99_ms"])

@@ -133,14 +133,21 @@ def _edit(path: Path, change) -> None:
     change(pd.read_csv(path)).to_csv(path, index=False)
 
 
-def test_an_experiment_shorter_than_a_window_is_refused(boreal, tmp_path, capsys, monkeypatch):
+def test_an_experiment_shorter_than_a_window_is_left_out_and_named(boreal, tmp_path, capsys, monkeypatch):
+    """One short experiment among many is left out, counted and named in one line (results.json records it); the
+    evaluation goes on with the others."""
     write_experiment(boreal, "ICE", "09", seconds=1.0)
+    out = tmp_path / "o"
     code, _, err = run_cli(
-        ["proprio", "evaluate", "--data", boreal, "--out", tmp_path / "o", "--models", "gbm", "--quiet"],
+        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1", "--quiet"],
         capsys,
         monkeypatch,
     )
-    assert code == 2 and "shorter than one window of 170" in err and "imu_09" in err
+    assert code == 0, err
+    line = next(x for x in err.splitlines() if "shorter than one window" in x)
+    assert "left out 1 of" in line and "170 samples (1.70 s at 100.0 Hz)" in line and "09" in line
+    left_out = json.loads((out / "results.json").read_text())["dataset"]["short_runs_left_out"]
+    assert len(left_out) == 1 and next(iter(left_out.values())) < 170
 
 
 def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, capsys, monkeypatch):

@@ -206,12 +206,12 @@ def test_flip_test_answers_an_image_and_its_mirror_alike():  # and so does its g
 
 
 def test_weight_averaging_keeps_the_mean_of_the_last_epochs_where_the_inner_split_agrees():
-    from deepterra.models.training import _running_mean
+    from deepterra.models.recipes import running_mean
 
     states = [{"w": torch.tensor([float(i), 2.0 * i]), "n": torch.tensor(i)} for i in range(1, 4)]
     mean = None
     for n, state in enumerate(states):
-        mean = _running_mean(mean, state, n)
+        mean = running_mean(mean, state, n)
     torch.testing.assert_close(mean["w"], torch.tensor([2.0, 4.0]))
     assert int(mean["n"]) == 3  # a batch count is not averaged
     rng = np.random.default_rng(1)

@@ -7,7 +7,8 @@ from cli_helpers import run_cli
 from deepterra.documents import StudyResults
 from deepterra.errors import DeepterraError
 from deepterra.models.registry import ALIASES, registered
-from deepterra.studies.base import Study, get_study, load_studies
+from deepterra.studies.base import Study
+from deepterra.studies.registry import get_study, load_studies
 
 
 def test_every_study_is_registered_and_keeps_the_contract():

@@ -182,25 +182,25 @@ def test_an_installed_package_adds_its_study_through_an_entry_point(tmp_path, mo
     import importlib.metadata
 
     from deepterra.errors import DeepterraWarning
-    from deepterra.studies import base
+    from deepterra.studies import registry
 
     (tmp_path / "plugged_study.py").write_text(PLUGIN)
     monkeypatch.syspath_prepend(str(tmp_path))
 
     def entry_points(group):
-        assert group == base.ENTRY_POINTS
+        assert group == registry.ENTRY_POINTS
         return [importlib.metadata.EntryPoint("plugged", module, group) for module in modules]
 
     monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
     try:
         modules = ["plugged_study"]
-        base._load_plugins.cache_clear()
-        studies = base.load_studies()
+        registry._load_plugins.cache_clear()
+        studies = registry.load_studies()
         assert list(studies)[:4] == ["slip", "terrain", "proprio", "terrain-map"] and "plugged" in studies
         modules = ["no_such_study_module"]
-        base._load_plugins.cache_clear()
+        registry._load_plugins.cache_clear()
         with pytest.warns(DeepterraWarning, match=r"study plugin plugged \(no_such_study_module\) left out: cannot be"):
-            assert "slip" in base.load_studies()  # the built-in studies still there
+            assert "slip" in registry.load_studies()  # the built-in studies still there
     finally:
         STUDIES.pop("plugged", None)
-        base._load_plugins.cache_clear()
+        registry._load_plugins.cache_clear()

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import DeepterraError
 from ..models.onnx import write_onnx
 from ..models.persist import MODEL_JSON, load_model
-from ..studies.base import load_studies
+from ..studies.registry import load_studies
 
 
 def export_model(model_dir: Path, out: Path) -> Path:

@@ -30,9 +30,10 @@ from ..paths import claim, staged_dir, write_json_atomic
 from ..provenance import machine, versions
 from ..report.document import write_report
 from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
-from ..studies.base import PAPER_CALIBRATION, PAPER_SPLITS, load_studies
+from ..studies.base import PAPER_CALIBRATION, PAPER_SPLITS
 from ..studies.options import RunOptions
 from ..studies.profiles import PROFILES, Profile
+from ..studies.registry import load_studies
 
 __all__ = ["PROFILES", "Profile", "FileStore", "estimate_hours", "reproduce"]
 

@@ -21,8 +21,9 @@ import typer
 
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
-from ..studies.base import Study, load_studies
+from ..studies.base import Study
 from ..studies.options import RunOptions, Setting, settings
+from ..studies.registry import load_studies
 from .common import csv_list, log_mapping, print_table
 
 #: Each study's generated group, by name: where a study's own commands (``terrain predict``) join it.

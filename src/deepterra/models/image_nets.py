@@ -6,8 +6,9 @@ import torch
 from torch import nn
 
 from .layers import Dropout, FlattenHWC, ImageChannels, augment_images, mobile_encoder
+from .recipes import ModernRecipe
 from .registry import register
-from .training import ModernRecipe, TorchNet
+from .training import TorchNet
 
 
 class _ImageNet(TorchNet):

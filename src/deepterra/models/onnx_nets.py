@@ -1,4 +1,5 @@
-"""The ONNX graph of a PyTorch net, exported whole through ``torch.onnx`` (see :mod:`.onnx` for the contract)."""
+"""The ONNX graph of a PyTorch net, exported whole through ``torch.onnx`` (see :mod:`.onnx` for the contract), and the
+module a fitted net is exported as (:class:`NetAnswer`: standardisation, the net, its answer)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,10 @@ import contextlib
 import logging
 import os
 import warnings
+
+import numpy as np
+import torch
+from torch import nn
 
 from .onnx import INPUT, OPSET
 
@@ -48,3 +53,36 @@ def torch_graph(module, input_shape: tuple[int, ...], outputs: list[str], dynami
             optimize=True,
         )
     return program.model_proto
+
+
+class NetAnswer(nn.Module):
+    """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
+    and the most probable class, or a regressor's value."""
+
+    def __init__(
+        self,
+        net: nn.Module,
+        mean: np.ndarray,
+        scale: np.ndarray,
+        temperature: float,
+        regress: bool,
+        embedding: nn.Linear | None = None,
+    ):
+        super().__init__()
+        self.net, self.temperature, self.regress, self.embedding = net, float(temperature), regress, embedding
+        self.register_buffer("mean", torch.from_numpy(np.ascontiguousarray(mean, np.float32)))
+        self.register_buffer("scale", torch.from_numpy(np.ascontiguousarray(scale, np.float32)))
+
+    def forward(self, x):
+        seen, hook = [], None
+        if self.embedding is not None:  # also answer what the layer reads: the unknown score's features
+            hook = self.embedding.register_forward_pre_hook(lambda module, args: seen.append(args[0]))
+        try:
+            out = self.net((x - self.mean) / self.scale)
+        finally:
+            if hook is not None:
+                hook.remove()
+        if self.regress:
+            return out[:, 0]
+        proba = torch.softmax(out / self.temperature, dim=1)
+        return (proba, proba.argmax(1), *[f.flatten(1) for f in seen])

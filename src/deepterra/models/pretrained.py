@@ -6,8 +6,9 @@ from torch import nn
 
 from ..features.backbone import HEAD, EfficientNetLite, as_rgb_batch, backbone_spec, imagenet_state
 from .layers import Dropout, augment_images
+from .recipes import ModernRecipe, as_given
 from .registry import register
-from .training import ModernRecipe, TorchNet, as_given
+from .training import TorchNet
 
 
 class _Finetuned(nn.Module):

@@ -13,8 +13,9 @@ from torch import nn
 from ..errors import DeepterraError
 from ..features.backbone import BACKBONES, PIXEL_MEAN, PIXEL_STD, EfficientNetLite, as_rgb_batch, imagenet_state
 from .layers import ImageChannels, mobile_encoder
+from .recipes import ModernRecipe, as_given
 from .registry import register
-from .training import ModernRecipe, TorchNet, as_given
+from .training import TorchNet
 
 #: The encoders dtseg builds on: dtnet's, learned from scratch, or the ImageNet-pretrained EfficientNet-Lite0's.
 ENCODERS = ("dtnet", "lite0")

@@ -8,8 +8,9 @@ import torch
 from torch import nn
 
 from .layers import CausalBlock, Channels, Dropout, Rows, Spectrogram
+from .recipes import ModernRecipe
 from .registry import register
-from .training import ModernRecipe, TorchNet
+from .training import TorchNet
 
 
 @register("dnn")

@@ -2,7 +2,7 @@
 
 The paper's nets train as Keras 2.x did when the paper used it: Glorot-uniform weights and zero biases,
 Adadelta with learning rate 1.0, rho 0.95, eps 1e-7, batch 100, 35 epochs, softmax cross-entropy.
-The project's own nets take :class:`ModernRecipe` instead. A regressor has one output trained on squared error.
+The project's own nets take :class:`.recipes.ModernRecipe` instead. A regressor has one output trained on squared error.
 ``history_`` holds accuracy (classes) or mean absolute error (regression) per epoch, for train, and test when an
 eval set is given. The nets themselves: :mod:`.signal_nets`, :mod:`.image_nets`; their layers: :mod:`.layers`.
 """
@@ -21,6 +21,7 @@ from torch import nn
 from .calibration import CalibratedProbabilities, fit_temperature
 from .compute import heap_allocations, resolve_precision
 from .layers import largest_activation
+from .recipes import running_mean
 from .splits import CALIBRATION_FRACTION, inner_split
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -206,7 +207,7 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
                     float(np.abs(out[:, 0] - ye).mean() if regress else (out.argmax(1) == ye).mean())
                 )
             if self.average_epochs and epoch >= self.epochs - self.average_epochs:
-                averaged, n_averaged = _running_mean(averaged, self.net_.state_dict(), n_averaged), n_averaged + 1
+                averaged, n_averaged = running_mean(averaged, self.net_.state_dict(), n_averaged), n_averaged + 1
             if self.on_epoch:
                 self.on_epoch(epoch + 1, self.epochs)
             if self.patience is not None and since_best > self.patience:
@@ -292,19 +293,18 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
 
     def _raw_graph(self, with_embedding: bool = False):
         """The graph from the model's own input to its raw answer (see :mod:`deepterra.models.onnx`)."""
-        from .onnx_nets import torch_graph
+        from .onnx_nets import NetAnswer, torch_graph
 
         regress = self.task == "regress"
         embedding = self._last_linear() if with_embedding else None
-        answer = _Answer(self.net_, self.mean_, self.scale_, self.temperature_, regress, embedding)
+        answer = NetAnswer(self.net_, self.mean_, self.scale_, self.temperature_, regress, embedding)
         outputs = ["value"] if regress else ["probabilities", "label", *(["embedding"] if embedding else [])]
         return torch_graph(answer, self.input_shape_, outputs, self.onnx_any_size)
 
     # -- persistence: plain tensors, no code -------------------------------------------------
     def save_files(self, folder: Path) -> None:
         tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in self.net_.state_dict().items()}
-        tensors["mean"] = torch.from_numpy(self.mean_)
-        tensors["scale"] = torch.from_numpy(self.scale_)
+        tensors["mean"], tensors["scale"] = torch.from_numpy(self.mean_), torch.from_numpy(self.scale_)
         tensors["temperature"] = torch.tensor([self.temperature_], dtype=torch.float64)
         metadata = {"input_shape": ",".join(map(str, self.input_shape_)), **self._weights_metadata()}
         save_file(tensors, str(Path(folder) / WEIGHTS_FILE), metadata=metadata)
@@ -348,76 +348,3 @@ class TorchNet(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
                 nn.init.xavier_uniform_(m.weight)
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
-
-
-class ModernRecipe:
-    """The project's recipe for its own nets: AdamW with a one-cycle schedule to each parameter group's rate, and
-    PyTorch's initialisation (it suits ReLU and batch-normalised nets). A net whose layers learn at different rates
-    gives its parameter groups (:meth:`_param_groups`)."""
-
-    #: AdamW's own default, for nets whose constructor does not set it.
-    weight_decay = 0.01
-
-    def _param_groups(self, params) -> list[dict]:
-        return [{"params": params, "lr": self.learning_rate}]
-
-    def _init_weights(self, net):
-        pass
-
-    def _optimizer(self, params):
-        return torch.optim.AdamW(self._param_groups(params), weight_decay=self.weight_decay)
-
-    def _scheduler(self, opt, steps):
-        return torch.optim.lr_scheduler.OneCycleLR(
-            opt, max_lr=[g["lr"] for g in opt.param_groups], total_steps=max(steps, 1)
-        )
-
-
-def _running_mean(mean: dict | None, state: dict, n: int) -> dict:
-    """The mean of n + 1 state dicts from the mean of the first n; integer buffers (batch counts) take the last."""
-    if mean is None:
-        return {k: v.detach().clone() for k, v in state.items()}
-    return {
-        k: (m + (v.detach() - m) / (n + 1)) if m.is_floating_point() else v.detach().clone()
-        for (k, m), v in zip(mean.items(), state.values())
-    }
-
-
-def as_given(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mean 0, scale 1) of ``X``'s rank: no standardisation, for nets whose pretrained layers scale pixels
-    themselves."""
-    ones = (1,) * X.ndim
-    return np.zeros(ones, np.float32), np.ones(ones, np.float32)
-
-
-class _Answer(nn.Module):
-    """A fitted net as it answers: standardised input, then the class probabilities (temperature-scaled softmax)
-    and the most probable class, or a regressor's value."""
-
-    def __init__(
-        self,
-        net: nn.Module,
-        mean: np.ndarray,
-        scale: np.ndarray,
-        temperature: float,
-        regress: bool,
-        embedding: nn.Linear | None = None,
-    ):
-        super().__init__()
-        self.net, self.temperature, self.regress, self.embedding = net, float(temperature), regress, embedding
-        self.register_buffer("mean", torch.from_numpy(np.ascontiguousarray(mean, np.float32)))
-        self.register_buffer("scale", torch.from_numpy(np.ascontiguousarray(scale, np.float32)))
-
-    def forward(self, x):
-        seen, hook = [], None
-        if self.embedding is not None:  # also answer what the layer reads: the unknown score's features
-            hook = self.embedding.register_forward_pre_hook(lambda module, args: seen.append(args[0]))
-        try:
-            out = self.net((x - self.mean) / self.scale)
-        finally:
-            if hook is not None:
-                hook.remove()
-        if self.regress:
-            return out[:, 0]
-        proba = torch.softmax(out / self.temperature, dim=1)
-        return (proba, proba.argmax(1), *[f.flatten(1) for f in seen])

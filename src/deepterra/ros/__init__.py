@@ -8,7 +8,8 @@ PyTorch nor scikit-learn.
 
 - :mod:`.live`: samples on the clock topic as the bag reader makes them, one message at a time (no ROS needed);
 - :mod:`.messages`: message types by name, fields by path, stamps;
-- :mod:`.node`: the node (subscriptions, answers, parameters, diagnostics);
+- :mod:`.answering`: what every node shares (parameters, answer topics, latency, diagnostics);
+- :mod:`.node`: the signal node (subscriptions, the clock, answers in bursts) and the command's entry;
 - :mod:`.play`: the player (a bag's raw messages on their own topics, at their recorded timing or as fast as
   the subscribers take them).
 """

@@ -23,7 +23,7 @@ from std_msgs.msg import Float32
 
 from ..data.images import MIN_SIDE, to_float
 from ..online import OnlineImageEstimator
-from .node import AnsweringNode
+from .answering import AnsweringNode
 
 RAW, COMPRESSED = "image", "image/compressed"
 #: encoding -> (channels, dtype, Pillow mode, channel order to RGB(A))

@@ -1,0 +1,5 @@
+"""``python -m deepterra.cli …``: the command line, as ``deepterra …``."""
+
+from . import main
+
+main()
