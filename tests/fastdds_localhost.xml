@@ -8,7 +8,6 @@
       <transport_id>shared_memory</transport_id>
       <type>SHM</type>
       <segment_size>16777216</segment_size>
-      <port_queue_capacity>16384</port_queue_capacity>
     </transport_descriptor>
     <transport_descriptor>
       <transport_id>loopback</transport_id>
