@@ -60,7 +60,9 @@ def _params_of(setting: Setting) -> tuple[list[Param], Callable[[dict], object]]
     flag, help, default = setting.flag, setting.opt.help, setting.default
     if kinds == [LogMapping]:
         params = [
-            _option("config", Path | None, None, "--config", "TOML file mapping log columns to roles (see README)"),
+            _option(
+                "config", Path | None, None, "--config", "TOML file mapping log columns to roles (see docs/logs.md)"
+            ),
             _option(
                 "map_pairs",
                 list[str],

@@ -25,7 +25,7 @@ def resolve(spec: str) -> Path:
         if root is None or not (root / NAMED[spec]).exists():
             raise DeepterraError(
                 f"data set {spec!r} not found: set {DATA_ENV} to the folder holding {NAMED[spec]}/ "
-                f"(see README, 'Data') or pass a path"
+                f"(see docs/data.md) or pass a path"
             )
         return root / NAMED[spec]
     return Path(spec)

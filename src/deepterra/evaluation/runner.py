@@ -1,7 +1,7 @@
 """Where the protocol's runs execute: one after the other, in ``jobs`` local processes (joblib's loky), or on a
 Dask distributed cluster (``scheduler``). The runs are independent and each is seeded by its number, and every
 worker keeps the parent's thread count, so for a fixed seed local processes give the serial run's results, and a
-Dask worker the same answers, with a net's probabilities within :data:`DASK_PROBABILITY_BOUND` of them (README,
+Dask worker the same answers, with a net's probabilities within :data:`DASK_PROBABILITY_BOUND` of them (docs/models.md,
 "Processes and clusters": what differs in a Dask worker, and what was ruled out).
 
     with Runner(jobs=2) as runner:                   # or Runner(scheduler="tcp://host:8786")
@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable, Iterator
 from ..errors import DeepterraError
 
 #: How far a net's class probabilities from a Dask worker may lie from the serial run's (what was measured: the
-#: README, "Processes and clusters"); tested against a two-worker ``LocalCluster``.
+#: docs/models.md, "Processes and clusters"); tested against a two-worker ``LocalCluster``.
 DASK_PROBABILITY_BOUND = 1e-5
 
 

@@ -140,7 +140,7 @@ def _ratio(num, den, floor: float, limit: float = 3.0):
     return np.clip(np.where(np.abs(den) > floor, np.asarray(num) / safe, 1.0), -limit, limit)
 
 
-#: Channels derived from the physics of wheel slip and skid-steer kinematics (see the README for the why).
+#: Channels derived from the physics of wheel slip and skid-steer kinematics (docs/models.md says why).
 #: Each is computed only where the log has what it needs.
 PROPRIO_DERIVED = (
     Derived("tracking_error", ("cmd_speed", "wheel_speed"), lambda c: c["cmd_speed"] - c["wheel_speed"]),

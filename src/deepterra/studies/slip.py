@@ -383,7 +383,7 @@ class SlipStudy(SignalLogStudy):
             drive = Path(data) / "drive"
             if not drive.exists():
                 raise DeepterraError(
-                    f"{data}: missing drive/ (expected the layout of the public data folder; see README)"
+                    f"{data}: missing drive/ (expected the layout of the public data folder; see docs/data.md)"
                 )
             where = {"drive": {"source": str(drive), "sha256": sha256_file(drive / "manifest.csv")}}
         common = dict(data=drive, runs=profile.slip_runs, epochs=profile.slip_epochs, provenance=where)

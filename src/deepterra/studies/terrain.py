@@ -312,7 +312,7 @@ class TerrainStudy(Study):
             for sub in ("ai4mars", "deep-pavements"):
                 if not (Path(data) / sub).exists():
                     raise DeepterraError(
-                        f"{data}: missing {sub}/ (expected the layout of the public data folder; see README)"
+                        f"{data}: missing {sub}/ (expected the layout of the public data folder; see docs/data.md)"
                     )
             images, name = out / "data" / "terrain11", "terrain11"
             if not (images / "manifest.csv").exists():
