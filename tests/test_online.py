@@ -62,8 +62,8 @@ def test_online_estimator_matches_slip_predict(log_folder, tmp_path, capsys, mon
 def test_a_folder_compiled_answers_as_the_folder_and_falls_back_with_one_line(log_folder, tmp_path, monkeypatch):
     """compile=True: the folder's ONNX graph built in memory, checked on a probe batch; where it answers otherwise,
     the folder itself with one warning. Bursts (update_many) answer as one sample at a time."""
-    from deepterra.app import export
     from deepterra.errors import DeepterraWarning
+    from deepterra.studies import export
     from deepterra.studies.slip import SlipStudy
 
     folder = SlipStudy().fit(log_folder, tmp_path / "m", model="gbm", input="proprio", show_progress=False)

@@ -22,7 +22,6 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float32
 
 from ..data.images import MIN_SIDE, to_float
-from ..online import OnlineImageEstimator
 from .answering import AnsweringNode
 
 RAW, COMPRESSED = "image", "image/compressed"
@@ -72,7 +71,7 @@ class ImageNode(AnsweringNode):
 
     LIVE = {**AnsweringNode.LIVE, "unknown_above": (0.0, lambda v: v >= 0, "expected a number >= 0; 0: off")}
 
-    def __init__(self, model: Path, answerer: OnlineImageEstimator, study: str, sha: str, defaults: dict):
+    def __init__(self, model: Path, answerer, study: str, sha: str, defaults: dict):
         self.answerer, self.skips = answerer, Counter()
         super().__init__(model, study, sha, [RAW, COMPRESSED], defaults)
         self.apply({})

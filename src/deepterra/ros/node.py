@@ -33,11 +33,11 @@ from builtin_interfaces.msg import Time
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+from ..app.models import open_model
 from ..data.bags import CLOCK_COUNT_SECONDS, FieldSpec, bag_time, busiest_topic, model_clock
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
 from ..features.signals import used_roles
-from ..models.persist import model_identity
 from .answering import AnsweringNode, take
 from .live import LiveSamples
 from .messages import field_getter, field_problem, has_header, message_class, stamp_seconds, type_name
@@ -99,25 +99,12 @@ class Topics:
 
 
 def load_answerer(model: Path, smooth, min_confidence, unknown_above):
-    """The online estimator of a saved model (folder or ``.onnx``), its study and its SHA-256."""
-    study, sha = model_identity(model)
-    if smooth is not None and study != "proprio":
-        raise DeepterraError(f"smooth: for terrain-from-proprioception models, not {study}", parameter="smooth")
-    if unknown_above is not None and study != "terrain":
-        raise DeepterraError(f"unknown_above: for terrain image models, not {study}", parameter="unknown_above")
-    if study == "slip":
-        from ..online import OnlineSlipEstimator
-
-        return OnlineSlipEstimator(model, min_confidence, compile=True), study, sha
-    if study == "proprio":
-        from ..online import OnlineTerrainEstimator
-
-        return OnlineTerrainEstimator(model, smooth, min_confidence, compile=True), study, sha
-    if study in ("terrain", "terrain-map"):
-        from ..online import OnlineImageEstimator
-
-        return OnlineImageEstimator(model, min_confidence, unknown_above), study, sha
-    raise DeepterraError(f"{model}: a {study} model; the node answers slip, proprio, terrain and dtseg models")
+    """The online estimator of a saved model (folder or ``.onnx``; a folder answers on its ONNX graph, built in
+    memory), through the one door (:func:`deepterra.app.models.open_model`), its study's name and its SHA-256; an
+    option its study's estimator does not take is one line."""
+    saved = open_model(model)
+    options = {"smooth": smooth, "min_confidence": min_confidence, "unknown_above": unknown_above}
+    return saved.online(compile=True, **options), saved.study.name, saved.sha256
 
 
 class SignalNode(AnsweringNode):
@@ -395,7 +382,7 @@ def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, 
     ``smooth``, ``min_confidence`` and ``unknown_above`` are the defaults of its parameters."""
     answerer, study, sha = load_answerer(model, smooth, min_confidence, unknown_above)
     defaults = {"min_confidence": float(min_confidence or 0.0)}
-    if study in ("terrain", "terrain-map"):
+    if answerer.study.reads == "images":
         from .images import ImageNode
 
         if mapping is not None:

@@ -114,6 +114,10 @@ class Study:
     predict_columns: ClassVar[str] = ""
     #: What builds a saved model's input from raw data (``deepterra export`` records it; ONNX holds the rest).
     input_builder: ClassVar[str]
+    #: What its saved models read on the robot ("signals" on topics, "images" from a camera), and the estimator that
+    #: answers one a sample or frame at a time (its module declares it beside the study; None: none).
+    reads: ClassVar[str] = "signals"
+    online_estimator: ClassVar[type | None] = None
     #: The title of its accuracy figure in the paper's comparison; None: not one of the paper's two studies.
     paper_title: ClassVar[str | None] = None
     #: The paper's confusion matrices and accuracy-vs-epochs curve of this study: (model, input), random split.

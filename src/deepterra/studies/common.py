@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 from functools import partial
 from pathlib import Path
 
@@ -224,6 +225,15 @@ def subsample(n: int, max_samples: int | None, seed: int) -> np.ndarray:
 
 #: What a prediction says where its top probability is below the asked confidence.
 ABSTAIN = "abstain"
+
+
+def one_thread(model):
+    """What an online answer runs under: one sample is too little work to share. A thread pool's wake-up (OpenMP in
+    gradient boosting, BLAS) would cost more than the model itself, and the control loop owns the other cores. An
+    ONNX model was opened on one thread already (it says so); limiting the pools again would cost it ~10 us."""
+    from threadpoolctl import ThreadpoolController
+
+    return nullcontext if getattr(model, "threads_set", False) else partial(ThreadpoolController().limit, limits=1)
 
 
 def answers(proba: np.ndarray, classes, min_confidence: float | None = None) -> list[str]:

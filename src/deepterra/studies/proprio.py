@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import warnings
+from collections import deque
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
@@ -32,7 +33,7 @@ from .base import Section, register_study
 from .common import answers, score_classes
 from .options import EVALUATE, PREDICT, SCORE, Opt
 from .profiles import Profile
-from .signal_logs import LogMappingOption, SignalLogStudy
+from .signal_logs import LogMappingOption, OnlineSignalEstimator, SignalLogStudy
 
 MODELS = ("svm", "mlp", "dnn", "cnn1d", "mcs_cnn", "gbm", "tcn")
 INPUTS = ("proprio", "signals")
@@ -394,3 +395,53 @@ class ProprioStudy(SignalLogStudy):
             else []
         )
         return [accuracy, self.best_confusion(doc, paths), *drives, *rest]
+
+
+class OnlineTerrainEstimator(OnlineSignalEstimator):
+    """Terrain from proprioception, per IMU sample: the answer for the window ending at this sample.
+
+    With ``smooth`` (seconds, or "5s") it answers what ``proprio predict --smooth`` does: the mean probabilities of
+    the windows ending every ``stride`` samples since at most ``smooth`` ago — the terrain the robot has been on.
+    ``min_confidence``: answer "abstain" where the (smoothed) top probability is below it."""
+
+    study = ProprioStudy
+
+    def __init__(
+        self,
+        model_dir: Path,
+        smooth: float | str | None = None,
+        min_confidence: float | None = None,
+        compile: bool = False,
+    ):
+        model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
+        self.classes, self.min_confidence = list(meta["classes"]), min_confidence
+        span = smoothing_span(smooth)
+        self.smooth = None if span is None else span.value
+        super().__init__(model, meta, Path(model_dir), compile)
+
+    def reset(self) -> None:
+        super().reset()
+        self._n, self._recent = 0, deque()  # samples since the reset; (time, proba) of the stride's windows
+
+    def _answers(self, times, values):
+        if self.smooth is None:
+            self._n += len(values)
+            return super()._answers(times, values)
+        return [self._smoothed(t, proba) for t, proba in zip(times, values)]
+
+    def _smoothed(self, t, proba):
+        """One window's answer smoothed over the windows since ``smooth`` ago, in order."""
+        label = self._label(proba)
+        self._n += 1
+        window, stride = self.meta["window"], self.meta["stride"]
+        if self._n >= window and (self._n - window) % stride == 0:
+            self._recent.append((t, proba))
+        while self._recent and self._recent[0][0] <= t - self.smooth:
+            self._recent.popleft()
+        if not self._recent:
+            return label, proba
+        mean = np.mean([p for _, p in self._recent], axis=0)
+        return self._label(mean), mean
+
+
+ProprioStudy.online_estimator = OnlineTerrainEstimator

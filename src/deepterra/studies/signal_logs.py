@@ -5,7 +5,9 @@ are labelled and grouped, what it records about the data."""
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
+from pathlib import Path
 from typing import Annotated
 
 import numpy as np
@@ -13,9 +15,11 @@ import numpy as np
 from ..data.bags import model_clock
 from ..data.mapping import LogMapping
 from ..data.signals import SignalDataset
-from ..errors import DeepterraError
+from ..errors import DeepterraError, DeepterraWarning
 from ..features.signals import SignalInputs
+from ..features.streaming import StreamingInputs
 from .base import Study
+from .common import answers, one_thread
 from .options import ANSWERING, TRAINING, Opt
 
 #: The column mapping of a user's own logs, which every command of a signal-log study takes (on the command line,
@@ -69,3 +73,62 @@ class SignalLogStudy(Study):
                 f"(missing {', '.join(missing) or 'none'}; not in the model {', '.join(extra) or 'none'})"
             )
         return est, meta, inp, study
+
+
+class OnlineSignalEstimator:
+    """A saved signal model (folder or ``.onnx``) and its streaming inputs, a sample at a time; each study's subclass
+    says how its folder is read and what it answers.
+
+    ``compile``: a model folder answers on the ONNX graph its export would be, built in memory and checked against
+    the folder on a probe batch (the folder's own model where it cannot be built or answers otherwise, said in one
+    warning); an ``.onnx`` file is one already. :attr:`runtime` says which answers."""
+
+    classes: list[str]
+    min_confidence: float | None = None  # below it the answer is "abstain"
+
+    #: The study whose models this answers (its class; each subclass's own).
+    study: type
+
+    def __init__(self, model, meta: dict, path: Path, compile: bool = False):
+        self.runtime = "ONNX Runtime" if getattr(model, "threads_set", False) else "the model folder"
+        if compile and path.suffix.lower() != ".onnx":
+            from .export import compile_model
+
+            compiled, why = compile_model(self.study, path, model)
+            if compiled is None:
+                warnings.warn(DeepterraWarning(f"{path}: answers from the folder, at its own speed: {why}"))
+            else:
+                model, self.runtime = compiled, "ONNX Runtime (the folder's graph, built in memory)"
+        self.model, self.meta = model, meta
+        self._one_thread = one_thread(model)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new recording: the causal features restart here."""
+        m = self.meta  # the paper's inputs name their signals (and N_w); channel inputs name their channels
+        self.inputs = StreamingInputs(
+            m["input"], m.get("signals"), m.get("n_w", 1), m["window"], channels=m.get("channels")
+        )
+
+    def _values(self, X: np.ndarray) -> np.ndarray:
+        """The model's answer for each row: class probabilities (a regressor: its slip)."""
+        return self.model.predict_proba(X)
+
+    def _answers(self, times: list[float], values: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """Each sample's label and values from the model's answers, in order (the labels in one go)."""
+        return list(zip(answers(values, self.classes, self.min_confidence), values))
+
+    def _label(self, proba: np.ndarray) -> str:
+        return answers(proba[None], self.classes, self.min_confidence)[0]
+
+    def update(self, t: float, sample: dict[str, float]) -> tuple[str, np.ndarray]:
+        """The class and class probabilities after this sample."""
+        return self.update_many([(t, sample)])[0]
+
+    def update_many(self, samples: list[tuple[float, dict[str, float]]]) -> list[tuple[str, np.ndarray]]:
+        """What :meth:`update` answers for each of these samples in turn, in one call of the model (a backlog, a
+        burst): the same answers, at a fraction of the model's per-call cost."""
+        X = np.stack([self.inputs.push(t, sample) for t, sample in samples])
+        with self._one_thread():
+            values = self._values(X)
+        return self._answers([t for t, _ in samples], values)

@@ -35,7 +35,7 @@ from .base import Section, paper_sections, register_study
 from .common import answers, score_classes
 from .options import EVALUATE, FIT, Opt
 from .profiles import Profile
-from .signal_logs import LogMappingOption, SignalLogStudy
+from .signal_logs import LogMappingOption, OnlineSignalEstimator, SignalLogStudy
 
 PAPER_MODELS = ("svm", "mlp", "dnn", "cnn1d")  # the paper's slip models; mlp30 and mlp15x15 also run
 MODELS = PAPER_MODELS + ("gbm", "tcn")  # and the project's own
@@ -413,3 +413,35 @@ def load_slip_model(model_dir, threads: int | None = None):
     study = SlipStudy()
     est, meta = study.load_model(model_dir, threads)
     return est, meta, study.for_model(meta).slip_classes
+
+
+class OnlineSlipEstimator(OnlineSignalEstimator):
+    """A slip model, a sample at a time, as ``slip predict`` answers it. ``min_confidence``: answer "abstain" where the
+    top class probability is below it (classifiers). A regressor (``--target slip``) answers the class its slip falls
+    in and ``[slip]`` in place of the probabilities."""
+
+    study = SlipStudy
+
+    def __init__(self, model_dir: Path, min_confidence: float | None = None, compile: bool = False):
+        model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1)
+        self.classes = list(self.slip_classes.names)
+        self.regressor = meta.get("target", "class") == "slip"
+        if min_confidence is not None and self.regressor:
+            raise DeepterraError(
+                f"{model_dir}: a slip regressor gives no class probabilities; min_confidence is for classifiers"
+            )
+        self.min_confidence = min_confidence
+        super().__init__(model, meta, Path(model_dir), compile)
+
+    def _values(self, X):
+        return super()._values(X) if not self.regressor else np.asarray(self.model.predict(X), float)[:, None]
+
+    def _answers(self, times, values):
+        if not self.regressor:
+            return super()._answers(times, values)
+        return [
+            (self.classes[int(c)], v) for c, v in zip(self.slip_classes.classify(np.clip(values[:, 0], 0, 1)), values)
+        ]
+
+
+SlipStudy.online_estimator = OnlineSlipEstimator

@@ -22,7 +22,7 @@ from ..models.novelty import unknown_threshold
 from ..paths import sha256_file, staged_dir
 from . import terrain_map
 from .base import Section, Study, check_names, paper_sections, register_study
-from .common import score_classes
+from .common import answers, one_thread, score_classes
 from .options import EVALUATE, FIT, SCORE, Opt, RunOptions
 from .profiles import Profile
 
@@ -108,6 +108,8 @@ class ImageInputs:
 @register_study
 class TerrainStudy(Study):
     """The class folder of each image, split by source image (``split="grouped"``) or at random (the paper's)."""
+
+    reads = "images"
 
     name, kind = "terrain", "terrain"
     keeps_novelty = True
@@ -412,3 +414,43 @@ class TerrainStudy(Study):
             paths["accuracy_vs_training_time.png"],
         )
         return [accuracy, timing, self.best_confusion(doc, paths), *rest]
+
+
+class OnlineImageEstimator:
+    """A saved terrain classifier (folder or ``.onnx``), a frame at a time, as ``terrain predict`` answers it:
+    ``frame`` float in [0, 1], (H, W) grey or (H, W, 3) RGB, any size (centre-cropped and resized). ``compile`` is
+    taken for the one door's sake: an image model answers on its own runtime (a frame every 0.1 s is time enough)."""
+
+    study = TerrainStudy
+    is_map = False
+
+    def __init__(
+        self,
+        model_dir: Path,
+        min_confidence: float | None = None,
+        unknown_above: float | str | None = None,
+        compile: bool = False,
+    ):
+        self.model, self.meta = TerrainStudy().load_model(Path(model_dir), threads=1)
+        self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
+        self.min_confidence = min_confidence
+        self.unknown_above = unknown_threshold(unknown_above, self.model, model_dir)
+        self.runtime = "ONNX Runtime" if getattr(self.model, "threads_set", False) else "the model folder"
+        self._one_thread = one_thread(self.model)
+
+    def update(self, frame: np.ndarray) -> tuple[str, np.ndarray, float]:
+        """The answer (class, "abstain" or "unknown"), its probabilities and its unknown score."""
+        from ..data.images import square_resize
+
+        x = image_inputs(
+            square_resize(frame, SIZE).astype(np.float32)[None], self.meta["input"], self.meta.get("raw_size")
+        )
+        with self._one_thread():
+            proba, score = self.model.predict_unknown(x)
+        proba, unknown = proba[0], float(score[0])
+        if self.unknown_above is not None and unknown > self.unknown_above:
+            return UNKNOWN, proba, unknown
+        return answers(proba[None], self.classes, self.min_confidence)[0], proba, unknown
+
+
+TerrainStudy.online_estimator = OnlineImageEstimator

@@ -18,7 +18,7 @@ from ..models.persist import save_model
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
 from .base import Study, load_study_model, register_study
-from .common import check_fit_options, fit_with_progress
+from .common import check_fit_options, fit_with_progress, one_thread
 from .options import RunOptions, run_options
 
 STUDY = "terrain-map"
@@ -52,6 +52,8 @@ def default_encoder() -> str:
 class TerrainMapStudy(Study):
     """Whole-frame terrain maps: AI4Mars' classes for every pixel of a frame. Its commands live in the terrain
     group (``terrain fit --model dtseg``, ``terrain map``), so it generates none of its own."""
+
+    reads = "images"
 
     name, kind = STUDY, "terrain-map"
     models, inputs = (MODEL,), ("frames",)
@@ -235,3 +237,28 @@ def worst_frames_figure(rows, classes: list[str], path: Path) -> Path:
     fig.savefig(path, dpi=90, metadata={"Software": None})
     plt.close(fig)
     return path
+
+
+class OnlineMapEstimator:
+    """A saved map model (folder or ``.onnx``), a frame at a time, as ``terrain map`` answers it: the class of every
+    pixel. ``min_confidence`` and ``compile`` are taken for the one door's sake (a map answers every pixel; a frame
+    every 0.1 s is time enough on its own runtime)."""
+
+    study = TerrainMapStudy
+    is_map = True
+    unknown_above = None
+
+    def __init__(self, model_dir: Path, min_confidence: float | None = None, compile: bool = False):
+        self.model, self.meta = TerrainMapStudy().load_model(Path(model_dir), threads=1)
+        self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
+        self.min_confidence = min_confidence
+        self.runtime = "ONNX Runtime" if getattr(self.model, "threads_set", False) else "the model folder"
+        self._one_thread = one_thread(self.model)
+
+    def label_map(self, frame: np.ndarray) -> np.ndarray:
+        """The class of every pixel (uint8, the frame's size)."""
+        with self._one_thread():
+            return self.model.predict(frame.astype(np.float32)[None])[0].astype(np.uint8)
+
+
+TerrainMapStudy.online_estimator = OnlineMapEstimator

@@ -1,0 +1,69 @@
+"""A saved model as the ONNX graph ``deepterra export`` writes, built with its own study's knowledge (its meta as this
+version reads it, the input builder it names): the graph and its document, and the same graph in memory, checked
+against the folder, for a folder that must answer at its export's speed (the robot's node)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DeepterraError
+from ..models.persist import MODEL_JSON, load_model
+
+#: The largest difference of a probability (a regressor's value) between a folder and its graph taken as the same.
+PARITY = 1e-4
+
+
+def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_rows: int = 64):
+    """The folder's model (made by ``study``) as the graph its export would be, in memory on ONNX Runtime, checked against
+    ``folder_model`` (the folder, loaded) on a probe batch: ``(model, None)``, or ``(None, why)`` where the graph
+    cannot be built or answers otherwise (largest difference over 1e-4, as the export's own tests allow)."""
+    from ..models.onnx import OnnxModel, onnx_bytes
+
+    model_dir = Path(model_dir)
+    try:
+        graph, doc = onnx_graph(study, model_dir)
+        compiled = OnnxModel(onnx_bytes(graph, doc), threads, path=model_dir)
+    except Exception as exc:  # an exporter's failure is a reason to answer from the folder, not to stop
+        return None, f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+    probe = np.random.default_rng(0).normal(size=(probe_rows, *compiled.input_shape_)).astype(np.float32)
+    answer = (lambda m: m.predict(probe)) if compiled.task == "regress" else (lambda m: m.predict_proba(probe))
+    gap = float(np.abs(np.asarray(answer(compiled), float) - np.asarray(answer(folder_model), float)).max())
+    if not gap <= PARITY:
+        return None, f"its ONNX graph answers a probe batch {gap:.2g} away from the folder (allowed {PARITY:g})"
+    return compiled, None
+
+
+def onnx_graph(study, model_dir: Path):
+    """``model_dir``'s model, made by ``study`` (its class), as an ONNX graph and deepterra's document for it (what
+    ``deepterra export`` writes)."""
+    model_dir = Path(model_dir)
+    if model_dir.suffix.lower() == ".onnx":
+        raise DeepterraError(f"{model_dir}: already an ONNX file; expected a model folder written by a 'fit' command")
+    est, meta = load_model(model_dir)
+    if not hasattr(est, "input_shape_"):
+        raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")
+    meta = study.upgrade_meta(meta)
+    regress, novelty = est.task == "regress", getattr(est, "novelty_", None)
+    doc = {
+        "model": est.registry_name,
+        "params": est.get_params(),
+        "task": est.task,
+        "meta": meta,
+        "classes": meta.get("classes"),
+        "input_shape": list(est.input_shape_),
+        "any_size": bool(getattr(est, "onnx_any_size", ())),
+        "input_builder": study.input_builder,
+        "outputs": ["value"] if regress else ["probabilities", "label", *(["unknown_score"] if novelty else [])],
+        "exported_from": {
+            "folder": str(model_dir),
+            "sha256": json.loads((model_dir / MODEL_JSON).read_text())["sha256"],
+        },
+    }
+    if est.calibrator_ is not None:
+        doc["calibration"] = est.calibrator_.to_dict()
+    if novelty is not None:
+        doc["novelty"] = novelty.to_dict()
+    return est.to_onnx(), json.loads(json.dumps(doc))
