@@ -415,7 +415,6 @@ def _load_file(
             )
         name = f"{file.name}/{rid}" if rid else file.name
         run_channels = {r: v[idx] for r, v in data.items()}
-        constant = constant_channels(run_channels, channels)
         runs.append(
             Run(
                 run_id=name,
@@ -423,7 +422,7 @@ def _load_file(
                 time=tr - tr[0],
                 channels=run_channels,
                 slip=slip[idx],
-                meta={"file": str(file), **read, **({"constant": constant} if constant else {})},
+                meta={"file": str(file), **read, "constant": constant_channels(run_channels, channels)},
                 labels={} if terrain is None else {"terrain": terrain[idx]},
             )
         )

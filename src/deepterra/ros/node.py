@@ -320,8 +320,8 @@ class SignalNode(AnsweringNode):
         """A clock message, held until its sample can be made; a gap in the clock's stamps counts the messages lost
         on the way (a queue that overflowed while the node was behind)."""
         self.received(self.topics.clock)
-        self.pending.append((msg, info, time.monotonic()))
         stamp = self._stamp(msg, info)
+        self.pending.append((msg, info, stamp, time.monotonic()))
         if self.last_clock is not None and stamp > self.last_clock:
             step = stamp - self.last_clock
             if self.clock_period is None:
@@ -343,8 +343,7 @@ class SignalNode(AnsweringNode):
         other topic has spoken after it), in order, for :meth:`_answer_batch`."""
         topic = self.topics.clock
         while self.pending:
-            msg, info, arrived = self.pending[0]
-            stamp = self._stamp(msg, info)
+            msg, info, stamp, arrived = self.pending[0]
             if self.hold and not self.live.covered(stamp) and time.monotonic() - arrived < self.hold:
                 return
             self.pending.popleft()

@@ -24,7 +24,7 @@ def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_
 
     model_dir = Path(model_dir)
     try:
-        graph, doc = onnx_graph(study, model_dir)
+        graph, doc = onnx_graph(study, model_dir, folder_model)
         compiled = OnnxModel(onnx_bytes(graph, doc), threads, path=model_dir)
     except Exception as exc:  # an exporter's failure is a reason to answer from the folder, not to stop
         return None, f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
@@ -36,16 +36,17 @@ def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_
     return compiled, None
 
 
-def onnx_graph(study, model_dir: Path):
+def onnx_graph(study, model_dir: Path, est=None):
     """``model_dir``'s model, made by ``study`` (its class), as an ONNX graph and deepterra's document for it (what
-    ``deepterra export`` writes)."""
+    ``deepterra export`` writes); ``est``: the folder's estimator where the caller has loaded it already."""
     model_dir = Path(model_dir)
     if model_dir.suffix.lower() == ".onnx":
         raise DeepterraError(f"{model_dir}: already an ONNX file; expected a model folder written by a 'fit' command")
-    est, meta = load_model(model_dir)
+    est = load_model(model_dir)[0] if est is None else est  # load_model verifies the folder against its hashes
+    saved = json.loads((model_dir / MODEL_JSON).read_text())
     if not hasattr(est, "input_shape_"):
         raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")
-    meta = study.upgrade_meta(meta)
+    meta = study.upgrade_meta(saved["meta"])
     regress, novelty = est.task == "regress", getattr(est, "novelty_", None)
     doc = {
         "model": est.registry_name,
@@ -59,7 +60,7 @@ def onnx_graph(study, model_dir: Path):
         "outputs": ["value"] if regress else ["probabilities", "label", *(["unknown_score"] if novelty else [])],
         "exported_from": {
             "folder": str(model_dir),
-            "sha256": json.loads((model_dir / MODEL_JSON).read_text())["sha256"],
+            "sha256": saved["sha256"],
         },
     }
     if est.calibrator_ is not None:
