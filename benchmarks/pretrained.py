@@ -276,8 +276,9 @@ def latency_rows(X, y):
 def map_rows(encoders, epochs=None, variants=("cross-entropy",)):
     import pandas as pd
 
+    from deepterra.app.models import open_model
     from deepterra.data.ai4mars import load_ai4mars
-    from deepterra.studies.terrain_map import TerrainMapStudy, map_frames
+    from deepterra.studies.terrain_map import TerrainMapStudy
 
     root, rows = data_root() / "ai4mars", []
     train_hours = set(load_ai4mars(root, "train").groups)
@@ -293,8 +294,7 @@ def map_rows(encoders, epochs=None, variants=("cross-entropy",)):
             fit_seconds = time.perf_counter() - t0
             for frames, ids in (("all val", val.ids), ("leak-free val", leak_free)):
                 t0 = time.perf_counter()
-                m = map_frames(
-                    model,
+                m = open_model(model).predict(
                     [root / manifest.loc[i, "image"] for i in ids],
                     Path(tmp) / f"maps-{encoder}-{variant}",
                     masks=root / "masks",

@@ -108,6 +108,9 @@ def test_fit_then_map_and_score_against_masks(frames, tmp_path, capsys, monkeypa
     labels = np.asarray(Image.open(out / f"NLA_{397681000 + 4000 * 30}EDR_F00_labels.png"))
     overlay = np.asarray(Image.open(out / f"NLA_{397681000 + 4000 * 30}EDR_F00_overlay.png"))
     assert labels.shape == (SIDE, SIDE) and labels.max() < 4 and overlay.shape == (SIDE, SIDE, 3)
+    # the one door knows which command answers with a map model, and says so to one that does not
+    code, _, err = run_cli(["terrain", "predict", val, "--model", model], capsys, monkeypatch)
+    assert code == 2 and "a terrain-map model, not a terrain model; expected 'deepterra terrain map'" in err
 
 
 def test_the_default_encoder_is_lite0_and_falls_back_to_dtnet_with_a_line(frames, tmp_path, capsys, monkeypatch):

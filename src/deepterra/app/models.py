@@ -1,7 +1,7 @@
 """One door to a saved model, as timm's ``create_model`` is one door to a net: :func:`open_model` takes a folder a
 ``fit`` command wrote, or its ``.onnx`` export, reads its identity once (the study that made it, its SHA-256), and
-returns a :class:`SavedModel` that answers a sample or frame at a time, exports itself and says what it reads. The
-study knows the rest (its estimator, its input builder, its graph's document); nothing outside it asks which study
+returns a :class:`SavedModel` that answers in batch (``predict``, ``score``), a sample or frame at a time
+(``online``), exports itself and says what it reads. The study knows the rest (its estimator, its input builder, its graph's document); nothing outside it asks which study
 a model is of."""
 
 from __future__ import annotations
@@ -26,6 +26,28 @@ class SavedModel:
         if name not in studies:
             raise DeepterraError(f"{self.path}: a model of study {name!r}; expected one of {', '.join(studies)}")
         self.study = studies[name]
+
+    def expect(self, study, command: str) -> SavedModel:
+        """This model, where ``study`` (a study class) made it; else refused in one line naming the command that
+        reads it (``deepterra slip predict`` given a proprio model)."""
+        if self.study is not study:
+            answers = self.study.predict_command or f"{self.study.name} {command}"
+            raise DeepterraError(
+                f"{self.path}: a {self.study.name} model, not a {study.kind} model; expected 'deepterra {answers}' "
+                "for it",
+                parameter="model",
+            )
+        return self
+
+    def predict(self, data, *args, configured=None, **options):
+        """Its study's batch answers on ``data``, the rest as the study's ``predict`` takes them: a CSV written for
+        signals, a row an image, label maps for frames. ``configured``: an instance of its study set up as its
+        commands were told (a log mapping, smoothing); its defaults unless given."""
+        return (configured or self.study()).predict(self.path, data, *args, **options)
+
+    def score(self, data, configured=None) -> dict:
+        """Its study's accuracy and confusion matrix on labelled ``data`` (``configured``: as for ``predict``)."""
+        return (configured or self.study()).score(self.path, data)
 
     @functools.cached_property
     def meta(self) -> dict:

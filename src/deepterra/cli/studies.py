@@ -19,6 +19,7 @@ from pathlib import Path
 
 import typer
 
+from ..app.models import open_model
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
 from ..studies.base import Study
@@ -91,10 +92,13 @@ def _params_of(setting: Setting) -> tuple[list[Param], Callable[[dict], object]]
     )
 
 
-def _declared(target, command: str) -> tuple[list[Param], Callable[[dict], dict]]:
-    """The parameters of every setting ``target`` declares for ``command``, and the settings from their values."""
+def _declared(target, command: str, only=None) -> tuple[list[Param], Callable[[dict], dict]]:
+    """The parameters of every setting ``target`` declares for ``command`` (of those named in ``only``, where
+    given), and the settings from their values."""
     params, readers = [], {}
     for setting in settings(target, command):
+        if only is not None and setting.name not in only:
+            continue
         found, reader = _params_of(setting)
         params += found
         readers[setting.name] = reader
@@ -132,7 +136,7 @@ def _generated(cls: type[Study], command: str, fixed: list[Param], body: Callabl
     """``command`` of ``cls``'s group: the ``fixed`` parameters, then the study's and the run options' declared for
     it; ``body(study, values, options)`` runs it on the study configured as told."""
     study_params, study_settings = _declared(cls, command)
-    run_params, run_settings = _declared(RunOptions, command)
+    run_params, run_settings = _declared(RunOptions, command, cls.run_options)
 
     def call(values):
         body(cls(**study_settings(values)), values, RunOptions(**run_settings(values)))
@@ -150,7 +154,11 @@ def _evaluate(cls: type[Study]) -> Callable:
 
     def body(study, v, options):
         doc = study.evaluate(v["data"], v["out"], csv_list(v["models"]), csv_list(v["inputs"]), options)
-        print_table(doc)
+        lines = study.result_lines(doc)
+        if lines is None:
+            print_table(doc)
+        else:
+            typer.echo("\n".join(lines), err=True)
         if doc.dataset.get("published"):
             published = ", ".join(f"{k} {100 * a:.2f} %" for k, a in doc.dataset["published"].items())
             typer.echo(f"published (its authors' own protocol): {published}")
@@ -193,7 +201,7 @@ def _score(cls: type[Study]) -> Callable:
     ]
 
     def body(study, v, options):
-        res = study.score(v["model"], v["data"])
+        res = open_model(v["model"]).expect(cls, "score").score(v["data"], configured=study)
         typer.echo(json.dumps(res) if v["as_json"] else "\n".join(study.score_lines(res)))
 
     return _generated(cls, "score", fixed, body, "Accuracy and confusion matrix of a saved model on labelled data.")
@@ -217,7 +225,8 @@ def _predict(cls: type[Study]) -> Callable:
     ]
 
     def body(study, v, options):
-        typer.echo(f"wrote {study.predict(v['model'], v['data'], v['out'], v['min_confidence'])}")
+        model = open_model(v["model"]).expect(cls, "predict")
+        typer.echo(f"wrote {model.predict(v['data'], v['out'], v['min_confidence'], configured=study)}")
 
     return _generated(cls, "predict", fixed, body, "The answer and class probabilities for every sample of new data.")
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from ..app.models import open_model
 from . import QUIET
 from .studies import GROUPS, UNKNOWN_ABOVE_HELP
 
@@ -26,7 +27,7 @@ def terrain_predict(
     """Terrain class, its probability and the unknown score for each image."""
     from ..studies.terrain import TerrainStudy
 
-    rows = TerrainStudy().predict(model, paths, unknown_above)
+    rows = open_model(model).expect(TerrainStudy, "predict").predict(paths, unknown_above)
     if as_json:
         typer.echo(json.dumps(rows, indent=1))
     else:
@@ -48,9 +49,9 @@ def terrain_map(
     quiet: bool = QUIET,
 ):
     """Label every pixel of each frame with its terrain class; with --masks, score the maps."""
-    from ..studies import terrain_map as tm
+    from ..studies.terrain_map import TerrainMapStudy
 
-    res = tm.map_frames(model, paths, out, masks=masks, show_progress=not quiet)
+    res = open_model(model).expect(TerrainMapStudy, "map").predict(paths, out, masks=masks, show_progress=not quiet)
     line = f"mapped {res['n_frames']} frames to {out}"
     if masks is not None:
         line += f": pixel accuracy {100 * res['pixel_accuracy']:.1f} %, mIoU {res['miou']:.3f}"

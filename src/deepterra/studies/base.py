@@ -112,6 +112,10 @@ class Study:
     command_help: ClassVar[dict[str, str]] = {}
     #: The columns ``predict`` writes, for its ``--out`` help.
     predict_columns: ClassVar[str] = ""
+    #: The command that answers with its saved models, where not ``<name> predict``.
+    predict_command: ClassVar[str | None] = None
+    #: The run options its commands take (:class:`.options.RunOptions`' names; None: all of them).
+    run_options: ClassVar[tuple[str, ...] | None] = None
     #: What builds a saved model's input from raw data (``deepterra export`` records it; ONNX holds the rest).
     input_builder: ClassVar[str]
     #: What its saved models read on the robot ("signals" on topics, "images" from a camera), and the estimator that
@@ -197,6 +201,15 @@ class Study:
 
     def predict(self, model_dir, data, out, min_confidence: float | None = None) -> Path:
         raise NotImplementedError
+
+    @classmethod
+    def registry_names(cls) -> tuple[str, ...]:
+        """The model registry's entries behind its models (its model names, unless it names them otherwise)."""
+        return cls.models
+
+    def result_lines(self, doc) -> list[str] | None:
+        """``evaluate``'s results as the CLI prints them; None: the table of class results every class study has."""
+        return None
 
     def score_lines(self, res: dict) -> list[str]:
         """``score``'s answer as the CLI prints it."""

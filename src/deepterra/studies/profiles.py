@@ -20,6 +20,8 @@ class Profile:
     reductions: dict = field(default_factory=dict)
     proprio_runs: int = 10
     proprio_max_samples: int | None = None
+    #: The paper's slip inputs the "beyond the paper" slip section sets beside proprio.
+    slip_beyond_inputs: tuple[str, ...] = ("filtered", "raw")
     summary: str = ""
 
 
@@ -71,15 +73,17 @@ PROFILES["demo"] = replace(
     PROFILES["quick"],
     name="demo",
     slip_runs=3,
-    slip_epochs=10,
-    slip_max_samples=1500,
+    slip_epochs=8,
+    slip_max_samples=1000,
     terrain_runs=3,
     proprio_max_samples=3000,
-    summary="every section of quick on 3 runs each: the first look, about 3 min on two CPU cores",
+    slip_beyond_inputs=("filtered",),
+    summary="every section of quick on 3 runs each: the first look, under 2 min on two CPU cores",
     reductions={
         **PROFILES["quick"].reductions,
         "runs": "3 per study and split (one per test fraction: 30, 40 and 50 %) instead of 10",
-        "slip": "1,500 labelled samples instead of 15,000; 10 epochs instead of 35",
+        "slip": "1,000 labelled samples instead of 15,000; 8 epochs instead of 35; beyond the paper, proprio beside "
+        "the filtered input only",
         "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 3,000 windows instead of "
         "10 runs on all",
     },

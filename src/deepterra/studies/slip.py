@@ -392,7 +392,7 @@ class SlipStudy(SignalLogStudy):
         beyond = Section(
             "slip-beyond",
             models=MODELS,
-            inputs=("filtered", "raw", "proprio"),
+            inputs=(*profile.slip_beyond_inputs, "proprio"),
             config={"split": "grouped", "group": "session", "max_samples": profile.slip_max_samples},
             **common,
         )

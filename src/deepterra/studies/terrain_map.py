@@ -60,6 +60,7 @@ class TerrainMapStudy(Study):
     default_models, default_inputs = models, inputs
     default_fit = (MODEL, "frames")
     commands = ()
+    predict_command = "terrain map"
     input_builder = (
         "frames as read by deepterra.data.ai4mars.read_frame(path, meta['color']): any size of 16 px a side or more"
     )
@@ -69,6 +70,10 @@ class TerrainMapStudy(Study):
     ):
         self.color, self.batch_size, self.encoder = color, batch_size, encoder  # None: default_encoder() at fit
         self.params = params or {}  # more of dtseg's parameters (its loss, its crops; model.json records them)
+
+    def predict(self, model_dir, paths: list[Path], out, masks: Path | None = None, show_progress: bool = True):
+        """``terrain map``: see :func:`map_frames`."""
+        return map_frames(model_dir, paths, out, masks=masks, show_progress=show_progress)
 
     def fit(self, data, out, model: str = MODEL, input: str = "frames", options: RunOptions | None = None, **settings):
         """Train dtseg (on ``encoder``: see :class:`deepterra.models.segmentation.DTSegModel`) on the manifest's
