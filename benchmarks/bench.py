@@ -17,6 +17,9 @@
                                                      # split: the default calibration (calibration.py)
 .venv/bin/python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2 node on
                                                      # one core: samples lost, latency, answers/s (ros.py)
+.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|speed] [--json]  # slip ahead on DRIVE's
+                                                     # windows: protocols, the terrain's worth, learning curve,
+                                                     # fit and answer times (motion.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
                                                      # from ../shared/data: wall time, and the sets it writes
                                                      # against the team's copies (fetch.py)
@@ -35,7 +38,10 @@ PROPRIO = sys.argv[1:2] == ["proprio"]
 CALIBRATION = sys.argv[1:2] == ["calibration"]
 FETCH = sys.argv[1:2] == ["fetch"]
 ROS = sys.argv[1:2] == ["ros"]
-STUDY = TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS  # every core, in a module of its own
+MOTION = sys.argv[1:2] == ["motion"]
+STUDY = (
+    TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS or MOTION
+)  # every core, in a module of its own
 if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
 
@@ -192,6 +198,10 @@ if __name__ == "__main__":
             )
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
+        elif MOTION:
+            motion = import_module("motion")
+            stages = tuple(a for a in sys.argv[2:] if a in motion.STAGES) or motion.STAGES
+            motion.run(as_json="--json" in sys.argv, stages=stages)
         elif CALIBRATION:
             studies = sys.argv[sys.argv.index("--studies") + 1].split(",") if "--studies" in sys.argv else None
             folds = sys.argv[sys.argv.index("--folds") + 1].split(",") if "--folds" in sys.argv else ["3", "5"]

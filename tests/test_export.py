@@ -75,7 +75,9 @@ def _round_trip(est, tmp_path, meta=None):
 
 
 def test_every_registered_model_has_a_case():
-    assert {c[0] for c in CASES} == set(registered()) - {"auto"}  # its members' graphs side by side: tests/test_auto.py
+    # the ensemble's members' graphs side by side: tests/test_auto.py; motion models answer from their folder
+    exported = {n for n, cls in registered().items() if getattr(cls, "task", "classify") != "motion"}
+    assert {c[0] for c in CASES} == exported - {"auto"}
 
 
 @pytest.mark.parametrize("name,shape,k,params", CASES, ids=[f"{c[0]}-{'x'.join(map(str, c[1]))}" for c in CASES])
@@ -259,7 +261,7 @@ def test_terrain_predict_takes_the_onnx_file(textures, tmp_path, capsys, monkeyp
         capsys,
         monkeypatch,
     )
-    assert code == 2 and "a terrain model, not a slip model" in err
+    assert code == 2 and "a terrain model, not a slip model; expected 'deepterra terrain predict'" in err
 
 
 def test_the_online_estimator_runs_the_onnx_file(log_folder, tmp_path, capsys, monkeypatch):

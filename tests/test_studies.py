@@ -13,15 +13,19 @@ from deepterra.studies.registry import get_study, load_studies
 
 def test_every_study_is_registered_and_keeps_the_contract():
     studies = load_studies()
-    assert list(studies)[:4] == ["slip", "terrain", "proprio", "terrain-map"]  # the report's order
+    assert list(studies)[:5] == ["slip", "terrain", "proprio", "terrain-map", "motion"]  # the report's order
     assert {n for n, cls in studies.items() if cls.paper_title} == {"slip", "terrain"}  # the paper's two
     for name, cls in studies.items():
         assert cls.name == name
-        # a study with commands fills the template's hooks; the terrain mapper (reached through terrain) its fit
+        # a class study fills the template's hooks; one that owns its pipeline (motion: paths, not classes) its
+        # run, fit, score and predict; the terrain mapper (reached through terrain) its fit and predict
         hooks = ("load", "build", "classes", "labels", "groups", "protocol", "model_meta", "score", "caption")
-        for hook in hooks if cls.commands else ("fit",):
+        if cls.run is not Study.run:
+            hooks = ("load", "run", "fit", "score", "predict", "result_lines")
+        for hook in hooks if cls.commands else ("fit", "predict"):
             assert getattr(cls, hook) is not getattr(Study, hook), (name, hook)
-        assert set(cls.default_models) <= set(cls.models) <= set(registered()) | set(ALIASES), name
+        assert set(cls.default_models) <= set(cls.models), name
+        assert set(cls.registry_names()) <= set(registered()) | set(ALIASES), name
         assert set(cls.default_inputs) <= set(cls.inputs), name
         assert cls.input_builder, name  # what export records
 

@@ -24,6 +24,7 @@ voltage per side (``current`` = their mean), and the roll- and pitch-rate gyros 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -133,13 +134,7 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
         files = [f for f in files if (folder / f.name.replace(SLIP_SUFFIX, RAW_SUFFIX)).exists()]
     if not files:
         raise DataError(folder, f"no *{SLIP_SUFFIX} files: not a DRIVE folder")
-    manifest = folder / "manifest.csv"
-    terrain_of = {}
-    if manifest.exists():
-        m = read_manifest(manifest)
-        if not {"session", "terrain"} <= set(m.columns):
-            raise DataError(manifest, "expected columns session and terrain")
-        terrain_of = dict(zip(m["session"], m["terrain"]))
+    terrain_of = _manifest_terrains(folder)
 
     runs: list[Run] = []
     dropped = {"speed_below_0.3": 0, "slip_outside_0_1": 0, "transitory": 0}
@@ -200,11 +195,7 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_path: Path | None = None) -> list[Run]:
-    try:
-        df = pd.read_csv(path)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
-        detail = str(exc).splitlines()[0] if str(exc) else "no detail"
-        raise DataError(path, f"cannot read as gzip CSV ({type(exc).__name__}: {detail})") from None
+    df = _read_table(path)
     for col in ("calib_step", "steady_state_mask"):
         if col not in df.columns:
             raise DataError(path, f"missing column {col!r}")
@@ -250,3 +241,109 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
             )
         )
     return runs
+
+
+#: The Warthog's wheel radius and track [m], as DRIVE's tables give them (their ideal differential drive of the
+#: modelled wheel speeds, ``idd_vel_*``, is exactly r (l + r) / 2 and r (r - l) / b with these).
+WARTHOG_WHEEL_RADIUS, WARTHOG_TRACK = 0.30, 1.08
+#: Per-window blocks the motion study reads: commands and measured wheel speeds [rad/s], the IMU; the true path
+#: (ICP poses smoothed by DRIVE's spline, in the window's own frame) only as the label.
+MOTION_BLOCKS = {
+    "cmd_left": "cmd_left",
+    "cmd_right": "cmd_right",
+    "wheel_left": "left_wheel_vel",
+    "wheel_right": "right_wheel_vel",
+    "gyro_z": "imu_yaw",
+    "accel_x": "imu_acceleration_x",
+    "x": "icp_interpolated_x",
+    "y": "icp_interpolated_y",
+    "yaw": "icp_interpolated_yaw",
+}
+#: Of those, the ground truth: never an input.
+MOTION_TRUTH = ("x", "y", "yaw")
+
+
+@dataclass
+class DriveWindows:
+    """DRIVE's 2 s command windows, for motion models: ``blocks[name]`` (n_windows, 40) as :data:`MOTION_BLOCKS`
+    names them; per window its session, terrain, position in the session (``order``: 0, 1, …) and steady-state
+    flag. ``dt`` [s], the robot's wheel radius and track [m]."""
+
+    blocks: dict[str, np.ndarray]
+    session: np.ndarray
+    terrain: np.ndarray
+    order: np.ndarray
+    steady: np.ndarray
+    source: str
+    dt: float = DT
+    wheel_radius: float = WARTHOG_WHEEL_RADIUS
+    track: float = WARTHOG_TRACK
+
+    def __len__(self) -> int:
+        return len(self.session)
+
+    def take(self, rows) -> DriveWindows:
+        rows = np.asarray(rows)
+        return replace(
+            self,
+            blocks={k: v[rows] for k, v in self.blocks.items()},
+            session=self.session[rows],
+            terrain=self.terrain[rows],
+            order=self.order[rows],
+            steady=self.steady[rows],
+        )
+
+    @property
+    def path(self) -> np.ndarray:
+        """The true path, (n, 40, 3): x, y [m], yaw [rad] in the window's frame."""
+        return np.stack([self.blocks[k] for k in MOTION_TRUTH], axis=-1)
+
+
+def load_drive_windows(folder: Path, terrains: list[str] | None = None) -> DriveWindows:
+    """Every 2 s window of a DRIVE folder's slip tables (one file a session), in session order; the terrain of each
+    session from the folder's manifest where it has one, else the session's name (``warthog_wheels_<terrain>_…``)."""
+    folder = Path(folder)
+    files = sorted(folder.glob(f"*{SLIP_SUFFIX}"))
+    if not files:
+        raise DataError(folder, f"no *{SLIP_SUFFIX} files: not a DRIVE folder")
+    terrain_of = _manifest_terrains(folder)
+    parts = []
+    for path in files:
+        session = path.name[: -len(SLIP_SUFFIX)]
+        terrain = terrain_of.get(session, session.split("_")[2] if session.count("_") >= 2 else "unknown")
+        if terrains and terrain not in terrains:
+            continue
+        df = _read_table(path)
+        if "steady_state_mask" not in df.columns:
+            raise DataError(path, "missing column 'steady_state_mask'")
+        blocks = {name: _block(df, column, path) for name, column in MOTION_BLOCKS.items()}
+        n = len(df)
+        parts.append((blocks, session, terrain, numeric_column(df, "steady_state_mask", path) > 0.5, n))
+    if not parts:
+        raise DataError(folder, f"no session matches terrains {terrains}")
+    return DriveWindows(
+        blocks={k: np.concatenate([p[0][k] for p in parts]) for k in MOTION_BLOCKS},
+        session=np.concatenate([np.full(p[4], p[1], dtype=object) for p in parts]),
+        terrain=np.concatenate([np.full(p[4], p[2], dtype=object) for p in parts]),
+        order=np.concatenate([np.arange(p[4]) for p in parts]),
+        steady=np.concatenate([np.asarray(p[3], dtype=bool) for p in parts]),
+        source=str(folder),
+    )
+
+
+def _manifest_terrains(folder: Path) -> dict[str, str]:
+    manifest = folder / "manifest.csv"
+    if not manifest.exists():
+        return {}
+    m = read_manifest(manifest)
+    if not {"session", "terrain"} <= set(m.columns):
+        raise DataError(manifest, "expected columns session and terrain")
+    return dict(zip(m["session"], m["terrain"]))
+
+
+def _read_table(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else "no detail"
+        raise DataError(path, f"cannot read as gzip CSV ({type(exc).__name__}: {detail})") from None

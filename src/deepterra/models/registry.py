@@ -11,10 +11,10 @@ REGISTRY: dict[str, type] = {}
 #: Each registered model's regressor: the same model with one output fitted to a value (scikit-learn's
 #: RegressorMixin: ``score`` is R², ``is_regressor`` holds); a model that only classifies has none.
 REGRESSORS: dict[str, type] = {}
-TASKS = ("classify", "regress")
+TASKS = ("classify", "regress", "motion")  # motion: a window's body velocities (models.motion)
 #: The modules whose classes register themselves, imported on first need: a command line that only lists what the
 #: studies run does not load PyTorch or scikit-learn.
-MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto")
+MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto", "motion")
 
 
 def register(name: str):

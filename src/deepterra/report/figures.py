@@ -338,3 +338,51 @@ def study_figures(study: StudyResults, folder: Path) -> list[Path]:
         else None
     )
     return paths + [p for p in (ep, rel, selective, drives) if p]
+
+
+def motion_figures(doc, folder: Path) -> list[Path]:
+    """A motion run's figures: the median errors per terrain and model (``errors.png``, the naive model's
+    beside), and a few windows' predicted paths against the true one (``paths.png``)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    models = list(dict.fromkeys(r["model"] for r in doc.results))
+    terrains = list(dict.fromkeys(r["terrain"] for r in doc.results))
+    width = 0.8 / len(models)
+    fig, axes = plt.subplots(1, 2, figsize=(max(8.0, 1.6 * len(terrains) + 4), 4.2), layout="constrained")
+    for ax, key, unit in zip(axes, ("translation_error_median", "rotation_error_median"), ("m", "rad")):
+        for j, m in enumerate(models):
+            vals = [next(r[key] for r in doc.results if r["model"] == m and r["terrain"] == t) for t in terrains]
+            x = np.arange(len(terrains)) + (j - (len(models) - 1) / 2) * width
+            ax.bar(x, vals, width, color=_COLOURS[j % len(_COLOURS)], label=m)
+        ax.set_xticks(range(len(terrains)), terrains)
+        ax.set_ylabel(f"median {key.split('_')[0]} error [{unit}] over the horizon")
+    axes[0].legend(frameon=False, fontsize=8)
+    fig.suptitle(f"Motion, protocol {doc.protocol['name']}: {doc.dataset['name']}, {doc.protocol['n_tested']} windows")
+    errors = folder / "errors.png"
+    fig.savefig(errors, dpi=110)
+    plt.close(fig)
+
+    true = doc.examples["true"]
+    cols = max(1, min(3, len(true)))
+    rows = int(np.ceil(len(true) / cols)) or 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), layout="constrained", squeeze=False)
+    for k, ax in enumerate(axes.ravel()):
+        if k >= len(true):
+            ax.axis("off")
+            continue
+        ax.plot(true[k, :, 0], true[k, :, 1], color="black", lw=2.2, label="true (ICP)")
+        for j, m in enumerate(models):
+            p = doc.examples[m][k]
+            ax.plot(
+                p[:, 0], p[:, 1], color=_COLOURS[j % len(_COLOURS)], lw=1.2, ls="--" if m == "idd" else "-", label=m
+            )
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(doc.examples["terrain"][k], fontsize=9)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    axes[0, 0].legend(frameon=False, fontsize=7)
+    fig.suptitle(f"Predicted against true paths, {doc.dataset['horizon_s']:g} s windows")
+    paths = folder / "paths.png"
+    fig.savefig(paths, dpi=110)
+    plt.close(fig)
+    return [errors, paths]

@@ -381,6 +381,8 @@ def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, 
     ``smooth``, ``min_confidence`` and ``unknown_above`` are the defaults of its parameters."""
     answerer, study, sha = load_answerer(model, smooth, min_confidence, unknown_above)
     defaults = {"min_confidence": float(min_confidence or 0.0)}
+    if answerer.study.reads not in ("signals", "images"):
+        raise DeepterraError(f"{model}: a {study} model; ros run answers models of signals or images")
     if answerer.study.reads == "images":
         from .images import ImageNode
 

@@ -43,6 +43,8 @@ def onnx_graph(study, model_dir: Path, est=None):
     if model_dir.suffix.lower() == ".onnx":
         raise DeepterraError(f"{model_dir}: already an ONNX file; expected a model folder written by a 'fit' command")
     est = load_model(model_dir)[0] if est is None else est  # load_model verifies the folder against its hashes
+    if not hasattr(est, "to_onnx"):
+        raise DeepterraError(f"{model_dir}: a {study.name} model has no ONNX graph; it answers from its folder")
     saved = json.loads((model_dir / MODEL_JSON).read_text())
     if not hasattr(est, "input_shape_"):
         raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")

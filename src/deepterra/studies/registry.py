@@ -7,7 +7,7 @@ from __future__ import annotations
 import functools
 
 from ..errors import DeepterraError
-from . import proprio, slip, terrain, terrain_map  # noqa: F401  (each module registers its study)
+from . import motion, proprio, slip, terrain, terrain_map  # noqa: F401  (each module registers its study)
 from .base import STUDIES, Study
 
 #: The entry-point group through which an installed package adds its studies: each entry names a module that
@@ -40,7 +40,7 @@ def load_studies() -> dict[str, type[Study]]:
     order the report shows them: the built-in ones first."""
 
     _load_plugins()
-    order = ("slip", "terrain", "proprio", "terrain-map")
+    order = ("slip", "terrain", "proprio", "terrain-map", "motion")
     return {n: STUDIES[n] for n in sorted(STUDIES, key=lambda n: order.index(n) if n in order else len(order))}
 
 

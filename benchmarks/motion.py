@@ -1,0 +1,166 @@
+"""Slip ahead on DRIVE's windows (the shared Warthog sessions): the motion study's protocols, the terrain's worth,
+a learning curve and the time a fit and an answer take.
+
+    python benchmarks/bench.py motion [protocols|terrain|curve|speed] [--json]
+
+* **protocols**: every model under DRIVE's protocol (each session's first half trains, its second half validates),
+  by session (each session of a terrain with another held out) and leaving each terrain out: the median errors,
+  pooled and per terrain, their reduction against the naive model (the ideal drive of the commands), and the 90 %
+  interval's coverage (``deepterra motion evaluate``'s own table);
+* **terrain**: each held-out session of the by-session protocol answered by deepterra's model fitted on every
+  other session with the terrain, by the same model fitted on that terrain's other sessions alone, and by it
+  pooled without the terrain; DRIVE's model per terrain and pooled beside;
+* **curve**: DRIVE's protocol with only the first S seconds of each session's training half: the error against
+  seconds of training drive (DRIVE reports convergence within 46 s);
+* **speed**: a fit on every window, and one window's answer on one thread (the online estimator), median of 200.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+STAGES = ("protocols", "terrain", "curve", "speed")
+CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
+
+
+def _drive():
+    from deepterra.data.drive import load_drive_windows
+    from deepterra.data.sources import resolve
+
+    return load_drive_windows(resolve("drive"))
+
+
+def protocols(rows: list):
+    from deepterra.studies.motion import PROTOCOLS, MotionStudy
+
+    for protocol in PROTOCOLS:
+        doc = MotionStudy(protocol=protocol).run("drive", show_progress=False)
+        for r in doc.results:
+            rows.append({"stage": "protocols", "protocol": protocol, **r, **doc.timings[r["model"]]})
+        print(f"{protocol}: {doc.wall_seconds:.0f} s", file=sys.stderr)
+
+
+def terrain(rows: list):
+    """Each held-out session (by-session protocol) under five fits: with the terrain on every other session, on its
+    terrain's other sessions alone, pooled without the terrain; DRIVE's per terrain and pooled."""
+    from deepterra.models.motion import path_errors
+    from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
+
+    w = _drive()
+    for session, train, test, _ in protocol_folds(w, "session"):
+        sub = w.take(test)
+        X = motion_inputs(sub)
+        same = train[w.terrain[train] == sub.terrain[0]]
+        variants = {
+            "gbm, every session, terrain given": ("gbm", train),
+            "gbm, its terrain's sessions only": ("gbm", same),
+            "gbm, every session, no terrain": ("gbm_no_terrain", train),
+            "drive, per terrain": ("drive", train),
+            "drive, pooled": ("drive_pooled", train),
+            "idd": ("idd", train),
+        }
+        errs = {}
+        for name, (model, rows_) in variants.items():
+            est = fit_model(make_model(model), w, rows_)
+            errs[name] = [float(np.median(e)) for e in path_errors(est.paths(X, sub.path[:, 0]), sub.path)]
+        naive = errs["idd"]
+        for name, (pos, yaw) in errs.items():
+            rows.append(
+                {
+                    "stage": "terrain",
+                    "session": session,
+                    "terrain": sub.terrain[0],
+                    "n": len(sub),
+                    "variant": name,
+                    "translation_error_median": pos,
+                    "rotation_error_median": yaw,
+                    "translation_reduction": 1 - pos / naive[0],
+                    "rotation_reduction": 1 - yaw / naive[1],
+                }
+            )
+        print(f"terrain: {session} done", file=sys.stderr)
+
+
+def curve(rows: list):
+    from deepterra.models import create
+    from deepterra.models.motion import path_errors
+    from deepterra.studies.motion import MODELS, fit_model, motion_inputs, protocol_folds
+
+    w = _drive()
+    ((_, train, test, groups),) = protocol_folds(w, "drive")
+    sub = w.take(test)
+    X = motion_inputs(sub)
+    window_s = w.path.shape[1] * w.dt
+    naive = [
+        float(np.median(e)) for e in path_errors(create("motion-idd", task="motion").paths(X, sub.path[:, 0]), sub.path)
+    ]
+    for seconds in CURVE_SECONDS:
+        keep = train[w.order[train] < seconds / window_s]
+        for model, (entry, params) in (("drive", ("motion-drive", {"per": "group"})), ("gbm", MODELS["gbm"])):
+            est = fit_model(create(entry, task="motion", **params), w, keep, groups[np.isin(train, keep)])
+            pos, yaw = (float(np.median(e)) for e in path_errors(est.paths(X, sub.path[:, 0]), sub.path))
+            rows.append(
+                {
+                    "stage": "curve",
+                    "seconds_per_session": seconds,
+                    "training_windows": len(keep),
+                    "model": model,
+                    "translation_error_median": pos,
+                    "rotation_error_median": yaw,
+                    "translation_reduction": 1 - pos / naive[0],
+                    "rotation_reduction": 1 - yaw / naive[1],
+                }
+            )
+
+
+def speed(rows: list):
+    from deepterra.studies.motion import MotionStudy, OnlineMotionEstimator
+
+    w = _drive()
+    for model in ("drive", "gbm"):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            MotionStudy().fit("drive", Path(tmp) / model, model, show_progress=False)
+            fit_s = time.perf_counter() - t0
+            est = OnlineMotionEstimator(Path(tmp) / model)
+            b, times = w.blocks, []
+            for k in range(200):
+                i = k % len(w)
+                t = time.perf_counter()
+                est.answer(
+                    b["cmd_left"][i],
+                    b["cmd_right"][i],
+                    b["wheel_left"][i, 0],
+                    b["wheel_right"][i, 0],
+                    b["gyro_z"][i, 0],
+                    b["accel_x"][i, 0],
+                    w.terrain[i],
+                )
+                times.append(time.perf_counter() - t)
+        rows.append(
+            {
+                "stage": "speed",
+                "model": model,
+                "windows": len(w),
+                "fit_seconds": fit_s,
+                "answer_ms_median": 1e3 * float(np.median(times[20:])),
+                "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
+            }
+        )
+
+
+def run(as_json: bool = False, stages=STAGES):
+    rows: list = []
+    for stage in stages:
+        globals()[stage](rows)
+    if as_json:
+        print(json.dumps(rows, indent=1))
+        return
+    for r in rows:
+        print(" | ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))

@@ -1,0 +1,457 @@
+"""Slip ahead: for a window of wheel commands, where the robot will go on the terrain it drives, and how sure that
+is — the question a planner asks before it acts. On DRIVE's 2 s command windows (Baril et al., ICRA 2024; the
+shared ``drive/`` tables), three models side by side (:mod:`deepterra.models.motion`): DRIVE's naive ideal
+differential drive of the commands, DRIVE's own slip model re-implemented, and deepterra's, one for every terrain
+with the terrain as an input.
+
+Protocols (``protocol``):
+
+- ``drive``: DRIVE's own: in every session the first half of its windows trains, the second half validates;
+- ``session``: leak-free by session: each session (of a terrain with another session) held out in turn, the
+  models trained on all the others (unseen drives on a terrain the model has seen);
+- ``terrain``: each terrain held out in turn (a terrain never seen).
+
+DRIVE's metric: per window, the mean position error [m] and mean |yaw error| [rad] over the horizon, the prediction
+started from the true pose; the median over windows, and its reduction against the naive model. The interval:
+the share of true end poses inside each model's 90 % interval (``coverage_90``). The truth is DRIVE's smoothed ICP
+path of the window (lidar localisation): the label only, never an input.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+
+from ..data.drive import DriveWindows, load_drive_windows
+from ..errors import DeepterraError
+from ..models import create
+from ..models.motion import MotionInputs, body_velocity, idd, integrate, path_errors
+from ..models.persist import save_model
+from ..paths import atomic_open, claim, staged_dir, write_json_atomic
+from ..progress import progress_bar
+from .base import Study, check_names, register_study
+from .common import one_thread
+from .options import EVALUATE, Opt, RunOptions, run_options
+
+#: The study's models, by the registry entry behind each, with its settings: DRIVE's one model per session (as in
+#: DRIVE's protocol) or per terrain (``drive``), or one for all (``drive_pooled``); deepterra's with the terrain
+#: (``gbm``) and without it (``gbm_no_terrain``).
+MODELS = {
+    "idd": ("motion-idd", {}),
+    "drive": ("motion-drive", {"per": "terrain"}),
+    "drive_pooled": ("motion-drive", {"per": None}),
+    "gbm": ("motion-gbm", {}),
+    "gbm_no_terrain": ("motion-gbm", {"terrain": False}),
+}
+NAIVE = "idd"
+PROTOCOLS = ("drive", "session", "terrain")
+#: A held-out session (protocol ``session``) needs this many windows; smaller ones always train.
+MIN_SESSION_WINDOWS = 20
+#: Windows a block of DRIVE's protocol's interval folds (one minute of driving): neighbours stay on one side.
+INTERVAL_BLOCK = 30
+
+
+def motion_inputs(w: DriveWindows, terrain: bool = True) -> MotionInputs:
+    """What the models read of the windows: commands and the measured start state, never the ICP path."""
+    b = w.blocks
+    return MotionInputs(
+        cmd_left=b["cmd_left"],
+        cmd_right=b["cmd_right"],
+        wheel_left=b["wheel_left"][:, 0],
+        wheel_right=b["wheel_right"][:, 0],
+        gyro_z=b["gyro_z"][:, 0],
+        accel_x=b["accel_x"][:, 0],
+        terrain=w.terrain if terrain else None,
+        dt=w.dt,
+        wheel_radius=w.wheel_radius,
+        track=w.track,
+        groups=w.session,
+    )
+
+
+def protocol_folds(w: DriveWindows, protocol: str) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """(name, train rows, test rows, interval groups) of each fold: the groups the models' interval folds keep
+    apart, as the protocol keeps its test side apart (blocks of a session for DRIVE's, sessions for the others)."""
+    idx = np.arange(len(w))
+    if protocol == "drive":
+        size = {s: int((w.session == s).sum()) for s in np.unique(w.session)}
+        first = np.array([o < size[s] / 2 for s, o in zip(w.session, w.order)])
+        blocks = np.array([f"{s}/{o // INTERVAL_BLOCK}" for s, o in zip(w.session, w.order)])
+        return [("first half / second half", idx[first], idx[~first], blocks[first])]
+    if protocol == "session":
+        folds = []
+        for s in np.unique(w.session):
+            test = w.session == s
+            terrain = w.terrain[test][0]
+            if test.sum() >= MIN_SESSION_WINDOWS and ((w.terrain == terrain) & ~test).any():
+                folds.append((s, idx[~test], idx[test], w.session[~test]))
+        if not folds:
+            raise DeepterraError(
+                f"{w.source}: no session of {MIN_SESSION_WINDOWS} windows or more whose terrain another session has; "
+                "protocol session needs one"
+            )
+        return folds
+    if protocol == "terrain":
+        terrains = np.unique(w.terrain)
+        if len(terrains) < 2:
+            raise DeepterraError(f"{w.source}: one terrain ({terrains[0]}); protocol terrain needs two or more")
+        return [(t, idx[w.terrain != t], idx[w.terrain == t], w.session[w.terrain != t]) for t in terrains]
+    raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
+
+
+def make_model(name: str):
+    entry, params = MODELS[name]
+    return create(entry, task="motion", **params)
+
+
+def fit_model(model, w: DriveWindows, rows: np.ndarray, groups: np.ndarray | None = None):
+    """``model`` fitted on the windows ``rows``: its inputs, the true body velocities, the measured wheel speeds and
+    the steady-state flags; ``groups`` its interval folds keep apart (the sessions unless given)."""
+    sub = w.take(rows)
+    model.fit(
+        motion_inputs(sub),
+        body_velocity(sub.path, sub.dt),
+        wheels=(sub.blocks["wheel_left"], sub.blocks["wheel_right"]),
+        steady=sub.steady,
+        groups=sub.session if groups is None else groups,
+    )
+    return model
+
+
+def error_table(errors: dict, naive: str | None, terrain: np.ndarray, inside: dict) -> list[dict]:
+    """Per model, pooled and per terrain: n, the medians of DRIVE's two errors, their reduction against the naive
+    model's and the 90 % interval's coverage."""
+    rows = []
+    for model, (pos, yaw) in errors.items():
+        for where in ["pooled", *sorted(set(terrain))]:
+            keep = np.ones(len(pos), bool) if where == "pooled" else terrain == where
+            row = {
+                "model": model,
+                "terrain": where,
+                "n": int(keep.sum()),
+                "translation_error_median": float(np.median(pos[keep])),
+                "rotation_error_median": float(np.median(yaw[keep])),
+            }
+            if naive is not None:
+                n_pos, n_yaw = (float(np.median(e[keep])) for e in errors[naive])
+                row["naive_translation_error_median"], row["naive_rotation_error_median"] = n_pos, n_yaw
+                row["translation_reduction"] = 1 - row["translation_error_median"] / n_pos
+                row["rotation_reduction"] = 1 - row["rotation_error_median"] / n_yaw
+            if model in inside:
+                row["coverage_90"] = float(inside[model][keep].mean())
+            rows.append(row)
+    return rows
+
+
+@dataclass
+class MotionResults:
+    """What one motion run compared: the data, the protocol and its folds, a row per (model, terrain), the times."""
+
+    dataset: dict
+    protocol: dict
+    results: list[dict]
+    timings: dict
+    wall_seconds: float = 0.0
+    examples: dict = field(default_factory=dict, repr=False)  # a few windows' paths, for the figure
+
+    def to_json(self) -> dict:
+        return {
+            "study": "motion",
+            "dataset": self.dataset,
+            "protocol": self.protocol,
+            "results": self.results,
+            "timings": self.timings,
+            "wall_seconds": self.wall_seconds,
+        }
+
+
+@register_study
+class MotionStudy(Study):
+    """Where the robot goes for a command window, with a 90 % interval, on DRIVE's protocol and beyond it."""
+
+    name, kind = "motion", "motion"
+    summary = "Slip ahead: the path a command window drives on a terrain, with a 90 % interval (DRIVE's windows)."
+    models, inputs = tuple(MODELS), ("commands",)
+    default_models, default_inputs = tuple(MODELS), ("commands",)
+    about_models = (
+        "idd: DRIVE's naive model (ideal differential drive of the commands); drive: DRIVE's slip model per "
+        "terrain (per session in DRIVE's protocol), drive_pooled: one for all; gbm: deepterra's, with the terrain "
+        "as an input, gbm_no_terrain: without it"
+    )
+    about_inputs = "commands: a window's wheel commands and the measured wheel speeds and IMU at its start"
+    default_fit = ("gbm", "commands")
+    data_help = "'drive' (DRIVE's windows under $DEEPTERRA_DATA) or a DRIVE folder (*__slip_dataset_all.csv.gz)"
+    sample_unit = "windows"
+    predict_columns = (
+        "CSV file: session, window, terrain, the predicted end pose (x, y, yaw) and its 90 % half-widths (forward, "
+        "lateral, yaw), the naive end pose, the true end pose where the data hold it"
+    )
+    input_builder = (
+        "deepterra.studies.motion.motion_inputs(deepterra.data.drive.load_drive_windows(folder)): a window's "
+        "commands (40 steps at 20 Hz) and the measured start state"
+    )
+    reads = "commands"
+    run_options = ("show_progress",)  # no runs to repeat, no nets, no class probabilities to calibrate
+    title = "Slip ahead: paths of command windows"
+
+    def __init__(
+        self,
+        protocol: Annotated[
+            str,
+            Opt(
+                "drive (DRIVE's: each session's first half trains, its second half validates), session (each "
+                "session held out in turn) or terrain (each terrain held out in turn)",
+                commands=(EVALUATE,),
+            ),
+        ] = "drive",
+    ):
+        if protocol not in PROTOCOLS:
+            raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
+        self.protocol_name = protocol
+
+    @classmethod
+    def registry_names(cls) -> tuple[str, ...]:
+        return tuple(entry for entry, _ in MODELS.values())
+
+    def load(self, data) -> DriveWindows:
+        from ..data.sources import resolve
+
+        return load_drive_windows(resolve(str(data)))
+
+    # -- evaluate --------------------------------------------------------------------------------------------------
+
+    def run(self, data, models=None, inputs=None, options: RunOptions | None = None, **settings) -> MotionResults:
+        opts = run_options(options, settings)
+        models = list(self.default_models if models is None else models)
+        check_names("models", models, self.models)
+        if NAIVE not in models:
+            models.insert(0, NAIVE)  # every reduction is against it
+        t0 = time.perf_counter()
+        w = self.load(data)
+        folds = protocol_folds(w, self.protocol_name)
+        # DRIVE's own protocol fits its model per session, as DRIVE does
+        per = {"drive": ("motion-drive", {"per": "group"})} if self.protocol_name == "drive" else {}
+        paths = {m: np.zeros((len(w), w.path.shape[1], 3)) for m in models}
+        inside = {m: np.zeros(len(w), bool) for m in models if m != NAIVE}
+        tested = np.zeros(len(w), bool)
+        fit_seconds = {m: 0.0 for m in models}
+        with progress_bar(opts.show_progress) as bar:
+            task = bar.add_task("fitting motion models", total=len(folds) * len(models))
+            for name, train, test, groups in folds:
+                tested[test] = True
+                sub = w.take(test)
+                for m in models:
+                    bar.update(task, description=f"{m} · {self.protocol_name} · {name}")
+                    entry, params = per.get(m, MODELS[m])
+                    t = time.perf_counter()
+                    model = fit_model(create(entry, task="motion", **params), w, train, groups)
+                    fit_seconds[m] += time.perf_counter() - t
+                    X = motion_inputs(sub)
+                    paths[m][test] = model.paths(X, sub.path[:, 0])
+                    if m in inside:
+                        inside[m][test] = model.end_inside(X, sub.path)
+                    bar.advance(task)
+        keep = np.flatnonzero(tested)
+        true = w.path[keep]
+        errors = {m: path_errors(paths[m][keep], true) for m in models}
+        results = error_table(errors, NAIVE, w.terrain[keep], {m: v[keep] for m, v in inside.items()})
+        pick = keep[np.argsort(-np.hypot(*true[:, -1, :2].T))[:: max(1, len(keep) // 6)][:6]]
+        return MotionResults(
+            dataset={
+                "name": Path(w.source).name,
+                "source": w.source,
+                "n_windows": len(w),
+                "n_sessions": int(len(np.unique(w.session))),
+                "terrains": {t: int((w.terrain == t).sum()) for t in sorted(set(w.terrain))},
+                "horizon_s": round((w.path.shape[1] - 1) * w.dt, 3),
+                "wheel_radius_m": w.wheel_radius,
+                "track_m": w.track,
+            },
+            protocol={"name": self.protocol_name, "folds": [f[0] for f in folds], "n_tested": int(tested.sum())},
+            results=results,
+            timings={m: {"fit_seconds": s / len(folds)} for m, s in fit_seconds.items()},
+            wall_seconds=time.perf_counter() - t0,
+            examples={"true": w.path[pick], "terrain": list(w.terrain[pick]), **{m: paths[m][pick] for m in models}},
+        )
+
+    def evaluate(self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings):
+        """Claim ``out``, run, then write results.json and the figures (errors per terrain and model; paths)."""
+        from ..report.figures import motion_figures
+
+        with claim(Path(out)):
+            doc = self.run(data, models, inputs, options, **settings)
+            with staged_dir(Path(out)) as stage:
+                motion_figures(doc, stage)
+                write_json_atomic(stage / "results.json", doc.to_json())
+        return doc
+
+    def result_lines(self, doc: MotionResults) -> list[str]:
+        lines = [
+            f"motion · {doc.dataset['name']} · {doc.protocol['n_tested']} windows tested · protocol "
+            f"{doc.protocol['name']} ({len(doc.protocol['folds'])} folds); median errors over the "
+            f"{doc.dataset['horizon_s']:g} s horizon, reduction against {NAIVE}"
+        ]
+        for r in doc.results:
+            cover = f", 90 % interval holds {100 * r['coverage_90']:.1f} %" if "coverage_90" in r else ""
+            lines.append(
+                f"  {r['model']:>14} {r['terrain']:>8} (n {r['n']:>4}): {r['translation_error_median']:.3f} m "
+                f"({100 * r['translation_reduction']:+.1f} %), {r['rotation_error_median']:.3f} rad "
+                f"({100 * r['rotation_reduction']:+.1f} %){cover}"
+            )
+        return lines
+
+    # -- fit, score, predict ---------------------------------------------------------------------------------------
+
+    def fit(
+        self, data, out, model: str = "gbm", input: str = "commands", options: RunOptions | None = None, **settings
+    ):
+        """One model on every window, saved with the robot's geometry and the terrains it knows."""
+        opts = run_options(options, settings)
+        check_names("model", [model], self.models)
+        check_names("input", [input], self.inputs)
+        w = self.load(data)
+        with progress_bar(opts.show_progress) as bar:
+            bar.add_task(f"fitting {model} on {len(w)} windows", total=None)
+            est = fit_model(make_model(model), w, np.arange(len(w)))
+        meta = {
+            "study": self.name,
+            "input": input,
+            "model": model,
+            "dt": w.dt,
+            "horizon": int(w.path.shape[1]),
+            "wheel_radius": w.wheel_radius,
+            "track": w.track,
+            "terrains": sorted(set(w.terrain)),
+            "trained_on": {"source": w.source, "n_windows": len(w), "sessions": sorted(set(w.session))},
+        }
+        save_model(est, Path(out), meta)
+        return Path(out)
+
+    def _answers(self, model_dir, data):
+        est, meta = self.load_model(model_dir)
+        w = self.load(data)
+        if w.path.shape[1] != meta["horizon"]:
+            raise DeepterraError(f"{data}: windows of {w.path.shape[1]} steps; the model answers {meta['horizon']}")
+        X = motion_inputs(w)
+        return est, w, X, est.paths(X, w.path[:, 0]), make_model(NAIVE).paths(X, w.path[:, 0])
+
+    def score(self, model_dir, data) -> dict:
+        """DRIVE's median errors of the model and of the naive model on every window, the 90 % interval's coverage,
+        pooled and per terrain (the manifest's)."""
+        est, w, X, pred, naive = self._answers(model_dir, data)
+        inside = {"model": est.end_inside(X, w.path)} if est.intervals else {}
+        rows = error_table(
+            {"model": path_errors(pred, w.path), NAIVE: path_errors(naive, w.path)}, NAIVE, w.terrain, inside
+        )
+        pooled, *per_terrain = [r for r in rows if r["model"] == "model"]
+        return {
+            **{k: v for k, v in pooled.items() if k not in ("model", "terrain")},
+            "per_terrain": {
+                r["terrain"]: {k: v for k, v in r.items() if k not in ("model", "terrain")} for r in per_terrain
+            },
+        }
+
+    def score_lines(self, res: dict) -> list[str]:
+        head = (
+            f"{res['n']} windows: translation {res['translation_error_median']:.3f} m (naive "
+            f"{res['naive_translation_error_median']:.3f}), rotation {res['rotation_error_median']:.3f} rad (naive "
+            f"{res['naive_rotation_error_median']:.3f})"
+        )
+        cover = (
+            [f"90 % interval holds {100 * res['coverage_90']:.1f} % of the end poses"] if "coverage_90" in res else []
+        )
+        return [head, *cover]
+
+    def predict(self, model_dir, data, out, min_confidence: float | None = None) -> Path:
+        """Per window: the predicted end pose and its 90 % half-widths, the naive end pose, the true one."""
+        if min_confidence is not None:
+            raise DeepterraError(
+                "min_confidence: a motion model answers poses, not classes", parameter="min_confidence"
+            )
+        est, w, X, pred, naive = self._answers(model_dir, data)
+        half = est.end_interval(pred) if est.intervals else np.full((len(w), 3), np.nan)
+        end = w.path[:, -1]
+        out = Path(out)
+        with atomic_open(out, newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(
+                ["session", "window", "terrain", "x", "y", "yaw", "half_forward", "half_lateral", "half_yaw"]
+                + ["naive_x", "naive_y", "naive_yaw", "true_x", "true_y", "true_yaw"]
+            )
+            for i in range(len(w)):
+                cells = [*pred[i, -1], *half[i], *naive[i, -1], *end[i]]
+                wr.writerow([w.session[i], int(w.order[i]), w.terrain[i], *(f"{v:.4f}" for v in cells)])
+        return out
+
+
+@dataclass
+class MotionAnswer:
+    """What a planner reads for one command window: the path (T, 3: x, y [m], yaw [rad]) from the start pose, its
+    end, the 90 % interval's half-widths about the end (forward, lateral [m], yaw [rad]; NaN for the naive model)
+    and the mean slip of each body axis over the horizon (the ideal differential drive's velocity minus the
+    predicted one: vx [m/s], vy [m/s], yaw rate [rad/s])."""
+
+    path: np.ndarray
+    end: np.ndarray
+    half_widths: np.ndarray
+    slip: np.ndarray
+
+
+class OnlineMotionEstimator:
+    """A saved motion model answering one command window at a time, as ``motion predict`` answers a whole folder:
+    ``answer(cmd_left, cmd_right, wheel_left, wheel_right, gyro_z, accel_x, terrain, start)``; the commands are the
+    wheel speeds [rad/s] of each step of the horizon (``twist_to_wheels`` turns a body-velocity command into them)."""
+
+    study = MotionStudy
+
+    def __init__(self, model_dir: Path, compile: bool = False):  # compile: a motion model answers as saved
+        self.model, self.meta = MotionStudy().load_model(Path(model_dir), threads=1)
+        self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
+        self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
+        self.terrains = list(self.meta["terrains"])
+        self._limit = one_thread(self.model)
+
+    def twist_to_wheels(self, vx: float, omega: float) -> tuple[float, float]:
+        """The wheel speeds [rad/s] of a body-velocity command (geometry_msgs/Twist: linear.x, angular.z)."""
+        return (vx - omega * self.track / 2) / self.radius, (vx + omega * self.track / 2) / self.radius
+
+    def answer(
+        self,
+        cmd_left,
+        cmd_right,
+        wheel_left: float,
+        wheel_right: float,
+        gyro_z: float = 0.0,
+        accel_x: float = 0.0,
+        terrain: str | None = None,
+        start=(0.0, 0.0, 0.0),
+    ) -> MotionAnswer:
+        """The path a window of commands (a number each, or one per step of the horizon) drives from ``start``."""
+        steps = self.steps
+        cmd = [np.broadcast_to(np.asarray(c, dtype=float), (steps,)).reshape(1, steps) for c in (cmd_left, cmd_right)]
+        X = MotionInputs(
+            cmd_left=cmd[0],
+            cmd_right=cmd[1],
+            wheel_left=np.array([wheel_left], float),
+            wheel_right=np.array([wheel_right], float),
+            gyro_z=np.array([gyro_z], float),
+            accel_x=np.array([accel_x], float),
+            terrain=None if terrain is None else np.array([terrain], dtype=object),
+            dt=self.dt,
+            wheel_radius=self.radius,
+            track=self.track,
+        )
+        with self._limit():
+            velocity = self.model.predict(X)
+        path = integrate(velocity, self.dt, np.asarray(start, float)[None])
+        half = self.model.end_interval(path)[0] if self.model.intervals else np.full(3, np.nan)
+        slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity)[0].mean(axis=0)
+        return MotionAnswer(path=path[0], end=path[0, -1], half_widths=half, slip=slip)
+
+
+MotionStudy.online_estimator = OnlineMotionEstimator
