@@ -17,6 +17,9 @@ calibration (temperature, isotonic):
 * **k grouped folds** (``--folds``, 3 and 5 by default): a probe per fold, fitted without the fold's groups, so every
   training group is answered once by a model that never saw it (:func:`deepterra.models.splits.grouped_folds`,
   ``out_of_fold_proba``: the library's own functions).
+* **k grouped folds, cross-fit**: the same probes answer the test side themselves, each through the calibration
+  their out-of-fold answers fitted, averaged (an ensemble of k models on (k - 1)/k of the training side each, no
+  refit and no extra fit).
 
 Each is scored on the test side. Every row: accuracy, balanced accuracy, macro-F1, the majority baseline, ECE, the
 negative log-likelihood, accuracy on the surest 50 %; the fit times and the temperatures fitted on each run (their
@@ -123,6 +126,8 @@ def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
     factory = make_factory(model, int(y.max()) + 1, 0, RunOptions(calibration="none", precision="fp32"), **params)
     schemes = ["inner split", *(f"{k} grouped folds" for k in folds)]
     rows = {"none": []} | {f"{m}, {s}": [] for s in schemes for m in ("temperature", "isotonic")}
+    crossfit = [f"{m}, {s}, cross-fit" for s in schemes[1:] for m in ("temperature", "isotonic")]
+    rows |= {label: [] for label in crossfit}
     seconds = {"refit": []} | {s: [] for s in schemes}
     temperatures = {s: [] for s in schemes}
     for i, (tr, te) in enumerate(splits):
@@ -138,13 +143,25 @@ def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
                 chosen = [inner_split(ytr, groups[tr], CALIBRATION_FRACTION, i)]
             else:
                 chosen = grouped_folds(ytr, groups[tr], int(scheme.split()[0]), i)
+            probes = []
+
+            def probe(part):
+                probes.append(factory(i).fit(Xtr[part], ytr[part]))
+                return probes[-1]
+
             t0 = time.perf_counter()
-            val, proba = out_of_fold_proba(lambda part: factory(i).fit(Xtr[part], ytr[part]), Xtr, ytr, chosen)
+            val, proba = out_of_fold_proba(probe, Xtr, ytr, chosen)
             seconds[scheme].append(time.perf_counter() - t0)
             temperature = Temperature().fit(proba, ytr[val])
+            isotonic = Isotonic().fit(proba, ytr[val])
             temperatures[scheme].append(temperature.temperature)
             rows[f"temperature, {scheme}"].append(_scores(y[te], temperature.transform(raw), majority))
-            rows[f"isotonic, {scheme}"].append(_scores(y[te], Isotonic().fit(proba, ytr[val]).transform(raw), majority))
+            rows[f"isotonic, {scheme}"].append(_scores(y[te], isotonic.transform(raw), majority))
+            if scheme != "inner split":  # the cross-fit ensemble: the probes' calibrated answers averaged, no refit
+                answers = [m.raw_proba(X[te]) for m in probes]
+                for method, cal in (("temperature", temperature), ("isotonic", isotonic)):
+                    mean = np.mean([cal.transform(a) for a in answers], axis=0)
+                    rows[f"{method}, {scheme}, cross-fit"].append(_scores(y[te], mean, majority))
         print(
             f"  {name} run {i + 1}/{len(splits)}: T = "
             + ", ".join(f"{t[-1]:.2f} ({s})" for s, t in temperatures.items()),

@@ -29,6 +29,23 @@ STAGES = ("protocols", "terrain", "curve", "speed")
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
 
+def _medians(est, sub) -> tuple[float, float]:
+    """The median translation and rotation errors of ``est`` on the windows ``sub``."""
+    from deepterra.models.motion import path_errors
+    from deepterra.studies.motion import motion_inputs
+
+    return tuple(float(np.median(e)) for e in path_errors(est.paths(motion_inputs(sub), sub.path[:, 0]), sub.path))
+
+
+def _errors(pos: float, yaw: float, naive: tuple[float, float]) -> dict:
+    return {
+        "translation_error_median": pos,
+        "rotation_error_median": yaw,
+        "translation_reduction": 1 - pos / naive[0],
+        "rotation_reduction": 1 - yaw / naive[1],
+    }
+
+
 def _drive():
     from deepterra.data.drive import load_drive_windows
     from deepterra.data.sources import resolve
@@ -49,13 +66,11 @@ def protocols(rows: list):
 def terrain(rows: list):
     """Each held-out session (by-session protocol) under five fits: with the terrain on every other session, on its
     terrain's other sessions alone, pooled without the terrain; DRIVE's per terrain and pooled."""
-    from deepterra.models.motion import path_errors
-    from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
+    from deepterra.studies.motion import fit_model, make_model, protocol_folds
 
     w = _drive()
     for session, train, test, _ in protocol_folds(w, "session"):
         sub = w.take(test)
-        X = motion_inputs(sub)
         same = train[w.terrain[train] == sub.terrain[0]]
         variants = {
             "gbm, every session, terrain given": ("gbm", train),
@@ -67,56 +82,28 @@ def terrain(rows: list):
         }
         errs = {}
         for name, (model, rows_) in variants.items():
-            est = fit_model(make_model(model), w, rows_)
-            errs[name] = [float(np.median(e)) for e in path_errors(est.paths(X, sub.path[:, 0]), sub.path)]
-        naive = errs["idd"]
+            errs[name] = _medians(fit_model(make_model(model), w, rows_), sub)
         for name, (pos, yaw) in errs.items():
-            rows.append(
-                {
-                    "stage": "terrain",
-                    "session": session,
-                    "terrain": sub.terrain[0],
-                    "n": len(sub),
-                    "variant": name,
-                    "translation_error_median": pos,
-                    "rotation_error_median": yaw,
-                    "translation_reduction": 1 - pos / naive[0],
-                    "rotation_reduction": 1 - yaw / naive[1],
-                }
-            )
+            row = {"stage": "terrain", "session": session, "terrain": sub.terrain[0], "n": len(sub), "variant": name}
+            rows.append({**row, **_errors(pos, yaw, errs["idd"])})
         print(f"terrain: {session} done", file=sys.stderr)
 
 
 def curve(rows: list):
     from deepterra.models import create
-    from deepterra.models.motion import path_errors
-    from deepterra.studies.motion import MODELS, fit_model, motion_inputs, protocol_folds
+    from deepterra.studies.motion import MODELS, fit_model, make_model, protocol_folds
 
     w = _drive()
     ((_, train, test, groups),) = protocol_folds(w, "drive")
     sub = w.take(test)
-    X = motion_inputs(sub)
     window_s = w.path.shape[1] * w.dt
-    naive = [
-        float(np.median(e)) for e in path_errors(create("motion-idd", task="motion").paths(X, sub.path[:, 0]), sub.path)
-    ]
+    naive = _medians(make_model("idd"), sub)
     for seconds in CURVE_SECONDS:
         keep = train[w.order[train] < seconds / window_s]
         for model, (entry, params) in (("drive", ("motion-drive", {"per": "group"})), ("gbm", MODELS["gbm"])):
             est = fit_model(create(entry, task="motion", **params), w, keep, groups[np.isin(train, keep)])
-            pos, yaw = (float(np.median(e)) for e in path_errors(est.paths(X, sub.path[:, 0]), sub.path))
-            rows.append(
-                {
-                    "stage": "curve",
-                    "seconds_per_session": seconds,
-                    "training_windows": len(keep),
-                    "model": model,
-                    "translation_error_median": pos,
-                    "rotation_error_median": yaw,
-                    "translation_reduction": 1 - pos / naive[0],
-                    "rotation_reduction": 1 - yaw / naive[1],
-                }
-            )
+            row = {"stage": "curve", "seconds_per_session": seconds, "training_windows": len(keep), "model": model}
+            rows.append({**row, **_errors(*_medians(est, sub), naive)})
 
 
 def speed(rows: list):
@@ -129,19 +116,10 @@ def speed(rows: list):
             MotionStudy().fit("drive", Path(tmp) / model, model, show_progress=False)
             fit_s = time.perf_counter() - t0
             est = OnlineMotionEstimator(Path(tmp) / model)
-            b, times = w.blocks, []
+            times = []
             for k in range(200):
-                i = k % len(w)
                 t = time.perf_counter()
-                est.answer(
-                    b["cmd_left"][i],
-                    b["cmd_right"][i],
-                    b["wheel_left"][i, 0],
-                    b["wheel_right"][i, 0],
-                    b["gyro_z"][i, 0],
-                    b["accel_x"][i, 0],
-                    w.terrain[i],
-                )
+                est.answer_window(w, k % len(w))
                 times.append(time.perf_counter() - t)
         rows.append(
             {

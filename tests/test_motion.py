@@ -146,17 +146,7 @@ def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
 
     paths = batch.paths(motion_inputs(w), w.path[:, 0])
     for i in (0, 31, 77):
-        b = w.blocks
-        a = est.answer(
-            b["cmd_left"][i],
-            b["cmd_right"][i],
-            b["wheel_left"][i, 0],
-            b["wheel_right"][i, 0],
-            b["gyro_z"][i, 0],
-            b["accel_x"][i, 0],
-            terrain=w.terrain[i],
-            start=w.path[i, 0],
-        )
+        a = est.answer_window(w, i, start=tuple(w.path[i, 0]))
         np.testing.assert_allclose(a.path, paths[i], atol=1e-9)
         assert a.half_widths.shape == (3,) and (a.half_widths > 0).all()
     # a body-velocity command (Twist) becomes the wheel speeds whose ideal drive it is
@@ -180,3 +170,105 @@ def test_evaluate_writes_every_model_per_terrain_and_the_figures(drive, tmp_path
     assert all(("coverage_90" in r) == (r["model"] != "idd") for r in doc["results"])
     assert (out / "errors.png").stat().st_size > 5000 and (out / "paths.png").stat().st_size > 5000
     assert "reduction against idd" in err
+
+
+def test_the_node_answers_each_command_with_the_end_pose_and_slip_the_estimator_gives(model, tmp_path):
+    """A Twist on cmd_vel, after a wheel state on joint_states and the IMU: ~/end_pose and ~/slip as the online
+    estimator answers the same command; a command before any wheel speed is skipped and counted."""
+    pytest.importorskip("rclpy", reason="the ros extra is not installed: pip install 'deepterra[ros]'")
+    import signal
+
+    from geometry_msgs.msg import PoseWithCovarianceStamped, Twist, Vector3Stamped
+    from sensor_msgs.msg import Imu, JointState
+
+    from ros_helpers import Answers, NodeProcess, ros_env
+
+    env = ros_env(tmp_path / "ros_log")
+    est = OnlineMotionEstimator(model)
+    left, right = est.twist_to_wheels(1.5, 0.3)
+    expected = est.answer(left, right, 4.0, 5.0, 0.2, 0.1, terrain="sand")
+
+    answers = Answers(answers=False)
+    poses, slips = [], []
+    answers.node.create_subscription(PoseWithCovarianceStamped, "/deepterra/end_pose", poses.append, 10)
+    answers.node.create_subscription(Vector3Stamped, "/deepterra/slip", slips.append, 10)
+    cmd, wheels, imu = (
+        answers.publisher(c, t) for c, t in ((Twist, "/cmd_vel"), (JointState, "/joint_states"), (Imu, "/imu"))
+    )
+    node = NodeProcess(["--model", model, "--ros-args", "-p", "terrain:=sand"], env, tmp_path / "node.log")
+    try:
+        assert answers.wait(lambda: answers.subscribers("/cmd_vel") and answers.subscribers("/imu"), 60), node.output()
+        answers.wait(lambda: False, 0.5)
+        twist = Twist()
+        twist.linear.x, twist.angular.z = 1.5, 0.3
+        cmd.publish(twist)  # no wheel speed yet: skipped
+        state = JointState(name=["front_left_wheel", "rear_left_wheel", "front_right_wheel", "rear_right_wheel"])
+        state.velocity = [4.0, 4.0, 5.0, 5.0]
+        wheels.publish(state)
+        m = Imu()
+        m.angular_velocity.z, m.linear_acceleration.x = 0.2, 0.1
+        imu.publish(m)
+        answers.wait(lambda: False, 0.5)
+        cmd.publish(twist)
+        assert answers.wait(lambda: poses and slips, 30), node.output()
+
+        def skipped():
+            status = answers.status(": answers")
+            return {kv.key: kv.value for kv in status.values}.get("skipped_no_wheel_state") if status else None
+
+        assert answers.wait(lambda: skipped() == "1", 10), node.output()
+    finally:
+        rc = node.stop(signal.SIGTERM)
+        answers.close()
+    assert rc == 0, node.output()
+    p = poses[0].pose
+    yaw = 2 * np.arctan2(p.pose.orientation.z, p.pose.orientation.w)
+    np.testing.assert_allclose([p.pose.position.x, p.pose.position.y, yaw], expected.end, atol=1e-6)
+    assert p.covariance[0] > 0 and p.covariance[35] > 0 and poses[0].header.frame_id == "base_link"
+    np.testing.assert_allclose([slips[0].vector.x, slips[0].vector.y, slips[0].vector.z], expected.slip, atol=1e-6)
+
+
+def write_logs(folder, seconds: float = 60.0, seed: int = 1):
+    """A robot's own CSV logs, a folder per terrain, two drives each at 50 Hz: commands held 3 s, the wheels'
+    lag, each terrain's slip, and the true pose (as motion capture would give it), with its geometry in the
+    mapping."""
+    rng = np.random.default_rng(seed)
+    rate = 50.0
+    for terrain, (slip_x, slip_w) in SLIP.items():
+        (folder / terrain).mkdir(parents=True, exist_ok=True)
+        for k in range(2):
+            n = int(seconds * rate)
+            cmd = np.repeat(rng.uniform(-10, 10, (n // 150 + 1, 2)), 150, axis=0)[:n]
+            wheels, pose, rows, last = np.zeros(2), np.zeros(3), [], 0.0
+            for t in range(n):
+                wheels = wheels + (1 - np.exp(-1 / rate / 0.3)) * (cmd[t] - wheels)
+                vx, _, w = idd(wheels[0], wheels[1], R, B) * np.array([1 - slip_x, 1, 1 - slip_w])
+                accel, last = (vx - last) * rate, vx
+                rows.append([t / rate, *cmd[t], *(wheels + rng.normal(0, 0.05, 2)), w, accel, *pose])
+                pose = pose + np.array([np.cos(pose[2]) * vx, np.sin(pose[2]) * vx, w]) / rate
+            columns = ["time", "cmd_speed_left", "cmd_speed_right", "wheel_speed_left", "wheel_speed_right"]
+            columns += ["gyro_z", "accel_x", "pose_x", "pose_y", "pose_yaw"]  # named after their roles
+            pd.DataFrame(rows, columns=columns).to_csv(folder / terrain / f"drive{k}.csv", index=False)
+    (folder / "deepterra.toml").write_text(f"[log]\nwheel_radius = {R}\ntrack_width = {B}\n")
+    return folder
+
+
+def test_a_robots_own_logs_are_cut_into_windows_fitted_and_scored(tmp_path, capsys, monkeypatch):
+    logs = write_logs(tmp_path / "robot")
+    w = MotionStudy().load(logs)
+    assert len(w) == 4 * 30 and set(w.terrain) == set(SLIP) and w.dt == pytest.approx(0.05)
+    np.testing.assert_allclose(w.path[:, 0], 0, atol=1e-12)  # each window in its own frame
+    code, _, err = run_cli(
+        ["motion", "fit", "--data", logs, "--model", "drive", "--out", tmp_path / "m"], capsys, monkeypatch
+    )
+    assert code == 0, err
+    code, out, err = run_cli(
+        ["motion", "score", "--model", tmp_path / "m", "--data", logs, "--json"], capsys, monkeypatch
+    )
+    assert code == 0, err
+    res = json.loads(out)
+    assert res["n"] == 120 and res["translation_error_median"] < 0.5 * res["naive_translation_error_median"]
+    # without the robot's geometry the commands' ideal drive cannot be made: one line naming the mapping
+    (logs / "deepterra.toml").write_text('[log]\ntime = "time"\n')
+    code, _, err = run_cli(["motion", "score", "--model", tmp_path / "m", "--data", logs], capsys, monkeypatch)
+    assert code == 2 and "deepterra.toml" in err and "wheel_radius and track_width" in err

@@ -31,7 +31,7 @@ def _ros_args(ctx: typer.Context) -> list[str]:
 def ros_run(
     ctx: typer.Context,
     model: Path = typer.Option(
-        ..., "--model", help="a model folder written by 'deepterra slip|proprio fit', or its .onnx"
+        ..., "--model", help="a model folder written by a 'fit' command (slip, proprio, terrain, motion), or its .onnx"
     ),
     config: Path | None = typer.Option(
         None,
@@ -45,9 +45,10 @@ def ros_run(
     min_confidence: float | None = typer.Option(None, "--min-confidence", help=MIN_CONFIDENCE_HELP),
     unknown_above: str | None = typer.Option(None, "--unknown-above", help=f"terrain images: {UNKNOWN_ABOVE_HELP}"),
 ):
-    """Subscribe to the model's topics (an image model: image and image/compressed) and publish its answers
-    (~/label, ~/probabilities; a map model ~/labels) and /diagnostics, until SIGINT or SIGTERM. Parameters and
-    remapping: --ros-args -p min_confidence:=0.6 -r __ns:=/rover -r image:=/camera/image_raw."""
+    """Subscribe to the model's topics (an image model: image and image/compressed; a motion model: cmd_vel,
+    joint_states and imu) and publish its answers (~/label, ~/probabilities; a map model ~/labels; a motion model
+    ~/end_pose and ~/slip) and /diagnostics, until SIGINT or SIGTERM. Parameters and remapping: --ros-args -p
+    min_confidence:=0.6 -r __ns:=/rover -r image:=/camera/image_raw."""
     from ..ros import require_rclpy
 
     require_rclpy()

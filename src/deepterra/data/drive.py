@@ -24,13 +24,13 @@ voltage per side (``current`` = their mean), and the roll- and pitch-rate gyros 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ..errors import DataError
+from .motion import MotionWindows
 from .signals import Run, SignalDataset
 from .tabular import numeric_column, read_manifest
 
@@ -246,8 +246,8 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
 #: The Warthog's wheel radius and track [m], as DRIVE's tables give them (their ideal differential drive of the
 #: modelled wheel speeds, ``idd_vel_*``, is exactly r (l + r) / 2 and r (r - l) / b with these).
 WARTHOG_WHEEL_RADIUS, WARTHOG_TRACK = 0.30, 1.08
-#: Per-window blocks the motion study reads: commands and measured wheel speeds [rad/s], the IMU; the true path
-#: (ICP poses smoothed by DRIVE's spline, in the window's own frame) only as the label.
+#: The columns of each block of a window (deepterra.data.motion.BLOCKS): commands and measured wheel speeds
+#: [rad/s], the IMU; the true path (ICP poses smoothed by DRIVE's spline, in the window's own frame) the label.
 MOTION_BLOCKS = {
     "cmd_left": "cmd_left",
     "cmd_right": "cmd_right",
@@ -259,47 +259,9 @@ MOTION_BLOCKS = {
     "y": "icp_interpolated_y",
     "yaw": "icp_interpolated_yaw",
 }
-#: Of those, the ground truth: never an input.
-MOTION_TRUTH = ("x", "y", "yaw")
 
 
-@dataclass
-class DriveWindows:
-    """DRIVE's 2 s command windows, for motion models: ``blocks[name]`` (n_windows, 40) as :data:`MOTION_BLOCKS`
-    names them; per window its session, terrain, position in the session (``order``: 0, 1, …) and steady-state
-    flag. ``dt`` [s], the robot's wheel radius and track [m]."""
-
-    blocks: dict[str, np.ndarray]
-    session: np.ndarray
-    terrain: np.ndarray
-    order: np.ndarray
-    steady: np.ndarray
-    source: str
-    dt: float = DT
-    wheel_radius: float = WARTHOG_WHEEL_RADIUS
-    track: float = WARTHOG_TRACK
-
-    def __len__(self) -> int:
-        return len(self.session)
-
-    def take(self, rows) -> DriveWindows:
-        rows = np.asarray(rows)
-        return replace(
-            self,
-            blocks={k: v[rows] for k, v in self.blocks.items()},
-            session=self.session[rows],
-            terrain=self.terrain[rows],
-            order=self.order[rows],
-            steady=self.steady[rows],
-        )
-
-    @property
-    def path(self) -> np.ndarray:
-        """The true path, (n, 40, 3): x, y [m], yaw [rad] in the window's frame."""
-        return np.stack([self.blocks[k] for k in MOTION_TRUTH], axis=-1)
-
-
-def load_drive_windows(folder: Path, terrains: list[str] | None = None) -> DriveWindows:
+def load_drive_windows(folder: Path, terrains: list[str] | None = None) -> MotionWindows:
     """Every 2 s window of a DRIVE folder's slip tables (one file a session), in session order; the terrain of each
     session from the folder's manifest where it has one, else the session's name (``warthog_wheels_<terrain>_…``)."""
     folder = Path(folder)
@@ -321,13 +283,16 @@ def load_drive_windows(folder: Path, terrains: list[str] | None = None) -> Drive
         parts.append((blocks, session, terrain, numeric_column(df, "steady_state_mask", path) > 0.5, n))
     if not parts:
         raise DataError(folder, f"no session matches terrains {terrains}")
-    return DriveWindows(
+    return MotionWindows(
         blocks={k: np.concatenate([p[0][k] for p in parts]) for k in MOTION_BLOCKS},
         session=np.concatenate([np.full(p[4], p[1], dtype=object) for p in parts]),
         terrain=np.concatenate([np.full(p[4], p[2], dtype=object) for p in parts]),
         order=np.concatenate([np.arange(p[4]) for p in parts]),
         steady=np.concatenate([np.asarray(p[3], dtype=bool) for p in parts]),
         source=str(folder),
+        dt=DT,
+        wheel_radius=WARTHOG_WHEEL_RADIUS,
+        track=WARTHOG_TRACK,
     )
 
 

@@ -35,10 +35,14 @@ ROLES = (
     "odom_speed",
     "odom_yaw_rate",
     "ground_speed",
+    "pose_x",
+    "pose_y",
+    "pose_yaw",
 )
 
-#: Roles that measure the robot's true motion: they define the slip label and never enter an input.
-LABEL_ROLES = frozenset({"ground_speed"})
+#: Roles that measure the robot's true motion: they define the label (slip; the motion study's path: the true pose
+#: from lidar, motion capture or GPS) and never enter an input.
+LABEL_ROLES = frozenset({"ground_speed", "pose_x", "pose_y", "pose_yaw"})
 #: Roles that are set points, not sensors: constant through a constant-speed trial, and rightly so.
 COMMAND_ROLES = frozenset({"cmd_speed", "cmd_speed_left", "cmd_speed_right"})
 

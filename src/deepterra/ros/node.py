@@ -381,8 +381,13 @@ def build_node(model: Path, mapping: LogMapping | None, smooth, min_confidence, 
     ``smooth``, ``min_confidence`` and ``unknown_above`` are the defaults of its parameters."""
     answerer, study, sha = load_answerer(model, smooth, min_confidence, unknown_above)
     defaults = {"min_confidence": float(min_confidence or 0.0)}
-    if answerer.study.reads not in ("signals", "images"):
-        raise DeepterraError(f"{model}: a {study} model; ros run answers models of signals or images")
+    if answerer.study.reads == "commands":
+        from .motion import MotionNode
+
+        if mapping is not None:
+            raise DeepterraError("config: a mapping of topics is for signal models; remap a motion model's topics")
+        rclpy.init(args=["deepterra", "--ros-args", *(args or [])])
+        return MotionNode(model, answerer, study, sha, defaults)
     if answerer.study.reads == "images":
         from .images import ImageNode
 

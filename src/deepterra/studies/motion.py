@@ -27,8 +27,9 @@ from typing import Annotated
 
 import numpy as np
 
-from ..data.drive import DriveWindows, load_drive_windows
-from ..errors import DeepterraError
+from ..data.mapping import LogMapping
+from ..data.motion import MotionWindows
+from ..errors import DataError, DeepterraError
 from ..models import create
 from ..models.motion import MotionInputs, body_velocity, idd, integrate, path_errors
 from ..models.persist import save_model
@@ -37,6 +38,7 @@ from ..progress import progress_bar
 from .base import Study, check_names, register_study
 from .common import one_thread
 from .options import EVALUATE, Opt, RunOptions, run_options
+from .signal_logs import LogMappingOption
 
 #: The study's models, by the registry entry behind each, with its settings: DRIVE's one model per session (as in
 #: DRIVE's protocol) or per terrain (``drive``), or one for all (``drive_pooled``); deepterra's with the terrain
@@ -56,7 +58,7 @@ MIN_SESSION_WINDOWS = 20
 INTERVAL_BLOCK = 30
 
 
-def motion_inputs(w: DriveWindows, terrain: bool = True) -> MotionInputs:
+def motion_inputs(w: MotionWindows, terrain: bool = True) -> MotionInputs:
     """What the models read of the windows: commands and the measured start state, never the ICP path."""
     b = w.blocks
     return MotionInputs(
@@ -74,7 +76,7 @@ def motion_inputs(w: DriveWindows, terrain: bool = True) -> MotionInputs:
     )
 
 
-def protocol_folds(w: DriveWindows, protocol: str) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+def protocol_folds(w: MotionWindows, protocol: str) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(name, train rows, test rows, interval groups) of each fold: the groups the models' interval folds keep
     apart, as the protocol keeps its test side apart (blocks of a session for DRIVE's, sessions for the others)."""
     idx = np.arange(len(w))
@@ -109,7 +111,7 @@ def make_model(name: str):
     return create(entry, task="motion", **params)
 
 
-def fit_model(model, w: DriveWindows, rows: np.ndarray, groups: np.ndarray | None = None):
+def fit_model(model, w: MotionWindows, rows: np.ndarray, groups: np.ndarray | None = None):
     """``model`` fitted on the windows ``rows``: its inputs, the true body velocities, the measured wheel speeds and
     the steady-state flags; ``groups`` its interval folds keep apart (the sessions unless given)."""
     sub = w.take(rows)
@@ -185,7 +187,10 @@ class MotionStudy(Study):
     )
     about_inputs = "commands: a window's wheel commands and the measured wheel speeds and IMU at its start"
     default_fit = ("gbm", "commands")
-    data_help = "'drive' (DRIVE's windows under $DEEPTERRA_DATA) or a DRIVE folder (*__slip_dataset_all.csv.gz)"
+    data_help = (
+        "'drive' (DRIVE's windows under $DEEPTERRA_DATA), a DRIVE folder (*__slip_dataset_all.csv.gz), or your logs "
+        "(a folder per terrain; cmd_speed_left/right, wheel_speed_left/right, pose_x/y/yaw mapped, see docs/motion.md)"
+    )
     sample_unit = "windows"
     predict_columns = (
         "CSV file: session, window, terrain, the predicted end pose (x, y, yaw) and its 90 % half-widths (forward, "
@@ -209,19 +214,39 @@ class MotionStudy(Study):
                 commands=(EVALUATE,),
             ),
         ] = "drive",
+        mapping: LogMappingOption = None,
     ):
         if protocol not in PROTOCOLS:
             raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
-        self.protocol_name = protocol
+        self.protocol_name, self.mapping = protocol, mapping
 
     @classmethod
     def registry_names(cls) -> tuple[str, ...]:
         return tuple(entry for entry, _ in MODELS.values())
 
-    def load(self, data) -> DriveWindows:
-        from ..data.sources import resolve
+    def load(self, data) -> MotionWindows:
+        """DRIVE's windows (a DRIVE folder, or ``drive``), or any robot's logs cut into windows of DRIVE's horizon:
+        a folder per terrain or a label column, the commands, wheel speeds and true pose mapped as for the other
+        studies, the wheel radius and track from the mapping's ``[log] wheel_radius`` and ``track_width``."""
+        from ..data.drive import is_drive_folder, load_drive_windows
+        from ..data.motion import cut_windows
+        from ..data.sources import load_terrain_dataset, resolve
+        from ..data.tabular import CONFIG_NAME
 
-        return load_drive_windows(resolve(str(data)))
+        path = resolve(str(data))
+        if self.mapping is None and is_drive_folder(path):
+            return load_drive_windows(path)
+        mapping = self.mapping
+        root = path if path.is_dir() else path.parent
+        if mapping is None and (root / CONFIG_NAME).is_file():
+            mapping = LogMapping.from_toml(root / CONFIG_NAME)
+        if mapping is None or mapping.wheel_radius is None or mapping.track_width is None:
+            raise DataError(
+                root / CONFIG_NAME,
+                "expected [log] wheel_radius and track_width (m): the commands' ideal drive needs the robot's geometry",
+            )
+        ds = load_terrain_dataset(path, mapping, require_label=False)
+        return cut_windows(ds, mapping.wheel_radius, mapping.track_width)
 
     # -- evaluate --------------------------------------------------------------------------------------------------
 
@@ -452,6 +477,19 @@ class OnlineMotionEstimator:
         half = self.model.end_interval(path)[0] if self.model.intervals else np.full(3, np.nan)
         slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity)[0].mean(axis=0)
         return MotionAnswer(path=path[0], end=path[0, -1], half_widths=half, slip=slip)
+
+    def answer_window(self, w: MotionWindows, i: int, start=None) -> MotionAnswer:
+        """The answer for window ``i`` of ``w``: its commands, its start state and terrain (from ``start``, the
+        origin unless given)."""
+        b = w.blocks
+        state = [b[k][i, 0] for k in ("wheel_left", "wheel_right", "gyro_z", "accel_x")]
+        return self.answer(
+            b["cmd_left"][i],
+            b["cmd_right"][i],
+            *state,
+            terrain=w.terrain[i],
+            start=(0, 0, 0) if start is None else start,
+        )
 
 
 MotionStudy.online_estimator = OnlineMotionEstimator
