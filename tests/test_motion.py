@@ -149,6 +149,11 @@ def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
         a = est.answer_window(w, i, start=tuple(w.path[i, 0]))
         np.testing.assert_allclose(a.path, paths[i], atol=1e-9)
         assert a.half_widths.shape == (3,) and (a.half_widths > 0).all()
+    # compiled (as the node runs it): the trees on their ONNX graph, the same answers
+    fast = open_model(model).online(compile=True)
+    assert fast.runtime == "onnxruntime" and fast.compile_note is None and est.runtime == "folder"
+    for i in (5, 90):
+        np.testing.assert_allclose(fast.answer_window(w, i).path, est.answer_window(w, i).path, atol=1e-5)
     # a body-velocity command (Twist) becomes the wheel speeds whose ideal drive it is
     left, right = est.twist_to_wheels(1.2, -0.4)
     np.testing.assert_allclose(idd(np.array(left), np.array(right), R, B)[[0, 2]], [1.2, -0.4])

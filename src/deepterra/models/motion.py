@@ -19,6 +19,7 @@ holding 90 % of them. Its coverage on unseen sessions and terrains is measured, 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -84,6 +85,13 @@ def integrate(velocity: np.ndarray, dt: float, start: np.ndarray | None = None) 
     path = np.zeros((n, steps + 1, 3))
     if start is not None:
         path[:, 0] = start
+    if n == 1:  # one window (an answer on the robot): plain floats, a tenth of numpy's per-call cost
+        x, y, yaw = path[0, 0].tolist()
+        for t, (vx, vy, w) in enumerate(velocity[0].tolist()):
+            c, s = math.cos(yaw), math.sin(yaw)
+            x, y, yaw = x + dt * (c * vx - s * vy), y + dt * (s * vx + c * vy), yaw + dt * w
+            path[0, t + 1] = x, y, yaw
+        return path
     for t in range(steps):
         yaw = path[:, t, 2]
         c, s = np.cos(yaw), np.sin(yaw)
@@ -119,9 +127,16 @@ class Powertrain:
 
     @staticmethod
     def _run(cmd, start, tau, delay, dt, low, high):
+        gain = 1 - math.exp(-dt / tau)
+        if len(cmd) == 1:  # one window: plain floats, as integrate
+            w, out = min(max(float(start[0]), low), high), []
+            for t, c in enumerate(cmd[0].tolist()):
+                if t >= delay:
+                    w = min(max(w + gain * (c - w), low), high)
+                out.append(w)
+            return np.array([out])
         out = np.empty_like(cmd)
         w = np.clip(start, low, high)
-        gain = 1 - np.exp(-dt / tau)
         for t in range(cmd.shape[1]):
             if t >= delay:
                 w = np.clip(w + gain * (cmd[:, t] - w), low, high)
@@ -247,12 +262,13 @@ class IDDMotion(MotionModel):
 class PowertrainModel(MotionModel):
     """A model on the powertrain's wheel speeds: fitted first, saved in model.json."""
 
-    def _powertrain(self, X, wheels) -> np.ndarray:
-        """The powertrain (fitted on ``wheels`` when given) and the IDD body velocity (n, T - 1, 3) of its speeds."""
+    def _powertrain(self, X, wheels) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """The powertrain (fitted on ``wheels`` when given): the IDD body velocity (n, T - 1, 3) of its wheel speeds,
+        and those speeds per side (n, T)."""
         if wheels is not None:
             self.powertrain_ = Powertrain().fit(X, wheels)
         left, right = self.powertrain_.wheels(X)
-        return idd(left, right, X.wheel_radius, X.track)[:, :-1]
+        return idd(left, right, X.wheel_radius, X.track)[:, :-1], (left, right)
 
     def save_files(self, folder: Path) -> None:
         doc = {"powertrain": self.powertrain_.to_dict(), "interval": self.interval_dict(), **self._state()}
@@ -295,7 +311,7 @@ class DriveMotion(PowertrainModel):
     def _fit(self, X, y, wheels, steady):
         from sklearn.linear_model import BayesianRidge
 
-        v = self._powertrain(X, wheels)
+        v, _ = self._powertrain(X, wheels)
         slip = v - y
         keys = self._keys(X)
         steady = np.ones(len(X), bool) if steady is None else np.asarray(steady, bool)
@@ -312,7 +328,7 @@ class DriveMotion(PowertrainModel):
         return self
 
     def predict(self, X: MotionInputs) -> np.ndarray:
-        v = self._powertrain(X, None)
+        v, _ = self._powertrain(X, None)
         keys = self._keys(X)
         out = v.copy()
         for key in set(keys):
@@ -331,8 +347,15 @@ class DriveMotion(PowertrainModel):
 
 #: A training window's terrain is hidden at this rate, so the trees learn to answer without it.
 TERRAIN_DROPOUT = 0.2
-#: Every this many steps of a training window is a training row (neighbouring steps say nearly the same).
+#: The trees answer every this many steps of a window (and its last), the steps between linearly interpolated:
+#: neighbouring steps say nearly the same, and a third of the rows is a third of an answer's time.
 ROW_STRIDE = 3
+
+
+def knots(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The steps the trees answer of ``steps``, and the (steps, knots) weights that interpolate the others."""
+    at = np.unique(np.r_[np.arange(0, steps, ROW_STRIDE), steps - 1])
+    return at, np.stack([np.interp(np.arange(steps), at, np.eye(len(at))[j]) for j in range(len(at))], axis=1)
 
 
 @register("motion-gbm")
@@ -350,10 +373,11 @@ class GBMMotion(PowertrainModel):
             terrain,
         )
 
-    def _rows(self, X: MotionInputs, v: np.ndarray, terrain: np.ndarray) -> np.ndarray:
-        """Per window and step the trees' features; ``terrain`` (n, terrains) one-hot, all zero where unknown."""
+    def _rows(self, X: MotionInputs, v: np.ndarray, wheels, terrain: np.ndarray) -> np.ndarray:
+        """Per window and step the trees' features, from the powertrain's body velocity ``v`` and ``wheels``;
+        ``terrain`` (n, terrains) one-hot, all zero where unknown."""
         n, steps, _ = v.shape
-        left, right = self.powertrain_.wheels(X)
+        left, right = wheels
         per_step = [left[:, :-1], right[:, :-1], v[..., 0], v[..., 2], X.cmd_left[:, :-1], X.cmd_right[:, :-1]]
         per_step.append(np.broadcast_to(np.arange(steps) * X.dt, (n, steps)))
         start = [X.wheel_left, X.wheel_right, X.gyro_z, X.accel_x, *terrain.T]
@@ -370,12 +394,13 @@ class GBMMotion(PowertrainModel):
     def _fit(self, X, y, wheels, steady):
         from sklearn.ensemble import HistGradientBoostingRegressor
 
-        v = self._powertrain(X, wheels)
+        v, speeds = self._powertrain(X, wheels)
         self.terrains_ = sorted({str(t) for t in X.terrain}) if self.terrain and X.terrain is not None else []
         terrain = self._one_hot(X)
         terrain[np.random.default_rng(0).random(len(X)) < TERRAIN_DROPOUT] = 0
-        rows = self._rows(X, v, terrain)[:, ::ROW_STRIDE]
-        slip = (v - y)[:, ::ROW_STRIDE]
+        at, _ = knots(v.shape[1])
+        rows = self._rows(X, v, speeds, terrain)[:, at]
+        slip = (v - y)[:, at]
         features = rows.reshape(-1, rows.shape[-1])
         self.trees_ = [
             HistGradientBoostingRegressor(
@@ -389,11 +414,32 @@ class GBMMotion(PowertrainModel):
         return self
 
     def predict(self, X: MotionInputs) -> np.ndarray:
-        v = self._powertrain(X, None)
-        rows = self._rows(X, v, self._one_hot(X))
+        v, speeds = self._powertrain(X, None)
+        at, weights = knots(v.shape[1])
+        rows = self._rows(X, v, speeds, self._one_hot(X))[:, at]
         flat = rows.reshape(-1, rows.shape[-1])
-        slip = np.stack([t.predict(flat).reshape(v.shape[:2]) for t in self.trees_], axis=-1)
-        return v - slip
+        if getattr(self, "session_", None) is not None:
+            slip = self.session_.run(None, {"features": flat})[0].astype(float)
+        else:
+            slip = np.stack([t.predict(flat) for t in self.trees_], axis=-1)
+        return v - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
+
+    def compile(self) -> str | None:
+        """Answer on the three axes' trees as one ONNX graph (ONNX Runtime, one thread: a window's answer in tens
+        of microseconds where scikit-learn takes milliseconds), checked against them on a probe batch; None, or why
+        it answers from the trees."""
+        n_features = self.trees_[0].n_features_in_
+        try:
+            session = _trees_session(self.trees_, n_features)
+        except Exception as exc:  # an exporter's failure is a reason to answer from the trees, not to stop
+            return f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+        probe = (5 * np.random.default_rng(0).standard_normal((256, n_features))).astype(np.float32)
+        mine = np.stack([t.predict(probe) for t in self.trees_], axis=-1)
+        gap = float(np.abs(session.run(None, {"features": probe})[0] - mine).max())
+        if not gap <= PARITY:
+            return f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
+        self.session_ = session
+        return None
 
     def _state(self) -> dict:
         return {"terrains": self.terrains_}
@@ -411,3 +457,41 @@ class GBMMotion(PowertrainModel):
         if untrusted - _TRUSTED:
             raise DeepterraError(f"{path}: refuses to load types {sorted(untrusted - _TRUSTED)}; not a deepterra model")
         self.trees_ = sio.load(path, trusted=sorted(untrusted))
+
+
+#: The largest difference of a slip [m/s, rad/s] between the trees and their graph taken as the same.
+PARITY = 1e-4
+
+
+def _trees_session(trees, n_features: int):
+    """One ONNX Runtime session (one thread) answering the three axes' trees side by side, ``slip`` (n, 3)."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from .onnx import ML_OPSET, OPSET
+    from .onnx_graphs import trees_graph
+
+    nodes, outs = [], []
+    for axis, hgb in enumerate(trees):
+        for node in trees_graph(hgb, n_features, classify=False).graph.node:
+            if node.op_type == "Cast":  # the features in float64, once for the three
+                nodes += [] if axis else [node]
+                continue
+            node.input[:] = [i if i == "features64" else f"{i}{axis}" for i in node.input]
+            node.output[:] = [f"{o}{axis}" for o in node.output]
+            nodes.append(node)
+        outs.append(f"variable{axis}")
+    nodes.append(helper.make_node("Concat", outs, ["slip"], axis=1))
+    graph = helper.make_graph(
+        nodes,
+        "motion_trees",
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
+        [helper.make_tensor_value_info("slip", TensorProto.FLOAT, ["n", 3])],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
+    )
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])

@@ -53,7 +53,8 @@ class MotionNode(AnsweringNode):
             f"{study} model {self.model.name} ({sha[:12]}): commands on {self.resolve_topic_name(CMD)}, held "
             f"{answerer.steps * answerer.dt:g} s from the state on {self.resolve_topic_name(WHEELS)} and "
             f"{self.resolve_topic_name(IMU)}; end poses on ~/end_pose, slip on ~/slip; terrain "
-            f"{self.terrain or 'not told'} (of {', '.join(answerer.terrains)})"
+            f"{self.terrain or 'not told'} (of {', '.join(answerer.terrains)}); answering on {answerer.runtime}"
+            + (f" ({answerer.compile_note})" if answerer.compile_note else "")
         )
 
     def skipped(self) -> dict[str, int]:

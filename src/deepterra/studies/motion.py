@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
@@ -78,7 +79,7 @@ def motion_inputs(w: MotionWindows, terrain: bool = True) -> MotionInputs:
 
 def protocol_folds(w: MotionWindows, protocol: str) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(name, train rows, test rows, interval groups) of each fold: the groups the models' interval folds keep
-    apart, as the protocol keeps its test side apart (blocks of a session for DRIVE's, sessions for the others)."""
+    apart, as the protocol keeps its test side apart (blocks of a session for DRIVE's, sessions, terrains)."""
     idx = np.arange(len(w))
     if protocol == "drive":
         size = {s: int((w.session == s).sum()) for s in np.unique(w.session)}
@@ -102,7 +103,7 @@ def protocol_folds(w: MotionWindows, protocol: str) -> list[tuple[str, np.ndarra
         terrains = np.unique(w.terrain)
         if len(terrains) < 2:
             raise DeepterraError(f"{w.source}: one terrain ({terrains[0]}); protocol terrain needs two or more")
-        return [(t, idx[w.terrain != t], idx[w.terrain == t], w.session[w.terrain != t]) for t in terrains]
+        return [(t, idx[w.terrain != t], idx[w.terrain == t], w.terrain[w.terrain != t]) for t in terrains]
     raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
 
 
@@ -434,12 +435,18 @@ class OnlineMotionEstimator:
 
     study = MotionStudy
 
-    def __init__(self, model_dir: Path, compile: bool = False):  # compile: a motion model answers as saved
+    def __init__(self, model_dir: Path, compile: bool = False):
+        """``compile``: a model of trees answers on their ONNX graph, built in memory and checked against them
+        (``runtime`` says which answers, ``compile_note`` why not the graph where it was asked)."""
         self.model, self.meta = MotionStudy().load_model(Path(model_dir), threads=1)
+        self.compile_note = self.model.compile() if compile and hasattr(self.model, "compile") else None
+        self.runtime = "onnxruntime" if getattr(self.model, "session_", None) is not None else "folder"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
         self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
         self.terrains = list(self.meta["terrains"])
-        self._limit = one_thread(self.model)
+        # scikit-learn's trees wake OpenMP pools a window is too little work for; numpy and ONNX Runtime do not
+        pools = hasattr(self.model, "trees_") and self.runtime == "folder"
+        self._limit = one_thread(self.model) if pools else nullcontext
 
     def twist_to_wheels(self, vx: float, omega: float) -> tuple[float, float]:
         """The wheel speeds [rad/s] of a body-velocity command (geometry_msgs/Twist: linear.x, angular.z)."""
