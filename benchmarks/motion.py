@@ -12,7 +12,8 @@ a learning curve and the time a fit and an answer take.
   pooled without the terrain; DRIVE's model per terrain and pooled beside;
 * **curve**: DRIVE's protocol with only the first S seconds of each session's training half: the error against
   seconds of training drive (DRIVE reports convergence within 46 s);
-* **speed**: a fit on every window, and one window's answer on one thread (the online estimator), median of 200.
+* **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
+  and compiled), median and p99 of 200.
 """
 
 from __future__ import annotations
@@ -107,6 +108,8 @@ def curve(rows: list):
 
 
 def speed(rows: list):
+    """A fit on every window, then one window's answer on one thread from the folder and compiled (the node's way),
+    the median and p99 of 200 after 20 to warm up."""
     from deepterra.studies.motion import MotionStudy, OnlineMotionEstimator
 
     w = _drive()
@@ -115,22 +118,24 @@ def speed(rows: list):
             t0 = time.perf_counter()
             MotionStudy().fit("drive", Path(tmp) / model, model, show_progress=False)
             fit_s = time.perf_counter() - t0
-            est = OnlineMotionEstimator(Path(tmp) / model)
-            times = []
-            for k in range(200):
-                t = time.perf_counter()
-                est.answer_window(w, k % len(w))
-                times.append(time.perf_counter() - t)
-        rows.append(
-            {
-                "stage": "speed",
-                "model": model,
-                "windows": len(w),
-                "fit_seconds": fit_s,
-                "answer_ms_median": 1e3 * float(np.median(times[20:])),
-                "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
-            }
-        )
+            for compile in (False, True):
+                est = OnlineMotionEstimator(Path(tmp) / model, compile=compile)
+                times = []
+                for k in range(220):
+                    t = time.perf_counter()
+                    est.answer_window(w, k % len(w))
+                    times.append(time.perf_counter() - t)
+                rows.append(
+                    {
+                        "stage": "speed",
+                        "model": model,
+                        "runtime": est.runtime,
+                        "windows": len(w),
+                        "fit_seconds": fit_s,
+                        "answer_ms_median": 1e3 * float(np.median(times[20:])),
+                        "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
+                    }
+                )
 
 
 def run(as_json: bool = False, stages=STAGES):
