@@ -138,12 +138,90 @@ def speed(rows: list):
                 )
 
 
+def _pct(v: float) -> str:
+    return f"{100 * v:+.1f} %"
+
+
+def markdown(rows: list) -> str:
+    """The rows as BENCHMARKS.md shows them: a table per stage."""
+    out = []
+    protocols = [r for r in rows if r["stage"] == "protocols"]
+    for protocol in dict.fromkeys(r["protocol"] for r in protocols):
+        mine = [r for r in protocols if r["protocol"] == protocol]
+        terrains = list(dict.fromkeys(r["terrain"] for r in mine))
+        out += [
+            f"**Protocol {protocol}**: median translation [m] / rotation [rad] error over the horizon, reduction "
+            "against `idd`, 90 % coverage; fit seconds a fold",
+            "",
+            "| model | " + " | ".join(terrains) + " | fit s |",
+            "|---|" + "---|" * (len(terrains) + 1),
+        ]
+        for model in dict.fromkeys(r["model"] for r in mine):
+            cells = []
+            for t in terrains:
+                r = next(x for x in mine if x["model"] == model and x["terrain"] == t)
+                cell = f"{r['translation_error_median']:.3f} / {r['rotation_error_median']:.3f}"
+                if model != "idd":
+                    cell += f" ({_pct(r['translation_reduction'])} / {_pct(r['rotation_reduction'])})"
+                if "coverage_90" in r:
+                    cell += f", {100 * r['coverage_90']:.1f} %"
+                cells.append(cell + f" (n {r['n']})" if model == "idd" else cell)
+            fit = next(x for x in mine if x["model"] == model)["fit_seconds"]
+            out.append(f"| {model} | " + " | ".join(cells) + f" | {fit:.1f} |")
+        out.append("")
+    terrain = [r for r in rows if r["stage"] == "terrain"]
+    if terrain:
+        variants = list(dict.fromkeys(r["variant"] for r in terrain))
+        out += [
+            "**The terrain's worth** (each held-out session, reduction against `idd`, translation / rotation)",
+            "",
+            "| session | terrain | n | " + " | ".join(variants) + " |",
+            "|---|---|---|" + "---|" * len(variants),
+        ]
+        for session in dict.fromkeys(r["session"] for r in terrain):
+            rs = {r["variant"]: r for r in terrain if r["session"] == session}
+            first = next(iter(rs.values()))
+            cells = [f"{_pct(rs[v]['translation_reduction'])} / {_pct(rs[v]['rotation_reduction'])}" for v in variants]
+            out.append(f"| {session} | {first['terrain']} | {first['n']} | " + " | ".join(cells) + " |")
+        weights = {}
+        for v in variants:
+            rs = [r for r in terrain if r["variant"] == v]
+            n = np.array([r["n"] for r in rs])
+            weights[v] = [
+                np.average([r[k] for r in rs], weights=n) for k in ("translation_reduction", "rotation_reduction")
+            ]
+        out.append(
+            "| windows-weighted mean | | | " + " | ".join(f"{_pct(a)} / {_pct(b)}" for a, b in weights.values()) + " |"
+        )
+        out.append("")
+    curve = [r for r in rows if r["stage"] == "curve"]
+    if curve:
+        out += [
+            "**Learning curve** (DRIVE's protocol; reduction against `idd`)",
+            "",
+            "| seconds a session | windows | model | reduction |",
+            "|---|---|---|---|",
+        ]
+        for r in curve:
+            out.append(
+                f"| {r['seconds_per_session']} | {r['training_windows']} | {r['model']} | "
+                f"{_pct(r['translation_reduction'])} / {_pct(r['rotation_reduction'])} |"
+            )
+        out.append("")
+    speed = [r for r in rows if r["stage"] == "speed"]
+    if speed:
+        out += ["| model | runtime | fit on every window, s | answer median / p99, ms |", "|---|---|---|---|"]
+        for r in speed:
+            out.append(
+                f"| {r['model']} | {r['runtime']} | {r['fit_seconds']:.1f} | "
+                f"{r['answer_ms_median']:.3f} / {r['answer_ms_p99']:.3f} |"
+            )
+        out.append("")
+    return "\n".join(out)
+
+
 def run(as_json: bool = False, stages=STAGES):
     rows: list = []
     for stage in stages:
         globals()[stage](rows)
-    if as_json:
-        print(json.dumps(rows, indent=1))
-        return
-    for r in rows:
-        print(" | ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
+    print(json.dumps(rows, indent=1) if as_json else markdown(rows))

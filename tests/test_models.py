@@ -40,7 +40,9 @@ SPECTRAL_MODELS = {"mcs_cnn"}  # short-time spectra need windows longer than one
 WINDOW = (64, 3)
 #: Every model that gives one class per sample (dtseg classifies pixels: tests/test_terrain_map.py; auto chooses among
 #: models on photos: tests/test_auto.py).
-CLASSIFIERS = sorted(set(registered()) - {"dtseg", "auto"})
+#: Motion models answer paths, not classes (tests/test_motion.py)
+MOTION = {name for name, cls in registered().items() if cls.task == "motion"}
+CLASSIFIERS = sorted(set(registered()) - {"dtseg", "auto"} - MOTION)
 #: lite0 reads pixels in [0, 1] as ImageNet's photos, not blobs of any level: it learns real textures in
 #: tests/test_pretrained.py instead.
 CASES = [
@@ -116,7 +118,7 @@ def test_every_model_regresses_and_round_trips(name, tmp_path):
 @pytest.mark.parametrize("task", ["classify", "regress"])
 def test_a_model_asked_before_it_is_fitted_says_so_in_one_line(task):
     X, _ = _blobs(n=6, shape=(4,))
-    for name in sorted(REGRESSORS if task == "regress" else registered()):
+    for name in sorted(REGRESSORS if task == "regress" else set(registered()) - MOTION):
         est = create(name, task=task)
         assert is_classifier(est) == (task == "classify"), name
         for answer in (est.predict,) if task == "regress" else (est.predict, est.predict_proba):

@@ -18,14 +18,13 @@ holding 90 % of them. Its coverage on unseen sessions and terrains is measured, 
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import skops.io as sio
-from sklearn.base import BaseEstimator
 
 from ..errors import DeepterraError
 from .registry import register
@@ -167,7 +166,7 @@ class Powertrain:
         return {"tau": self.tau, "delay": self.delay, "low": self.low, "high": self.high}
 
 
-class MotionModel(BaseEstimator):
+class MotionModel:
     """The contract: ``fit(X, y)`` with X :class:`MotionInputs` and y the true body velocities (n, T - 1, 3), with
     the measured wheel speeds (n, T) per side as ``wheels`` and the windows' steady-state flags as ``steady`` for the
     models that read them; ``predict(X)`` the body velocities; ``paths(X, start)`` and ``end_interval(X, start)``
@@ -178,6 +177,17 @@ class MotionModel(BaseEstimator):
     calibrator_ = None
     input_shape_ = ()
     intervals = True
+
+    def get_params(self, deep: bool = True) -> dict:
+        """Its constructor's parameters, as scikit-learn's estimators give them (what model.json records); the
+        module imports no scikit-learn, so a command line that only lists the studies stays light."""
+        if type(self).__init__ is object.__init__:
+            return {}
+        named = inspect.signature(type(self).__init__).parameters.values()
+        return {p.name: getattr(self, p.name) for p in named if p.name != "self" and p.kind is not p.VAR_KEYWORD}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
 
     def fit(self, X: MotionInputs, y: np.ndarray, wheels=None, steady=None, groups=None):
         if self.intervals:
@@ -445,10 +455,14 @@ class GBMMotion(PowertrainModel):
         return {"terrains": self.terrains_}
 
     def save_files(self, folder: Path) -> None:
+        import skops.io as sio
+
         super().save_files(folder)
         sio.dump(self.trees_, Path(folder) / TREES_FILE)
 
     def _load_state(self, doc: dict, folder: Path) -> None:
+        import skops.io as sio
+
         from .classical import _TRUSTED
 
         self.terrains_ = doc["terrains"]
