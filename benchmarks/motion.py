@@ -32,7 +32,7 @@ CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
 def _medians(est, sub) -> tuple[float, float]:
     """The median translation and rotation errors of ``est`` on the windows ``sub``."""
-    from deepterra.models.motion import path_errors
+    from deepterra.models.kinematics import path_errors
     from deepterra.studies.motion import motion_inputs
 
     return tuple(float(np.median(e)) for e in path_errors(est.paths(motion_inputs(sub), sub.path[:, 0]), sub.path))

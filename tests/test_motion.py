@@ -10,7 +10,7 @@ import pytest
 from cli_helpers import run_cli
 from deepterra.data.drive import MOTION_BLOCKS, SAMPLES_PER_WINDOW, load_drive_windows
 from deepterra.errors import DataError
-from deepterra.models.motion import idd, integrate
+from deepterra.models.kinematics import idd, integrate
 from deepterra.studies.motion import PROTOCOLS, MotionStudy, OnlineMotionEstimator, protocol_folds
 
 R, B, DT = 0.3, 1.08, 0.05

@@ -14,7 +14,7 @@ REGRESSORS: dict[str, type] = {}
 TASKS = ("classify", "regress", "motion")  # motion: a window's body velocities (models.motion)
 #: The modules whose classes register themselves, imported on first need: a command line that only lists what the
 #: studies run does not load PyTorch or scikit-learn.
-MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto", "motion")
+MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto", "motion", "motion_trees")
 
 
 def register(name: str):

@@ -32,7 +32,7 @@ from ..data.mapping import LogMapping
 from ..data.motion import MotionWindows
 from ..errors import DataError, DeepterraError
 from ..models import create
-from ..models.motion import MotionInputs, body_velocity, idd, integrate, path_errors
+from ..models.kinematics import MotionInputs, body_velocity, idd, integrate, path_errors
 from ..models.persist import save_model
 from ..paths import atomic_open, claim, staged_dir, write_json_atomic
 from ..progress import progress_bar

@@ -1,0 +1,171 @@
+"""deepterra's motion model (registered ``motion-gbm``): DRIVE's powertrain, then gradient-boosted trees for the
+body slip of every axis and step; and the trees of the three axes as one ONNX graph, for an answer on the robot in
+well under a millisecond."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DeepterraError
+from .kinematics import MotionInputs
+from .motion import PowertrainModel
+from .registry import register
+
+TREES_FILE = "trees.skops"
+
+#: A training window's terrain is hidden at this rate, so the trees learn to answer without it.
+TERRAIN_DROPOUT = 0.2
+#: The trees answer every this many steps of a window (and its last), the steps between linearly interpolated:
+#: neighbouring steps say nearly the same, and a third of the rows is a third of an answer's time.
+ROW_STRIDE = 3
+
+
+def knots(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The steps the trees answer of ``steps``, and the (steps, knots) weights that interpolate the others."""
+    at = np.unique(np.r_[np.arange(0, steps, ROW_STRIDE), steps - 1])
+    return at, np.stack([np.interp(np.arange(steps), at, np.eye(len(at))[j]) for j in range(len(at))], axis=1)
+
+
+@register("motion-gbm")
+class GBMMotion(PowertrainModel):
+    """deepterra's motion model: the powertrain, then the slip of each axis and step by histogram gradient boosting
+    over the powertrain's wheel and body speeds, the commands, the time into the window, the measured start state
+    (wheel speeds, yaw rate, forward acceleration) and the terrain (one-hot; all zero where not told or never
+    seen, as for a share of the training windows). One model for every terrain."""
+
+    def __init__(self, max_iter: int = 200, learning_rate: float = 0.1, max_leaf_nodes: int = 31, terrain: bool = True):
+        self.max_iter, self.learning_rate, self.max_leaf_nodes, self.terrain = (
+            max_iter,
+            learning_rate,
+            max_leaf_nodes,
+            terrain,
+        )
+
+    def _rows(self, X: MotionInputs, v: np.ndarray, wheels, terrain: np.ndarray) -> np.ndarray:
+        """Per window and step the trees' features, from the powertrain's body velocity ``v`` and ``wheels``;
+        ``terrain`` (n, terrains) one-hot, all zero where unknown."""
+        n, steps, _ = v.shape
+        left, right = wheels
+        per_step = [left[:, :-1], right[:, :-1], v[..., 0], v[..., 2], X.cmd_left[:, :-1], X.cmd_right[:, :-1]]
+        per_step.append(np.broadcast_to(np.arange(steps) * X.dt, (n, steps)))
+        start = [X.wheel_left, X.wheel_right, X.gyro_z, X.accel_x, *terrain.T]
+        cols = [a.reshape(n, steps) for a in per_step] + [np.repeat(a[:, None], steps, axis=1) for a in start]
+        return np.stack(cols, axis=-1).astype(np.float32)
+
+    def _one_hot(self, X: MotionInputs) -> np.ndarray:
+        known = np.zeros((len(X), len(self.terrains_)))
+        if X.terrain is not None:
+            for j, t in enumerate(self.terrains_):
+                known[:, j] = np.asarray(X.terrain) == t
+        return known
+
+    def _fit(self, X, y, wheels, steady):
+        from sklearn.ensemble import HistGradientBoostingRegressor
+
+        v, speeds = self._powertrain(X, wheels)
+        self.terrains_ = sorted({str(t) for t in X.terrain}) if self.terrain and X.terrain is not None else []
+        terrain = self._one_hot(X)
+        terrain[np.random.default_rng(0).random(len(X)) < TERRAIN_DROPOUT] = 0
+        at, _ = knots(v.shape[1])
+        rows = self._rows(X, v, speeds, terrain)[:, at]
+        slip = (v - y)[:, at]
+        features = rows.reshape(-1, rows.shape[-1])
+        self.trees_ = [
+            HistGradientBoostingRegressor(
+                max_iter=self.max_iter,
+                learning_rate=self.learning_rate,
+                max_leaf_nodes=self.max_leaf_nodes,
+                random_state=0,
+            ).fit(features, slip[..., axis].ravel())
+            for axis in range(3)
+        ]
+        return self
+
+    def predict(self, X: MotionInputs) -> np.ndarray:
+        v, speeds = self._powertrain(X, None)
+        at, weights = knots(v.shape[1])
+        rows = self._rows(X, v, speeds, self._one_hot(X))[:, at]
+        flat = rows.reshape(-1, rows.shape[-1])
+        if getattr(self, "session_", None) is not None:
+            slip = self.session_.run(None, {"features": flat})[0].astype(float)
+        else:
+            slip = np.stack([t.predict(flat) for t in self.trees_], axis=-1)
+        return v - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
+
+    def compile(self) -> str | None:
+        """Answer on the three axes' trees as one ONNX graph (ONNX Runtime, one thread: a window's answer in tens
+        of microseconds where scikit-learn takes milliseconds), checked against them on a probe batch; None, or why
+        it answers from the trees."""
+        n_features = self.trees_[0].n_features_in_
+        try:
+            session = _trees_session(self.trees_, n_features)
+        except Exception as exc:  # an exporter's failure is a reason to answer from the trees, not to stop
+            return f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+        probe = (5 * np.random.default_rng(0).standard_normal((256, n_features))).astype(np.float32)
+        mine = np.stack([t.predict(probe) for t in self.trees_], axis=-1)
+        gap = float(np.abs(session.run(None, {"features": probe})[0] - mine).max())
+        if not gap <= PARITY:
+            return f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
+        self.session_ = session
+        return None
+
+    def _state(self) -> dict:
+        return {"terrains": self.terrains_}
+
+    def save_files(self, folder: Path) -> None:
+        import skops.io as sio
+
+        super().save_files(folder)
+        sio.dump(self.trees_, Path(folder) / TREES_FILE)
+
+    def _load_state(self, doc: dict, folder: Path) -> None:
+        import skops.io as sio
+
+        from .classical import _TRUSTED
+
+        self.terrains_ = doc["terrains"]
+        path = folder / TREES_FILE
+        untrusted = set(sio.get_untrusted_types(file=path))
+        if untrusted - _TRUSTED:
+            raise DeepterraError(f"{path}: refuses to load types {sorted(untrusted - _TRUSTED)}; not a deepterra model")
+        self.trees_ = sio.load(path, trusted=sorted(untrusted))
+
+
+#: The largest difference of a slip [m/s, rad/s] between the trees and their graph taken as the same.
+PARITY = 1e-4
+
+
+def _trees_session(trees, n_features: int):
+    """One ONNX Runtime session (one thread) answering the three axes' trees side by side, ``slip`` (n, 3)."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from .onnx import ML_OPSET, OPSET
+    from .onnx_graphs import trees_graph
+
+    nodes, outs = [], []
+    for axis, hgb in enumerate(trees):
+        for node in trees_graph(hgb, n_features, classify=False).graph.node:
+            if node.op_type == "Cast":  # the features in float64, once for the three
+                nodes += [] if axis else [node]
+                continue
+            node.input[:] = [i if i == "features64" else f"{i}{axis}" for i in node.input]
+            node.output[:] = [f"{o}{axis}" for o in node.output]
+            nodes.append(node)
+        outs.append(f"variable{axis}")
+    nodes.append(helper.make_node("Concat", outs, ["slip"], axis=1))
+    graph = helper.make_graph(
+        nodes,
+        "motion_trees",
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
+        [helper.make_tensor_value_info("slip", TensorProto.FLOAT, ["n", 3])],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
+    )
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
