@@ -12,9 +12,13 @@ Samples with ``s`` outside [0, 1] are dropped, as the paper drops slip outside [
 The slip windows carry no motor current or torque and no pitch-rate gyro: the loader provides
 what is there — accelerations, the IMU yaw-rate gyro (``imu_yaw``, rad/s: DRIVE's own ``icp_vel_yaw`` is
 this gyro), measured and commanded wheel speeds per side, and the body velocity and yaw rate of ideal
-differential drive from the measured wheel speeds (``idd_vel_x``/``idd_vel_yaw``, wheel odometry) — and
+differential drive (``idd_vel_x``/``idd_vel_yaw``) — and
 the feature layer's stand-ins say what replaces what (see ``deepterra.features.signals``). Nothing from the
 ICP (lidar) localisation becomes a channel: it defines the label (``SignalDataset.label_sources``).
+
+``idd_vel_*`` is the ideal drive of DRIVE's *modelled* wheel speeds (``transitory_vel_*``, its powertrain's answer to
+the commands), exactly (r 0.30 m, b 1.08 m); not of the measured ones (a 0.37 m/s residual). So the slip label is
+against what the powertrain says the wheels did, and ``odom_speed`` is a model of the commands, not odometry.
 
 Where a session also has its 20 Hz ``*__raw_dataframe.csv.gz`` (grass, two asphalt sessions), each
 window is located in it by its exact accelerometer samples, and the runs gain the motor current and
