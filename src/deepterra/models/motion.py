@@ -40,8 +40,8 @@ POSITION_FLOOR, YAW_FLOOR = 0.10, 0.05
 class MotionModel:
     """The contract: ``fit(X, y)`` with X :class:`MotionInputs` and y the true body velocities (n, T - 1, 3), with
     the measured wheel speeds (n, T) per side as ``wheels`` and the windows' steady-state flags as ``steady`` for the
-    models that read them; ``predict(X)`` the body velocities; ``paths(X, start)`` and ``end_interval(X, start)``
-    what a planner reads. Saved as plain numbers (model.json) and, for trees, a skops file."""
+    models that read them; ``predict(X)`` the body velocities; ``paths(X, start)`` and ``end_interval(path)`` (of
+    the predicted path) what a planner reads. Saved as plain numbers (model.json) and, for trees, a skops file."""
 
     regresses = False
     task = "motion"
@@ -78,13 +78,17 @@ class MotionModel:
         turn = np.abs(np.diff(path[..., 2], axis=1)).sum(axis=1)
         return np.stack([POSITION_FLOOR + travel, POSITION_FLOOR + travel, YAW_FLOOR + turn], axis=1)
 
-    @staticmethod
-    def _end_error(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
-        """The true end pose in the predicted one's frame (n, 3)."""
+    @classmethod
+    def _end_error(cls, pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+        """The true end pose in the predicted one's frame (n, 3), over the predicted path's error scales."""
         d = true[:, -1, :2] - pred[:, -1, :2]
         c, s = np.cos(pred[:, -1, 2]), np.sin(pred[:, -1, 2])
         yaw = np.angle(np.exp(1j * (true[:, -1, 2] - pred[:, -1, 2])))
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1)
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1) / cls._scales(pred)
+
+    def _distance2(self, z: np.ndarray) -> np.ndarray:
+        """The squared Mahalanobis distance of scaled end errors under the interval's covariance."""
+        return np.einsum("ij,jk,ik->i", z, np.linalg.inv(self.interval_cov_), z)
 
     def _fit_interval(self, X, y, wheels, steady, groups):
         groups = np.arange(len(X)) if groups is None else np.asarray(groups)
@@ -94,20 +98,18 @@ class MotionModel:
         for tr, va in grouped_folds(labels, groups, INTERVAL_FOLDS, 0):
             probe = self.__class__(**self.get_params())
             probe.intervals = False
-            probe._fit(X.take(tr), y[tr], _rows(wheels, tr), _rows(steady, tr))
-            pred = probe.paths(X.take(va))
-            z.append(self._end_error(pred, true[va]) / self._scales(pred))
+            probe._fit(X.take(tr), y[tr], _subset(wheels, tr), _subset(steady, tr))
+            z.append(self._end_error(probe.paths(X.take(va)), true[va]))
         z = np.concatenate(z)
         self.interval_cov_ = np.cov(z, rowvar=False) + 1e-9 * np.eye(3)
-        d2 = np.einsum("ij,jk,ik->i", z, np.linalg.inv(self.interval_cov_), z)
+        d2 = self._distance2(z)
         level = min(1.0, np.ceil((len(d2) + 1) * COVERAGE) / len(d2))  # split-conformal: the finite-sample quantile
         self.interval_q_ = float(np.quantile(d2, level))
 
-    def end_inside(self, X: MotionInputs, true_path: np.ndarray) -> np.ndarray:
-        """Per window, whether the true end pose lies inside the 90 % interval about the predicted one."""
-        pred = self.paths(X, true_path[:, 0])
-        z = self._end_error(pred, true_path) / self._scales(pred)
-        return np.einsum("ij,jk,ik->i", z, np.linalg.inv(self.interval_cov_), z) <= self.interval_q_
+    def end_inside(self, pred_path: np.ndarray, true_path: np.ndarray) -> np.ndarray:
+        """Per window, whether the true end pose lies inside the 90 % interval about the predicted path's end (the
+        path from the true start, as :meth:`paths` gives it)."""
+        return self._distance2(self._end_error(pred_path, true_path)) <= self.interval_q_
 
     def end_interval(self, pred_path: np.ndarray) -> np.ndarray:
         """Half-widths (n, 3) of the 90 % interval about each predicted end pose: forward, lateral [m], yaw [rad]."""
@@ -117,7 +119,7 @@ class MotionModel:
         return {"cov": self.interval_cov_.tolist(), "q": self.interval_q_} if self.intervals else {}
 
 
-def _rows(a, rows):
+def _subset(a, rows):
     return None if a is None else (tuple(v[rows] for v in a) if isinstance(a, tuple) else a[rows])
 
 

@@ -59,7 +59,7 @@ MIN_SESSION_WINDOWS = 20
 INTERVAL_BLOCK = 30
 
 
-def motion_inputs(w: MotionWindows, terrain: bool = True) -> MotionInputs:
+def motion_inputs(w: MotionWindows) -> MotionInputs:
     """What the models read of the windows: commands and the measured start state, never the ICP path."""
     b = w.blocks
     return MotionInputs(
@@ -69,7 +69,7 @@ def motion_inputs(w: MotionWindows, terrain: bool = True) -> MotionInputs:
         wheel_right=b["wheel_right"][:, 0],
         gyro_z=b["gyro_z"][:, 0],
         accel_x=b["accel_x"][:, 0],
-        terrain=w.terrain if terrain else None,
+        terrain=w.terrain,
         dt=w.dt,
         wheel_radius=w.wheel_radius,
         track=w.track,
@@ -271,16 +271,16 @@ class MotionStudy(Study):
             for name, train, test, groups in folds:
                 tested[test] = True
                 sub = w.take(test)
+                X = motion_inputs(sub)
                 for m in models:
                     bar.update(task, description=f"{m} · {self.protocol_name} · {name}")
                     entry, params = per.get(m, MODELS[m])
                     t = time.perf_counter()
                     model = fit_model(create(entry, task="motion", **params), w, train, groups)
                     fit_seconds[m] += time.perf_counter() - t
-                    X = motion_inputs(sub)
                     paths[m][test] = model.paths(X, sub.path[:, 0])
                     if m in inside:
-                        inside[m][test] = model.end_inside(X, sub.path)
+                        inside[m][test] = model.end_inside(paths[m][test], sub.path)
                     bar.advance(task)
         keep = np.flatnonzero(tested)
         true = w.path[keep]
@@ -364,13 +364,13 @@ class MotionStudy(Study):
         if w.path.shape[1] != meta["horizon"]:
             raise DeepterraError(f"{data}: windows of {w.path.shape[1]} steps; the model answers {meta['horizon']}")
         X = motion_inputs(w)
-        return est, w, X, est.paths(X, w.path[:, 0]), make_model(NAIVE).paths(X, w.path[:, 0])
+        return est, w, est.paths(X, w.path[:, 0]), make_model(NAIVE).paths(X, w.path[:, 0])
 
     def score(self, model_dir, data) -> dict:
         """DRIVE's median errors of the model and of the naive model on every window, the 90 % interval's coverage,
         pooled and per terrain (the manifest's)."""
-        est, w, X, pred, naive = self._answers(model_dir, data)
-        inside = {"model": est.end_inside(X, w.path)} if est.intervals else {}
+        est, w, pred, naive = self._answers(model_dir, data)
+        inside = {"model": est.end_inside(pred, w.path)} if est.intervals else {}
         rows = error_table(
             {"model": path_errors(pred, w.path), NAIVE: path_errors(naive, w.path)}, NAIVE, w.terrain, inside
         )
@@ -399,7 +399,7 @@ class MotionStudy(Study):
             raise DeepterraError(
                 "min_confidence: a motion model answers poses, not classes", parameter="min_confidence"
             )
-        est, w, X, pred, naive = self._answers(model_dir, data)
+        est, w, pred, naive = self._answers(model_dir, data)
         half = est.end_interval(pred) if est.intervals else np.full((len(w), 3), np.nan)
         end = w.path[:, -1]
         out = Path(out)
