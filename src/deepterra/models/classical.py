@@ -106,12 +106,16 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         sio.dump(self.pipeline_, Path(folder) / ESTIMATOR_FILE)
 
     def load_files(self, folder: Path) -> None:
-        path = Path(folder) / ESTIMATOR_FILE
-        untrusted = set(sio.get_untrusted_types(file=path))
-        if untrusted - _TRUSTED:
-            raise DeepterraError(f"{path}: refuses to load types {sorted(untrusted - _TRUSTED)}; not a deepterra model")
-        self.pipeline_ = sio.load(path, trusted=sorted(untrusted))
+        self.pipeline_ = load_trusted(Path(folder) / ESTIMATOR_FILE)
         self.classes_ = np.arange(self.n_classes)
+
+
+def load_trusted(path: Path):
+    """A skops file of scikit-learn objects, refused in one line where it holds a type beyond the trusted ones."""
+    untrusted = set(sio.get_untrusted_types(file=path))
+    if untrusted - _TRUSTED:
+        raise DeepterraError(f"{path}: refuses to load types {sorted(untrusted - _TRUSTED)}; not a deepterra model")
+    return sio.load(path, trusted=sorted(untrusted))
 
 
 def _flat(X):

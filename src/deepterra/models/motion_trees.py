@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DeepterraError
 from .kinematics import MotionInputs
 from .motion import PowertrainModel
+from .onnx import PARITY
 from .registry import register
 
 TREES_FILE = "trees.skops"
@@ -121,28 +121,17 @@ class GBMMotion(PowertrainModel):
         sio.dump(self.trees_, Path(folder) / TREES_FILE)
 
     def _load_state(self, doc: dict, folder: Path) -> None:
-        import skops.io as sio
-
-        from .classical import _TRUSTED
+        from .classical import load_trusted
 
         self.terrains_ = doc["terrains"]
-        path = folder / TREES_FILE
-        untrusted = set(sio.get_untrusted_types(file=path))
-        if untrusted - _TRUSTED:
-            raise DeepterraError(f"{path}: refuses to load types {sorted(untrusted - _TRUSTED)}; not a deepterra model")
-        self.trees_ = sio.load(path, trusted=sorted(untrusted))
-
-
-#: The largest difference of a slip [m/s, rad/s] between the trees and their graph taken as the same.
-PARITY = 1e-4
+        self.trees_ = load_trusted(folder / TREES_FILE)
 
 
 def _trees_session(trees, n_features: int):
     """One ONNX Runtime session (one thread) answering the three axes' trees side by side, ``slip`` (n, 3)."""
-    import onnxruntime as ort
     from onnx import TensorProto, helper
 
-    from .onnx import ML_OPSET, OPSET
+    from .onnx import ML_OPSET, OPSET, runtime_session
     from .onnx_graphs import trees_graph
 
     nodes, outs = [], []
@@ -165,7 +154,4 @@ def _trees_session(trees, n_features: int):
     model = helper.make_model(
         graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
     )
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    return runtime_session(model.SerializeToString(), 1, Path("<the motion trees' graph>"))

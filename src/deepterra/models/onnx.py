@@ -36,6 +36,9 @@ OPSET = 18  # the default domain; ai.onnx.ml 3 for the tree and SVM operators
 ML_OPSET = 3
 INPUT = "input"
 META_KEY, HASH_KEY = "deepterra", "deepterra.sha256"
+#: The largest difference of an answer (a probability, a regressor's value, a slip) between a model and its graph
+#: taken as the same.
+PARITY = 1e-4
 
 
 def _digest(model, doc_text: str) -> str:
@@ -109,6 +112,21 @@ def parse_onnx(data: bytes, path) -> dict:
     return doc
 
 
+def runtime_session(data: bytes, threads: int | None, where: Path):
+    """An ONNX Runtime session (CPU) of a serialised graph on at most ``threads`` threads, its warnings quiet; a graph
+    it cannot load is refused in one line naming ``where``."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = options.inter_op_num_threads = threads
+    options.log_severity_level = 3
+    try:
+        return ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own unexported types
+        raise DeepterraError(f"{where}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
+
+
 class OnnxModel:
     """An exported model run by ONNX Runtime, behind the estimator contract's ``predict`` and ``predict_proba``.
     ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share).
@@ -118,8 +136,6 @@ class OnnxModel:
     threads_set = True
 
     def __init__(self, source: Path | bytes, threads: int | None = None, path: Path | None = None):
-        import onnxruntime as ort
-
         if isinstance(source, bytes):
             data, path = source, Path(path or "<in memory>")
             self.doc = parse_onnx(data, path)
@@ -128,14 +144,7 @@ class OnnxModel:
             data, self.doc = read_onnx(path)
         self.path, self.meta = path, self.doc["meta"]
         self.registry_name, self.task = self.doc["model"], self.doc.get("task", "classify")
-        options = ort.SessionOptions()
-        if threads:
-            options.intra_op_num_threads = options.inter_op_num_threads = threads
-        options.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own unexported types
-            raise DeepterraError(f"{path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
+        self.session = runtime_session(data, threads, path)
         self.input_shape_ = tuple(self.doc["input_shape"])
 
     def _run(self, X, *names: str) -> list[np.ndarray]:

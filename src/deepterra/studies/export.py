@@ -10,10 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DeepterraError
+from ..models.onnx import PARITY
 from ..models.persist import MODEL_JSON, load_model
-
-#: The largest difference of a probability (a regressor's value) between a folder and its graph taken as the same.
-PARITY = 1e-4
 
 
 def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_rows: int = 64):
