@@ -92,15 +92,20 @@ class AnsweringNode(Node):
         self.answered, self.abstained, self.period_skipped = 0, 0, 0
         self.latencies = LatencyHistogram()  # a message's arrival to its answer, every answer since start
         self.period_latency = 0.0  # the longest this diagnostics period
-        answers = QoSProfile(  # reliable:=true: a reliable subscriber gets every answer (the node waits for it)
+        self.answer_qos = QoSProfile(  # reliable:=true: a reliable subscriber gets every answer (the node waits)
             depth=ANSWER_QUEUE,
             reliability=ReliabilityPolicy.RELIABLE,
             history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
         )
-        self.pub_proba = self.create_publisher(JointState, "~/probabilities", answers)
-        self.pub_label = self.create_publisher(String, "~/label", answers)
+        if self.answers_classes():  # a node that answers otherwise (maps, poses) advertises no silent topics
+            self.pub_proba = self.create_publisher(JointState, "~/probabilities", self.answer_qos)
+            self.pub_label = self.create_publisher(String, "~/label", self.answer_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.diag_timer = self.create_timer(period, self._diagnose)
+
+    def answers_classes(self) -> bool:
+        """Whether it answers a class and its probabilities (``~/label``, ``~/probabilities``)."""
+        return True
 
     # -- parameters ------------------------------------------------------------------------------------------------
 

@@ -85,7 +85,7 @@ class ImageNode(AnsweringNode):
             self.pub_map = self.create_publisher(Image, "~/labels", 10)
             self.pub_overlay = self.create_publisher(Image, "~/overlay", 10) if self.overlay else None
         else:
-            self.pub_unknown = self.create_publisher(Float32, "~/unknown_score", self.pub_label.qos_profile)
+            self.pub_unknown = self.create_publisher(Float32, "~/unknown_score", self.answer_qos)
         for cls, topic in ((Image, RAW), (CompressedImage, COMPRESSED)):
             self.create_subscription(
                 cls, topic, lambda msg, info, topic=topic: self._on_frame(topic, msg, info), self.qos
@@ -95,6 +95,9 @@ class ImageNode(AnsweringNode):
             f"{study} model {self.model.name} ({sha[:12]}): frames on {self.resolve_topic_name(RAW)} and "
             f"{self.resolve_topic_name(COMPRESSED)}, {what}"
         )
+
+    def answers_classes(self) -> bool:
+        return not self.answerer.is_map
 
     def apply(self, values: dict) -> None:
         super().apply(values)

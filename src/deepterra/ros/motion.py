@@ -43,9 +43,8 @@ class MotionNode(AnsweringNode):
         self.left = self.declare_parameter("left_joint", "left").value
         self.right = self.declare_parameter("right_joint", "right").value
         answerer.answer(0.0, 0.0, 0.0, 0.0)  # the first answer's start-up, paid now
-        qos = self.pub_label.qos_profile
-        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, "~/end_pose", qos)
-        self.pub_slip = self.create_publisher(Vector3Stamped, "~/slip", qos)
+        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, "~/end_pose", self.answer_qos)
+        self.pub_slip = self.create_publisher(Vector3Stamped, "~/slip", self.answer_qos)
         self.create_subscription(Twist, CMD, self._on_command, self.qos)
         self.create_subscription(JointState, WHEELS, self._on_wheels, self.qos)
         self.create_subscription(Imu, IMU, self._on_imu, self.qos)
@@ -56,6 +55,9 @@ class MotionNode(AnsweringNode):
             f"{self.terrain or 'not told'} (of {', '.join(answerer.terrains)}); answering on {answerer.runtime}"
             + (f" ({answerer.compile_note})" if answerer.compile_note else "")
         )
+
+    def answers_classes(self) -> bool:
+        return False
 
     def skipped(self) -> dict[str, int]:
         return dict(self.skips)
