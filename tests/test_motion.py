@@ -11,6 +11,7 @@ from cli_helpers import run_cli
 from deepterra.data.drive import MOTION_BLOCKS, SAMPLES_PER_WINDOW, load_drive_windows
 from deepterra.errors import DataError
 from deepterra.models.kinematics import idd, integrate
+from deepterra.studies import motion
 from deepterra.studies.motion import PROTOCOLS, MotionStudy, OnlineMotionEstimator, protocol_folds
 
 R, B, DT = 0.3, 1.08, 0.05
@@ -277,3 +278,30 @@ def test_a_robots_own_logs_are_cut_into_windows_fitted_and_scored(tmp_path, caps
     (logs / "deepterra.toml").write_text('[log]\ntime = "time"\n')
     code, _, err = run_cli(["motion", "score", "--model", tmp_path / "m", "--data", logs], capsys, monkeypatch)
     assert code == 2 and "deepterra.toml" in err and "wheel_radius and track_width" in err
+
+
+def test_reproduce_gains_a_motion_section_per_protocol_in_the_profiles_order(drive, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from deepterra.app import reproduce as rp
+    from deepterra.documents import MotionResults, Report
+
+    monkeypatch.setattr(rp, "load_studies", lambda: {"motion": MotionStudy})
+    for name, params in (("gbm", {}), ("gbm_no_terrain", {"terrain": False})):  # fewer trees: the report, not the fit
+        monkeypatch.setitem(motion.MODELS, name, ("motion-gbm", {**params, "max_iter": 20}))
+    profile = replace(rp.PROFILES["demo"], motion_protocols=("terrain", "drive"))
+    monkeypatch.setitem(rp.PROFILES, "demo", profile)
+    out = tmp_path / "report"
+    rp.reproduce(profile="demo", data=drive.parent, out=out, show_progress=False, warn=lambda m: None)
+    doc = Report.read(out / "results.json")  # read back from the file, as another tool would
+    assert [(type(s), s.protocol["name"]) for s in doc.beyond] == [(MotionResults, "terrain"), (MotionResults, "drive")]
+    assert doc.beyond[0].examples["gbm"].shape == doc.beyond[0].examples["true"].shape
+    md = (out / "report.md").read_text()
+    section = md.split("## Beyond the paper")[1]
+    assert section.index("each terrain held out in turn") < section.index("DRIVE's protocol (each session's")
+    rows = [line for line in section.splitlines() if line.startswith("| idd (naive) |") or line.startswith("| gbm |")]
+    assert len(rows) == 4 and all(len(r.split("|")) == len(rows[0].split("|")) for r in rows)
+    for protocol in ("terrain", "drive"):
+        assert (out / "figures" / f"motion-{protocol}" / "paths.png").stat().st_size > 5000
+        assert f"predicted against true paths of six windows — drive, protocol {protocol}" in md
+    assert "data:image/png;base64," in (out / "report.html").read_text()

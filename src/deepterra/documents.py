@@ -12,6 +12,9 @@ results document at all::
 
     doc = StudyResults.read("out/slip/results.json")
     doc.result("svm", "filtered")["accuracy_mean"], doc.majority
+
+The motion study answers paths, not classes: its run is a :class:`MotionResults` (a row per model and terrain of
+DRIVE's errors), read back through :func:`read_study_document` as the report reads its sections.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+
+import numpy as np
 
 from .errors import DataError
 
@@ -120,12 +125,59 @@ class StudyResults:
 
 
 @dataclass
+class MotionResults:
+    """What one motion run compared: the data, the protocol and its folds, a row per (model, terrain) of DRIVE's
+    median errors, their reduction against the naive model and the 90 % interval's coverage, the fit times, and a few
+    windows' paths (``examples``: ``true``, ``terrain`` and one per model, each (windows, steps, 3)) for the figure."""
+
+    dataset: dict
+    protocol: dict
+    results: list[dict]
+    timings: dict
+    wall_seconds: float = 0.0
+    examples: dict = field(default_factory=dict, repr=False)
+    study: str = "motion"
+    schema: int = RESULTS_SCHEMA
+
+    def to_json(self) -> dict:
+        examples = {k: v if k == "terrain" else np.asarray(v).round(4).tolist() for k, v in self.examples.items()}
+        return {
+            "schema": self.schema,
+            "study": self.study,
+            "dataset": self.dataset,
+            "protocol": self.protocol,
+            "results": self.results,
+            "timings": self.timings,
+            "wall_seconds": self.wall_seconds,
+            "examples": examples,
+        }
+
+    @classmethod
+    def from_json(cls, doc: dict, where="motion results document") -> MotionResults:
+        _required(doc, where, ("study", "dataset", "protocol", "results"), "a motion results document")
+        _checked_schema(doc, where, RESULTS_SCHEMA, "results")
+        examples = {k: v if k == "terrain" else np.asarray(v, float) for k, v in doc.get("examples", {}).items()}
+        known = {f.name for f in fields(cls)} - {"examples"}
+        return cls(**{k: doc[k] for k in known if k in doc}, examples=examples)
+
+
+#: The document each study's run writes, where not :class:`StudyResults`.
+DOCUMENTS = {"motion": MotionResults}
+
+
+def read_study_document(doc: dict, where="results document") -> StudyResults | MotionResults:
+    """A study's results.json object as the document its study writes."""
+    study = doc.get("study") if isinstance(doc, dict) else None
+    return DOCUMENTS.get(study, StudyResults).from_json(doc, where)
+
+
+@dataclass
 class Report:
     """What ``deepterra reproduce`` ran: the paper's comparison (``studies``, a document per study and split) and the
     sections beyond it, the profile, the machine, the versions, the data sets' provenance and the settings."""
 
     studies: list[StudyResults]
-    beyond: list[StudyResults]
+    beyond: list[StudyResults | MotionResults]
     profile: dict
     machine: dict
     versions: dict
@@ -145,7 +197,10 @@ class Report:
         what = "the results document of deepterra reproduce (studies, beyond, profile, …)"
         _required(doc, where, tuple(f.name for f in fields(cls) if f.name not in ("precision", "schema")), what)
         _checked_schema(doc, where, REPORT_SCHEMA, "report")
-        parts = {k: [StudyResults.from_json(s, where) for s in doc[k]] for k in ("studies", "beyond")}
+        parts = {
+            "studies": [StudyResults.from_json(s, where) for s in doc["studies"]],
+            "beyond": [read_study_document(s, where) for s in doc["beyond"]],
+        }
         return cls(**{**{f.name: doc[f.name] for f in fields(cls) if f.name in doc}, **parts})
 
     @classmethod

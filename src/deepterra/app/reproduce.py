@@ -2,7 +2,8 @@
 then one report. The paper's two studies give its comparison — both splits, uncalibrated — and each study its
 "beyond the paper" section: the slip study's paper inputs against ``proprio`` with every model, split by session;
 the terrain study's paper models against texture, the frozen ImageNet embedding, dtnet and the fine-tuned lite0,
-split by source image; with BorealTC, terrain from proprioception.
+split by source image; with BorealTC, terrain from proprioception; with DRIVE, slip ahead (the motion study's
+paths, under the profile's protocols).
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..documents import Report, StudyResults
+from ..documents import MotionResults, Report, StudyResults
 from ..errors import DeepterraError
 from ..evaluation.protocol import TEST_FRACTIONS, RunRecord, RunStore
 from ..evaluation.runner import Runner
@@ -29,7 +30,7 @@ from ..models.compute import resolve_precision
 from ..paths import claim, staged_dir, write_json_atomic
 from ..provenance import machine, versions
 from ..report.document import write_report
-from ..report.figures import accuracy_bars, confusion_matrix_figure, epochs_figure, study_figures
+from ..report.figures import accuracy_bars, confusion_matrix_figure, draw_figures, epochs_figure
 from ..studies.base import PAPER_CALIBRATION, PAPER_SPLITS
 from ..studies.options import RunOptions
 from ..studies.profiles import PROFILES, Profile
@@ -152,7 +153,7 @@ def _reproduce(
     write_json_atomic(settings_file, settings)
 
     base = RunOptions(device=device, precision=precision, show_progress=show_progress, jobs=jobs, scheduler=scheduler)
-    paper, beyond = [], []
+    paper, beyond, folders = [], [], []
     for name, section in sections:
         options = base.with_settings(
             runs=section.runs,
@@ -161,7 +162,11 @@ def _reproduce(
             **({} if section.calibration is None else {"calibration": section.calibration}),
         )
         doc = studies[name](**section.config).run(section.data, section.models, section.inputs, options)
-        (paper if section.paper else beyond).append(doc)
+        if section.paper:
+            paper.append(doc)
+        else:
+            beyond.append(doc)
+            folders.append(section.store)  # its figures' folder: a section's store is its own
     report = Report(
         studies=paper,
         beyond=beyond,
@@ -178,7 +183,7 @@ def _reproduce(
         folder = stage / "figures"
         drawing = _draw_elsewhere(
             [(s, folder / f"{s.study}-{s.protocol['split']}") for s in paper]
-            + [(s, folder / f"{s.study}-beyond") for s in beyond]
+            + [(s, folder / sub) for s, sub in zip(beyond, folders)]
         )
         figures = _figures(paper, studies, folder)
         drawn = [f.result() for f in drawing[len(paper) :]]
@@ -237,7 +242,7 @@ def _figures(docs: list[StudyResults], studies: dict, folder: Path) -> list[tupl
     return figs
 
 
-def _draw_elsewhere(studies: list[tuple[dict, Path]]) -> list:
+def _draw_elsewhere(studies: list[tuple[StudyResults | MotionResults, Path]]) -> list:
     """Every figure of every study (for the record, and the beyond-the-paper section's), each study's into its own
     folder, drawn in other processes while the caller draws the paper's: matplotlib draws on one core, and a report
     holds a hundred figures of a few tenths of a second each. Futures of each study's paths. (loky's processes:
@@ -248,4 +253,4 @@ def _draw_elsewhere(studies: list[tuple[dict, Path]]) -> list:
     for _, sub in studies:
         sub.mkdir(parents=True, exist_ok=True)
     pool = get_reusable_executor(max_workers=max(1, min(os.cpu_count() or 1, len(studies))))
-    return [pool.submit(study_figures, s, sub) for s, sub in studies]
+    return [pool.submit(draw_figures, s, sub) for s, sub in studies]

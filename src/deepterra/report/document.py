@@ -6,7 +6,7 @@ import base64
 import html
 from pathlib import Path
 
-from ..documents import Report, StudyResults
+from ..documents import MotionResults, Report, StudyResults
 from .browser import PAGE_CHECK
 from .paper import paper_figure, reading
 
@@ -118,6 +118,55 @@ def beyond_table(study: StudyResults) -> list[list[str]]:
     return rows
 
 
+def motion_table(doc: MotionResults) -> tuple[list[str], list[list[str]]]:
+    """A motion run's table: a row per model, its pooled median errors over the horizon with their change against
+    the naive model (negative: smaller), its 90 % interval's coverage, then each terrain's two changes and the fit
+    time."""
+    terrains = list(dict.fromkeys(r["terrain"] for r in doc.results if r["terrain"] != "pooled"))
+    header = [
+        "model",
+        "translation error (median; against naive)",
+        "rotation error (median; against naive)",
+        "90 % interval holds",
+        *(f"{t}: translation / rotation against naive" for t in terrains),
+        "fit s/fold",
+    ]
+    by = {(r["model"], r["terrain"]): r for r in doc.results}
+    rows = []
+    for model in dict.fromkeys(r["model"] for r in doc.results):
+        pooled = by[(model, "pooled")]
+        naive = pooled.get("translation_reduction") == 0 and pooled.get("rotation_reduction") == 0
+
+        def cell(r, key, unit):
+            gain = "" if naive or "translation_reduction" not in r else f" ({-100 * r[key + '_reduction']:+.1f} %)"
+            return f"{r[key + '_error_median']:.3f} {unit}{gain}"
+
+        rows.append(
+            [
+                f"{model} (naive)" if naive else model,
+                cell(pooled, "translation", "m"),
+                cell(pooled, "rotation", "rad"),
+                _pct(pooled, "coverage_90"),
+                *(
+                    "—"
+                    if naive or (model, t) not in by
+                    else f"{-100 * by[(model, t)]['translation_reduction']:+.1f} / "
+                    f"{-100 * by[(model, t)]['rotation_reduction']:+.1f} %"
+                    for t in terrains
+                ),
+                f"{doc.timings.get(model, {}).get('fit_seconds', float('nan')):.1f}",
+            ]
+        )
+    return header, rows
+
+
+def section_table(doc: StudyResults | MotionResults) -> tuple[list[str], list[list[str]]]:
+    """The header and rows of a "beyond the paper" section, by the document its study writes."""
+    if isinstance(doc, MotionResults):
+        return motion_table(doc)
+    return BEYOND_HEADER, beyond_table(doc)
+
+
 def ece_cell(result: dict) -> str:
     """A result's expected calibration error, and before calibration where the model calibrated: "0.031 (0.147)"."""
     if "ece_mean" not in result:
@@ -153,7 +202,7 @@ def write_report(
     doc: Report,
     figures: list[tuple[str, Path]],
     out: Path,
-    beyond: list[tuple[str, StudyResults]] = (),
+    beyond: list[tuple[str, StudyResults | MotionResults]] = (),
     beyond_figures: list[tuple[str, Path]] = (),
 ) -> tuple[Path, Path]:
     """``figures``: (caption, PNG path) in display order; ``beyond``: (caption, results document) of each
@@ -179,7 +228,7 @@ def write_report(
     if beyond:
         md += ["## Beyond the paper", ""]
         for caption, s in beyond:
-            md += [caption, "", _md_table(BEYOND_HEADER, beyond_table(s)), ""]
+            md += [caption, "", _md_table(*section_table(s)), ""]
         md += [f"### {cap}\n\n![{cap}]({p.relative_to(out).as_posix()})\n" for cap, p in beyond_figures]
     md += ["## Settings and provenance", "", _md_table(["what", "value"], _settings_rows(doc)), ""]
     for s in doc.studies:
@@ -208,7 +257,7 @@ def write_report(
     beyond_html = ""
     if beyond:
         beyond_html = "<h2>Beyond the paper</h2>" + "".join(
-            f"<p>{html.escape(caption)}</p>{table(BEYOND_HEADER, beyond_table(s))}" for caption, s in beyond
+            f"<p>{html.escape(caption)}</p>{table(*section_table(s))}" for caption, s in beyond
         )
         beyond_html += embed(beyond_figures)
     page = f"""<!doctype html>

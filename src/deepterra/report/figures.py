@@ -1,6 +1,7 @@
 """Figures of a study's results: the paper's accuracy bars, confusion matrices and accuracy per epoch; beyond
 the paper, accuracy against training time, the reliability of the class probabilities, selective prediction
-(accuracy against coverage) and the answers along each held-out drive."""
+(accuracy against coverage) and the answers along each held-out drive; a motion run's errors per terrain and its
+predicted paths."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..documents import StudyResults  # noqa: E402
+from ..documents import MotionResults, StudyResults  # noqa: E402
 
 _COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]
 
@@ -340,7 +341,7 @@ def study_figures(study: StudyResults, folder: Path) -> list[Path]:
     return paths + [p for p in (ep, rel, selective, drives) if p]
 
 
-def motion_figures(doc, folder: Path) -> list[Path]:
+def motion_figures(doc: MotionResults, folder: Path) -> list[Path]:
     """A motion run's figures: the median errors per terrain and model (``errors.png``, the naive model's
     beside), and a few windows' predicted paths against the true one (``paths.png``)."""
     folder = Path(folder)
@@ -386,3 +387,8 @@ def motion_figures(doc, folder: Path) -> list[Path]:
     fig.savefig(paths, dpi=110)
     plt.close(fig)
     return [errors, paths]
+
+
+def draw_figures(doc: StudyResults | MotionResults, folder: Path) -> list[Path]:
+    """Every figure of one run's results document into ``folder``, by the document its study writes."""
+    return motion_figures(doc, folder) if isinstance(doc, MotionResults) else study_figures(doc, folder)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import csv
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -30,15 +30,17 @@ import numpy as np
 
 from ..data.mapping import LogMapping
 from ..data.motion import MotionWindows
+from ..documents import MotionResults
 from ..errors import DataError, DeepterraError
 from ..models import create
 from ..models.kinematics import MotionInputs, body_velocity, idd, integrate, path_errors
 from ..models.persist import save_model
-from ..paths import atomic_open, claim, staged_dir, write_json_atomic
+from ..paths import atomic_open, claim, sha256_file, staged_dir, write_json_atomic
 from ..progress import progress_bar
-from .base import Study, check_names, register_study
+from .base import Section, Study, check_names, register_study
 from .common import one_thread
 from .options import EVALUATE, Opt, RunOptions, run_options
+from .profiles import Profile
 from .signal_logs import LogMappingOption
 
 #: The study's models, by the registry entry behind each, with its settings: DRIVE's one model per session (as in
@@ -52,7 +54,12 @@ MODELS = {
     "gbm_no_terrain": ("motion-gbm", {"terrain": False}),
 }
 NAIVE = "idd"
-PROTOCOLS = ("drive", "session", "terrain")
+#: The protocols, and what each holds out, as the report says it.
+PROTOCOLS = {
+    "drive": "DRIVE's protocol (each session's first half trains, its second half validates)",
+    "session": "each session held out in turn (unseen drives on a terrain the models have seen)",
+    "terrain": "each terrain held out in turn (a terrain the models have never seen)",
+}
 #: A held-out session (protocol ``session``) needs this many windows; smaller ones always train.
 MIN_SESSION_WINDOWS = 20
 #: Windows a block of DRIVE's protocol's interval folds (one minute of driving): neighbours stay on one side.
@@ -151,28 +158,6 @@ def error_table(errors: dict, naive: str | None, terrain: np.ndarray, inside: di
     return rows
 
 
-@dataclass
-class MotionResults:
-    """What one motion run compared: the data, the protocol and its folds, a row per (model, terrain), the times."""
-
-    dataset: dict
-    protocol: dict
-    results: list[dict]
-    timings: dict
-    wall_seconds: float = 0.0
-    examples: dict = field(default_factory=dict, repr=False)  # a few windows' paths, for the figure
-
-    def to_json(self) -> dict:
-        return {
-            "study": "motion",
-            "dataset": self.dataset,
-            "protocol": self.protocol,
-            "results": self.results,
-            "timings": self.timings,
-            "wall_seconds": self.wall_seconds,
-        }
-
-
 @register_study
 class MotionStudy(Study):
     """Where the robot goes for a command window, with a 90 % interval, on DRIVE's protocol and beyond it."""
@@ -209,11 +194,7 @@ class MotionStudy(Study):
         self,
         protocol: Annotated[
             str,
-            Opt(
-                "drive (DRIVE's: each session's first half trains, its second half validates), session (each "
-                "session held out in turn) or terrain (each terrain held out in turn)",
-                commands=(EVALUATE,),
-            ),
+            Opt("; ".join(f"{name}: {text}" for name, text in PROTOCOLS.items()), commands=(EVALUATE,)),
         ] = "drive",
         mapping: LogMappingOption = None,
     ):
@@ -249,6 +230,49 @@ class MotionStudy(Study):
         ds = load_terrain_dataset(path, mapping, require_label=False)
         return cut_windows(ds, mapping.wheel_radius, mapping.track_width)
 
+    # -- reproduce and the report ---------------------------------------------------------------------------------
+
+    @classmethod
+    def sections(cls, profile: Profile, data: Path | None, out: Path) -> list[Section]:
+        """Beyond the paper, where the data folder holds DRIVE: every model under each of the profile's protocols."""
+        if data is None or not (Path(data) / "drive").exists():
+            return []
+        drive = Path(data) / "drive"
+        where = {"drive": {"source": str(drive), "sha256": sha256_file(drive / "manifest.csv")}}
+        return [
+            Section(
+                f"motion-{p}",
+                data=drive,
+                models=cls.default_models,
+                inputs=None,
+                runs=1,
+                config={"protocol": p},
+                provenance=where,
+            )
+            for p in profile.motion_protocols
+        ]
+
+    def caption(self, doc: MotionResults) -> str:
+        ds = doc.dataset
+        terrains = ", ".join(f"{t} {n}" for t, n in ds["terrains"].items())
+        return (
+            f"Slip ahead on {ds['name']}: {ds['n_windows']} command windows of {ds['horizon_s']:g} s from "
+            f"{ds['n_sessions']} sessions ({terrains}), {PROTOCOLS[doc.protocol['name']]}; "
+            f"{doc.protocol['n_tested']} windows tested. DRIVE's metric: per window the mean position and |yaw| "
+            "error over the horizon, then the median; its change against the naive model (the ideal differential "
+            "drive of the commands). The models: DRIVE's slip model re-implemented (drive: per terrain, or per "
+            "session under DRIVE's protocol; drive_pooled: one for all) and deepterra's GBM with and without the "
+            "terrain as an input. The interval's coverage: the share of true end poses inside the model's 90 % "
+            "interval."
+        )
+
+    def report_figures(self, doc: MotionResults, paths: dict[str, Path]) -> list[tuple[str, Path]]:
+        where = f"{doc.dataset['name']}, protocol {doc.protocol['name']}"
+        return [
+            (f"{self.title}: median errors per terrain and model — {where}", paths["errors.png"]),
+            (f"{self.title}: predicted against true paths of six windows — {where}", paths["paths.png"]),
+        ]
+
     # -- evaluate --------------------------------------------------------------------------------------------------
 
     def run(self, data, models=None, inputs=None, options: RunOptions | None = None, **settings) -> MotionResults:
@@ -275,8 +299,9 @@ class MotionStudy(Study):
                 for m in models:
                     bar.update(task, description=f"{m} · {self.protocol_name} · {name}")
                     entry, params = per.get(m, MODELS[m])
+                    model = create(entry, task="motion", **params)  # (the first loads the registry: not a fit)
                     t = time.perf_counter()
-                    model = fit_model(create(entry, task="motion", **params), w, train, groups)
+                    fit_model(model, w, train, groups)
                     fit_seconds[m] += time.perf_counter() - t
                     paths[m][test] = model.paths(X, sub.path[:, 0])
                     if m in inside:

@@ -22,6 +22,8 @@ class Profile:
     proprio_max_samples: int | None = None
     #: The paper's slip inputs the "beyond the paper" slip section sets beside proprio.
     slip_beyond_inputs: tuple[str, ...] = ("filtered", "raw")
+    #: The motion study's protocols in the report (when drive/ is given), the leak-free one first.
+    motion_protocols: tuple[str, ...] = ("session", "drive", "terrain")
     summary: str = ""
 
 
@@ -62,7 +64,9 @@ PROFILES = {
             ),
             "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 6,000 windows instead of "
             "10 runs on all",
+            "motion": "slip ahead (when drive/ is given): by session and DRIVE's protocol, not leaving a terrain out",
         },
+        motion_protocols=("session", "drive"),
         proprio_runs=3,
         proprio_max_samples=6000,
         summary="every model and input, ten runs, reduced: minutes on CPU",
@@ -78,6 +82,7 @@ PROFILES["demo"] = replace(
     terrain_runs=3,
     proprio_max_samples=3000,
     slip_beyond_inputs=("filtered",),
+    motion_protocols=("drive",),
     summary="every section of quick on 3 runs each: the first look, under 2 min on two CPU cores",
     reductions={
         **PROFILES["quick"].reductions,
@@ -86,5 +91,6 @@ PROFILES["demo"] = replace(
         "the filtered input only",
         "proprio": "terrain from proprioception (when borealtc/ is given): 3 runs on 3,000 windows instead of "
         "10 runs on all",
+        "motion": "slip ahead (when drive/ is given): DRIVE's protocol only",
     },
 )
