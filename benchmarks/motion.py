@@ -1,7 +1,7 @@
 """Slip ahead on DRIVE's windows (the shared Warthog sessions): the motion study's protocols, the terrain's worth,
 a learning curve and the time a fit and an answer take.
 
-    python benchmarks/bench.py motion [protocols|terrain|curve|speed] [--json]
+    python benchmarks/bench.py motion [protocols|terrain|curve|intervals|speed] [--json]
 
 * **protocols**: every model under DRIVE's protocol (each session's first half trains, its second half validates),
   by session (each session of a terrain with another held out) and leaving each terrain out: the median errors,
@@ -12,6 +12,9 @@ a learning curve and the time a fit and an answer take.
   pooled without the terrain; DRIVE's model per terrain and pooled beside;
 * **curve**: DRIVE's protocol with only the first S seconds of each session's training half: the error against
   seconds of training drive (DRIVE reports convergence within 46 s);
+* **intervals**: the 90 % interval under each protocol, its out-of-fold errors from 3 or 5 grouped folds, sized
+  for every terrain at once (pooled) or per terrain (Mondrian): coverage pooled, its spread over the terrains, and
+  the mean half-widths;
 * **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
   and compiled), median and p99 of 200.
 """
@@ -26,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("protocols", "terrain", "curve", "speed")
+STAGES = ("protocols", "terrain", "curve", "intervals", "speed")
+INTERVAL_FOLDS = (3, 5)
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
 
@@ -105,6 +109,54 @@ def curve(rows: list):
             est = fit_model(create(entry, task="motion", **params), w, keep, groups[np.isin(train, keep)])
             row = {"stage": "curve", "seconds_per_session": seconds, "training_windows": len(keep), "model": model}
             rows.append({**row, **_errors(*_medians(est, sub), naive)})
+
+
+def intervals(rows: list):
+    """Each protocol's folds for ``gbm`` and ``drive``, their intervals set on 3 and 5 folds of the training side,
+    read pooled (the terrain withheld from the interval) and per terrain."""
+    from deepterra.models import create
+    from deepterra.models import motion as motion_models
+    from deepterra.studies.motion import MODELS, fit_model, motion_inputs, protocol_folds
+
+    w = _drive()
+    default = motion_models.INTERVAL_FOLDS
+    try:
+        for protocol in ("drive", "session", "terrain"):
+            for folds in INTERVAL_FOLDS:
+                motion_models.INTERVAL_FOLDS = folds
+                for model in ("drive", "gbm"):
+                    per = {"per": "group"} if protocol == "drive" and model == "drive" else MODELS[model][1]
+                    got = {"pooled": [], "per terrain": []}
+                    halves = {"pooled": [], "per terrain": []}
+                    terrain = []
+                    for _, train, test, groups in protocol_folds(w, protocol):
+                        sub = w.take(test)
+                        est = fit_model(create(MODELS[model][0], task="motion", **per), w, train, groups)
+                        pred = est.paths(motion_inputs(sub), sub.path[:, 0])
+                        for how, given in (("pooled", None), ("per terrain", sub.terrain)):
+                            got[how].append(est.end_inside(pred, sub.path, given))
+                            halves[how].append(est.end_interval(pred, given))
+                        terrain.append(sub.terrain)
+                    terrain = np.concatenate(terrain)
+                    for how in got:
+                        inside, half = np.concatenate(got[how]), np.concatenate(halves[how])
+                        per_terrain = {t: float(inside[terrain == t].mean()) for t in sorted(set(terrain))}
+                        rows.append(
+                            {
+                                "stage": "intervals",
+                                "protocol": protocol,
+                                "folds": folds,
+                                "model": model,
+                                "sized": how,
+                                "coverage_90": float(inside.mean()),
+                                "coverage_per_terrain": per_terrain,
+                                "half_forward_mean": float(half[:, 0].mean()),
+                                "half_yaw_mean": float(half[:, 2].mean()),
+                            }
+                        )
+                print(f"intervals: {protocol}, {folds} folds done", file=sys.stderr)
+    finally:
+        motion_models.INTERVAL_FOLDS = default
 
 
 def speed(rows: list):
@@ -206,6 +258,23 @@ def markdown(rows: list) -> str:
             out.append(
                 f"| {r['seconds_per_session']} | {r['training_windows']} | {r['model']} | "
                 f"{_pct(r['translation_reduction'])} / {_pct(r['rotation_reduction'])} |"
+            )
+        out.append("")
+    intervals = [r for r in rows if r["stage"] == "intervals"]
+    if intervals:
+        out += [
+            "**The 90 % interval** (coverage pooled, its lowest and highest terrain; mean half-widths forward [m] / "
+            "yaw [rad])",
+            "",
+            "| protocol | model | folds | sized | coverage | lowest terrain | highest terrain | half-widths |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in intervals:
+            lo, hi = (f(r["coverage_per_terrain"].items(), key=lambda kv: kv[1]) for f in (min, max))
+            out.append(
+                f"| {r['protocol']} | {r['model']} | {r['folds']} | {r['sized']} | {100 * r['coverage_90']:.1f} % | "
+                f"{lo[0]} {100 * lo[1]:.1f} % | {hi[0]} {100 * hi[1]:.1f} % | "
+                f"{r['half_forward_mean']:.3f} / {r['half_yaw_mean']:.3f} |"
             )
         out.append("")
     speed = [r for r in rows if r["stage"] == "speed"]

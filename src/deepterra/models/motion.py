@@ -12,7 +12,9 @@ before it acts. Three side by side, each a registry entry:
 
 Every model but ``idd`` sets its interval the same way (split-conformal, cross-fitted): the end-pose errors of
 out-of-fold predictions on grouped folds of its training side, scaled by the predicted travel, give an ellipsoid
-holding 90 % of them. Its coverage on unseen sessions and terrains is measured, not assumed.
+holding 90 % of them; a model that reads the terrain sizes it per terrain where the terrain's out-of-fold windows are
+enough (Mondrian conformal prediction: the coverage holds on each terrain, not only on their mix), pooled elsewhere
+and on a terrain it never saw. Its coverage on unseen sessions and terrains is measured, not assumed.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ COVERAGE = 0.90
 INTERVAL_FOLDS = 3
 #: Scales of the end-pose error [m, rad]: position errors grow with the distance driven, yaw errors with the turn.
 POSITION_FLOOR, YAW_FLOOR = 0.10, 0.05
+#: A terrain's own interval needs this many out-of-fold windows of it; fewer, and the pooled one answers there.
+TERRAIN_INTERVAL_MIN = 50
 
 
 class MotionModel:
@@ -48,6 +52,7 @@ class MotionModel:
     calibrator_ = None
     input_shape_ = ()
     intervals = True
+    interval_q_terrain_: dict = {}
 
     def get_params(self, deep: bool = True) -> dict:
         """Its constructor's parameters, as scikit-learn's estimators give them (what model.json records); the
@@ -90,33 +95,61 @@ class MotionModel:
         """The squared Mahalanobis distance of scaled end errors under the interval's covariance."""
         return np.einsum("ij,jk,ik->i", z, np.linalg.inv(self.interval_cov_), z)
 
+    def reads_terrain(self) -> bool:
+        """Whether its answer depends on the windows' terrain (then so does its interval)."""
+        return False
+
     def _fit_interval(self, X, y, wheels, steady, groups):
         groups = np.arange(len(X)) if groups is None else np.asarray(groups)
         labels = np.zeros(len(X), dtype=int)
         true = integrate(y, X.dt)
-        z = []
+        z, where = [], []
         for tr, va in grouped_folds(labels, groups, INTERVAL_FOLDS, 0):
             probe = self.__class__(**self.get_params())
             probe.intervals = False
             probe._fit(X.take(tr), y[tr], _subset(wheels, tr), _subset(steady, tr))
             z.append(self._end_error(probe.paths(X.take(va)), true[va]))
+            where.append(va)
         z = np.concatenate(z)
         self.interval_cov_ = np.cov(z, rowvar=False) + 1e-9 * np.eye(3)
         d2 = self._distance2(z)
-        level = min(1.0, np.ceil((len(d2) + 1) * COVERAGE) / len(d2))  # split-conformal: the finite-sample quantile
-        self.interval_q_ = float(np.quantile(d2, level))
+        self.interval_q_ = _conformal_quantile(d2)
+        self.interval_q_terrain_ = {}
+        if self.reads_terrain() and X.terrain is not None:
+            terrain = np.asarray(X.terrain, dtype=object)[np.concatenate(where)]
+            for t in sorted(set(terrain)):
+                if (terrain == t).sum() >= TERRAIN_INTERVAL_MIN:
+                    self.interval_q_terrain_[str(t)] = _conformal_quantile(d2[terrain == t])
 
-    def end_inside(self, pred_path: np.ndarray, true_path: np.ndarray) -> np.ndarray:
+    def _quantiles(self, n: int, terrain) -> np.ndarray:
+        """The interval's quantile for each of ``n`` windows: their terrain's where it has one, else the pooled."""
+        q = np.full(n, self.interval_q_)
+        if terrain is not None:
+            terrain = np.asarray(terrain, dtype=object)
+            for t, qt in self.interval_q_terrain_.items():
+                q[terrain == t] = qt
+        return q
+
+    def end_inside(self, pred_path: np.ndarray, true_path: np.ndarray, terrain=None) -> np.ndarray:
         """Per window, whether the true end pose lies inside the 90 % interval about the predicted path's end (the
-        path from the true start, as :meth:`paths` gives it)."""
-        return self._distance2(self._end_error(pred_path, true_path)) <= self.interval_q_
+        path from the true start, as :meth:`paths` gives it); ``terrain`` the windows' (None: not known)."""
+        d2 = self._distance2(self._end_error(pred_path, true_path))
+        return d2 <= self._quantiles(len(d2), terrain)
 
-    def end_interval(self, pred_path: np.ndarray) -> np.ndarray:
+    def end_interval(self, pred_path: np.ndarray, terrain=None) -> np.ndarray:
         """Half-widths (n, 3) of the 90 % interval about each predicted end pose: forward, lateral [m], yaw [rad]."""
-        return np.sqrt(self.interval_q_ * np.diag(self.interval_cov_)) * self._scales(pred_path)
+        q = self._quantiles(len(pred_path), terrain)
+        return np.sqrt(q[:, None] * np.diag(self.interval_cov_)) * self._scales(pred_path)
 
     def interval_dict(self) -> dict:
-        return {"cov": self.interval_cov_.tolist(), "q": self.interval_q_} if self.intervals else {}
+        if not self.intervals:
+            return {}
+        return {"cov": self.interval_cov_.tolist(), "q": self.interval_q_, "q_terrain": self.interval_q_terrain_}
+
+
+def _conformal_quantile(d2: np.ndarray) -> float:
+    """Split-conformal: the finite-sample quantile of the out-of-fold distances that holds ``COVERAGE``."""
+    return float(np.quantile(d2, min(1.0, np.ceil((len(d2) + 1) * COVERAGE) / len(d2))))
 
 
 def _subset(a, rows):
@@ -162,6 +195,7 @@ class PowertrainModel(MotionModel):
         self.powertrain_ = Powertrain(**doc["powertrain"])
         if doc["interval"]:
             self.interval_cov_, self.interval_q_ = np.asarray(doc["interval"]["cov"]), float(doc["interval"]["q"])
+            self.interval_q_terrain_ = doc["interval"].get("q_terrain", {})  # saved before: pooled only
         self._load_state(doc, Path(folder))
 
 
@@ -183,6 +217,9 @@ class DriveMotion(PowertrainModel):
 
     def __init__(self, per: str | None = "terrain"):
         self.per = per
+
+    def reads_terrain(self) -> bool:
+        return self.per is not None
 
     def _keys(self, X) -> np.ndarray:
         if self.per == "group" and X.groups is not None:

@@ -43,6 +43,9 @@ class GBMMotion(PowertrainModel):
             terrain,
         )
 
+    def reads_terrain(self) -> bool:
+        return self.terrain
+
     def _rows(self, X: MotionInputs, v: np.ndarray, wheels, terrain: np.ndarray) -> np.ndarray:
         """Per window and step the trees' features, from the powertrain's body velocity ``v`` and ``wheels``;
         ``terrain`` (n, terrains) one-hot, all zero where unknown."""

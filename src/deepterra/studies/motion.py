@@ -305,7 +305,7 @@ class MotionStudy(Study):
                     fit_seconds[m] += time.perf_counter() - t
                     paths[m][test] = model.paths(X, sub.path[:, 0])
                     if m in inside:
-                        inside[m][test] = model.end_inside(paths[m][test], sub.path)
+                        inside[m][test] = model.end_inside(paths[m][test], sub.path, sub.terrain)
                     bar.advance(task)
         keep = np.flatnonzero(tested)
         true = w.path[keep]
@@ -395,7 +395,7 @@ class MotionStudy(Study):
         """DRIVE's median errors of the model and of the naive model on every window, the 90 % interval's coverage,
         pooled and per terrain (the manifest's)."""
         est, w, pred, naive = self._answers(model_dir, data)
-        inside = {"model": est.end_inside(pred, w.path)} if est.intervals else {}
+        inside = {"model": est.end_inside(pred, w.path, w.terrain)} if est.intervals else {}
         rows = error_table(
             {"model": path_errors(pred, w.path), NAIVE: path_errors(naive, w.path)}, NAIVE, w.terrain, inside
         )
@@ -425,7 +425,7 @@ class MotionStudy(Study):
                 "min_confidence: a motion model answers poses, not classes", parameter="min_confidence"
             )
         est, w, pred, naive = self._answers(model_dir, data)
-        half = est.end_interval(pred) if est.intervals else np.full((len(w), 3), np.nan)
+        half = est.end_interval(pred, w.terrain) if est.intervals else np.full((len(w), 3), np.nan)
         end = w.path[:, -1]
         out = Path(out)
         with atomic_open(out, newline="") as fh:
@@ -506,7 +506,7 @@ class OnlineMotionEstimator:
         with self._limit():
             velocity = self.model.predict(X)
         path = integrate(velocity, self.dt, np.asarray(start, float)[None])
-        half = self.model.end_interval(path)[0] if self.model.intervals else np.full(3, np.nan)
+        half = self.model.end_interval(path, X.terrain)[0] if self.model.intervals else np.full(3, np.nan)
         slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity)[0].mean(axis=0)
         return MotionAnswer(path=path[0], end=path[0, -1], half_widths=half, slip=slip)
 
