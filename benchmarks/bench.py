@@ -17,7 +17,7 @@
                                                      # split: the default calibration (calibration.py)
 .venv/bin/python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2 node on
                                                      # one core: samples lost, latency, answers/s (ros.py)
-.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|intervals|speed] [--json]  # slip ahead on DRIVE's
+.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed] [--json]  # slip ahead on DRIVE's
                                                      # windows: protocols, the terrain's worth, learning curve,
                                                      # fit and answer times (motion.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built

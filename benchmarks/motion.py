@@ -1,7 +1,7 @@
 """Slip ahead on DRIVE's windows (the shared Warthog sessions): the motion study's protocols, the terrain's worth,
 a learning curve and the time a fit and an answer take.
 
-    python benchmarks/bench.py motion [protocols|terrain|curve|intervals|speed] [--json]
+    python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed] [--json]
 
 * **protocols**: every model under DRIVE's protocol (each session's first half trains, its second half validates),
   by session (each session of a terrain with another held out) and leaving each terrain out: the median errors,
@@ -12,6 +12,8 @@ a learning curve and the time a fit and an answer take.
   pooled without the terrain; DRIVE's model per terrain and pooled beside;
 * **curve**: DRIVE's protocol with only the first S seconds of each session's training half: the error against
   seconds of training drive (DRIVE reports convergence within 46 s);
+* **corrects**: what deepterra's trees correct, DRIVE's slip regression (per terrain; pooled where the terrain is
+  withheld) or the powertrain alone, with and without the terrain, under DRIVE's protocol and by session;
 * **intervals**: the 90 % interval under each protocol, its out-of-fold errors from 3 or 5 grouped folds, sized
   for every terrain at once (pooled) or per terrain (Mondrian): coverage pooled, its spread over the terrains, and
   the mean half-widths;
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("protocols", "terrain", "curve", "intervals", "speed")
+STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed")
 INTERVAL_FOLDS = (3, 5)
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
@@ -109,6 +111,38 @@ def curve(rows: list):
             est = fit_model(create(entry, task="motion", **params), w, keep, groups[np.isin(train, keep)])
             row = {"stage": "curve", "seconds_per_session": seconds, "training_windows": len(keep), "model": model}
             rows.append({**row, **_errors(*_medians(est, sub), naive)})
+
+
+def corrects(rows: list):
+    """``gbm`` correcting DRIVE's slip regression or the powertrain alone, with the terrain and without, under
+    DRIVE's protocol and by session: the median errors pooled and per terrain against ``idd``, and the coverage."""
+    from deepterra.models import create
+    from deepterra.models.kinematics import path_errors
+    from deepterra.studies.motion import error_table, fit_model, make_model, motion_inputs, protocol_folds
+
+    w = _drive()
+    variants = {
+        f"{base}{'' if terrain else ', no terrain'}": {"corrects": base, "terrain": terrain}
+        for base in ("drive", "powertrain")
+        for terrain in (True, False)
+    }
+    for protocol in ("drive", "session"):
+        paths = {name: np.zeros_like(w.path) for name in ["idd", *variants]}
+        inside = {name: np.zeros(len(w), bool) for name in variants}
+        tested = np.zeros(len(w), bool)
+        for _, train, test, groups in protocol_folds(w, protocol):
+            sub, tested[test] = w.take(test), True
+            X = motion_inputs(sub)
+            paths["idd"][test] = make_model("idd").paths(X, sub.path[:, 0])
+            for name, params in variants.items():
+                est = fit_model(create("motion-gbm", task="motion", **params), w, train, groups)
+                paths[name][test] = est.paths(X, sub.path[:, 0])
+                inside[name][test] = est.end_inside(paths[name][test], sub.path, sub.terrain)
+        keep = np.flatnonzero(tested)
+        errors = {m: path_errors(p[keep], w.path[keep]) for m, p in paths.items()}
+        table = error_table(errors, "idd", w.terrain[keep], {m: v[keep] for m, v in inside.items()})
+        rows += [{"stage": "corrects", "protocol": protocol, **r} for r in table]
+        print(f"corrects: {protocol} done", file=sys.stderr)
 
 
 def intervals(rows: list):
@@ -197,16 +231,17 @@ def _pct(v: float) -> str:
 def markdown(rows: list) -> str:
     """The rows as BENCHMARKS.md shows them: a table per stage."""
     out = []
-    protocols = [r for r in rows if r["stage"] == "protocols"]
-    for protocol in dict.fromkeys(r["protocol"] for r in protocols):
-        mine = [r for r in protocols if r["protocol"] == protocol]
+    protocols = [r for r in rows if r["stage"] in ("protocols", "corrects")]
+    for stage, protocol in dict.fromkeys((r["stage"], r["protocol"]) for r in protocols):
+        mine = [r for r in protocols if r["protocol"] == protocol and r["stage"] == stage]
         terrains = list(dict.fromkeys(r["terrain"] for r in mine))
         out += [
-            f"**Protocol {protocol}**: median translation [m] / rotation [rad] error over the horizon, reduction "
-            "against `idd`, 90 % coverage; fit seconds a fold",
+            f"**{'Protocol' if stage == 'protocols' else 'What the trees correct, protocol'} {protocol}**: median "
+            "translation [m] / rotation [rad] error over the horizon, reduction against `idd`, 90 % coverage"
+            + ("; fit seconds a fold" if stage == "protocols" else ""),
             "",
-            "| model | " + " | ".join(terrains) + " | fit s |",
-            "|---|" + "---|" * (len(terrains) + 1),
+            "| model | " + " | ".join(terrains) + (" | fit s |" if stage == "protocols" else " |"),
+            "|---|" + "---|" * (len(terrains) + (stage == "protocols")),
         ]
         for model in dict.fromkeys(r["model"] for r in mine):
             cells = []
@@ -218,8 +253,8 @@ def markdown(rows: list) -> str:
                 if "coverage_90" in r:
                     cell += f", {100 * r['coverage_90']:.1f} %"
                 cells.append(cell + f" (n {r['n']})" if model == "idd" else cell)
-            fit = next(x for x in mine if x["model"] == model)["fit_seconds"]
-            out.append(f"| {model} | " + " | ".join(cells) + f" | {fit:.1f} |")
+            fit = next(x for x in mine if x["model"] == model).get("fit_seconds")
+            out.append(f"| {model} | " + " | ".join(cells) + (" |" if fit is None else f" | {fit:.1f} |"))
         out.append("")
     terrain = [r for r in rows if r["stage"] == "terrain"]
     if terrain:

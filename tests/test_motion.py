@@ -19,9 +19,10 @@ R, B, DT = 0.3, 1.08, 0.05
 SLIP = {"sand": (0.45, 0.55), "asphalt": (0.05, 0.25)}
 
 
-def write_drive(folder, steps: int = 10, seed: int = 0):
+def write_drive(folder, steps: int = 10, seed: int = 0, noise: dict | None = None):
     """Two sessions a terrain, ``steps`` commands each held for three 2 s windows (the first transitory), driven by
-    a lagged powertrain and losing each terrain's slip; the path of every window in its own frame, as DRIVE's."""
+    a lagged powertrain and losing each terrain's slip, with ``noise`` on the body velocity (m/s, rad/s; 0.02
+    unless given for the terrain); the path of every window in its own frame, as DRIVE's."""
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True, exist_ok=True)
     manifest = []
@@ -39,7 +40,7 @@ def write_drive(folder, steps: int = 10, seed: int = 0):
                         w[t] = wheels
                     v = idd(w[:, 0], w[:, 1], R, B) * np.array([1 - slip_x, 1, 1 - slip_w])
                     v[:, 1] = 0.05 * v[:, 0] * v[:, 2]
-                    v += rng.normal(0, 0.02, v.shape)
+                    v += rng.normal(0, (noise or {}).get(terrain, 0.02), v.shape)
                     path = integrate(v[None, :-1], DT)[0]
                     values = {
                         "cmd_left": np.full(SAMPLES_PER_WINDOW, cmd[0]),
@@ -305,3 +306,36 @@ def test_reproduce_gains_a_motion_section_per_protocol_in_the_profiles_order(dri
         assert (out / "figures" / f"motion-{protocol}" / "paths.png").stat().st_size > 5000
         assert f"predicted against true paths of six windows — drive, protocol {protocol}" in md
     assert "data:image/png;base64," in (out / "report.html").read_text()
+
+
+def test_a_model_that_reads_the_terrain_sizes_its_interval_per_terrain(tmp_path):
+    w = load_drive_windows(write_drive(tmp_path / "drive", noise={"sand": 0.3}))
+    rows = np.arange(len(w))
+    sand, asphalt = w.terrain == "sand", w.terrain == "asphalt"
+    widths = {}
+    for name in ("drive", "gbm_no_terrain"):
+        est = motion.fit_model(motion.make_model(name), w, rows)
+        pred = est.paths(motion.motion_inputs(w), w.path[:, 0])
+        half = est.end_interval(pred, w.terrain) / est.end_interval(pred)  # per terrain / pooled
+        widths[name] = (half[sand].mean(), half[asphalt].mean())
+        inside = est.end_inside(pred, w.path, w.terrain)
+        assert inside[sand].mean() >= 0.8 and inside[asphalt].mean() >= 0.8
+    assert widths["drive"][0] > 1 > widths["drive"][1]  # the noisy terrain's wider, the other's narrower
+    assert widths["gbm_no_terrain"] == (1, 1)  # a model blind to the terrain: one interval for all
+
+
+def test_trees_correcting_drives_regression_answer_the_same_once_saved(drive, tmp_path):
+    from deepterra.models import create
+    from deepterra.models.persist import save_model
+
+    w = load_drive_windows(drive)
+    X = motion.motion_inputs(w)
+    fitted = {}
+    for base in ("drive", "powertrain"):
+        est = create("motion-gbm", task="motion", corrects=base, max_iter=20)
+        fitted[base] = motion.fit_model(est, w, np.arange(len(w)))
+    save_model(fitted["drive"], tmp_path / "m", {"study": "motion"})
+    loaded, _ = MotionStudy().load_model(tmp_path / "m")
+    answer = fitted["drive"].predict(X)
+    assert loaded.blr_ is not None and np.allclose(loaded.predict(X), answer, atol=1e-9)
+    assert not np.allclose(answer, fitted["powertrain"].predict(X))  # the regression is what the trees start from

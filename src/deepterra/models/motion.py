@@ -208,6 +208,37 @@ def _blr_features(v: np.ndarray, axis: int) -> np.ndarray:
     return np.stack([named[k] for k in BLR_FEATURES[axis]], axis=-1)
 
 
+def fit_blr(v: np.ndarray, slip: np.ndarray, keys: np.ndarray, steady: np.ndarray | None) -> dict:
+    """DRIVE's slip regression: per key ("" pooled over all), per axis, the weights of a Bayesian linear regression
+    without intercept of the slip on :data:`BLR_FEATURES` of the powertrain's body velocity ``v``, on the steady
+    windows; a key of fewer than two has none."""
+    from sklearn.linear_model import BayesianRidge
+
+    steady = np.ones(len(v), bool) if steady is None else np.asarray(steady, bool)
+    weights = {}
+    for key in ["", *sorted(set(keys) - {""})]:
+        rows = steady & ((keys == key) if key else True)
+        if rows.sum() < 2:
+            continue
+        w = []
+        for axis in range(3):
+            f = _blr_features(v[rows], axis).reshape(-1, len(BLR_FEATURES[axis]))
+            w.append(BayesianRidge(fit_intercept=False).fit(f, slip[rows, :, axis].ravel()).coef_.tolist())
+        weights[key] = w
+    return weights
+
+
+def blr_slip(v: np.ndarray, keys: np.ndarray, weights: dict) -> np.ndarray:
+    """The slip (n, T, 3) ``fit_blr``'s weights answer for ``v``, each window by its key's (the pooled where none)."""
+    slip = np.zeros_like(v)
+    for key in set(keys):
+        rows = keys == key
+        w = weights.get(key, weights[""])
+        for axis in range(3):
+            slip[rows, :, axis] = _blr_features(v[rows], axis) @ np.asarray(w[axis])
+    return slip
+
+
 @register("motion-drive")
 class DriveMotion(PowertrainModel):
     """DRIVE's model, re-implemented from the paper (Baril et al., ICRA 2024): powertrain, IDD, minus a body slip
@@ -229,34 +260,13 @@ class DriveMotion(PowertrainModel):
         return np.full(len(X), "", dtype=object)
 
     def _fit(self, X, y, wheels, steady):
-        from sklearn.linear_model import BayesianRidge
-
         v, _ = self._powertrain(X, wheels)
-        slip = v - y
-        keys = self._keys(X)
-        steady = np.ones(len(X), bool) if steady is None else np.asarray(steady, bool)
-        self.weights_ = {}
-        for key in ["", *sorted(set(keys) - {""})]:
-            rows = steady & ((keys == key) if key else True)
-            if rows.sum() < 2:
-                continue
-            w = []
-            for axis in range(3):
-                f = _blr_features(v[rows], axis).reshape(-1, len(BLR_FEATURES[axis]))
-                w.append(BayesianRidge(fit_intercept=False).fit(f, slip[rows, :, axis].ravel()).coef_.tolist())
-            self.weights_[key] = w
+        self.weights_ = fit_blr(v, v - y, self._keys(X), steady)
         return self
 
     def predict(self, X: MotionInputs) -> np.ndarray:
         v, _ = self._powertrain(X, None)
-        keys = self._keys(X)
-        out = v.copy()
-        for key in set(keys):
-            rows = keys == key
-            w = self.weights_.get(key, self.weights_[""])
-            for axis in range(3):
-                out[rows, :, axis] -= _blr_features(v[rows], axis) @ np.asarray(w[axis])
-        return out
+        return v - blr_slip(v, self._keys(X), self.weights_)
 
     def _state(self) -> dict:
         return {"weights": self.weights_}

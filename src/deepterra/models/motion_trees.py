@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .kinematics import MotionInputs
-from .motion import PowertrainModel
+from .motion import PowertrainModel, blr_slip, fit_blr
 from .onnx import PARITY
 from .registry import register
 
@@ -30,18 +30,25 @@ def knots(steps: int) -> tuple[np.ndarray, np.ndarray]:
 
 @register("motion-gbm")
 class GBMMotion(PowertrainModel):
-    """deepterra's motion model: the powertrain, then the slip of each axis and step by histogram gradient boosting
-    over the powertrain's wheel and body speeds, the commands, the time into the window, the measured start state
-    (wheel speeds, yaw rate, forward acceleration) and the terrain (one-hot; all zero where not told or never
-    seen, as for a share of the training windows). One model for every terrain."""
+    """deepterra's motion model: the powertrain, then the slip of each axis and step it leaves by histogram gradient
+    boosting over the powertrain's wheel and body speeds, the commands, the time into the window, the measured start
+    state (wheel speeds, yaw rate, forward acceleration) and the terrain (one-hot; all zero where not told or never
+    seen, as for a share of the training windows). One model for every terrain. ``corrects="drive"``: the trees
+    correct DRIVE's slip regression instead (one per terrain, the pooled one where the terrain is not told); on
+    DRIVE's Warthog no better (``python benchmarks/bench.py motion corrects``)."""
 
-    def __init__(self, max_iter: int = 200, learning_rate: float = 0.1, max_leaf_nodes: int = 31, terrain: bool = True):
-        self.max_iter, self.learning_rate, self.max_leaf_nodes, self.terrain = (
-            max_iter,
-            learning_rate,
-            max_leaf_nodes,
-            terrain,
-        )
+    def __init__(
+        self,
+        max_iter: int = 200,
+        learning_rate: float = 0.1,
+        max_leaf_nodes: int = 31,
+        terrain: bool = True,
+        corrects: str = "powertrain",
+    ):
+        if corrects not in ("drive", "powertrain"):
+            raise ValueError(f"corrects {corrects!r}: expected drive or powertrain")
+        self.max_iter, self.learning_rate, self.max_leaf_nodes = max_iter, learning_rate, max_leaf_nodes
+        self.terrain, self.corrects = terrain, corrects
 
     def reads_terrain(self) -> bool:
         return self.terrain
@@ -57,6 +64,16 @@ class GBMMotion(PowertrainModel):
         cols = [a.reshape(n, steps) for a in per_step] + [np.repeat(a[:, None], steps, axis=1) for a in start]
         return np.stack(cols, axis=-1).astype(np.float32)
 
+    def _base(self, v: np.ndarray, terrain: np.ndarray) -> np.ndarray:
+        """What the trees correct: the powertrain's body velocity, less DRIVE's slip for the windows' terrain
+        (one-hot rows, all zero: the pooled regression) where the model corrects DRIVE's."""
+        if self.blr_ is None:
+            return v
+        known = np.hstack([np.zeros((len(v), 1)), terrain]) > 0  # column 0: the pooled regression's
+        known[:, 0] = ~known[:, 1:].any(axis=1)
+        keys = np.array(["", *self.terrains_], dtype=object)[known.argmax(axis=1)]
+        return v - blr_slip(v, keys, self.blr_)
+
     def _one_hot(self, X: MotionInputs) -> np.ndarray:
         known = np.zeros((len(X), len(self.terrains_)))
         if X.terrain is not None:
@@ -71,9 +88,13 @@ class GBMMotion(PowertrainModel):
         self.terrains_ = sorted({str(t) for t in X.terrain}) if self.terrain and X.terrain is not None else []
         terrain = self._one_hot(X)
         terrain[np.random.default_rng(0).random(len(X)) < TERRAIN_DROPOUT] = 0
+        self.blr_ = None
+        if self.corrects == "drive":
+            keys = np.asarray(X.terrain, dtype=object) if self.terrains_ else np.full(len(X), "", dtype=object)
+            self.blr_ = fit_blr(v, v - y, keys, steady)
         at, _ = knots(v.shape[1])
         rows = self._rows(X, v, speeds, terrain)[:, at]
-        slip = (v - y)[:, at]
+        slip = (self._base(v, terrain) - y)[:, at]
         features = rows.reshape(-1, rows.shape[-1])
         self.trees_ = [
             HistGradientBoostingRegressor(
@@ -89,13 +110,14 @@ class GBMMotion(PowertrainModel):
     def predict(self, X: MotionInputs) -> np.ndarray:
         v, speeds = self._powertrain(X, None)
         at, weights = knots(v.shape[1])
-        rows = self._rows(X, v, speeds, self._one_hot(X))[:, at]
+        terrain = self._one_hot(X)
+        rows = self._rows(X, v, speeds, terrain)[:, at]
         flat = rows.reshape(-1, rows.shape[-1])
         if getattr(self, "session_", None) is not None:
             slip = self.session_.run(None, {"features": flat})[0].astype(float)
         else:
             slip = np.stack([t.predict(flat) for t in self.trees_], axis=-1)
-        return v - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
+        return self._base(v, terrain) - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
 
     def compile(self) -> str | None:
         """Answer on the three axes' trees as one ONNX graph (ONNX Runtime, one thread: a window's answer in tens
@@ -115,7 +137,7 @@ class GBMMotion(PowertrainModel):
         return None
 
     def _state(self) -> dict:
-        return {"terrains": self.terrains_}
+        return {"terrains": self.terrains_, "blr": self.blr_}
 
     def save_files(self, folder: Path) -> None:
         import skops.io as sio
@@ -127,6 +149,7 @@ class GBMMotion(PowertrainModel):
         from .classical import load_trusted
 
         self.terrains_ = doc["terrains"]
+        self.blr_ = doc.get("blr")  # saved before the trees corrected DRIVE's slip: None
         self.trees_ = load_trusted(folder / TREES_FILE)
 
 
