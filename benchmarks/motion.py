@@ -122,7 +122,7 @@ def corrects(rows: list):
 
     w = _drive()
     variants = {
-        f"{base}{'' if terrain else ', no terrain'}": {"corrects": base, "terrain": terrain}
+        f"gbm correcting {base}{'' if terrain else ', no terrain'}": {"corrects": base, "terrain": terrain}
         for base in ("drive", "powertrain")
         for terrain in (True, False)
     }
