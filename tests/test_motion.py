@@ -296,7 +296,8 @@ def test_reproduce_gains_a_motion_section_per_protocol_in_the_profiles_order(dri
     rp.reproduce(profile="demo", data=drive.parent, out=out, show_progress=False, warn=lambda m: None)
     doc = Report.read(out / "results.json")  # read back from the file, as another tool would
     assert [(type(s), s.protocol["name"]) for s in doc.beyond] == [(MotionResults, "terrain"), (MotionResults, "drive")]
-    assert doc.beyond[0].examples["gbm"].shape == doc.beyond[0].examples["true"].shape
+    examples = doc.beyond[0].examples
+    assert examples["gbm"].shape == examples["true"].shape and set(examples["terrain"]) == set(SLIP)  # each shows
     md = (out / "report.md").read_text()
     section = md.split("## Beyond the paper")[1]
     assert section.index("each terrain held out in turn") < section.index("DRIVE's protocol (each session's")

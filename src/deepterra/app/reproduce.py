@@ -7,7 +7,8 @@ paths, under the profile's protocols).
 
 Resumable: each finished (study, split, model, input, run) is kept as a JSON file under
 ``OUT/runs/`` as it completes; a second call with the same ``OUT`` and the same settings reuses them,
-and refuses, naming the difference, when the settings or data differ.
+and refuses, naming the difference, when the settings or data differ. (The motion study has no runs to keep: a
+model fitted per fold, a few minutes a section; its sections run again.)
 """
 
 from __future__ import annotations

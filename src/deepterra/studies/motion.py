@@ -133,6 +133,18 @@ def fit_model(model, w: MotionWindows, rows: np.ndarray, groups: np.ndarray | No
     return model
 
 
+def example_windows(terrain: np.ndarray, true: np.ndarray, k: int = 6) -> np.ndarray:
+    """Up to ``k`` of the tested windows for the paths figure: each terrain's of median travel first, so every terrain
+    shows, then the longest of the others."""
+    travel = np.hypot(*true[:, -1, :2].T)
+    picks = []
+    for t in sorted(set(terrain)):
+        rows = np.flatnonzero(terrain == t)
+        picks.append(int(rows[np.argsort(travel[rows])[len(rows) // 2]]))
+    picks += [int(i) for i in np.argsort(-travel) if i not in picks]
+    return np.array(picks[:k])
+
+
 def error_table(errors: dict, naive: str | None, terrain: np.ndarray, inside: dict) -> list[dict]:
     """Per model, pooled and per terrain: n, the medians of DRIVE's two errors, their reduction against the naive
     model's and the 90 % interval's coverage."""
@@ -311,7 +323,7 @@ class MotionStudy(Study):
         true = w.path[keep]
         errors = {m: path_errors(paths[m][keep], true) for m in models}
         results = error_table(errors, NAIVE, w.terrain[keep], {m: v[keep] for m, v in inside.items()})
-        pick = keep[np.argsort(-np.hypot(*true[:, -1, :2].T))[:: max(1, len(keep) // 6)][:6]]
+        pick = example_windows(w.terrain[keep], true)
         return MotionResults(
             dataset={
                 "name": Path(w.source).name,
@@ -327,7 +339,11 @@ class MotionStudy(Study):
             results=results,
             timings={m: {"fit_seconds": s / len(folds)} for m, s in fit_seconds.items()},
             wall_seconds=time.perf_counter() - t0,
-            examples={"true": w.path[pick], "terrain": list(w.terrain[pick]), **{m: paths[m][pick] for m in models}},
+            examples={
+                "true": true[pick],
+                "terrain": list(w.terrain[keep][pick]),
+                **{m: paths[m][keep][pick] for m in models},
+            },
         )
 
     def evaluate(self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings):
