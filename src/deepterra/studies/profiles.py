@@ -69,7 +69,7 @@ PROFILES = {
         motion_protocols=("session", "drive"),
         proprio_runs=3,
         proprio_max_samples=6000,
-        summary="every model and input, ten runs, reduced: minutes on CPU",
+        summary="every model and input, ten runs, reduced: about half an hour on two CPU cores with the public data",
     ),
 }
 # `make demo`: every section of quick, on a third of its runs
