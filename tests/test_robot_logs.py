@@ -126,12 +126,14 @@ def test_fit_evaluate_and_predict_take_the_logs_as_recorded(robot, tmp_path, cap
     assert code == 0, err
     predicted = tmp_path / "new.csv"
     code, _, err = run_cli(
-        ["proprio", "predict", "--model", model, "--data", robot / "carpet", "--config", robot / "deepterra.toml"]
-        + ["--out", predicted],
+        ["proprio", "predict", "--model", model, "--data", robot / "carpet", "--out", predicted],
         capsys,
         monkeypatch,
     )
     assert code == 0, err
+    assert (
+        err.count(f"no deepterra.toml beside the logs; read {(robot / 'deepterra.toml').absolute()}") == 1
+    )  # the root's
     rows = pd.read_csv(predicted)
     assert set(rows["experiment"]) == {f"trial{e}.csv" for e in range(3)}
     assert len(rows) == 3 * ((192 - window) // round(0.1 * ds["rate_hz"]) + 1)

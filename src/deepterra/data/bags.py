@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import DataError, DeepterraError, DeepterraWarning
 from .mapping import LogMapping
 from .signals import Run, SignalDataset
-from .tabular import CONFIG_NAME, constant_channels, finish_dataset, signal_dataset, with_derived
+from .tabular import CONFIG_NAME, constant_channels, find_config, finish_dataset, signal_dataset, with_derived
 from .timebase import step_back
 
 BAG_FILES = (".mcap", ".db3")
@@ -241,8 +241,8 @@ def load_bags(
     if not bags:
         raise DataError(path, "no ROS 2 bag (a folder with metadata.yaml, or an .mcap or .db3 file)")
     if mapping is None:
-        places = ([path / CONFIG_NAME] if path.is_dir() else []) + [path.parent / CONFIG_NAME]
-        config = next((p for p in places if p.is_file()), None)
+        places = ([path / CONFIG_NAME] if path.is_dir() else []) + [path.parent / CONFIG_NAME]  # in it, beside it
+        config = next((p for p in places if p.is_file()), None) or find_config(path.parent)  # or above, said
         if config is None:
             raise DataError(
                 path,

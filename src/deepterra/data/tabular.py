@@ -30,12 +30,29 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError, DataWarning
+from ..errors import DataError, DataWarning, DeepterraWarning
 from .mapping import SLIP_SCALE, TIME_SCALE, TIME_UNIT_NAMES, LogMapping
 from .signals import COMMAND_ROLES, LABEL_ROLES, ROLES, Run, SignalDataset
 from .timebase import step_back
 
 CONFIG_NAME = "deepterra.toml"
+#: How many folders above the logs' own a ``deepterra.toml`` is looked for: a terrain's folder, or a run's, read alone
+#: still finds its root's.
+CONFIG_LEVELS_UP = 2
+
+
+def find_config(path: Path) -> Path | None:
+    """The ``deepterra.toml`` of logs at ``path``: in their folder (a file's own), else in the nearest of the
+    :data:`CONFIG_LEVELS_UP` folders above it, said in one line; None where none is."""
+    folder = Path(path) if Path(path).is_dir() else Path(path).parent
+    for level, where in enumerate([folder, *folder.absolute().parents][: CONFIG_LEVELS_UP + 1]):
+        if (where / CONFIG_NAME).is_file():
+            if level:
+                warnings.warn(DeepterraWarning(f"{path}: no {CONFIG_NAME} beside the logs; read {where / CONFIG_NAME}"))
+            return where / CONFIG_NAME
+    return None
+
+
 LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
 
 
@@ -62,8 +79,8 @@ def load_logs(
     if not path.exists():
         raise DataError(path, "no such file or folder")
     if mapping is None:
-        cfg = (path if path.is_dir() else path.parent) / CONFIG_NAME
-        mapping = LogMapping.from_toml(cfg) if cfg.exists() else LogMapping()
+        cfg = find_config(path)
+        mapping = LogMapping.from_toml(cfg) if cfg is not None else LogMapping()
     runs: list[Run] = []
     dropped = {"slip_outside_0_1": 0}
     files = find_logs(path)

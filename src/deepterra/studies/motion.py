@@ -225,18 +225,17 @@ class MotionStudy(Study):
         from ..data.drive import is_drive_folder, load_drive_windows
         from ..data.motion import cut_windows
         from ..data.sources import load_terrain_dataset, resolve
-        from ..data.tabular import CONFIG_NAME
+        from ..data.tabular import CONFIG_NAME, find_config
 
         path = resolve(str(data))
         if self.mapping is None and is_drive_folder(path):
             return load_drive_windows(path)
-        mapping = self.mapping
-        root = path if path.is_dir() else path.parent
-        if mapping is None and (root / CONFIG_NAME).is_file():
-            mapping = LogMapping.from_toml(root / CONFIG_NAME)
+        mapping, config = self.mapping, find_config(path)
+        if mapping is None and config is not None:
+            mapping = LogMapping.from_toml(config)
         if mapping is None or mapping.wheel_radius is None or mapping.track_width is None:
             raise DataError(
-                root / CONFIG_NAME,
+                config or (path if path.is_dir() else path.parent) / CONFIG_NAME,
                 "expected [log] wheel_radius and track_width (m): the commands' ideal drive needs the robot's geometry",
             )
         ds = load_terrain_dataset(path, mapping, require_label=False)
