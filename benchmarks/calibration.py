@@ -17,6 +17,9 @@ calibration (temperature, isotonic):
 * **k grouped folds** (``--folds``, 3 and 5 by default): a probe per fold, fitted without the fold's groups, so every
   training group is answered once by a model that never saw it (:func:`deepterra.models.splits.grouped_folds`,
   ``out_of_fold_proba``: the library's own functions).
+* **top-label isotonic, k grouped folds** (here only, not a method of the library yet): a monotone map of the
+  largest probability to the share of such answers that were right (Gupta & Ramdas, "Top-label calibration", ICLR
+  2022), the other classes rescaled to sum to one, the answer kept; fitted on the same out-of-fold answers;
 * **k grouped folds, cross-fit**: the same probes answer the test side themselves, each through the calibration
   their out-of-fold answers fitted, averaged (an ensemble of k models on (k - 1)/k of the training side each, no
   refit and no extra fit).
@@ -104,6 +107,28 @@ def _terrain():
     )
 
 
+class TopLabel:
+    """Top-label isotonic calibration: the largest probability mapped monotonely to how often such answers were
+    right, the others rescaled to the rest, never below the runner-up's rescaled share (the answer stays)."""
+
+    def fit(self, proba: np.ndarray, y: np.ndarray) -> TopLabel:
+        from sklearn.isotonic import IsotonicRegression
+
+        top = proba.max(axis=1)
+        self.map = IsotonicRegression(y_min=0, y_max=1, out_of_bounds="clip").fit(top, proba.argmax(1) == y)
+        return self
+
+    def transform(self, proba: np.ndarray) -> np.ndarray:
+        order = np.sort(proba, axis=1)
+        top, second = order[:, -1], order[:, -2]
+        rest = np.maximum(1 - top, 1e-12)
+        floor = second / (rest + second) + 1e-9  # just over the share at which the runner-up, rescaled, ties it
+        new = np.clip(self.map.predict(top), floor, 1.0)
+        out = proba * ((1 - new) / rest)[:, None]
+        out[np.arange(len(proba)), proba.argmax(1)] = new
+        return out
+
+
 def _scores(y, proba, majority) -> dict:
     from deepterra.evaluation.protocol import class_metrics, expected_calibration_error, reliability, selective_scores
 
@@ -128,6 +153,7 @@ def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
     rows = {"none": []} | {f"{m}, {s}": [] for s in schemes for m in ("temperature", "isotonic")}
     crossfit = [f"{m}, {s}, cross-fit" for s in schemes[1:] for m in ("temperature", "isotonic")]
     rows |= {label: [] for label in crossfit}
+    rows |= {f"top-label isotonic, {s}": [] for s in schemes[1:]}
     seconds = {"refit": []} | {s: [] for s in schemes}
     temperatures = {s: [] for s in schemes}
     for i, (tr, te) in enumerate(splits):
@@ -157,6 +183,9 @@ def measure(name: str, runs: int, folds: tuple[int, ...] = (3, 5)) -> dict:
             temperatures[scheme].append(temperature.temperature)
             rows[f"temperature, {scheme}"].append(_scores(y[te], temperature.transform(raw), majority))
             rows[f"isotonic, {scheme}"].append(_scores(y[te], isotonic.transform(raw), majority))
+            if scheme != "inner split":
+                top = TopLabel().fit(proba, ytr[val])
+                rows[f"top-label isotonic, {scheme}"].append(_scores(y[te], top.transform(raw), majority))
             if scheme != "inner split":  # the cross-fit ensemble: the probes' calibrated answers averaged, no refit
                 answers = [m.raw_proba(X[te]) for m in probes]
                 for method, cal in (("temperature", temperature), ("isotonic", isotonic)):

@@ -77,3 +77,12 @@ def test_bad_jobs_and_unreachable_schedulers_are_refused_before_work(
     )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_jobs_run_after_a_report_drew_its_figures_in_the_same_process():
+    from deepterra.app.reproduce import _figure_pool
+
+    with _figure_pool(2) as pool:  # what reproduce draws its figures in
+        assert pool.submit(abs, -3).result() == 3
+    with Runner(jobs=2) as runner:  # joblib's loky pool, which a pool made outside it had broken
+        assert list(runner.map(abs, [-1, -2, 3])) == [1, 2, 3]

@@ -182,19 +182,19 @@ def _reproduce(
     )
     with staged_dir(out) as stage:
         folder = stage / "figures"
-        drawing = _draw_elsewhere(
-            [(s, folder / f"{s.study}-{s.protocol['split']}") for s in paper]
-            + [(s, folder / sub) for s, sub in zip(beyond, folders)]
-        )
-        figures = _figures(paper, studies, folder)
-        drawn = [f.result() for f in drawing[len(paper) :]]
+        each = [(s, folder / f"{s.study}-{s.protocol['split']}") for s in paper]
+        each += [(s, folder / sub) for s, sub in zip(beyond, folders)]
+        with _figure_pool(len(each)) as pool:
+            drawing = _draw_elsewhere(pool, each)
+            figures = _figures(paper, studies, folder)
+            drawn = [f.result() for f in drawing[len(paper) :]]
+            for f in drawing[: len(paper)]:
+                f.result()
         beyond_figures = [
             fig
             for s, paths in zip(beyond, drawn)
             for fig in studies[s.study]().report_figures(s, {p.name: p for p in paths})
         ]
-        for f in drawing[: len(paper)]:
-            f.result()
         write_json_atomic(stage / "results.json", report.to_json())
         captions = [(studies[s.study]().caption(s), s) for s in beyond]
         write_report(report, figures, stage, captions, beyond_figures)
@@ -243,15 +243,20 @@ def _figures(docs: list[StudyResults], studies: dict, folder: Path) -> list[tupl
     return figs
 
 
-def _draw_elsewhere(studies: list[tuple[StudyResults | MotionResults, Path]]) -> list:
-    """Every figure of every study (for the record, and the beyond-the-paper section's), each study's into its own
-    folder, drawn in other processes while the caller draws the paper's: matplotlib draws on one core, and a report
-    holds a hundred figures of a few tenths of a second each. Futures of each study's paths. (loky's processes:
-    they start fresh, as the parent holds torch's thread pools, and unlike spawn's they do not rerun the caller's
-    script.)"""
-    from joblib.externals.loky import get_reusable_executor
+def _figure_pool(studies: int):
+    """Processes to draw the studies' figures in: loky's (they start fresh, as the parent holds torch's thread
+    pools, and unlike spawn's they do not rerun the caller's script), a pool of this report's own: joblib's
+    ``Parallel`` (``--jobs``) keeps loky's one reusable pool, and one made outside it would break its next call in
+    this process."""
+    from joblib.externals.loky import ProcessPoolExecutor
 
+    return ProcessPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, studies)))
+
+
+def _draw_elsewhere(pool, studies: list[tuple[StudyResults | MotionResults, Path]]) -> list:
+    """Every figure of every study (for the record, and the beyond-the-paper section's), each study's into its own
+    folder, drawn in ``pool``'s processes while the caller draws the paper's: matplotlib draws on one core, and a
+    report holds a hundred figures of a few tenths of a second each. Futures of each study's paths."""
     for _, sub in studies:
         sub.mkdir(parents=True, exist_ok=True)
-    pool = get_reusable_executor(max_workers=max(1, min(os.cpu_count() or 1, len(studies))))
     return [pool.submit(draw_figures, s, sub) for s, sub in studies]
