@@ -97,8 +97,7 @@ def terrain(rows: list):
 
 
 def curve(rows: list):
-    from deepterra.models import create
-    from deepterra.studies.motion import MODELS, fit_model, make_model, protocol_folds
+    from deepterra.studies.motion import fit_model, make_model, protocol_folds
 
     w = _drive()
     ((_, train, test, groups),) = protocol_folds(w, "drive")
@@ -107,8 +106,8 @@ def curve(rows: list):
     naive = _medians(make_model("idd"), sub)
     for seconds in CURVE_SECONDS:
         keep = train[w.order[train] < seconds / window_s]
-        for model, (entry, params) in (("drive", ("motion-drive", {"per": "group"})), ("gbm", MODELS["gbm"])):
-            est = fit_model(create(entry, task="motion", **params), w, keep, groups[np.isin(train, keep)])
+        for model in ("drive", "gbm"):
+            est = fit_model(make_model(model, "drive"), w, keep, groups[np.isin(train, keep)])
             row = {"stage": "curve", "seconds_per_session": seconds, "training_windows": len(keep), "model": model}
             rows.append({**row, **_errors(*_medians(est, sub), naive)})
 
@@ -148,9 +147,8 @@ def corrects(rows: list):
 def intervals(rows: list):
     """Each protocol's folds for ``gbm`` and ``drive``, their intervals set on 3 and 5 folds of the training side,
     read pooled (the terrain withheld from the interval) and per terrain."""
-    from deepterra.models import create
     from deepterra.models import motion as motion_models
-    from deepterra.studies.motion import MODELS, fit_model, motion_inputs, protocol_folds
+    from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
 
     w = _drive()
     default = motion_models.INTERVAL_FOLDS
@@ -159,13 +157,12 @@ def intervals(rows: list):
             for folds in INTERVAL_FOLDS:
                 motion_models.INTERVAL_FOLDS = folds
                 for model in ("drive", "gbm"):
-                    per = {"per": "group"} if protocol == "drive" and model == "drive" else MODELS[model][1]
                     got = {"pooled": [], "per terrain": []}
                     halves = {"pooled": [], "per terrain": []}
                     terrain = []
                     for _, train, test, groups in protocol_folds(w, protocol):
                         sub = w.take(test)
-                        est = fit_model(create(MODELS[model][0], task="motion", **per), w, train, groups)
+                        est = fit_model(make_model(model, protocol), w, train, groups)
                         pred = est.paths(motion_inputs(sub), sub.path[:, 0])
                         for how, given in (("pooled", None), ("per terrain", sub.terrain)):
                             got[how].append(est.end_inside(pred, sub.path, given))

@@ -114,8 +114,14 @@ def protocol_folds(w: MotionWindows, protocol: str) -> list[tuple[str, np.ndarra
     raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
 
 
-def make_model(name: str):
-    entry, params = MODELS[name]
+#: Where a protocol fits a model otherwise than :data:`MODELS` says: DRIVE's own protocol fits DRIVE's model per
+#: session, as DRIVE does.
+PROTOCOL_MODELS = {("drive", "drive"): ("motion-drive", {"per": "group"})}
+
+
+def make_model(name: str, protocol: str | None = None):
+    """A fresh model ``name``, as ``protocol`` fits it (as :meth:`MotionStudy.fit` does where None)."""
+    entry, params = PROTOCOL_MODELS.get((name, protocol), MODELS[name])
     return create(entry, task="motion", **params)
 
 
@@ -295,8 +301,6 @@ class MotionStudy(Study):
         t0 = time.perf_counter()
         w = self.load(data)
         folds = protocol_folds(w, self.protocol_name)
-        # DRIVE's own protocol fits its model per session, as DRIVE does
-        per = {"drive": ("motion-drive", {"per": "group"})} if self.protocol_name == "drive" else {}
         paths = {m: np.zeros((len(w), w.path.shape[1], 3)) for m in models}
         inside = {m: np.zeros(len(w), bool) for m in models if m != NAIVE}
         tested = np.zeros(len(w), bool)
@@ -309,8 +313,7 @@ class MotionStudy(Study):
                 X = motion_inputs(sub)
                 for m in models:
                     bar.update(task, description=f"{m} · {self.protocol_name} · {name}")
-                    entry, params = per.get(m, MODELS[m])
-                    model = create(entry, task="motion", **params)  # (the first loads the registry: not a fit)
+                    model = make_model(m, self.protocol_name)  # (the first loads the registry: not a fit)
                     t = time.perf_counter()
                     fit_model(model, w, train, groups)
                     fit_seconds[m] += time.perf_counter() - t
