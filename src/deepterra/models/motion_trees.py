@@ -69,10 +69,8 @@ class GBMMotion(PowertrainModel):
         (one-hot rows, all zero: the pooled regression) where the model corrects DRIVE's."""
         if self.blr_ is None:
             return v
-        known = np.hstack([np.zeros((len(v), 1)), terrain]) > 0  # column 0: the pooled regression's
-        known[:, 0] = ~known[:, 1:].any(axis=1)
-        keys = np.array(["", *self.terrains_], dtype=object)[known.argmax(axis=1)]
-        return v - blr_slip(v, keys, self.blr_)
+        column = (terrain @ np.arange(1, terrain.shape[1] + 1)).astype(int)  # 0 where no terrain is set
+        return v - blr_slip(v, np.array(["", *self.terrains_], dtype=object)[column], self.blr_)
 
     def _one_hot(self, X: MotionInputs) -> np.ndarray:
         known = np.zeros((len(X), len(self.terrains_)))
