@@ -135,7 +135,7 @@ def motion_table(doc: MotionResults) -> tuple[list[str], list[list[str]]]:
     rows = []
     for model in dict.fromkeys(r["model"] for r in doc.results):
         pooled = by[(model, "pooled")]
-        naive = pooled.get("translation_reduction") == 0 and pooled.get("rotation_reduction") == 0
+        naive = model == doc.protocol["naive"]
 
         def cell(r, key, unit):
             gain = "" if naive or "translation_reduction" not in r else f" ({-100 * r[key + '_reduction']:+.1f} %)"

@@ -236,8 +236,8 @@ class MotionStudy(Study):
         path = resolve(str(data))
         if self.mapping is None and is_drive_folder(path):
             return load_drive_windows(path)
-        mapping, config = self.mapping, find_config(path)
-        if mapping is None and config is not None:
+        mapping, config = self.mapping, None
+        if mapping is None and (config := find_config(path)) is not None:
             mapping = LogMapping.from_toml(config)
         if mapping is None or mapping.wheel_radius is None or mapping.track_width is None:
             raise DataError(
@@ -337,7 +337,12 @@ class MotionStudy(Study):
                 "wheel_radius_m": w.wheel_radius,
                 "track_m": w.track,
             },
-            protocol={"name": self.protocol_name, "folds": [f[0] for f in folds], "n_tested": int(tested.sum())},
+            protocol={
+                "name": self.protocol_name,
+                "folds": [f[0] for f in folds],
+                "n_tested": int(tested.sum()),
+                "naive": NAIVE,
+            },
             results=results,
             timings={m: {"fit_seconds": s / len(folds)} for m, s in fit_seconds.items()},
             wall_seconds=time.perf_counter() - t0,
