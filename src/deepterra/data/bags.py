@@ -241,8 +241,8 @@ def load_bags(
     if not bags:
         raise DataError(path, "no ROS 2 bag (a folder with metadata.yaml, or an .mcap or .db3 file)")
     if mapping is None:
-        places = ([path / CONFIG_NAME] if path.is_dir() else []) + [path.parent / CONFIG_NAME]  # in it, beside it
-        config = next((p for p in places if p.is_file()), None) or find_config(path.parent)  # or above, said
+        inside = path / CONFIG_NAME
+        config = inside if inside.is_file() else find_config(path.parent)  # in the bag, else beside it or above
         if config is None:
             raise DataError(
                 path,

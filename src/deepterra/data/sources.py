@@ -66,7 +66,8 @@ def load_terrain_dataset(
     * logs with a label column (``[log] terrain = "surface"``), each sample labelled by it.
 
     The mapping is ``mapping`` (``--config``/``--map``), else the ``deepterra.toml`` at the root, else each
-    terrain folder's own (or the nearest above it: a terrain's folder read alone finds its root's). ``require_label=False`` (prediction) accepts logs with no terrain at all."""
+    terrain folder's own (or the nearest above it: a terrain's folder read alone finds its root's).
+    ``require_label=False`` (prediction) accepts logs with no terrain at all."""
     path = resolve(str(spec))
     if not path.exists():
         raise DataError(path, "no such file or folder")

@@ -36,6 +36,7 @@ from .signals import COMMAND_ROLES, LABEL_ROLES, ROLES, Run, SignalDataset
 from .timebase import step_back
 
 CONFIG_NAME = "deepterra.toml"
+LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
 #: How many folders above the logs' own a ``deepterra.toml`` is looked for: a terrain's folder, or a run's, read alone
 #: still finds its root's.
 CONFIG_LEVELS_UP = 2
@@ -51,9 +52,6 @@ def find_config(path: Path) -> Path | None:
                 warnings.warn(DeepterraWarning(f"{path}: no {CONFIG_NAME} beside the logs; read {where / CONFIG_NAME}"))
             return where / CONFIG_NAME
     return None
-
-
-LOG_SUFFIXES = (".csv", ".csv.gz", ".tsv", ".parquet", ".pq")
 
 
 def find_logs(path: Path) -> list[Path]:
