@@ -15,18 +15,33 @@ def test_drive_slip_is_longitudinal_steady_state_and_in_range(drive_dir):
     assert len(slip) > 1000 and slip.min() >= 0 and slip.max() <= 1
     assert ds.dropped["slip_outside_0_1"] > 0 and "outside [0, 1]" in ds.notes[0]
 
-    # recompute one run's slip straight from the file
+    # recompute one run's slip straight from the file: against the measured wheels' rim speed (the paper's)
     run = next(r for r in ds.runs if r.has_slip.any())
     df = pd.read_csv(drive_dir / f"{run.session}{SLIP_SUFFIX}")
     step = int(run.run_id.rsplit("step", 1)[1])
     rows = df[df["calib_step"] == step]
-    idd = rows[[f"idd_vel_x_{k}" for k in range(40)]].to_numpy().ravel()
-    icp = rows[[f"icp_vel_x_{k}" for k in range(40)]].to_numpy().ravel()
+    block = lambda base: rows[[f"{base}_{k}" for k in range(40)]].to_numpy().ravel()  # noqa: E731
+    rim = 0.30 * (block("left_wheel_vel") + block("right_wheel_vel")) / 2
+    icp = block("icp_vel_x")
     steady = np.repeat(rows["steady_state_mask"].to_numpy() > 0.5, 40)
     i = np.flatnonzero(run.has_slip)[0]
-    assert steady[i] and abs(idd[i]) > 0.3
-    assert np.isclose(run.slip[i], 1 - icp[i] / idd[i])
+    assert steady[i] and abs(rim[i]) > 0.3
+    assert np.isclose(run.slip[i], 1 - icp[i] / rim[i])
+    assert np.allclose(run.channels["odom_speed"], rim)  # the odometry is the label's reference
     assert not run.has_slip[~steady].any()
+    assert "slip_reference wheels" in ds.notes[0]
+
+
+def test_drive_slip_against_the_powertrain_is_drives_own_idd_vel_x(drive_dir):
+    ds = load_drive(drive_dir, slip_reference="powertrain")
+    run = next(r for r in ds.runs if r.has_slip.any())
+    df = pd.read_csv(drive_dir / f"{run.session}{SLIP_SUFFIX}")
+    rows = df[df["calib_step"] == int(run.run_id.rsplit("step", 1)[1])]
+    idd = rows[[f"idd_vel_x_{k}" for k in range(40)]].to_numpy().ravel()
+    icp = rows[[f"icp_vel_x_{k}" for k in range(40)]].to_numpy().ravel()
+    i = np.flatnonzero(run.has_slip)[0]
+    assert np.isclose(run.slip[i], 1 - icp[i] / idd[i]) and np.allclose(run.channels["odom_speed"], idd)
+    assert ds.sources["odom_speed"] == ["idd_vel_x"] and "slip_reference powertrain" in ds.notes[0]
 
 
 def test_drive_inputs_name_their_stand_ins_and_never_use_the_icp(drive_dir):

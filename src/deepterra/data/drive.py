@@ -5,9 +5,12 @@ three consecutive windows share a ``calib_step`` (one constant command, 6 s): th
 transitory, the other two steady. A calib step becomes one :class:`Run`, so causal features
 see the transitory window as history while only steady-state samples carry a slip label.
 
-Longitudinal slip per sample: ``s = 1 - icp_vel_x / idd_vel_x`` where ``|idd_vel_x| > 0.3 m/s``
-(ICP = lidar localisation, the ground truth; idd = ideal differential drive from wheel speeds).
-Samples with ``s`` outside [0, 1] are dropped, as the paper drops slip outside [0, 100] %.
+Longitudinal slip per sample, as the paper defines it (``slip_reference="wheels"``, the default):
+``s = 1 - icp_vel_x / (r (omega_l + omega_r) / 2)``, the ICP (lidar localisation, the ground truth) speed against the
+rim speed of the *measured* wheel speeds (r = 0.30 m), where that rim speed exceeds 0.3 m/s. ``"powertrain"`` keeps
+DRIVE's own reference, ``idd_vel_x``: the ideal drive of its powertrain model's wheel speeds, which carries that
+model's error (the two labels give other classes for 1-14 % of a session's samples). Samples with ``s`` outside
+[0, 1] are dropped, as the paper drops slip outside [0, 100] %.
 
 The slip windows carry no motor current or torque and no pitch-rate gyro: the loader provides
 what is there — accelerations, the IMU yaw-rate gyro (``imu_yaw``, rad/s: DRIVE's own ``icp_vel_yaw`` is
@@ -17,8 +20,9 @@ the feature layer's stand-ins say what replaces what (see ``deepterra.features.s
 ICP (lidar) localisation becomes a channel: it defines the label (``SignalDataset.label_sources``).
 
 ``idd_vel_*`` is the ideal drive of DRIVE's *modelled* wheel speeds (``transitory_vel_*``, its powertrain's answer to
-the commands), exactly (r 0.30 m, b 1.08 m); not of the measured ones (a 0.37 m/s residual). So the slip label is
-against what the powertrain says the wheels did, and ``odom_speed`` is a model of the commands, not odometry.
+the commands), exactly (r 0.30 m, b 1.08 m); not of the measured ones (a 0.37 m/s residual). The reference the label is
+taken against is also the wheel odometry (``odom_speed``, ``odom_yaw_rate``): the measured wheels' ideal drive under
+``"wheels"``, DRIVE's modelled one under ``"powertrain"`` (a model of the commands, not odometry).
 
 Where a session also has its 20 Hz ``*__raw_dataframe.csv.gz`` (grass, two asphalt sessions), each
 window is located in it by its exact accelerometer samples, and the runs gain the motor current and
@@ -33,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..errors import DataError
+from ..errors import DataError, DeepterraError
 from .motion import MotionWindows
 from .signals import Run, SignalDataset
 from .tabular import numeric_column, read_manifest
@@ -43,6 +47,13 @@ DT = 0.05  # s, 20 Hz
 MIN_SPEED = 0.3  # m/s, below it the slip ratio is ill-conditioned
 SLIP_SUFFIX = "__slip_dataset_all.csv.gz"
 RAW_SUFFIX = "__raw_dataframe.csv.gz"
+
+#: What the slip label's speed is measured against: the measured wheels' rim speed (the paper's ``1 - v / (r omega)``)
+#: or DRIVE's powertrain model's answer to the commands (its ``idd_vel_x``).
+SLIP_REFERENCES = {
+    "wheels": "1 - v / (r omega), omega the measured wheel speeds (the paper's)",
+    "powertrain": "1 - v / idd_vel_x, DRIVE's ideal drive of its powertrain model's wheel speeds",
+}
 
 _REQUIRED = (
     "calib_step",
@@ -72,8 +83,14 @@ SOURCES = {
     "wheel_speed_right": ["right_wheel_vel"],
     "cmd_speed_left": ["cmd_left"],
     "cmd_speed_right": ["cmd_right"],
-    "odom_speed": ["idd_vel_x"],
-    "odom_yaw_rate": ["idd_vel_yaw"],
+}
+#: The wheel odometry's file columns: the measured wheel speeds' ideal drive, or DRIVE's modelled one.
+ODOMETRY_SOURCES = {
+    "wheels": {
+        "odom_speed": ["left_wheel_vel", "right_wheel_vel"],
+        "odom_yaw_rate": ["left_wheel_vel", "right_wheel_vel"],
+    },
+    "powertrain": {"odom_speed": ["idd_vel_x"], "odom_yaw_rate": ["idd_vel_yaw"]},
 }
 RAW_SOURCES = {
     "current": ["left_wheel_current", "right_wheel_current"],
@@ -129,9 +146,16 @@ def _block(df: pd.DataFrame, base: str, path: Path) -> np.ndarray:
     return block
 
 
-def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bool = False) -> SignalDataset:
+def load_drive(
+    folder: Path, terrains: list[str] | None = None, with_current: bool = False, slip_reference: str = "wheels"
+) -> SignalDataset:
     """All slip windows of a DRIVE folder as runs (one per session and calib step); with ``with_current``
-    only the sessions whose raw logs give motor current and the pitch-rate gyro."""
+    only the sessions whose raw logs give motor current and the pitch-rate gyro; ``slip_reference``: what the label's
+    speed is measured against (:data:`SLIP_REFERENCES`)."""
+    if slip_reference not in SLIP_REFERENCES:
+        raise DeepterraError(
+            f"slip_reference {slip_reference!r}: expected {' or '.join(SLIP_REFERENCES)}", parameter="slip_reference"
+        )
     folder = Path(folder)
     files = sorted(folder.glob(f"*{SLIP_SUFFIX}"))
     if with_current:
@@ -148,7 +172,7 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
         if terrains and terrain not in terrains:
             continue
         raw = folder / f"{session}{RAW_SUFFIX}"
-        runs += _session_runs(path, session, terrain, dropped, raw if with_current else None)
+        runs += _session_runs(path, session, terrain, dropped, raw if with_current else None, slip_reference)
     if not runs:
         raise DataError(folder, f"no session matches terrains {terrains}" if terrains else "no session with raw logs")
     ds = SignalDataset(
@@ -156,13 +180,15 @@ def load_drive(folder: Path, terrains: list[str] | None = None, with_current: bo
         runs=runs,
         source=str(folder),
         dropped=dropped,
-        sources={**SOURCES, **(RAW_SOURCES if with_current else {})},
+        sources={**SOURCES, **(RAW_SOURCES if with_current else {}), **ODOMETRY_SOURCES[slip_reference]},
         label_sources=LABEL_SOURCES,
+        layout="drive",
     )
     if ds.n_with_slip == 0:
         raise DataError(folder, "no sample with valid slip (steady state, |idd_vel_x| > 0.3 m/s, 0 <= s <= 1)")
     ds.notes.append(
-        f"DRIVE: {len(files)} sessions' slip windows, 20 Hz; steady-state samples with |idd_vel_x| > {MIN_SPEED} m/s "
+        f"DRIVE: {len(files)} sessions' slip windows, 20 Hz; slip = {SLIP_REFERENCES[slip_reference]} "
+        f"(slip_reference {slip_reference}); steady-state samples with a reference speed over {MIN_SPEED} m/s "
         f"labelled; dropped: {dropped['slip_outside_0_1']} with slip outside [0, 1], "
         f"{dropped['speed_below_0.3']} below {MIN_SPEED} m/s, {dropped['transitory']} transitory"
     )
@@ -198,17 +224,22 @@ def _raw_signals(raw_path: Path, accel_x: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_path: Path | None = None) -> list[Run]:
+def _session_runs(
+    path: Path, session: str, terrain: str, dropped: dict, raw_path: Path | None = None, slip_reference: str = "wheels"
+) -> list[Run]:
     df = _read_table(path)
     for col in ("calib_step", "steady_state_mask"):
         if col not in df.columns:
             raise DataError(path, f"missing column {col!r}")
         df[col] = numeric_column(df, col, path)
     b = {base: _block(df, base, path) for base in _REQUIRED[2:]}
+    if slip_reference == "wheels":  # the measured wheels' ideal drive: the label's reference and the odometry
+        left, right = b["left_wheel_vel"] * WARTHOG_WHEEL_RADIUS, b["right_wheel_vel"] * WARTHOG_WHEEL_RADIUS
+        b["idd_vel_x"], b["idd_vel_yaw"] = (left + right) / 2, (right - left) / WARTHOG_TRACK
     idd, icp = b["idd_vel_x"], b["icp_vel_x"]
     moving = np.abs(idd) > MIN_SPEED
     with np.errstate(divide="ignore", invalid="ignore"):
-        slip = np.where(moving, 1.0 - icp / idd, np.nan)
+        slip = np.where(moving, 1.0 - icp / np.where(moving, idd, 1.0), np.nan)
     steady = df["steady_state_mask"].to_numpy(dtype=float) > 0.5
     dropped["transitory"] += int(np.isfinite(slip[~steady]).sum())
     slip[~steady] = np.nan
@@ -233,6 +264,7 @@ def _session_runs(path: Path, session: str, terrain: str, dropped: dict, raw_pat
         cat = lambda a: a[rows].reshape(-1)  # noqa: E731 - windows of one step, in order
         n = len(rows) * SAMPLES_PER_WINDOW
         channels = {role: cat(sum(b[c] for c in cols) / len(cols)) for role, cols in SOURCES.items()}
+        channels.update(odom_speed=cat(b["idd_vel_x"]), odom_yaw_rate=cat(b["idd_vel_yaw"]))  # the label's reference
         channels.update({role: cat(v) for role, v in extra.items()})
         runs.append(
             Run(

@@ -32,15 +32,26 @@ def resolve(spec: str) -> Path:
 
 
 def load_signal_dataset(
-    spec: str | Path, mapping: LogMapping | None = None, require_slip: bool = True, finish: bool = True
+    spec: str | Path,
+    mapping: LogMapping | None = None,
+    require_slip: bool = True,
+    finish: bool = True,
+    slip_reference: str = "wheels",
 ) -> SignalDataset:
     """DRIVE folders are recognised by their file names and ROS 2 bags by their layout; anything else goes through
     the generic log loader. ``require_slip=False`` (prediction, terrain) accepts logs without ground truth. A
     mapping's ``rate`` puts every run on one clock. ``finish=False``: part of a larger data set, which the caller
-    finishes (:func:`deepterra.data.tabular.finish_dataset`)."""
+    finishes (:func:`deepterra.data.tabular.finish_dataset`). ``slip_reference``: DRIVE's label
+    (:data:`deepterra.data.drive.SLIP_REFERENCES`); other logs give their slip, or measure it against their wheels."""
     path = resolve(str(spec))
     if mapping is None and is_drive_folder(path):
-        return load_drive(path, with_current=str(spec) == "drive-current")
+        return load_drive(path, with_current=str(spec) == "drive-current", slip_reference=slip_reference)
+    if slip_reference != "wheels":
+        raise DeepterraError(
+            f"slip_reference {slip_reference}: for DRIVE's logs (its powertrain model's idd_vel_x); {spec} gives its "
+            "slip, or it is measured against its wheels",
+            parameter="slip_reference",
+        )
     if path.exists() and find_bags(path):
         ds = load_bags(path, mapping, require_slip=require_slip, finish=finish)
     else:

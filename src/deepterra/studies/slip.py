@@ -203,6 +203,14 @@ class SlipStudy(SignalLogStudy):
                 "of its input window)"
             ),
         ] = "sample",
+        slip_reference: Annotated[
+            str,
+            Opt(
+                "DRIVE's logs: what the slip label's speed is measured against: wheels (the measured wheel speeds' rim "
+                "speed, the paper's 1 - v / (r omega)) or powertrain (DRIVE's idd_vel_x, its powertrain model's answer "
+                "to the commands)"
+            ),
+        ] = "wheels",
     ):
         if group not in GROUPS:
             raise DeepterraError(f"group {group!r}: expected one of {', '.join(GROUPS)}", parameter="group")
@@ -214,7 +222,7 @@ class SlipStudy(SignalLogStudy):
             raise DeepterraError(f"label {label!r}: expected one of {', '.join(LABELS)}", parameter="label")
         self.settings = SlipSettings(tuple(thresholds), n_w, window)
         self.mapping, self.target, self.split, self.group = mapping, target, split, group
-        self.label = label
+        self.label, self.slip_reference = label, slip_reference
         self.max_samples = max_samples or None
         self.slip_classes = self.settings.classes
         self.task = "regress" if target == "slip" else "classify"
@@ -225,7 +233,7 @@ class SlipStudy(SignalLogStudy):
             return copy.deepcopy(_simulated())
         from ..data.sources import load_signal_dataset  # the loaders (pandas): once there is data to read
 
-        return load_signal_dataset(data, self.mapping, require_slip=not everything)
+        return load_signal_dataset(data, self.mapping, require_slip=not everything, slip_reference=self.slip_reference)
 
     def build(self, ds, kind, everything: bool = False) -> SignalInputs:
         """The input over every sample with ground-truth slip (``everything``: every sample), its slip the label
@@ -276,6 +284,7 @@ class SlipStudy(SignalLogStudy):
             "run_label_agreement": run_label_agreement(inp.slip[keep], inp.runs[keep], classes),
             "signals": inp.signals,
             "label_sources": sorted(ds.label_sources),
+            "slip_label": slip_label(ds, self.slip_reference),
         }
         if Span.parse(self.settings.window, "window").seconds:
             d.update(
@@ -296,6 +305,8 @@ class SlipStudy(SignalLogStudy):
             "label": self.label,
             "classes": list(self.slip_classes.names),
             "thresholds": list(self.slip_classes.thresholds),
+            "slip_label": slip_label(ds, self.slip_reference),
+            "slip_reference": self.slip_reference,
             "n_w": self.settings.n_w,
             "window": self.settings.width(ds),
             "signals": inp.signals,
@@ -311,7 +322,12 @@ class SlipStudy(SignalLogStudy):
 
     def for_model(self, meta) -> SlipStudy:
         return SlipStudy(
-            tuple(meta["thresholds"]), meta["n_w"], meta["window"], self.mapping, meta.get("target", "class")
+            tuple(meta["thresholds"]),
+            meta["n_w"],
+            meta["window"],
+            self.mapping,
+            meta.get("target", "class"),
+            slip_reference=meta.get("slip_reference", "powertrain"),  # saved before the choice: DRIVE's own
         )
 
     def _predict(self, est, X) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -400,12 +416,22 @@ class SlipStudy(SignalLogStudy):
 
     def caption(self, doc) -> str:
         ds, pr = doc.dataset, doc.protocol
+        label = f" Slip label: {ds['slip_label']}." if ds.get("slip_label") else ""
         return (
             f"Slip on {ds['name']} ({ds['n_samples']} samples, {ds['n_groups']} sessions), {pr['runs']} hold-out "
             f"runs split by {pr['group']}: the paper's inputs (filtered, raw) against proprio (every "
             f"proprioceptive channel and the derived ones, last {doc.inputs.get('proprio', {}).get('window', '?')} "
-            "samples), with the paper's models and the project's (GBM, TCN)."
+            f"samples), with the paper's models and the project's (GBM, TCN).{label}"
         )
+
+
+def slip_label(ds: SignalDataset, reference: str) -> str:
+    """What the slip label is, as the tables say it: DRIVE's reference speed, or the log's own slip."""
+    from ..data.drive import SLIP_REFERENCES
+
+    if ds.layout == "drive":
+        return f"{SLIP_REFERENCES[reference]} (slip_reference {reference})"
+    return "the log's slip" if "slip" in ds.label_sources else "1 - ground_speed / (wheel_speed x wheel_radius)"
 
 
 def load_slip_model(model_dir, threads: int | None = None):
