@@ -102,3 +102,50 @@ def write_bag(path: Path, topics: dict, storage=StoragePlugin.SQLITE3, raw: dict
                 data = raw[topic](msg) if raw and topic in raw else TS.serialize_cdr(msg, kind)
                 w.write(conn, int(round((t + LATENCY) * 1e9)), data)
     return path
+
+
+#: A skid-steer's four wheels in one JointState, by joint name; the mapping names them per side.
+JOINTS = ["front_left_wheel", "front_right_wheel", "rear_left_wheel", "rear_right_wheel"]
+WHEELS_TOML = f"""
+[log]
+time = "header"
+clock = "/imu/data"
+wheel_radius = {RADIUS}
+
+[channels]
+current_left = ["/joint_states:effort[front_left_wheel]", "/joint_states:effort[rear_left_wheel]"]
+current_right = ["/joint_states:effort[front_right_wheel]", "/joint_states:effort[rear_right_wheel]"]
+wheel_speed = "/joint_states:velocity[front_left_wheel]"
+accel_x = "/imu/data:linear_acceleration.x"
+accel_z = "/imu/data:linear_acceleration.z"
+gyro_y = "/imu/data:angular_velocity.y"
+ground_speed = "/odom:twist.twist.linear.x"
+"""
+
+
+def skid_steer(seconds: float = 6.0, seed: int = 0) -> dict[str, list[tuple[float, object]]]:
+    """:func:`drive`'s IMU and odometry with a skid-steer's four wheels on ``/joint_states`` (50 Hz), each its own
+    effort, in an order that changes from message to message (read by joint name): the rear wheels dig in as the
+    slip grows, the front ones less."""
+    topics = drive(seconds, seed)
+    rng = np.random.default_rng(seed + 100)
+    slip = lambda t: np.clip(0.5 + 0.45 * np.sin(2 * np.pi * t / seconds + seed), 0, 1)  # noqa: E731
+    joints = []
+    for k, t in enumerate(np.arange(0.0, seconds, 1 / 50)):
+        s = slip(t)
+        effort = {"front_left_wheel": 4 + 6 * s, "front_right_wheel": 4 + 5 * s}
+        effort |= {"rear_left_wheel": 5 + 25 * s, "rear_right_wheel": 5 + 22 * s}
+        order = JOINTS[k % 4 :] + JOINTS[: k % 4]
+        joints.append(
+            (
+                t,
+                T["sensor_msgs/msg/JointState"](
+                    header=_header(t),
+                    name=order,
+                    position=np.zeros(4),
+                    velocity=np.array([2.0 + 0.01 * rng.standard_normal() for _ in order]),
+                    effort=np.array([effort[j] + 0.5 * rng.standard_normal() for j in order]),
+                ),
+            )
+        )
+    return {"/imu/data": topics["/imu/data"], "/joint_states": joints, "/odom": topics["/odom"]}

@@ -136,7 +136,9 @@ def test_fit_evaluate_and_predict_take_the_logs_as_recorded(robot, tmp_path, cap
     )  # the root's
     rows = pd.read_csv(predicted)
     assert set(rows["experiment"]) == {f"trial{e}.csv" for e in range(3)}
-    assert len(rows) == 3 * ((192 - window) // round(0.1 * ds["rate_hz"]) + 1)
+    fitted = json.loads((model / "model.json").read_text())["meta"]  # fit's default, auto, chose the window
+    assert fitted["window"] == round(float(fitted["auto"]["choice"]["settings"]["window"][:-1]) * ds["rate_hz"])
+    assert len(rows) == 3 * ((192 - fitted["window"]) // round(0.1 * ds["rate_hz"]) + 1)
 
 
 def test_no_run_long_enough_for_a_window_is_refused_naming_the_longest(robot, tmp_path, capsys, monkeypatch):

@@ -71,6 +71,8 @@ class StudyResults:
     settings: dict = field(default_factory=dict)
     wall_seconds: float = 0.0
     environment: dict = field(default_factory=dict)
+    #: The best model's accuracy against the share of the data it trains on (:mod:`deepterra.evaluation.curve`).
+    learning_curve: dict = field(default_factory=dict)
     schema: int = RESULTS_SCHEMA
 
     @property
@@ -97,6 +99,7 @@ class StudyResults:
             "inputs": self.inputs,
             **self.settings,
             "results": self.results,
+            **({"learning_curve": self.learning_curve} if self.learning_curve else {}),
             "wall_seconds": self.wall_seconds,
             "environment": self.environment,
         }
@@ -136,6 +139,8 @@ class MotionResults:
     timings: dict
     wall_seconds: float = 0.0
     examples: dict = field(default_factory=dict, repr=False)
+    #: GBM's median errors against the minutes of windows it trains on (deepterra.studies.motion.motion_curve).
+    learning_curve: dict = field(default_factory=dict)
     study: str = "motion"
     schema: int = RESULTS_SCHEMA
 
@@ -148,6 +153,7 @@ class MotionResults:
             "protocol": self.protocol,
             "results": self.results,
             "timings": self.timings,
+            **({"learning_curve": self.learning_curve} if self.learning_curve else {}),
             "wall_seconds": self.wall_seconds,
             "examples": examples,
         }

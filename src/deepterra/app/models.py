@@ -77,8 +77,11 @@ class SavedModel:
 
     def describe(self) -> dict:
         """What it reads and answers: the study, ``reads`` ("signals" or "images"), and where its study stored them
-        the classes, the input's channels, the window and sample rate, the bag topics, the image size and colour."""
+        the classes, the input's channels, the window and sample rate, the bag topics, the image size and colour, the
+        motion horizon and terrains; what it was trained on, and ``auto``'s choice, table and expected scores."""
         keys = ("input", "classes", "channels", "window", "stride", "rate_hz", "topics", "raw_size", "color")
+        keys += ("horizon", "dt", "terrains", "slip_label", "trained_on", "auto")
+        keys = ("model", *keys)
         return {
             "study": self.study.name,
             "reads": self.study.reads,

@@ -53,7 +53,7 @@ from .studies import add_study_groups  # noqa: E402
 
 add_study_groups(app)
 
-from . import data, export, reproduce, ros, terrain  # noqa: E402, F401  (each adds its commands to app)
+from . import data, describe, export, reproduce, ros, terrain  # noqa: E402, F401  (each adds its commands to app)
 
 
 def as_option(message, parameter: str | None) -> str:

@@ -19,6 +19,21 @@ def csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+def curve_line(curve: dict) -> str:
+    """A learning curve in one line: accuracy at each share of the data, against the majority class."""
+    cells = []
+    for p in curve["points"]:
+        minutes = p["minutes_mean"]
+        amount = f"{minutes:.1f} min" if minutes is not None else f"{p['groups_mean']:.0f} {curve['unit']}"
+        cells.append(f"{amount} {100 * p['accuracy_mean']:.1f} ± {100 * p['accuracy_std']:.1f} %")
+    majority = 100 * curve["points"][-1]["majority_accuracy_mean"]
+    return (
+        f"learning curve of {curve['model']} ({curve['input']}), {curve['folds']} folds by {curve['unit']}: "
+        + ", ".join(cells)
+        + f" (majority {majority:.1f} %); see learning_curve.png"
+    )
+
+
 def print_table(study) -> None:
     """A study's results (:class:`deepterra.documents.StudyResults`) as a table on stderr."""
     from rich.console import Console

@@ -23,9 +23,10 @@ from ..app.models import open_model
 from ..data.mapping import LogMapping
 from ..errors import DeepterraError
 from ..studies.base import Study
+from ..studies.choice import AUTO
 from ..studies.options import RunOptions, Setting, settings
 from ..studies.registry import load_studies
-from .common import csv_list, log_mapping, print_table
+from .common import csv_list, curve_line, log_mapping, print_table
 
 #: Each study's generated group, by name: where a study's own commands (``terrain predict``) join it.
 GROUPS: dict[str, typer.Typer] = {}
@@ -69,7 +70,8 @@ def _params_of(setting: Setting) -> tuple[list[Param], Callable[[dict], object]]
                 list[str],
                 [],
                 "--map",
-                "ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable)",
+                "ROLE=COLUMN pairs for your own logs, e.g. --map time=t --map torque=tau (repeatable); a role given "
+                "again names its next wheel: --map current=m1 --map current=m2 --map current=m3",
             ),
         ]
         return params, lambda v: log_mapping(v["config"], v["map_pairs"])
@@ -157,6 +159,8 @@ def _evaluate(cls: type[Study]) -> Callable:
         lines = study.result_lines(doc)
         if lines is None:
             print_table(doc)
+            if doc.learning_curve:
+                typer.echo(curve_line(doc.learning_curve), err=True)
         else:
             typer.echo("\n".join(lines), err=True)
         if doc.dataset.get("published"):
@@ -173,7 +177,7 @@ def _fit(cls: type[Study]) -> Callable:
     fixed = [
         _option("data", str, ..., "--data", cls.data_help),
         _option("out", Path, ..., "--out", "model folder to write (model.json + weights; no pickle)"),
-        _option("model", str, model, "--model", _names_help(cls.fit_models or cls.models, cls.about_models)),
+        _option("model", str, model, "--model", _fit_model_help(cls)),
         _option(
             "input",
             str | None,
@@ -187,10 +191,20 @@ def _fit(cls: type[Study]) -> Callable:
     def body(study, v, options):
         input = v["input"] or study.fit_input(v["model"])
         path = study.fit(v["data"], v["out"], v["model"], input, options)
-        typer.echo(f"saved {v['model']} ({input}) to {path}")
+        meta = open_model(path).meta
+        saved = f"{v['model']} ({input})"
+        if "auto" in meta:
+            typer.echo("\n".join(study.auto_lines(meta["auto"])), err=True)
+            saved = f"auto's choice, {meta['auto']['choice']['name']},"
+        typer.echo(f"saved {saved} to {path}")
 
     doc = "Train one model on every labelled sample and save it with what rebuilds its input."
     return _generated(cls, "fit", fixed, body, doc)
+
+
+def _fit_model_help(cls: type[Study]) -> str:
+    text = _names_help(cls.fit_choices(), cls.about_models)
+    return text + (f"; {cls.auto_help}" if AUTO in cls.fit_choices() and cls.auto_help else "")
 
 
 def _score(cls: type[Study]) -> Callable:

@@ -32,13 +32,15 @@ import numpy as np
 
 from ..errors import DataError, DeepterraError, DeepterraWarning
 from .mapping import LogMapping
-from .signals import Run, SignalDataset
+from .signals import Run, SignalDataset, base_role
 from .tabular import CONFIG_NAME, constant_channels, find_config, finish_dataset, signal_dataset, with_derived
 from .timebase import step_back
 
 BAG_FILES = (".mcap", ".db3")
 TIME_SOURCES = ("header", "receive")
-_SEGMENT = re.compile(r"^([A-Za-z_]\w*)(?:\[(\d+)\])?$")
+#: A field path's step: a name, and an index (a number, or a name looked up in the message's ``name`` list: a
+#: JointState's joint, ``effort[front_left_wheel]``).
+_SEGMENT = re.compile(r"^([A-Za-z_]\w*)(?:\[([^\].]+)\])?$")
 
 
 def _is_bag(path: Path) -> bool:
@@ -58,23 +60,36 @@ def find_bags(path: Path) -> list[Path]:
     return []
 
 
+def _index(text: str | None) -> int | str | None:
+    if text is None:
+        return None
+    return int(text) if text.strip().isdigit() else text.strip()
+
+
+def joint_index(parent, joint: str) -> int | None:
+    """Where ``joint`` stands in a message's ``name`` list (a JointState's joints), or None."""
+    names = list(getattr(parent, "name", None) or [])
+    return names.index(joint) if joint in names else None
+
+
 class FieldSpec:
-    """``/topic:field.sub[index]``: one number out of each message of a topic."""
+    """``/topic:field.sub[index]``: one number out of each message of a topic; the index a position, or a joint's
+    name in the message's ``name`` list (``/joint_states:velocity[rear_left_wheel]``)."""
 
     def __init__(self, role: str, text: str, where):
         topic, sep, path = text.partition(":")
         self.role, self.text, self.topic = role, text, topic
-        self.steps: list[tuple[str, int | None]] = []
+        self.steps: list[tuple[str, int | str | None]] = []
         for part in path.split(".") if sep else []:
             m = _SEGMENT.match(part)
             if not m:
                 break
-            self.steps.append((m.group(1), None if m.group(2) is None else int(m.group(2))))
+            self.steps.append((m.group(1), _index(m.group(2))))
         if not sep or not topic.startswith("/") or not path or len(self.steps) != len(path.split(".")):
             raise DataError(
                 where,
                 f"[channels] {role} = {text!r}: expected TOPIC:FIELD such as "
-                "'/imu/data:linear_acceleration.x' or '/wheel/state:effort[0]'",
+                "'/imu/data:linear_acceleration.x', '/wheel/state:effort[0]' or '/joint_states:velocity[left_wheel]'",
             )
 
     def value(self, msg, where, index: int) -> float:
@@ -89,8 +104,18 @@ class FieldSpec:
                     f"topic {self.topic} ({msg.__msgtype__}): {at} has no field {name!r} "
                     f"(for {self.role}); fields are {', '.join(fields) or 'none'}",
                 )
-            obj = getattr(obj, name)
+            parent, obj = obj, getattr(obj, name)
             done.append(name)
+            if isinstance(item, str):
+                at = joint_index(parent, item)
+                if at is None:
+                    names = ", ".join(map(str, getattr(parent, "name", None) or [])) or "none"
+                    raise DataError(
+                        where,
+                        f"topic {self.topic}, message {index + 1}: no joint {item!r} in its name list (for "
+                        f"{self.role}); its joints are {names}",
+                    )
+                item = at
             if item is not None:
                 if len(obj) <= item:
                     raise DataError(
@@ -259,10 +284,10 @@ def load_bags(
             f"[log] terrain = {mapping.terrain!r}: a label column is for tables; put each bag in a "
             "folder named after its terrain (<terrain>/<run>.mcap)",
         )
-    specs = [FieldSpec(role, text, path) for role, text in mapping.channels.items()]
+    specs = [FieldSpec(role, text, path) for role, text in mapping.columns.items()]
     if mapping.slip:
         specs.append(FieldSpec("slip", mapping.slip, path))
-    roles = {s.role for s in specs}
+    roles = {base_role(s.role) for s in specs}
     if require_slip and "slip" not in roles and not {"ground_speed", "wheel_speed"} <= roles:
         raise DataError(path, "no slip ground truth: map slip, or ground_speed and wheel_speed (with wheel_radius)")
     clock, mapped = mapping.clock, sorted({s.topic for s in specs})

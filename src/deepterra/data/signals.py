@@ -46,6 +46,53 @@ LABEL_ROLES = frozenset({"ground_speed", "pose_x", "pose_y", "pose_yaw"})
 #: Roles that are set points, not sensors: constant through a constant-speed trial, and rightly so.
 COMMAND_ROLES = frozenset({"cmd_speed", "cmd_speed_left", "cmd_speed_right"})
 
+#: A role several columns play, one per wheel (``current = ["m1", "m2", "m3"]``; per side for a skid-steer's four
+#: wheels), becomes the channels ``current.1``, ``current.2``, … in the mapping's order, and the role itself their
+#: mean (:func:`add_wheel_means`), so every input that reads one channel reads them all.
+WHEEL_SEP = "."
+
+
+def wheel_role(role: str, k: int) -> str:
+    """The channel of the ``k``-th wheel (from 1) a role names."""
+    return f"{role}{WHEEL_SEP}{k}"
+
+
+def split_wheel(name: str) -> tuple[str, int] | None:
+    """(role, wheel) of a wheel's channel (``current.2`` -> ("current", 2)); None for anything else."""
+    role, sep, k = name.rpartition(WHEEL_SEP)
+    if sep and role in ROLES and k.isdigit() and int(k) >= 1:
+        return role, int(k)
+    return None
+
+
+def base_role(name: str) -> str:
+    """The role a channel plays: a wheel's is its role's."""
+    wheel = split_wheel(name)
+    return wheel[0] if wheel else name
+
+
+def is_role(name: str) -> bool:
+    return name in ROLES or split_wheel(name) is not None
+
+
+def wheel_groups(names) -> dict[str, list[str]]:
+    """Each role several wheels play, with their channels in wheel order (of the channel ``names`` given)."""
+    groups: dict[str, list[tuple[int, str]]] = {}
+    for name in names:
+        wheel = split_wheel(name)
+        if wheel:
+            groups.setdefault(wheel[0], []).append((wheel[1], name))
+    return {role: [n for _, n in sorted(wheels)] for role, wheels in sorted(groups.items())}
+
+
+def add_wheel_means(channels: dict, groups: dict[str, list[str]] | None = None) -> dict:
+    """``channels`` with each role its wheels play set to their mean, one formula for whole runs (arrays) and for
+    one sample at a time (numbers), so the two give the same numbers; returned for chaining. ``groups``: the
+    :func:`wheel_groups` of the channels, where known already (a stream's, once)."""
+    for role, wheels in (wheel_groups(channels) if groups is None else groups).items():
+        channels[role] = sum(channels[w] for w in wheels) / len(wheels)
+    return channels
+
 
 @dataclass
 class Run:
@@ -68,9 +115,10 @@ class Run:
     def __post_init__(self):
         n = len(self.time)
         for role, values in self.channels.items():
-            if role not in ROLES:
+            if not is_role(role):
                 raise ValueError(
-                    f"run {self.run_id}: unknown channel role {role!r}; expected one of {', '.join(ROLES)}"
+                    f"run {self.run_id}: unknown channel role {role!r}; expected one of {', '.join(ROLES)} "
+                    f"(or ROLE{WHEEL_SEP}K, the K-th wheel of a role)"
                 )
             if len(values) != n:
                 raise ValueError(f"run {self.run_id}: channel {role} has {len(values)} samples, time has {n}")
@@ -122,6 +170,11 @@ class SignalDataset:
         """Roles present in every run."""
         sets = [set(r.channels) for r in self.runs]
         return set.intersection(*sets) if sets else set()
+
+    @property
+    def wheels(self) -> dict[str, list[str]]:
+        """Each role several wheels play in every run, with their channels (:func:`wheel_groups`)."""
+        return wheel_groups(self.roles)
 
     @property
     def n_with_slip(self) -> int:

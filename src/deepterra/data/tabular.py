@@ -32,7 +32,17 @@ import pandas as pd
 
 from ..errors import DataError, DataWarning, DeepterraWarning
 from .mapping import SLIP_SCALE, TIME_SCALE, TIME_UNIT_NAMES, LogMapping
-from .signals import COMMAND_ROLES, LABEL_ROLES, ROLES, Run, SignalDataset
+from .signals import (
+    COMMAND_ROLES,
+    LABEL_ROLES,
+    ROLES,
+    Run,
+    SignalDataset,
+    add_wheel_means,
+    base_role,
+    is_role,
+    wheel_groups,
+)
 from .timebase import step_back
 
 CONFIG_NAME = "deepterra.toml"
@@ -326,9 +336,13 @@ def with_derived(
     sources: dict[str, list[str]],
 ) -> np.ndarray:
     """What every log loader does once its channels are numbers (``names``: the column or field behind each role):
-    add the wheel odometry, take the slip (``slip``, in the mapping's unit) or derive it from ground and wheel speed;
-    slip outside [0, 1] becomes NaN and is counted in ``dropped``."""
+    a role several wheels play becomes their mean too, add the wheel odometry, take the slip (``slip``, in the
+    mapping's unit) or derive it from ground and wheel speed; slip outside [0, 1] becomes NaN and is counted in
+    ``dropped``."""
     sources.update({role: [name] for role, name in names.items()})
+    add_wheel_means(data)
+    for role, wheels in wheel_groups(names).items():
+        sources[role] = [names[w] for w in wheels]
     _odometry(data, m, sources)
     n = len(next(iter(data.values())))
     given = slip is not None
@@ -355,7 +369,7 @@ def constant_channels(channels: dict[str, np.ndarray], names: dict[str, str]) ->
         role: {"name": name, "value": float(channels[role][0])}
         for role, name in names.items()
         if role in channels
-        and role not in COMMAND_ROLES
+        and base_role(role) not in COMMAND_ROLES
         and len(channels[role]) > 1
         and (channels[role] == channels[role][0]).all()
     }
@@ -386,12 +400,12 @@ def _load_file(
         raise DataError(file, f"[log] clock = {m.clock!r} is for ROS 2 bags; a table has one clock, its time column")
     df = _read_table(file, m.delimiter)
     row_base = 1 if file.name.lower().endswith((".parquet", ".pq")) else 2  # CSV: line 1 is the header
-    channels = dict(m.channels) or {c: c for c in df.columns if c in ROLES}
+    channels = m.columns or {c: c for c in df.columns if is_role(c)}
     slip_col = m.slip or ("slip" if "slip" in df.columns else None)
     needed = {"time": m.time, **channels}
     if slip_col:
         needed["slip"] = slip_col
-    elif require_slip and not ({"ground_speed", "wheel_speed"} <= set(channels)):
+    elif require_slip and not ({"ground_speed", "wheel_speed"} <= {base_role(r) for r in channels}):
         raise DataError(file, "no slip ground truth: map a slip column, or ground_speed and wheel_speed")
     for role, col in needed.items():
         if col not in df.columns:

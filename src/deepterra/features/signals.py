@@ -16,12 +16,13 @@ role that measures the true motion (``LABEL_ROLES``) or a column the loader mark
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..data.signals import LABEL_ROLES, ROLES, Run, SignalDataset
+from ..data.signals import LABEL_ROLES, ROLES, Run, SignalDataset, base_role, split_wheel, wheel_groups
 from ..errors import DeepterraError
 
 INPUTS = ("filtered", "raw", "window", "proprio", "signals")
@@ -184,11 +185,50 @@ WINDOW_DERIVED = ("dv_accel", "dv_odom", "dv_gap")
 #: Where a log has the IMU's yaw angle but no yaw gyro, the angle's rate (unwrapped) plays the gyro.
 YAW_RATE_FROM_YAW = "yaw_rate_from_yaw"
 
+#: What the wheels a role names say together beyond their mean (a channel each, ``current.spread``): their spread
+#: (the population standard deviation across wheels), the largest and the smallest; and each wheel against their mean
+#: (``current.2.dev``: the wheel that works harder than the others, which way the robot crabs or turns).
+WHEEL_STATS = ("spread", "max", "min")
+WHEEL_DEVIATION = "dev"
+
+
+def wheel_stat_names(role: str, wheels: list[str]) -> list[str]:
+    """The cross-wheel channels of a role its ``wheels`` play (see :data:`WHEEL_STATS`)."""
+    return [f"{role}.{stat}" for stat in WHEEL_STATS] + [f"{w}.{WHEEL_DEVIATION}" for w in wheels]
+
+
+def wheel_stat(name: str, ch: dict, wheels: dict[str, list[str]]):
+    """One cross-wheel channel from the wheels' channels (and their mean, the role's own), on whole runs (arrays) or
+    one sample (numbers) by one formula, so the batch and the streaming inputs agree."""
+    head, _, stat = name.rpartition(".")
+    if stat == WHEEL_DEVIATION:
+        return ch[head] - ch[base_role(head)]
+    values = [ch[w] for w in wheels[head]]
+    if stat == "spread":
+        mean = ch[head]
+        return np.sqrt(sum((v - mean) ** 2 for v in values) / len(values))
+    return functools.reduce(np.maximum if stat == "max" else np.minimum, values)
+
+
+def is_wheel_stat(name: str) -> bool:
+    head, _, stat = name.rpartition(".")
+    if stat == WHEEL_DEVIATION:
+        return split_wheel(head) is not None
+    return stat in WHEEL_STATS and head in ROLES
+
+
+def wheel_stat_roles(name: str, wheels: dict[str, list[str]]) -> set[str]:
+    """The wheels' channels a cross-wheel channel reads."""
+    head = name.rpartition(".")[0]
+    return set(wheels[base_role(head)])
+
 
 def proprio_channels(roles: set[str], derived: bool = True) -> list[str]:
     """Names of the proprio input's channels for a log with these roles, in input order; ``derived=False``
-    keeps the measured ones (the ``signals`` input)."""
-    names = [r for r in PROPRIO_MEASURED if r in roles]
+    keeps the measured ones (the ``signals`` input). Each role several wheels play comes with its wheels' channels
+    (``current``, their mean, then ``current.1`` …), and, derived, what they say together (:data:`WHEEL_STATS`)."""
+    wheels = wheel_groups(roles)
+    names = [n for r in PROPRIO_MEASURED if r in roles for n in [r, *wheels.get(r, [])]]
     if not names:
         raise DeepterraError(
             f"no proprioceptive channel; the data has {', '.join(sorted(roles)) or 'none'}"
@@ -200,6 +240,7 @@ def proprio_channels(roles: set[str], derived: bool = True) -> list[str]:
         names.append(YAW_RATE_FROM_YAW)
         roles = roles | {"gyro_z"}
     names += [d.label for d in PROPRIO_DERIVED if set(d.needs) <= roles]
+    names += [n for role, own in wheels.items() if role in PROPRIO_MEASURED for n in wheel_stat_names(role, own)]
     if {"accel_x", "odom_speed"} <= roles:
         names += list(WINDOW_DERIVED)
     return names
@@ -230,10 +271,13 @@ def proprio_series(run: Run, names: list[str], width: int) -> np.ndarray:
     """(n, C) per-sample proprio channels of one run."""
     ch = _yaw_view(run.channels, run.time)
     integrals = _window_integrals(ch, run.time, width) if set(names) & set(WINDOW_DERIVED) else {}
+    wheels = wheel_groups(run.channels)
     cols = []
     for name in names:
-        if name in run.channels and name in PROPRIO_MEASURED:
+        if name in run.channels and base_role(name) in PROPRIO_MEASURED:
             cols.append(run.channels[name])
+        elif is_wheel_stat(name) and name.rpartition(".")[0] in {*wheels, *run.channels}:
+            cols.append(wheel_stat(name, ch, wheels))
         elif name == YAW_RATE_FROM_YAW:
             cols.append(ch["gyro_z"])
         elif name in DERIVED_BY_LABEL:
@@ -248,8 +292,11 @@ def proprio_series(run: Run, names: list[str], width: int) -> np.ndarray:
 def proprio_roles(names: list[str], roles: set[str]) -> set[str]:
     """The measured roles behind a list of proprio channels."""
     used = set()
+    wheels = wheel_groups(roles)
     for name in names:
-        if name in DERIVED_BY_LABEL:
+        if is_wheel_stat(name):
+            used |= wheel_stat_roles(name, wheels)
+        elif name in DERIVED_BY_LABEL:
             used |= set(DERIVED_BY_LABEL[name].needs)
         elif name in WINDOW_DERIVED:
             used |= {"accel_x", "odom_speed"}
@@ -280,27 +327,38 @@ def sliding_variance(x: np.ndarray, window: int) -> np.ndarray:
     return np.maximum((c2[hi] - c2[lo]) / n - mean * mean, 0.0)
 
 
-def trailing_windows(x: np.ndarray, width: int) -> np.ndarray:
-    """(n, width, channels) windows ending at each sample; history before the run repeats sample 0."""
+def trailing_windows(x: np.ndarray, width: int, at: np.ndarray | None = None) -> np.ndarray:
+    """(n, width, channels) windows ending at each sample (``at``: at these samples only, so a long window of a long
+    run costs what the windows kept cost); history before the run repeats sample 0."""
     padded = np.concatenate([np.repeat(x[:1], width - 1, axis=0), x], axis=0)
-    idx = np.arange(len(x))[:, None] + np.arange(width)[None, :]
-    return padded[idx]
+    ends = np.arange(len(x)) if at is None else np.asarray(at)
+    return padded[ends[:, None] + np.arange(width)[None, :]]
 
 
 def run_inputs(
-    run: Run, kind: str, choice: dict[str, str] | None, channels: list[str] | None, n_w: int, width: int
+    run: Run,
+    kind: str,
+    choice: dict[str, str] | None,
+    channels: list[str] | None,
+    n_w: int,
+    width: int,
+    keep: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-sample inputs of one run (all samples; label selection happens later)."""
+    """Per-sample inputs of one run: of every sample, or of those ``keep`` marks (the features stay causal: computed
+    on the whole run)."""
+    at = None if keep is None else np.flatnonzero(keep)
     if kind in CHANNEL_INPUTS:
-        return trailing_windows(proprio_series(run, channels, width), width)
+        return trailing_windows(proprio_series(run, channels, width), width, at)
     raw = np.stack([_signal(run, s, choice[s]) for s in SIGNALS], axis=1).astype(float)
-    if kind == "raw":
-        return raw
     if kind == "window":
-        return trailing_windows(raw, width)
-    if kind == "filtered":
-        return np.column_stack([np.abs(raw[:, 0])] + [sliding_variance(raw[:, j], n_w) for j in (1, 2, 3)])
-    raise ValueError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
+        return trailing_windows(raw, width, at)
+    if kind == "raw":
+        out = raw
+    elif kind == "filtered":
+        out = np.column_stack([np.abs(raw[:, 0])] + [sliding_variance(raw[:, j], n_w) for j in (1, 2, 3)])
+    else:
+        raise ValueError(f"unknown input {kind!r}; expected one of {', '.join(INPUTS)}")
+    return out if at is None else out[at]
 
 
 @dataclass
@@ -331,10 +389,14 @@ class SignalInputs:
 
 
 def used_roles(kind: str, choice: dict[str, str], channels: list[str], roles: set[str]) -> set[str]:
-    """The measured roles an input reads (of ``roles``, those the log has): what a live node subscribes to."""
+    """The measured roles an input reads (of ``roles``, those the log has): what a live node subscribes to. A role
+    several wheels play is read as its wheels (its own channel is their mean, made from them)."""
     if kind in CHANNEL_INPUTS:
-        return proprio_roles(channels, roles)
-    return {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
+        used = proprio_roles(channels, roles)
+    else:
+        used = {r for sig, c in choice.items() for r in _needs(stand_in(sig, c))}
+    wheels = wheel_groups(roles)
+    return {w for r in used for w in wheels.get(r, [r])}
 
 
 def channel_choice(kind: str, roles: set[str]) -> tuple[dict[str, str], list[str]]:
@@ -379,7 +441,7 @@ def build_inputs(
         keep = select(run) if select else np.ones(len(run), bool)
         if not keep.any():
             continue
-        xs.append(run_inputs(run, kind, choice, channels, n_w, width)[keep])
+        xs.append(run_inputs(run, kind, choice, channels, n_w, width, keep).astype(np.float32))
         slips.append(run.slip[keep])
         times.append(run.time[keep])
         terrains.append(run.terrain[keep])
@@ -389,7 +451,7 @@ def build_inputs(
         raise DeepterraError(f"{ds.source}: no sample selected in any run")
     params = {"n_w": n_w} if kind == "filtered" else {"window": width} if kind in WINDOWED else {}
     return SignalInputs(
-        X=np.concatenate(xs).astype(np.float32),
+        X=np.concatenate(xs).astype(np.float32, copy=False),
         slip=np.concatenate(slips),
         time=np.concatenate(times),
         runs=np.concatenate(runs),

@@ -8,6 +8,7 @@ from collections import deque
 
 import numpy as np
 
+from ..data.signals import add_wheel_means, wheel_groups
 from .signals import (
     CHANNEL_INPUTS,
     DERIVED_BY_LABEL,
@@ -17,7 +18,10 @@ from .signals import (
     WINDOWED,
     YAW_RATE_FROM_YAW,
     Derived,
+    base_role,
+    is_wheel_stat,
     stand_in,
+    wheel_stat,
 )
 
 
@@ -93,6 +97,7 @@ class StreamingInputs:
         self.derived = {label: (d, _Rate()) for label, d in DERIVED_BY_LABEL.items()}
         self.integrates = bool(set(self.channels) & set(WINDOW_DERIVED))  # known once, not per sample
         self.yaw_rate = _Rate(unwrap=True)
+        self.wheels: dict[str, list[str]] | None = None  # the roles several wheels play, known at the first sample
         self.dv_accel, self.odom_history = _RunningSum(width), deque(maxlen=width + 1)
         self.t_prev: float | None = None
 
@@ -120,8 +125,10 @@ class StreamingInputs:
             integrals = {"dv_accel": dv_accel, "dv_odom": dv_odom, "dv_gap": dv_odom - dv_accel}
         out = []
         for name in self.channels:
-            if name in PROPRIO_MEASURED and name in ch:
+            if name in ch and base_role(name) in PROPRIO_MEASURED:
                 out.append(float(ch[name]))
+            elif is_wheel_stat(name):
+                out.append(float(wheel_stat(name, ch, self.wheels)))
             elif name == YAW_RATE_FROM_YAW:
                 out.append(ch["gyro_z"])
             elif name in self.derived:
@@ -132,7 +139,14 @@ class StreamingInputs:
                 raise KeyError(f"sample lacks channel {name!r} of the proprio input")
         return np.array(out, dtype=np.float32)
 
+    def _with_wheel_means(self, channels: dict[str, float]) -> dict[str, float]:
+        """The sample with each role several wheels play set to their mean, as the loaders set it."""
+        if self.wheels is None:
+            self.wheels = wheel_groups(channels)
+        return add_wheel_means(dict(channels), self.wheels) if self.wheels else channels
+
     def push(self, t: float, channels: dict[str, float]) -> np.ndarray:
+        channels = self._with_wheel_means(channels)
         vec = self._proprio(t, channels) if self.kind in CHANNEL_INPUTS else self._paper(t, channels)
         self.t_prev = t
         self.window.append(vec)

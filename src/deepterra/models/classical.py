@@ -55,7 +55,9 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
     def _estimator(self):
         raise NotImplementedError
 
-    def _features(self, X) -> np.ndarray:
+    def features(self, X) -> np.ndarray:
+        """What the estimator reads of ``X``: the model fitted on them answers as the one fitted on ``X`` (so a choice
+        among inputs computes them once)."""
         return _flat(X)
 
     def _fit_model(self, X, y, eval_set=None, groups=None):
@@ -66,7 +68,7 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         self.pipeline_ = make_pipeline(*steps, self._estimator())
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", (ConvergenceWarning, FutureWarning))
-            self.pipeline_.fit(self._features(X), y)
+            self.pipeline_.fit(self.features(X), y)
         return self
 
     def raw_proba(self, X):
@@ -74,13 +76,13 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
             raise DeepterraError(f"{self.registry_name}: a regressor has no class probabilities")
         seen = self.pipeline_.classes_
         proba = np.zeros((len(X), self.n_classes))
-        proba[:, seen] = self.pipeline_.predict_proba(self._features(X))
+        proba[:, seen] = self.pipeline_.predict_proba(self.features(X))
         return proba
 
     def predict(self, X):
         self.check_fitted()
         if self.task == "regress":
-            return self.pipeline_.predict(self._features(X))
+            return self.pipeline_.predict(self.features(X))
         return self.predict_proba(X).argmax(axis=1)
 
     def _raw_graph(self):
@@ -92,7 +94,7 @@ class SklearnModel(CalibratedProbabilities, ClassifierMixin, BaseEstimator):
         return chain(self._onnx_front(), body, self.pipeline_.classes_ if classify else None, self.n_classes)
 
     def _onnx_front(self):
-        """The graph from the model's input to the estimator's features: flattened, as :meth:`_features` does."""
+        """The graph from the model's input to the estimator's features: flattened, as :meth:`features` does."""
         from .onnx_graphs import reshape_graph
 
         return reshape_graph(self.input_shape_)
@@ -274,7 +276,7 @@ class GBMModel(SklearnModel):
         self.max_leaf_nodes, self.l2_regularization = max_leaf_nodes, l2_regularization
         self.spectral_bands, self.random_state = spectral_bands, random_state
 
-    def _features(self, X):
+    def features(self, X):
         return window_statistics(X, self.spectral_bands)
 
     def _onnx_front(self):

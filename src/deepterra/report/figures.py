@@ -296,6 +296,40 @@ def drives_figure(result: dict, class_names: list[str], stride_seconds: float, t
     return path
 
 
+def learning_curve_figure(curve: dict, title: str, path: Path) -> Path | None:
+    """Accuracy (mean ± std over the grouped folds) against the minutes of recording, or where the data hold no
+    times the groups, the model trains on, beside the majority class of the same training samples: whether more
+    logging helps."""
+    points = curve.get("points") or []
+    if not points:
+        return None
+    minutes = np.array([np.nan if p["minutes_mean"] is None else p["minutes_mean"] for p in points])
+    by_time = bool(np.isfinite(minutes).all() and minutes.min() > 0)
+    x = minutes if by_time else np.array([p["groups_mean"] for p in points])
+    fig, ax = plt.subplots(figsize=(6.0, 4.2), layout="constrained")
+    for key, colour, label in (
+        ("accuracy", _COLOURS[0], "accuracy"),
+        ("balanced_accuracy", _COLOURS[1], "balanced accuracy"),
+    ):
+        mean = 100 * np.array([p[f"{key}_mean"] for p in points])
+        std = 100 * np.array([p[f"{key}_std"] for p in points])
+        ax.plot(x, mean, marker="o", color=colour, label=f"{label} (last: {mean[-1]:.1f} %)")
+        ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.15)
+    majority = 100 * np.array([p["majority_accuracy_mean"] for p in points])
+    ax.plot(x, majority, color="grey", ls="--", lw=1, label="majority class")
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(FixedLocator(x))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    unit = curve.get("unit", "groups")
+    ax.set_xlabel(f"minutes the training {unit} span (log scale)" if by_time else f"training {unit} (log scale)")
+    ax.set_ylabel(f"accuracy [%], held-out {unit}\n(mean ± std over {curve['folds']} grouped folds)")
+    ax.set_ylim(0, 100)
+    return _finish(fig, ax, title, path, "lower right")
+
+
 def best_result(results: list[dict]) -> dict:
     """The (model, input) with the highest mean accuracy."""
     return max(results, key=lambda r: r["accuracy_mean"])
@@ -338,7 +372,17 @@ def study_figures(study: StudyResults, folder: Path) -> list[Path]:
         if best.get("drives")
         else None
     )
-    return paths + [p for p in (ep, rel, selective, drives) if p]
+    curve = (
+        learning_curve_figure(
+            study.learning_curve,
+            f"What more data buys: {study.learning_curve['model'].upper()} ({study.learning_curve['input']}) — "
+            f"{study.dataset['name']}",
+            folder / "learning_curve.png",
+        )
+        if study.learning_curve
+        else None
+    )
+    return paths + [p for p in (ep, rel, selective, drives, curve) if p]
 
 
 def motion_figures(doc: MotionResults, folder: Path) -> list[Path]:
@@ -386,7 +430,40 @@ def motion_figures(doc: MotionResults, folder: Path) -> list[Path]:
     paths = folder / "paths.png"
     fig.savefig(paths, dpi=110)
     plt.close(fig)
-    return [errors, paths]
+    curve = motion_curve_figure(doc.learning_curve, doc.dataset["name"], folder / "learning_curve.png")
+    return [errors, paths, *([curve] if curve else [])]
+
+
+def motion_curve_figure(curve: dict, name: str, path: Path) -> Path | None:
+    """The motion model's median errors (mean ± std over the grouped folds) against the minutes of windows it
+    trains on, the naive model's beside: whether more driving helps."""
+    points = curve.get("points") if curve else None
+    if not points:
+        return None
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    x = np.array([p["minutes_mean"] for p in points])
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.8), layout="constrained")
+    for ax, key, unit in zip(axes, ("translation", "rotation"), ("m", "rad")):
+        mean = np.array([p[f"{key}_error_median_mean"] for p in points])
+        std = np.array([p[f"{key}_error_median_std"] for p in points])
+        naive = np.array([p[f"naive_{key}_error_median_mean"] for p in points])
+        ax.plot(x, mean, marker="o", color=_COLOURS[0], label=f"{curve['model']} (last: {mean[-1]:.3f} {unit})")
+        ax.fill_between(x, mean - std, mean + std, color=_COLOURS[0], alpha=0.15)
+        ax.plot(x, naive, color="grey", ls="--", lw=1, label="naive (ideal drive of the commands)")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_locator(FixedLocator(x))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("minutes of driving it trains on (log scale)")
+        ax.set_ylabel(f"median {key} error [{unit}], held-out {curve['unit'].split(' (')[0]}")
+        ax.set_ylim(0, None)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"What more driving buys — {name} ({curve['folds']} grouped folds)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def draw_figures(doc: StudyResults | MotionResults, folder: Path) -> list[Path]:

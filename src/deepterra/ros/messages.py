@@ -7,7 +7,7 @@ import importlib
 import operator
 from collections.abc import Callable
 
-from ..data.bags import FieldSpec
+from ..data.bags import FieldSpec, joint_index
 from ..errors import DeepterraError
 
 
@@ -33,13 +33,18 @@ def type_name(cls) -> str:
 
 
 def field_getter(spec: FieldSpec) -> Callable[[object], float]:
-    """The number a mapped field holds in a message; NaN where an index is past the end (counted as not finite)."""
+    """The number a mapped field holds in a message; NaN where an index is past the end or a joint is not in the
+    message's name list (counted as not finite)."""
     steps = [(operator.attrgetter(name), index) for name, index in spec.steps]
 
     def get(msg) -> float:
         obj = msg
         for attr, index in steps:
-            obj = attr(obj)
+            parent, obj = obj, attr(obj)
+            if isinstance(index, str):
+                index = joint_index(parent, index)
+                if index is None:
+                    return float("nan")
             if index is not None:
                 if len(obj) <= index:
                     return float("nan")

@@ -66,7 +66,7 @@ class Topics:
         roles the model's input reads (the label's sources are not needed live)."""
         saved = meta.get("topics") or {}
         if mapping is not None:
-            fields, clock, time_source = dict(mapping.channels), mapping.clock, bag_time(mapping, where)
+            fields, clock, time_source = mapping.columns, mapping.clock, bag_time(mapping, where)
             types = saved.get("types", {})  # where the mapping names the model's topics, their types are known
         elif saved:
             fields, clock, time_source, types = saved["fields"], None, saved["time"], saved["types"]

@@ -16,7 +16,7 @@ them. A new study is one file: a subclass with ``@register_study``::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -30,7 +30,9 @@ from ..models.novelty import attach_novelty
 from ..models.persist import load_model, save_model
 from ..paths import claim
 from ..progress import progress_bar
+from .choice import AUTO, AUTO_HELP, Candidate, choose, report_lines
 from .common import (
+    EVALUATION_PARAMS,
     Timer,
     check_fit_options,
     fit_with_progress,
@@ -192,9 +194,41 @@ class Study:
         """What a saved model needs to rebuild its input and name its classes."""
         raise NotImplementedError
 
-    def fit_input(self, model: str) -> str:
-        """The input ``fit`` trains ``model`` on where none is given: the study's default input."""
-        return self.default_fit[1]
+    def fit_input(self, model: str) -> str | None:
+        """The input ``fit`` trains ``model`` on where none is given: the study's default input (``auto``: None, every
+        candidate's own)."""
+        return None if model == AUTO else self.default_fit[1]
+
+    def auto_candidates(self, ds) -> list[Candidate]:
+        """What ``fit --model auto`` compares on the user's data (:mod:`.choice`); none: the study has no auto."""
+        return []
+
+    def variant(self, **settings) -> Study:
+        """This study with the settings a candidate changes (its window); itself where there are none."""
+        if settings:
+            raise DeepterraError(f"{self.name}: no setting {', '.join(settings)} for a candidate")
+        return self
+
+    #: What ``--model auto`` does, for ``fit --help`` (where the study offers it).
+    auto_help: ClassVar[str] = AUTO_HELP
+
+    def auto_lines(self, report: dict) -> list[str]:
+        """``auto``'s table, its choice and what to expect, as ``fit`` prints them."""
+        return report_lines(report, self.sample_unit)
+
+    def thinned(self, every: int) -> Study | None:
+        """This study keeping every ``every``-th of its samples where it cuts them (a longer stride), so that the inner
+        fits' share is cut rather than built whole; None: the samples are thinned once built."""
+        return None
+
+    @classmethod
+    def fit_choices(cls) -> tuple[str, ...]:
+        """The models ``fit`` takes: the study's, and ``auto`` where it has candidates."""
+        offers_auto = cls.auto_candidates is not Study.auto_candidates
+        return (*(cls.fit_models or cls.models), *((AUTO,) if offers_auto and AUTO not in cls.models else ()))
+
+    def _params(self, model: str, input: str) -> dict:
+        return {**self.model_params.get(model, {}), **self.model_params.get((model, input), {})}
 
     def score(self, model_dir, data) -> dict:
         raise NotImplementedError
@@ -247,7 +281,7 @@ class Study:
                 X = {k: b.X[keep] for k, b in built.items()}
                 splits = proto.splits(y, groups)
                 warn_svm_cost(pairs, X, y, splits, calibration=opts.calibration)
-                results = run_grid(
+                grid = run_grid(
                     pairs,
                     X,
                     y,
@@ -261,6 +295,7 @@ class Study:
                     runner=runner,
                     **self.grid_options(first, keep),
                 )
+                curve = self.learning_curve(grid, X, y, first, keep, len(classes), opts, bar)
         counts = np.bincount(y, minlength=len(classes))
         dataset = {
             "name": self.dataset_name(ds, data),
@@ -275,12 +310,12 @@ class Study:
             },
             **self.describe_data(ds, first, keep),
         }
-        return study_document(
+        doc = study_document(
             self.name,
             dataset,
             {**self.describe_protocol(proto), "max_samples": self.max_samples},
             {k: b.describe() for k, b in built.items()},
-            results,
+            grid,
             timer.seconds,
             **self.document_settings(),
             epochs=opts.epochs,
@@ -288,6 +323,38 @@ class Study:
             precision=opts.precision,
             calibration=opts.calibration,
         )
+        doc.learning_curve = curve
+        return doc
+
+    def curve_groups(self, inp) -> tuple[np.ndarray, str]:
+        """The groups a learning curve holds whole, and what they are called: the study's leak-free ones."""
+        return self.groups(inp), "groups"
+
+    def learning_curve(self, results, X, y, inp, keep, n_classes: int, opts: RunOptions, bar) -> dict:
+        """The learning curve (:mod:`deepterra.evaluation.curve`) of the best (model, input) that is not a net (a
+        net's dozen more trainings would cost more than the run), fitted uncalibrated (calibration moves no class);
+        none for a regressor, where every model is a net, or where the options say so."""
+        from ..evaluation.curve import learning_curve
+        from ..models import create
+
+        if not opts.learning_curve or self.task != "classify":
+            return {}
+        cheap = [r for r in results if "epochs" not in create(r["model"]).get_params()]
+        if not cheap:
+            return {}
+        best = max(cheap, key=lambda r: r["accuracy_mean"])
+        model, kind = best["model"], best["input"]
+        plain = replace(opts, calibration="none")
+        params = {**EVALUATION_PARAMS.get(model, {}), **self._params(model, kind)}  # as the protocol runs it
+        make = make_factory(model, n_classes, opts.seed, plain, task=self.task, **params)
+        task = bar.add_task(f"learning curve of {model} on {kind}", total=None)
+        groups, unit = self.curve_groups(inp)
+        time = getattr(inp, "time", None)
+        curve = learning_curve(
+            lambda: make(0), X[kind], y, groups[keep], n_classes, None if time is None else time[keep], opts.seed
+        )
+        bar.update(task, total=1, completed=1)
+        return {"model": model, "input": kind, "unit": unit, **curve}
 
     def evaluate(
         self, data, out, models=None, inputs=None, options: RunOptions | None = None, **settings
@@ -298,31 +365,48 @@ class Study:
             write_study(doc, Path(out))
         return doc
 
-    def fit(self, data, out, model: str, input: str, options: RunOptions | None = None, **settings) -> Path:
-        """Train one model on every sample this study uses and save it with what rebuilds its input."""
+    def fit(self, data, out, model: str, input: str | None, options: RunOptions | None = None, **settings) -> Path:
+        """Train one model on every sample this study uses and save it with what rebuilds its input; ``auto``: the
+        candidates compared first on grouped inner folds of the same data (:mod:`.choice`), the best one trained."""
         opts = run_options(options, settings)
-        check_names("model", [model], self.models)
-        check_names("input", [input], self.inputs)
+        check_names("model", [model], self.fit_choices())
+        if input is not None or model != AUTO:
+            check_names("input", [input], self.inputs)
         check_fit_options(opts.precision, opts.device, opts.calibration)
         ds = self.load(data)
         classes = self.classes(ds)
-        inp = self.build(ds, input)
-        keep = subsample(len(inp.X), self.max_samples, opts.seed)
-        y = self.labels(inp, classes)[keep]
-        params = {**self.model_params.get(model, {}), **self.model_params.get((model, input), {})}
-        est = make_factory(model, len(classes), opts.seed, opts, task=self.task, **params)(0)
-        target = self.training_target(inp, keep, y)
+        study, report = self, None
+        if (
+            model == AUTO and AUTO not in self.models
+        ):  # the choice on the user's own data (the image study's is a model)
+            if self.task != "classify":
+                raise DeepterraError("model auto compares classifiers; name a model for a regressor", parameter="model")
+            candidates = [c for c in self.auto_candidates(ds) if input is None or c.input == input]
+            inner = replace(opts, calibration="none", show_progress=False)  # ranked by accuracy: no calibration fits
+
+            def make(name, kind):
+                return make_factory(name, len(classes), opts.seed, inner, task=self.task, **self._params(name, kind))(0)
+
+            chosen, report = choose(self, ds, classes, candidates, make, opts.seed, opts.show_progress)
+            study, model, input = self.variant(**chosen.settings), chosen.model, chosen.input
+        inp = study.build(ds, input)
+        keep = subsample(len(inp.X), study.max_samples, opts.seed)
+        y = study.labels(inp, classes)[keep]
+        est = make_factory(model, len(classes), opts.seed, opts, task=study.task, **study._params(model, input))(0)
+        target = study.training_target(inp, keep, y)
         # a net's inner validation split stays leak-free: grouped as the protocol groups
-        groups = self.groups(inp)[keep]
+        groups = study.groups(inp)[keep]
         fit_with_progress(est, inp.X[keep], target, f"fitting {model} on {input}", opts.show_progress, groups=groups)
-        if self.keeps_novelty:
+        if study.keeps_novelty:
             attach_novelty(est, inp.X[keep], y, groups, opts.seed)
         choice = model_choice(est)
         meta = {
             "study": self.name,
+            "model": model,
             "input": input,
-            **self.model_meta(ds, inp),
+            **study.model_meta(ds, inp),
             **({"choice": choice} if choice else {}),
+            **({"auto": report} if report else {}),
             "trained_on": {
                 "source": ds.source,
                 "n_samples": int(len(keep)),
@@ -383,6 +467,8 @@ class Study:
                     paths["selective.png"],
                 )
             )
+        if "learning_curve.png" in paths:
+            figs.append((f"{self.title}: what more data buys — {doc.dataset['name']}", paths["learning_curve.png"]))
         return figs
 
     def best_confusion(self, doc: StudyResults, paths: dict[str, Path]) -> tuple[str, Path]:

@@ -38,6 +38,7 @@ from ..models.persist import save_model
 from ..paths import atomic_open, claim, sha256_file, staged_dir, write_json_atomic
 from ..progress import progress_bar
 from .base import Section, Study, check_names, register_study
+from .choice import AUTO
 from .common import one_thread
 from .options import EVALUATE, Opt, RunOptions, run_options
 from .profiles import Profile
@@ -139,6 +140,115 @@ def fit_model(model, w: MotionWindows, rows: np.ndarray, groups: np.ndarray | No
     return model
 
 
+#: Where a robot's logs hold fewer sessions than the inner folds, blocks of this many consecutive windows (a minute
+#: of driving at DRIVE's horizon) are the groups ``auto`` keeps apart.
+AUTO_BLOCK = 30
+
+
+def auto_candidates(w: MotionWindows) -> list[str]:
+    """What ``fit --model auto`` compares: deepterra's GBM and DRIVE's model per terrain, and DRIVE's model pooled
+    where there are terrains to pool (on one terrain it is the per-terrain one)."""
+    return ["gbm", "drive", *(["drive_pooled"] if len(set(w.terrain)) > 1 else [])]
+
+
+def choose_model(w: MotionWindows, seed: int = 0, show_progress: bool = False) -> tuple[str, dict]:
+    """(the model ``auto`` chose, the report saved with it): each candidate's DRIVE metric pooled over
+    :data:`deepterra.studies.choice.INNER_FOLDS` grouped inner folds of ``w`` (sessions, else blocks of
+    :data:`AUTO_BLOCK` windows), against the naive model on the same windows; the choice the largest mean of the
+    translation and rotation reductions."""
+    from ..models.splits import grouped_folds
+    from .choice import INNER_FOLDS
+
+    t0 = time.perf_counter()
+    groups, where = inner_groups(w)
+    candidates = auto_candidates(w)
+    folds = grouped_folds(np.zeros(len(w), int), groups, INNER_FOLDS, seed)
+    paths = {m: np.zeros((len(w), w.path.shape[1], 3)) for m in [NAIVE, *candidates]}
+    with progress_bar(show_progress) as bar:
+        task = bar.add_task("auto: comparing motion models on grouped inner folds", total=len(folds) * len(candidates))
+        for train, valid in folds:
+            sub = w.take(valid)
+            X = motion_inputs(sub)
+            paths[NAIVE][valid] = make_model(NAIVE).paths(X, sub.path[:, 0])
+            for m in candidates:
+                bar.update(task, description=f"auto: {m}")
+                model = fit_model(make_model(m), w, train, groups[train])
+                paths[m][valid] = model.paths(X, sub.path[:, 0])
+                bar.advance(task)
+    errors = {m: path_errors(p, w.path) for m, p in paths.items()}
+    rows = [r for r in error_table(errors, NAIVE, w.terrain, {}) if r["terrain"] == "pooled" and r["model"] != NAIVE]
+    for r in rows:
+        r["score"] = (r["translation_reduction"] + r["rotation_reduction"]) / 2
+    best = max(rows, key=lambda r: r["score"])
+    report = {
+        "choice": {"model": best["model"], "name": best["model"]},
+        "table": rows,
+        "expected": {k: best[k] for k in best if k not in ("model", "terrain", "score")},
+        "folds": INNER_FOLDS,
+        "groups": where,
+        "seconds": time.perf_counter() - t0,
+    }
+    return best["model"], report
+
+
+def inner_groups(w: MotionWindows) -> tuple[np.ndarray, str]:
+    """The groups the inner folds and the learning curve keep whole: sessions where there are three or more, else
+    blocks of :data:`AUTO_BLOCK` consecutive windows of each session."""
+    if len(set(w.session)) >= 3:
+        return w.session, "sessions"
+    blocks = np.array([f"{s}#{o // AUTO_BLOCK}" for s, o in zip(w.session, w.order)], dtype=object)
+    return blocks, f"blocks of {AUTO_BLOCK} windows ({AUTO_BLOCK * (w.path.shape[1] - 1) * w.dt:g} s) of each session"
+
+
+def motion_curve(w: MotionWindows, model: str = "gbm", seed: int = 0) -> dict:
+    """What more driving buys: ``model``'s median errors on held-out groups against the minutes of windows it
+    trains on (:func:`deepterra.evaluation.curve.shares`, terrains alternating), the naive model's beside."""
+    from ..evaluation.curve import shares, summarise
+
+    groups, unit = inner_groups(w)
+    strata = np.unique(w.terrain, return_inverse=True)[1]
+    horizon = (w.path.shape[1] - 1) * w.dt
+    per: dict[float, list[dict]] = {}
+    for f, rows, valid, _ in shares(groups, strata, seed):
+        sub = w.take(valid)
+        X = motion_inputs(sub)
+        pred = fit_model(make_model(model), w, rows, groups[rows]).paths(X, sub.path[:, 0])
+        (pos, yaw), (n_pos, n_yaw) = (
+            path_errors(pred, sub.path),
+            path_errors(make_model(NAIVE).paths(X, sub.path[:, 0]), sub.path),
+        )
+        per.setdefault(f, []).append(
+            {
+                "translation_error_median": float(np.median(pos)),
+                "rotation_error_median": float(np.median(yaw)),
+                "naive_translation_error_median": float(np.median(n_pos)),
+                "naive_rotation_error_median": float(np.median(n_yaw)),
+                "minutes": len(rows) * horizon / 60,
+                "groups": len(set(groups[rows])),
+            }
+        )
+    return {"model": model, "unit": unit, **summarise(per, 3)}
+
+
+def motion_report_lines(report: dict) -> list[str]:
+    """``auto``'s table and choice, as ``fit`` prints them."""
+    lines = [f"auto: {len(report['table'])} models on {report['folds']} inner folds by {report['groups']}:"]
+    for r in sorted(report["table"], key=lambda r: -r["score"]):
+        lines.append(
+            f"  {r['model']:<14} translation {r['translation_error_median']:.3f} m "
+            f"({100 * r['translation_reduction']:+.1f} %), rotation {r['rotation_error_median']:.3f} rad "
+            f"({100 * r['rotation_reduction']:+.1f} %) against the naive model"
+        )
+    e = report["expected"]
+    lines.append(
+        f"auto chose {report['choice']['name']}: expect about {e['translation_error_median']:.3f} m and "
+        f"{e['rotation_error_median']:.3f} rad median errors over the horizon on new drives like these (inner "
+        f"validation), against {e['naive_translation_error_median']:.3f} m and {e['naive_rotation_error_median']:.3f} "
+        f"rad for the naive model ({report['seconds']:.0f} s)"
+    )
+    return lines
+
+
 def example_windows(terrain: np.ndarray, true: np.ndarray, k: int = 6) -> np.ndarray:
     """Up to ``k`` of the tested windows for the paths figure: each terrain's of median travel first, so every terrain
     shows, then the longest of the others."""
@@ -190,7 +300,7 @@ class MotionStudy(Study):
         "as an input, gbm_no_terrain: without it"
     )
     about_inputs = "commands: a window's wheel commands and the measured wheel speeds and IMU at its start"
-    default_fit = ("gbm", "commands")
+    default_fit = (AUTO, "commands")
     data_help = (
         "'drive' (DRIVE's windows under $DEEPTERRA_DATA), a DRIVE folder (*__slip_dataset_all.csv.gz), or your logs "
         "(a folder per terrain; cmd_speed_left/right, wheel_speed_left/right, pose_x/y/yaw mapped, see docs/motion.md)"
@@ -205,7 +315,7 @@ class MotionStudy(Study):
         "commands (40 steps at 20 Hz) and the measured start state"
     )
     reads = "commands"
-    run_options = ("show_progress",)  # no runs to repeat, no nets, no class probabilities to calibrate
+    run_options = ("show_progress", "learning_curve")  # no runs to repeat, no nets, no probabilities to calibrate
     title = "Slip ahead: paths of command windows"
 
     def __init__(
@@ -288,6 +398,11 @@ class MotionStudy(Study):
         return [
             (f"{self.title}: median errors per terrain and model — {where}", paths["errors.png"]),
             (f"{self.title}: predicted against true paths of six windows — {where}", paths["paths.png"]),
+            *(
+                [(f"{self.title}: what more driving buys — {where}", paths["learning_curve.png"])]
+                if "learning_curve.png" in paths
+                else []
+            ),
         ]
 
     # -- evaluate --------------------------------------------------------------------------------------------------
@@ -321,6 +436,9 @@ class MotionStudy(Study):
                     if m in inside:
                         inside[m][test] = model.end_inside(paths[m][test], sub.path, sub.terrain)
                     bar.advance(task)
+            if opts.learning_curve:
+                bar.update(task, description="learning curve of gbm")
+                curve = motion_curve(w)
         keep = np.flatnonzero(tested)
         true = w.path[keep]
         errors = {m: path_errors(paths[m][keep], true) for m in models}
@@ -346,6 +464,7 @@ class MotionStudy(Study):
             results=results,
             timings={m: {"fit_seconds": s / len(folds)} for m, s in fit_seconds.items()},
             wall_seconds=time.perf_counter() - t0,
+            learning_curve=curve if opts.learning_curve else {},
             examples={
                 "true": true[pick],
                 "terrain": list(w.terrain[keep][pick]),
@@ -377,18 +496,47 @@ class MotionStudy(Study):
                 f"({100 * r['translation_reduction']:+.1f} %), {r['rotation_error_median']:.3f} rad "
                 f"({100 * r['rotation_reduction']:+.1f} %){cover}"
             )
+        if doc.learning_curve:
+            cells = [
+                f"{p['minutes_mean']:.1f} min {p['translation_error_median_mean']:.3f} m / "
+                f"{p['rotation_error_median_mean']:.3f} rad"
+                for p in doc.learning_curve["points"]
+            ]
+            lines.append(
+                f"learning curve of {doc.learning_curve['model']}, 3 folds by {doc.learning_curve['unit']}: "
+                + ", ".join(cells)
+                + "; see learning_curve.png"
+            )
         return lines
 
     # -- fit, score, predict ---------------------------------------------------------------------------------------
 
-    def fit(
-        self, data, out, model: str = "gbm", input: str = "commands", options: RunOptions | None = None, **settings
-    ):
-        """One model on every window, saved with the robot's geometry and the terrains it knows."""
+    auto_help = (
+        "auto: gbm, drive and drive_pooled compared on 3 grouped inner folds of your windows (sessions; else blocks of "
+        f"{AUTO_BLOCK} windows of each session), the best by the mean of its two reductions against the naive model, "
+        "trained on all: about 3x one gbm fit"
+    )
+
+    @classmethod
+    def fit_choices(cls) -> tuple[str, ...]:
+        return (*cls.models, AUTO)
+
+    def auto_lines(self, report: dict) -> list[str]:
+        return motion_report_lines(report)
+
+    def fit_input(self, model: str) -> str:
+        return "commands"
+
+    def fit(self, data, out, model: str = AUTO, input: str = "commands", options: RunOptions | None = None, **settings):
+        """One model on every window, saved with the robot's geometry and the terrains it knows; ``auto``: the
+        candidates compared first on grouped inner folds of the same windows (:func:`choose_model`)."""
         opts = run_options(options, settings)
-        check_names("model", [model], self.models)
+        check_names("model", [model], self.fit_choices())
         check_names("input", [input], self.inputs)
         w = self.load(data)
+        report = None
+        if model == AUTO:
+            model, report = choose_model(w, show_progress=opts.show_progress)
         with progress_bar(opts.show_progress) as bar:
             bar.add_task(f"fitting {model} on {len(w)} windows", total=None)
             est = fit_model(make_model(model), w, np.arange(len(w)))
@@ -402,6 +550,7 @@ class MotionStudy(Study):
             "track": w.track,
             "terrains": sorted(set(w.terrain)),
             "trained_on": {"source": w.source, "n_windows": len(w), "sessions": sorted(set(w.session))},
+            **({"auto": report} if report else {}),
         }
         save_model(est, Path(out), meta)
         return Path(out)

@@ -108,6 +108,15 @@ class RunOptions:
             (EVALUATE,),
         ),
     ] = None
+    learning_curve: Annotated[
+        bool,
+        Opt(
+            "no learning curve (the best model's accuracy against the minutes or runs of your data it trains on, over "
+            "3 grouped folds: whether more logging helps)",
+            (EVALUATE,),
+            flag="--no-learning-curve",
+        ),
+    ] = True
     show_progress: Annotated[bool, Opt("no progress bar", flag="--quiet")] = True
     #: Where finished runs are kept, so an interrupted evaluation resumes (:class:`.evaluation.protocol.RunStore`).
     store: Any = None

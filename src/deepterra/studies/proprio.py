@@ -13,6 +13,7 @@ label column) — and which windows are cut (every ``stride``, each ``window`` l
 
 from __future__ import annotations
 
+import copy
 import csv
 import warnings
 from collections import deque
@@ -30,6 +31,7 @@ from ..evaluation.protocol import Protocol
 from ..features.signals import SignalInputs, build_inputs
 from ..paths import atomic_open, sha256_file
 from .base import Section, register_study
+from .choice import Candidate
 from .common import answers, score_classes
 from .options import EVALUATE, PREDICT, SCORE, Opt
 from .profiles import Profile
@@ -44,6 +46,9 @@ PARTITION = 5.0  # s, BorealTC's partitions
 PUBLISHED = {"CNN (spectrogram)": 0.9396, "Mamba": 0.9351, "SVM": 0.7804}
 #: The project's settings for its models on this task (spectral band energies matter for terrain).
 MODEL_PARAMS = {"gbm": {"spectral_bands": 8, "max_iter": 200}}
+DEFAULT_WINDOW = "1.7s"  # BorealTC's
+#: The windows ``fit --model auto`` compares where none is given (the issue's 1 to 5 s).
+AUTO_WINDOWS = ("1s", "1.7s", "3s", "5s")
 #: The report's terrain-from-proprioception section also shows the answer smoothed along each drive over this span.
 REPORT_SMOOTH = "5s"
 
@@ -98,7 +103,7 @@ class ProprioStudy(SignalLogStudy):
     default_models, default_inputs = ("svm", "mcs_cnn", "gbm"), ("proprio",)
     about_models = "svm, mlp, dnn, cnn1d: the paper's; mcs_cnn: BorealTC's spectrogram CNN; gbm, tcn: the project's"
     about_inputs = "proprio: every channel and derived ones; signals: the measured channels"
-    default_fit = ("gbm", "proprio")
+    default_fit = ("auto", "proprio")
     data_help = (
         "'borealtc' (under $DEEPTERRA_DATA), a folder per terrain (<terrain>/<run>.csv|.parquet|.mcap, the "
         "folder name the label), logs with a label column ([log] terrain = ...), or BorealTC's layout "
@@ -126,9 +131,12 @@ class ProprioStudy(SignalLogStudy):
             ),
         ] = "experiment",
         window: Annotated[
-            int | str | Span,
-            Opt("window length: seconds (1.7s, BorealTC's), at the logs' measured rate, or samples (170)"),
-        ] = "1.7s",
+            int | str | Span | None,
+            Opt(
+                "window length: seconds (1.7s, BorealTC's, the default), at the logs' measured rate, or samples (170); "
+                f"with --model auto and no window, chosen among {', '.join(AUTO_WINDOWS)} on your data"
+            ),
+        ] = None,
         stride: Annotated[int | str | Span, Opt("between window ends: seconds (0.1s) or samples (10)")] = "0.1s",
         max_samples: Annotated[int | None, Opt("random subset of windows; 0 = all", (EVALUATE,))] = None,
         mapping: LogMappingOption = None,
@@ -144,11 +152,33 @@ class ProprioStudy(SignalLogStudy):
     ):
         if protocol not in PROTOCOLS:
             raise DeepterraError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}", parameter="protocol")
-        self.window_span, self.stride_span = Span.parse(window, "window"), Span.parse(stride, "stride")
+        self.window_given = window is not None  # else auto may choose it
+        self.window_span = Span.parse(DEFAULT_WINDOW if window is None else window, "window")
+        self.stride_span = Span.parse(stride, "stride")
         self.smooth = smoothing_span(smooth)
         self.protocol_name, self.max_samples, self.mapping = protocol, max_samples or None, mapping
         self.rate_hz = rate_hz  # a saved model's: new data must be on the same clock
         self.short_runs: dict[str, int] = {}  # runs shorter than a window, left out by build
+
+    def auto_candidates(self, ds) -> list[Candidate]:
+        """GBM on the proprio input at each of :data:`AUTO_WINDOWS` (or at the window given), the shortest first (it
+        sets the thinning, see :mod:`.choice`); the measured channels alone (``signals``) measured no better on
+        BorealTC (79.2 % against 80.4 % at 1.7 s) and are left out of the budget."""
+        windows = [str(self.window_span)] if self.window_given else list(AUTO_WINDOWS)
+        return [Candidate("gbm", "proprio", {"window": w}) for w in windows]
+
+    def variant(self, window=None) -> ProprioStudy:
+        """This study with another window."""
+        out = copy.copy(self)
+        if window is not None:
+            out.window_span, out.window_given = Span.parse(window, "window"), True
+        return out
+
+    def thinned(self, every: int) -> ProprioStudy:
+        """This study cutting a window every ``every`` strides: the inner fits' share, cut rather than built whole."""
+        out = copy.copy(self)
+        out.stride_span = Span(self.stride_span.value * every, self.stride_span.seconds)
+        return out
 
     def load(self, data, everything: bool = False) -> SignalDataset:
         """``"borealtc"`` (under the data root), a folder per terrain, a folder in the BorealTC layout, or logs with
@@ -225,6 +255,9 @@ class ProprioStudy(SignalLogStudy):
             part = np.floor(inp.time / PARTITION).astype(int)
             return np.array([f"{r}#{p}" for r, p in zip(inp.runs, part)], dtype=object)
         return inp.runs
+
+    def curve_groups(self, inp) -> tuple[np.ndarray, str]:
+        return inp.runs, "experiments"
 
     def protocol(self, runs, seed) -> Protocol:
         split = {"experiment": "grouped", "random": "random", "borealtc": "stratified-folds"}[self.protocol_name]

@@ -53,7 +53,7 @@ class SignalLogStudy(Study):
         est, meta = self.load_model(model_dir)
         study = self.for_model(meta)
         if study.mapping is not None:  # a mapping of topics without a clock: the model's own, where it maps it
-            topics = {str(field).partition(":")[0] for field in study.mapping.channels.values()}
+            topics = {str(field).partition(":")[0] for field in study.mapping.columns.values()}
             clock = model_clock(study.mapping.clock, (meta.get("topics") or {}).get("clock"), topics)
             study.mapping = replace(study.mapping, clock=clock)
         ds = study.load(data, everything)

@@ -32,6 +32,7 @@ from ..evaluation.protocol import Protocol, regression_metrics
 from ..features.signals import INPUTS, SignalInputs, build_inputs
 from ..paths import atomic_open, sha256_file
 from .base import Section, paper_sections, register_study
+from .choice import Candidate
 from .common import answers, score_classes
 from .options import EVALUATE, FIT, Opt
 from .profiles import Profile
@@ -150,7 +151,7 @@ class SlipStudy(SignalLogStudy):
         "filtered: the paper's 4 features; raw: its 4 raw signals; window: the last W samples of them; proprio: the "
         "last W samples of every proprioceptive channel and derived ones; signals: of the measured channels only"
     )
-    default_fit = ("svm", "filtered")
+    default_fit = ("auto", "filtered")
     data_help = (
         "A data set name ('sim': the simulated single-wheel testbed; 'drive' or 'drive-current': the DRIVE "
         "field logs under $DEEPTERRA_DATA), a DRIVE folder, or a CSV/Parquet log file or folder of them"
@@ -227,6 +228,11 @@ class SlipStudy(SignalLogStudy):
         self.slip_classes = self.settings.classes
         self.task = "regress" if target == "slip" else "classify"
 
+    def auto_candidates(self, ds) -> list[Candidate]:
+        """The project's GBM on every proprioceptive channel and on the paper's four features, and the paper's MLP
+        on them (the RBF SVM is left out: its cost grows with the square of the samples, past the budget)."""
+        return [Candidate("gbm", "proprio"), Candidate("gbm", "filtered"), Candidate("mlp", "filtered")]
+
     def load(self, data, everything: bool = False) -> SignalDataset:
         """A data set by name or path; ``"sim"`` simulates the single-wheel testbed with its defaults."""
         if str(data) == SIMULATED:
@@ -262,6 +268,9 @@ class SlipStudy(SignalLogStudy):
                 parameter="group",
             )
         return {"run": inp.runs, "session": inp.sessions, "terrain": inp.terrains}[self.group]
+
+    def curve_groups(self, inp) -> tuple[np.ndarray, str]:
+        return self.groups(inp), f"{self.group}s"
 
     def protocol(self, runs, seed) -> Protocol:
         return Protocol(runs=runs, split=self.split, seed=seed)

@@ -239,6 +239,9 @@ class TerrainStudy(Study):
     def groups(self, inp) -> np.ndarray:
         return inp.sources
 
+    def curve_groups(self, inp) -> tuple[np.ndarray, str]:
+        return inp.sources, "source images"
+
     def protocol(self, runs, seed) -> Protocol:
         return Protocol(runs=runs, split=self.split, seed=seed)
 
