@@ -17,9 +17,12 @@
                                                      # split: the default calibration (calibration.py)
 .venv/bin/python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2 node on
                                                      # one core: samples lost, latency, answers/s (ros.py)
-.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed] [--json]  # slip ahead on DRIVE's
+.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|husky] [--json]  # slip ahead on DRIVE's
                                                      # windows: protocols, the terrain's worth, learning curve,
                                                      # fit and answer times (motion.py)
+.venv/bin/python benchmarks/bench.py robot [wheels|levers|auto|label] [--runs N] [--json]  # a robot nobody
+                                                     # tuned for: every wheel, levers on unseen drives, auto's
+                                                     # cost, DRIVE's slip label (robot.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
                                                      # from ../shared/data: wall time, and the sets it writes
                                                      # against the team's copies (fetch.py)
@@ -39,8 +42,9 @@ CALIBRATION = sys.argv[1:2] == ["calibration"]
 FETCH = sys.argv[1:2] == ["fetch"]
 ROS = sys.argv[1:2] == ["ros"]
 MOTION = sys.argv[1:2] == ["motion"]
+ROBOT = sys.argv[1:2] == ["robot"]
 STUDY = (
-    TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS or MOTION
+    TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS or MOTION or ROBOT
 )  # every core, in a module of its own
 if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
@@ -198,6 +202,10 @@ if __name__ == "__main__":
             )
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
+        elif ROBOT:
+            robot = import_module("robot")
+            stages = tuple(a for a in sys.argv[2:] if a in robot.STAGES) or robot.STAGES
+            robot.run(as_json="--json" in sys.argv, stages=stages, runs=runs)
         elif MOTION:
             motion = import_module("motion")
             stages = tuple(a for a in sys.argv[2:] if a in motion.STAGES) or motion.STAGES

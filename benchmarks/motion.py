@@ -1,7 +1,7 @@
 """Slip ahead on DRIVE's windows (the shared Warthog sessions): the motion study's protocols, the terrain's worth,
 a learning curve and the time a fit and an answer take.
 
-    python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed] [--json]
+    python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|husky] [--json]
 
 * **protocols**: every model under DRIVE's protocol (each session's first half trains, its second half validates),
   by session (each session of a terrain with another held out) and leaving each terrain out: the median errors,
@@ -19,6 +19,11 @@ a learning curve and the time a fit and an answer take.
   the mean half-widths;
 * **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
   and compiled), median and p99 of 200.
+* **husky**: another robot's own 20 Hz drive (DRIVE's ``test_husky`` windows, a Clearpath Husky: r 0.165 m, b 0.555
+  m; its wheels saturate well below the commands), its first ten minutes to fit, the next ten to score: the naive
+  model, deepterra's ``gbm``, DRIVE's model, ``auto`` choosing on the first ten minutes only (blocks of them), and a
+  least-squares slip regression as a user would write it (the commands clipped to the wheel speeds seen in training,
+  each body axis a linear fit of their ideal drive).
 """
 
 from __future__ import annotations
@@ -31,7 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed")
+STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed", "husky")
+#: A Clearpath Husky's wheel radius and track [m] (the robot of DRIVE's test_husky windows).
+HUSKY_RADIUS, HUSKY_TRACK = 0.165, 0.555
+HUSKY_FIT_WINDOWS = 300  # ten minutes of 2 s windows
 INTERVAL_FOLDS = (3, 5)
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
@@ -221,6 +229,102 @@ def speed(rows: list):
                 )
 
 
+def husky_windows():
+    """DRIVE's test_husky windows (its torch-ready table: commands, measured wheel speeds, the IMU, the ICP path in
+    each window's frame) in time order, as motion windows."""
+    import pandas as pd
+
+    from deepterra.data.drive import SAMPLES_PER_WINDOW
+    from deepterra.data.motion import MotionWindows
+    from deepterra.data.sources import resolve
+
+    df = pd.read_csv(resolve("drive") / "test_husky__torch_ready_dataframe.csv.gz")
+    columns = {"cmd_left": "cmd_left", "cmd_right": "cmd_right", "wheel_left": "left_wheel_vel"}
+    columns |= {"wheel_right": "right_wheel_vel", "gyro_z": "imu_yaw", "accel_x": "imu_acceleration_x"}
+    columns |= {"x": "icp_x", "y": "icp_y", "yaw": "icp_yaw"}
+    blocks = {k: df[[f"{c}_{i}" for i in range(SAMPLES_PER_WINDOW)]].to_numpy(float) for k, c in columns.items()}
+    blocks["yaw"] = np.unwrap(blocks["yaw"], axis=1)
+    n = len(df)
+    return MotionWindows(
+        blocks=blocks,
+        session=np.full(n, "test_husky", dtype=object),
+        terrain=np.full(n, "test_husky", dtype=object),
+        order=np.arange(n),
+        steady=df["steady_state_mask"].to_numpy(float) > 0.5,
+        source="drive/test_husky__torch_ready_dataframe.csv.gz",
+        dt=0.05,
+        wheel_radius=HUSKY_RADIUS,
+        track=HUSKY_TRACK,
+    )
+
+
+class LeastSquaresSlip:
+    """The baseline a user writes in twenty lines: the commands clipped to the wheel speeds seen in training, their
+    ideal drive, and each body axis a least-squares fit of it (forward and yaw rate on both, lateral on their
+    product), integrated from the start pose."""
+
+    def fit(self, w):
+        from deepterra.models.kinematics import body_velocity
+
+        wheels = np.concatenate([w.blocks["wheel_left"], w.blocks["wheel_right"]])
+        self.lo, self.hi = np.percentile(wheels, 0.5), np.percentile(wheels, 99.5)
+        A, v = self._design(w), body_velocity(w.path, w.dt)
+        self.coef = [
+            np.linalg.lstsq(A[k].reshape(-1, A[k].shape[-1]), v[..., k].ravel(), rcond=None)[0] for k in range(3)
+        ]
+        return self
+
+    def _design(self, w):
+        from deepterra.models.kinematics import idd
+
+        clip = lambda c: np.clip(c[:, :-1], self.lo, self.hi)  # noqa: E731
+        ideal = idd(clip(w.blocks["cmd_left"]), clip(w.blocks["cmd_right"]), w.wheel_radius, w.track)
+        one = np.ones(ideal.shape[:2])
+        vx, wz = ideal[..., 0], ideal[..., 2]
+        forward = np.stack([vx, wz, one], -1)
+        return [forward, np.stack([vx * wz, one], -1), forward]
+
+    def paths(self, w):
+        from deepterra.models.kinematics import integrate
+
+        A = self._design(w)
+        v = np.stack([A[k] @ self.coef[k] for k in range(3)], axis=-1)
+        return integrate(v, w.dt, w.path[:, 0])
+
+
+def husky(rows: list):
+    from deepterra.models.kinematics import path_errors
+    from deepterra.studies.motion import choose_model, fit_model, make_model
+
+    w = husky_windows()
+    fit_rows, test_rows = np.arange(HUSKY_FIT_WINDOWS), np.arange(HUSKY_FIT_WINDOWS, len(w))
+    train, test = w.take(fit_rows), w.take(test_rows)
+    naive = _medians(make_model("idd"), test)
+    row = {"stage": "husky", "fit_windows": len(train), "test_windows": len(test)}
+    rows.append({**row, "model": "idd", **_errors(*naive, naive)})
+    for model in ("gbm", "gbm_drive", "drive", "drive_pooled"):
+        t0 = time.perf_counter()
+        est = fit_model(make_model(model), train, np.arange(len(train)))
+        rows.append(
+            {**row, "model": model, "fit_seconds": time.perf_counter() - t0, **_errors(*_medians(est, test), naive)}
+        )
+    t0 = time.perf_counter()
+    chosen, report = choose_model(train)
+    est = fit_model(make_model(chosen), train, np.arange(len(train)))
+    rows.append(
+        {
+            **row,
+            "model": f"auto ({chosen})",
+            "fit_seconds": time.perf_counter() - t0,
+            "inner": {r["model"]: [r["translation_reduction"], r["rotation_reduction"]] for r in report["table"]},
+            **_errors(*_medians(est, test), naive),
+        }
+    )
+    lsq = LeastSquaresSlip().fit(train)
+    pos, yaw = (float(np.median(e)) for e in path_errors(lsq.paths(test), test.path))
+    rows.append({**row, "model": "least-squares slip regression", **_errors(pos, yaw, naive)})
+
+
 def _pct(v: float) -> str:
     return f"{100 * v:+.1f} %"
 
@@ -307,6 +411,23 @@ def markdown(rows: list) -> str:
                 f"| {r['protocol']} | {r['model']} | {r['folds']} | {r['sized']} | {100 * r['coverage_90']:.1f} % | "
                 f"{lo[0]} {100 * lo[1]:.1f} % | {hi[0]} {100 * hi[1]:.1f} % | "
                 f"{r['half_forward_mean']:.3f} / {r['half_yaw_mean']:.3f} |"
+            )
+        out.append("")
+    husky_rows = [r for r in rows if r["stage"] == "husky"]
+    if husky_rows:
+        first = husky_rows[0]
+        out += [
+            f"**Another robot's own drive** (DRIVE's test_husky: the first {first['fit_windows']} windows fit, the "
+            f"next {first['test_windows']} score; median errors, reduction against `idd`)",
+            "",
+            "| model | translation m | rotation rad | reduction | fit s |",
+            "|---|---|---|---|---|",
+        ]
+        for r in husky_rows:
+            fit = f"{r['fit_seconds']:.1f}" if "fit_seconds" in r else "—"
+            out.append(
+                f"| {r['model']} | {r['translation_error_median']:.3f} | {r['rotation_error_median']:.3f} | "
+                f"{_pct(r['translation_reduction'])} / {_pct(r['rotation_reduction'])} | {fit} |"
             )
         out.append("")
     speed = [r for r in rows if r["stage"] == "speed"]

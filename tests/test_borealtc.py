@@ -121,7 +121,8 @@ def test_bad_input_is_one_line_and_writes_nothing(boreal, tmp_path, capsys, monk
     damage(boreal)
     out = tmp_path / "out"
     code, _, err = run_cli(
-        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1", "--quiet"],
+        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1"]
+        + ["--no-learning-curve", "--quiet"],
         capsys,
         monkeypatch,
     )
@@ -139,7 +140,8 @@ def test_an_experiment_shorter_than_a_window_is_left_out_and_named(boreal, tmp_p
     write_experiment(boreal, "ICE", "09", seconds=1.0)
     out = tmp_path / "o"
     code, _, err = run_cli(
-        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1", "--quiet"],
+        ["proprio", "evaluate", "--data", boreal, "--out", out, "--models", "gbm", "--runs", "1"]
+        + ["--no-learning-curve", "--quiet"],
         capsys,
         monkeypatch,
     )
@@ -174,6 +176,7 @@ def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, 
             "25",
             "--calibration",
             "none",  # calibration is tested in tests/test_calibration.py: here, four fewer GBM fits a run
+            "--no-learning-curve",  # tested in tests/test_choice.py
             "--quiet",
         ],
         capsys,
@@ -208,6 +211,7 @@ def test_evaluate_by_experiment_and_by_the_published_protocol(boreal, tmp_path, 
             "25",
             "--calibration",
             "none",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,

@@ -12,7 +12,7 @@ import pandas as pd
 from cli_helpers import run_cli
 from deepterra.models.splits import grouped_folds
 from deepterra.studies.choice import BLOCK_SECONDS, inner_groups, thinned
-from deepterra.studies.motion import MotionStudy, choose_model
+from deepterra.studies.motion import MotionStudy
 from deepterra.studies.proprio import ProprioStudy
 from deepterra.studies.slip import SlipStudy
 from test_motion import write_drive
@@ -93,8 +93,8 @@ def test_slip_auto_chooses_the_input_that_sees_the_wheels(tmp_path):
     rng = np.random.default_rng(2)
     folder = tmp_path / "logs"
     folder.mkdir()
-    for r in range(8):
-        n = 600
+    for r in range(6):
+        n = 400
         slip = np.clip(0.5 + 0.45 * np.sin(np.arange(n) / 40 + r) + 0.02 * rng.standard_normal(n), 0, 1)
         cmd = np.full(n, 10.0)
         pd.DataFrame(
@@ -119,16 +119,19 @@ def test_motion_auto_keeps_each_terrains_slip_and_blocks_one_session(tmp_path):
     """Two terrains slip differently: one slip for both (drive_pooled) loses to the models that read the terrain.
     With one session, the inner folds are blocks of it."""
     from deepterra.data.drive import load_drive_windows
+    from deepterra.studies.motion import inner_groups
 
-    w = load_drive_windows(write_drive(tmp_path / "drive", steps=6))
-    chosen, report = choose_model(w)
+    drive = write_drive(tmp_path / "drive", steps=6)
+    MotionStudy().fit(drive, tmp_path / "m", show_progress=False)  # auto: fit's default
+    report = json.loads((tmp_path / "m" / "model.json").read_text())["meta"]["auto"]
     scores = {r["model"]: r["score"] for r in report["table"]}
-    assert chosen in ("gbm", "drive") and scores[chosen] >= scores["drive_pooled"] + 0.05
-    assert report["groups"] == "sessions"
+    chosen = report["choice"]["model"]
+    assert chosen in ("gbm", "gbm_drive", "drive") and scores[chosen] >= scores["drive_pooled"] + 0.05
+    assert chosen == max(scores, key=scores.get) and report["groups"] == "sessions"
+    w = load_drive_windows(drive)
     one = w.take(np.flatnonzero(w.session == w.session[0]))
-    assert "blocks" in choose_model(one)[1]["groups"]
-    MotionStudy().fit(tmp_path / "drive", tmp_path / "m", show_progress=False)  # auto: fit's default
-    assert json.loads((tmp_path / "m" / "model.json").read_text())["meta"]["auto"]["choice"]["model"] == chosen
+    groups, where = inner_groups(one)
+    assert "blocks" in where and len(set(groups)) == int(np.ceil(len(one) / 30))
 
 
 def test_the_learning_curves_shares_grow_by_whole_groups_never_seen_in_validation():

@@ -177,6 +177,11 @@ def test_evaluate_writes_every_model_per_terrain_and_the_figures(drive, tmp_path
     assert all(("coverage_90" in r) == (r["model"] != "idd") for r in doc["results"])
     assert (out / "errors.png").stat().st_size > 5000 and (out / "paths.png").stat().st_size > 5000
     assert "reduction against idd" in err
+    curve = doc["learning_curve"]  # what more driving buys, on blocks or sessions held out whole
+    assert curve["model"] == "gbm" and curve["unit"] == "sessions" and len(curve["points"]) == 4
+    minutes = [p["minutes_mean"] for p in curve["points"]]
+    assert minutes == sorted(minutes) and (out / "learning_curve.png").stat().st_size > 5000
+    assert "learning curve of gbm" in err
 
 
 def test_the_node_answers_each_command_with_the_end_pose_and_slip_the_estimator_gives(model, tmp_path):

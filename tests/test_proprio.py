@@ -237,6 +237,7 @@ def test_evaluate_proprio_gbm_tcn_session_split_with_metrics(skid_folder, tmp_pa
             "1",
             "--epochs",
             "2",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,

@@ -153,7 +153,15 @@ def _reproduce(
             )
     write_json_atomic(settings_file, settings)
 
-    base = RunOptions(device=device, precision=precision, show_progress=show_progress, jobs=jobs, scheduler=scheduler)
+    # the learning curve is evaluate's answer on a user's data; the report compares models
+    base = RunOptions(
+        device=device,
+        precision=precision,
+        show_progress=show_progress,
+        jobs=jobs,
+        scheduler=scheduler,
+        learning_curve=False,
+    )
     paper, beyond, folders = [], [], []
     for name, section in sections:
         options = base.with_settings(

@@ -53,6 +53,7 @@ MODELS = {
     "drive_pooled": ("motion-drive", {"per": None}),
     "gbm": ("motion-gbm", {}),
     "gbm_no_terrain": ("motion-gbm", {"terrain": False}),
+    "gbm_drive": ("motion-gbm", {"corrects": "drive"}),
 }
 NAIVE = "idd"
 #: The protocols, and what each holds out, as the report says it.
@@ -146,9 +147,18 @@ AUTO_BLOCK = 30
 
 
 def auto_candidates(w: MotionWindows) -> list[str]:
-    """What ``fit --model auto`` compares: deepterra's GBM and DRIVE's model per terrain, and DRIVE's model pooled
-    where there are terrains to pool (on one terrain it is the per-terrain one)."""
-    return ["gbm", "drive", *(["drive_pooled"] if len(set(w.terrain)) > 1 else [])]
+    """What ``fit --model auto`` compares: deepterra's GBM correcting the powertrain and correcting DRIVE's slip
+    regression, DRIVE's model per terrain, and DRIVE's model pooled where there are terrains to pool (on one terrain it
+    is the per-terrain one)."""
+    return ["gbm", "gbm_drive", "drive", *(["drive_pooled"] if len(set(w.terrain)) > 1 else [])]
+
+
+def plain(name: str, protocol: str | None = None):
+    """A fresh model without its interval (the inner comparisons score paths; the interval's folds would cost three
+    more fits)."""
+    model = make_model(name, protocol)
+    model.intervals = False
+    return model
 
 
 def choose_model(w: MotionWindows, seed: int = 0, show_progress: bool = False) -> tuple[str, dict]:
@@ -172,7 +182,7 @@ def choose_model(w: MotionWindows, seed: int = 0, show_progress: bool = False) -
             paths[NAIVE][valid] = make_model(NAIVE).paths(X, sub.path[:, 0])
             for m in candidates:
                 bar.update(task, description=f"auto: {m}")
-                model = fit_model(make_model(m), w, train, groups[train])
+                model = fit_model(plain(m), w, train, groups[train])
                 paths[m][valid] = model.paths(X, sub.path[:, 0])
                 bar.advance(task)
     errors = {m: path_errors(p, w.path) for m, p in paths.items()}
@@ -212,7 +222,7 @@ def motion_curve(w: MotionWindows, model: str = "gbm", seed: int = 0) -> dict:
     for f, rows, valid, _ in shares(groups, strata, seed):
         sub = w.take(valid)
         X = motion_inputs(sub)
-        pred = fit_model(make_model(model), w, rows, groups[rows]).paths(X, sub.path[:, 0])
+        pred = fit_model(plain(model), w, rows, groups[rows]).paths(X, sub.path[:, 0])
         (pos, yaw), (n_pos, n_yaw) = (
             path_errors(pred, sub.path),
             path_errors(make_model(NAIVE).paths(X, sub.path[:, 0]), sub.path),
@@ -293,11 +303,12 @@ class MotionStudy(Study):
     name, kind = "motion", "motion"
     summary = "Slip ahead: the path a command window drives on a terrain, with a 90 % interval (DRIVE's windows)."
     models, inputs = tuple(MODELS), ("commands",)
-    default_models, default_inputs = tuple(MODELS), ("commands",)
+    default_models, default_inputs = tuple(m for m in MODELS if m != "gbm_drive"), ("commands",)
     about_models = (
         "idd: DRIVE's naive model (ideal differential drive of the commands); drive: DRIVE's slip model per "
         "terrain (per session in DRIVE's protocol), drive_pooled: one for all; gbm: deepterra's, with the terrain "
-        "as an input, gbm_no_terrain: without it"
+        "as an input, gbm_no_terrain: without it, gbm_drive: correcting DRIVE's slip regression instead of the "
+        "powertrain alone"
     )
     about_inputs = "commands: a window's wheel commands and the measured wheel speeds and IMU at its start"
     default_fit = (AUTO, "commands")
@@ -512,9 +523,9 @@ class MotionStudy(Study):
     # -- fit, score, predict ---------------------------------------------------------------------------------------
 
     auto_help = (
-        "auto: gbm, drive and drive_pooled compared on 3 grouped inner folds of your windows (sessions; else blocks of "
-        f"{AUTO_BLOCK} windows of each session), the best by the mean of its two reductions against the naive model, "
-        "trained on all: about 3x one gbm fit"
+        "auto: gbm, gbm_drive, drive and drive_pooled compared on 3 grouped inner folds of your windows (sessions; else "
+        f"blocks of {AUTO_BLOCK} windows of each session), without their intervals, the best by the mean of its two "
+        "reductions against the naive model, trained on all: about 2x one gbm fit"
     )
 
     @classmethod
