@@ -18,7 +18,8 @@ a learning curve and the time a fit and an answer take.
   for every terrain at once (pooled) or per terrain (Mondrian): coverage pooled, its spread over the terrains, and
   the mean half-widths;
 * **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
-  and compiled), median and p99 of 200.
+  and compiled), median and p99 of 200; 1,000 candidate command windows rolled out in one call (a planner's cycle)
+  against 1,000 single answers, and their largest difference.
 * **husky**: another robot's own 20 Hz drive (DRIVE's ``test_husky`` windows, a Clearpath Husky: r 0.165 m, b 0.555
   m; its wheels saturate well below the commands), its first ten minutes to fit, the next ten to score: the naive
   model, deepterra's ``gbm``, DRIVE's model, ``auto`` choosing on the first ten minutes only (blocks of them), and a
@@ -40,6 +41,7 @@ STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed", "hu
 #: A Clearpath Husky's wheel radius and track [m] (the robot of DRIVE's test_husky windows).
 HUSKY_RADIUS, HUSKY_TRACK = 0.165, 0.555
 HUSKY_FIT_WINDOWS = 300  # ten minutes of 2 s windows
+ROLLOUT_CANDIDATES = 1000  # a sampling planner's (MPPI's) candidates a cycle
 INTERVAL_FOLDS = (3, 5)
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
@@ -216,17 +218,41 @@ def speed(rows: list):
                     t = time.perf_counter()
                     est.answer_window(w, k % len(w))
                     times.append(time.perf_counter() - t)
-                rows.append(
-                    {
-                        "stage": "speed",
-                        "model": model,
-                        "runtime": est.runtime,
-                        "windows": len(w),
-                        "fit_seconds": fit_s,
-                        "answer_ms_median": 1e3 * float(np.median(times[20:])),
-                        "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
-                    }
-                )
+                row = {
+                    "stage": "speed",
+                    "model": model,
+                    "runtime": est.runtime,
+                    "windows": len(w),
+                    "fit_seconds": fit_s,
+                    "answer_ms_median": 1e3 * float(np.median(times[20:])),
+                    "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
+                }
+                row.update(_rollout_times(est))
+                rows.append(row)
+
+
+def _rollout_times(est, k: int = ROLLOUT_CANDIDATES) -> dict:
+    """A planner's cycle: ``k`` random command sequences of the model's horizon from one state, in one call (median
+    of 20 after 3 to warm up), against ``k`` single answers of the same sequences; the largest difference."""
+    rng = np.random.default_rng(0)
+    left, right = rng.uniform(-10, 10, (k, est.steps)), rng.uniform(-10, 10, (k, est.steps))
+    state = dict(wheel_left=2.0, wheel_right=2.5, gyro_z=0.1, accel_x=0.0, terrain="sand")
+    times = []
+    for _ in range(23):
+        t = time.perf_counter()
+        batch = est.rollout(left, right, **state)
+        times.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    singles = np.stack(
+        [est.answer(left[i], right[i], *list(state.values())[:4], terrain="sand").path for i in range(k)]
+    )
+    singles_s = time.perf_counter() - t
+    return {
+        "rollout_candidates": k,
+        "rollout_ms_median": 1e3 * float(np.median(times[3:])),
+        "singles_ms": 1e3 * singles_s,
+        "rollout_max_difference": float(np.abs(batch.paths - singles).max()),
+    }
 
 
 def husky_windows():
@@ -432,11 +458,16 @@ def markdown(rows: list) -> str:
         out.append("")
     speed = [r for r in rows if r["stage"] == "speed"]
     if speed:
-        out += ["| model | runtime | fit on every window, s | answer median / p99, ms |", "|---|---|---|---|"]
+        out += [
+            "| model | runtime | fit on every window, s | answer median / p99, ms | 1,000 candidates in one call, ms "
+            "| as 1,000 single answers, ms | largest difference, m or rad |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for r in speed:
             out.append(
                 f"| {r['model']} | {r['runtime']} | {r['fit_seconds']:.1f} | "
-                f"{r['answer_ms_median']:.3f} / {r['answer_ms_p99']:.3f} |"
+                f"{r['answer_ms_median']:.3f} / {r['answer_ms_p99']:.3f} | {r['rollout_ms_median']:.1f} | "
+                f"{r['singles_ms']:.0f} | {r['rollout_max_difference']:.1e} |"
             )
         out.append("")
     return "\n".join(out)

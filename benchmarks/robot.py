@@ -311,16 +311,18 @@ def label(rows: list, runs: int):
     from deepterra.studies.slip import SlipStudy
 
     for reference in ("wheels", "powertrain"):
-        doc = SlipStudy(group="session", slip_reference=reference).run(
-            "drive",
-            models=["gbm", "svm"],
-            inputs=["proprio", "filtered"],
-            runs=runs,
-            show_progress=False,
-            learning_curve=False,
-        )
-        for r in doc.results:
-            if (r["model"], r["input"]) in (("gbm", "proprio"), ("svm", "filtered"), ("gbm", "filtered")):
+        study = SlipStudy(group="session", slip_reference=reference)
+        for models, inputs in ((["gbm"], ["proprio", "filtered"]), (["svm"], ["filtered"])):
+            doc = study.run(
+                "drive",
+                models=models,
+                inputs=inputs,
+                runs=runs,
+                show_progress=False,
+                learning_curve=False,
+                calibration="none",
+            )
+            for r in doc.results:
                 rows.append(
                     {
                         "stage": "label",
@@ -329,9 +331,10 @@ def label(rows: list, runs: int):
                         "input": r["input"],
                         "n": doc.dataset["n_samples"],
                         "majority": doc.dataset["baseline"]["accuracy"],
-                        **{k: r[k] for k in r if k.endswith(("_mean", "_std")) and not isinstance(r[k], dict)},
+                        **{k: r[k] for k in r if k.endswith(("_mean", "_std")) and isinstance(r[k], float)},
                     }
                 )
+                print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
 
 
 # -- the tables --------------------------------------------------------------------------------------------------

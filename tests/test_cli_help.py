@@ -52,3 +52,22 @@ def test_help_reads_as_a_typer_user_expects(path, command, capsys, monkeypatch):
         assert helptext, f"{' '.join(path)}: {param.opts or param.name} has no help"
         for word in helptext.split():
             assert word in flat, f"{' '.join(path)} {param.opts}: {word!r} not shown"
+
+
+def test_the_motion_commands_speak_motion_not_classes(capsys, monkeypatch):
+    """A study that answers paths says so in its commands: median errors and coverage, no class options."""
+    for command, words in (
+        ("score", ("translation_error_median", "coverage_90", "naive")),
+        ("predict", ("end pose", "half-widths")),
+        ("fit", ("auto", "gbm_drive")),
+    ):
+        code, out, err = run_cli(["motion", command, "--help"], capsys, monkeypatch)
+        flat = " ".join(re.sub(r"[│╭╮╰╯─]", " ", out).split())
+        assert code == 0 and all(w in flat for w in words), (command, flat)
+        assert not re.search(r"accuracy|confusion|class probabilities|--min-confidence", flat), (command, flat)
+    code, _, err = run_cli(
+        ["motion", "predict", "--model", "m", "--data", "d", "--out", "o.csv", "--min-confidence", "0.5"],
+        capsys,
+        monkeypatch,
+    )
+    assert code == 2 and "No such option" in err

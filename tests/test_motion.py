@@ -161,6 +161,40 @@ def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
     np.testing.assert_allclose(idd(np.array(left), np.array(right), R, B)[[0, 2]], [1.2, -0.4])
 
 
+def test_a_batch_of_candidates_rolls_out_as_many_single_answers(model):
+    """A planner's K command sequences in one call (wheel speeds, or twists through the robot's geometry; a terrain
+    or terrain probabilities): each path and interval the one :meth:`answer` gives for it; the saved graph answers."""
+    from deepterra.app.models import open_model
+    from deepterra.models.motion_trees import GRAPH_FILE
+
+    assert (model / GRAPH_FILE).is_file()  # fit saved the trees' graph: the node starts on it
+    est = open_model(model).online(compile=True)
+    assert est.runtime == "onnxruntime" and est.compile_note is None
+    rng = np.random.default_rng(4)
+    k, steps = 25, est.steps
+    left, right = rng.uniform(-8, 8, (k, steps)), rng.uniform(-8, 8, (k, steps))
+    state = dict(wheel_left=3.0, wheel_right=-1.0, gyro_z=0.1, accel_x=0.2)
+    batch = est.rollout(left, right, **state, terrain="sand", start=(1.0, 2.0, 0.5))
+    for i in (0, 7, 24):
+        one = est.answer(left[i], right[i], *state.values(), terrain="sand", start=(1.0, 2.0, 0.5))
+        np.testing.assert_allclose(batch.paths[i], one.path, atol=1e-6)
+        np.testing.assert_allclose(batch.half_widths[i], one.half_widths, atol=1e-6)
+        np.testing.assert_allclose(batch.slip[i], one.slip, atol=1e-6)
+    vx, omega = R * (left + right) / 2, R * (right - left) / B
+    np.testing.assert_allclose(
+        est.rollout(twist=(vx, omega), **state, terrain="sand").paths,
+        est.rollout(left, right, **state, terrain="sand").paths,
+        atol=1e-6,
+    )
+    sure = est.rollout(left, right, **state, terrain={"sand": 1.0, "asphalt": 0.0})
+    np.testing.assert_allclose(sure.paths, est.rollout(left, right, **state, terrain="sand").paths, atol=1e-9)
+    mixed = est.rollout(left, right, **state, terrain={"sand": 0.5, "asphalt": 0.5})
+    asphalt = est.rollout(left, right, **state, terrain="asphalt")
+    travel = lambda r: np.hypot(*r.ends[:, :2].T)  # noqa: E731 - sand slips more: the mixture goes between
+    assert np.all(travel(mixed) >= np.minimum(travel(sure), travel(asphalt)) - 1e-6)
+    assert np.all(travel(mixed) <= np.maximum(travel(sure), travel(asphalt)) + 1e-6)
+
+
 def test_evaluate_writes_every_model_per_terrain_and_the_figures(drive, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
     code, _, err = run_cli(
@@ -345,3 +379,89 @@ def test_trees_correcting_drives_regression_answer_the_same_once_saved(drive, tm
     answer = fitted["drive"].predict(X)
     assert loaded.blr_ is not None and np.allclose(loaded.predict(X), answer, atol=1e-9)
     assert not np.allclose(answer, fitted["powertrain"].predict(X))  # the regression is what the trees start from
+
+
+def test_a_terrain_node_tells_a_motion_node_the_ground_on_real_dds(model, tmp_path, capsys, monkeypatch):
+    """The chain on the robot: a terrain-from-proprioception node answers a bag played into it; a motion node takes
+    the terrain from its ~/probabilities (the answers on each terrain it knows, mixed), says the terrain and its age
+    in /diagnostics, and answers a command as the estimator does on that terrain."""
+    pytest.importorskip("rclpy", reason="the ros extra is not installed: pip install 'deepterra[ros]'")
+    import signal
+    import subprocess
+
+    from geometry_msgs.msg import PoseWithCovarianceStamped, Twist
+    from sensor_msgs.msg import Imu, JointState
+
+    from bag_helpers import TOML, write_bag
+    from bag_helpers import drive as bag_drive
+    from ros_helpers import Answers, NodeProcess, deepterra, ros_env
+
+    bags = tmp_path / "terrain_bags"
+    for seed, terrain in ((2, "gravel"), (3, "sand"), (4, "gravel"), (5, "sand")):
+        (bags / terrain).mkdir(parents=True, exist_ok=True)
+        write_bag(bags / terrain / f"drive{seed}", bag_drive(seconds=4.0, seed=seed + (terrain == "sand") * 10))
+    (bags / "deepterra.toml").write_text(TOML)
+    terrain_model = tmp_path / "terrain"
+    args = ["proprio", "fit", "--data", bags, "--out", terrain_model, "--model", "svm", "--window", "16"]
+    code, _, err = run_cli([*args, "--stride", "8", "--calibration", "none", "--quiet"], capsys, monkeypatch)
+    assert code == 0, err
+    new_bag = write_bag(tmp_path / "new", bag_drive(seconds=4.0, seed=13))
+
+    env = ros_env(tmp_path / "ros_log")
+    est = OnlineMotionEstimator(model)
+    left, right = est.twist_to_wheels(1.5, 0.3)
+    expected = est.answer(left, right, 4.0, 5.0, 0.2, 0.1, terrain="sand")  # sand: the one terrain both know
+    answers = Answers(answers=False)
+    poses = []
+    answers.node.create_subscription(PoseWithCovarianceStamped, "/motion/end_pose", poses.append, 10)
+    cmd, wheels, imu = (
+        answers.publisher(c, t) for c, t in ((Twist, "/cmd_vel"), (JointState, "/joint_states"), (Imu, "/imu"))
+    )
+    terrain_node = NodeProcess(
+        ["--model", terrain_model, "--ros-args", "-r", "__node:=terrain"], env, tmp_path / "t.log"
+    )
+    motion_node = NodeProcess(
+        ["--model", model, "--ros-args", "-r", "__node:=motion", "-p", "terrain_topic:=/terrain/probabilities"],
+        env,
+        tmp_path / "m.log",
+    )
+
+    def told():
+        status = answers.status(": input /terrain/probabilities")
+        values = {kv.key: kv.value for kv in status.values} if status else {}
+        return values if values.get("terrain", "not told") != "not told" else None
+
+    try:
+        ready = lambda: answers.subscribers("/imu/data") and answers.subscribers("/cmd_vel")  # noqa: E731
+        assert answers.wait(ready, 60), terrain_node.output() + motion_node.output()
+        play = subprocess.run(
+            deepterra(
+                "ros", "play", new_bag, "--wait", "20", "--subscribers", "1", "--topics", "/imu/data,/wheel/state"
+            ),
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert play.returncode == 0, play.stderr
+        assert answers.wait(told, 30), motion_node.output()
+        assert told()["terrain"] == "sand 1.00" and float(told()["age_s"]) < 30 and int(told()["messages"]) > 0
+        state = JointState(name=["left_wheel", "right_wheel"])
+        state.velocity = [4.0, 5.0]
+        wheels.publish(state)
+        m = Imu()
+        m.angular_velocity.z, m.linear_acceleration.x = 0.2, 0.1
+        imu.publish(m)
+        answers.wait(lambda: False, 0.5)
+        twist = Twist()
+        twist.linear.x, twist.angular.z = 1.5, 0.3
+        cmd.publish(twist)
+        assert answers.wait(lambda: poses, 30), motion_node.output()
+    finally:
+        codes = [n.stop(signal.SIGTERM) for n in (terrain_node, motion_node)]
+        answers.close()
+    assert codes == [0, 0], terrain_node.output() + motion_node.output()
+    p = poses[0].pose
+    yaw = 2 * np.arctan2(p.pose.orientation.z, p.pose.orientation.w)
+    np.testing.assert_allclose([p.pose.position.x, p.pose.position.y, yaw], expected.end, atol=1e-6)
+    assert "terrain from /terrain/probabilities" in motion_node.output()

@@ -60,15 +60,20 @@ def test_online_estimator_matches_slip_predict(log_folder, tmp_path, capsys, mon
 
 
 def test_a_folder_compiled_answers_as_the_folder_and_falls_back_with_one_line(log_folder, tmp_path, monkeypatch):
-    """compile=True: the folder's ONNX graph built in memory, checked on a probe batch; where it answers otherwise,
-    the folder itself with one warning. Bursts (update_many) answer as one sample at a time."""
+    """compile=True: the graph fit saved in the folder (checked when written), taken where it is the folder's own;
+    missing, stale (another model.json's) or edited, the graph is built in memory and checked on a probe batch, said
+    in one line; where it answers otherwise, the folder itself with one warning. Bursts (update_many) answer as one
+    sample at a time."""
+    import shutil
+
     from deepterra.errors import DeepterraWarning
     from deepterra.studies import export
     from deepterra.studies.slip import SlipStudy
 
     folder = SlipStudy().fit(log_folder, tmp_path / "m", model="gbm", input="proprio", show_progress=False)
+    assert (folder / export.COMPILED).is_file()
     compiled, plain = OnlineSlipEstimator(folder, compile=True), OnlineSlipEstimator(folder)
-    assert compiled.runtime.startswith("ONNX Runtime") and plain.runtime == "the model folder"
+    assert compiled.runtime == "ONNX Runtime (the folder's saved graph)" and plain.runtime == "the model folder"
     log = make_log(60, seed=12)
     samples = [
         (row.time, {k: getattr(row, k) for k in ("torque", "accel_x", "gyro_y", "accel_z")}) for row in log.itertuples()
@@ -80,6 +85,19 @@ def test_a_folder_compiled_answers_as_the_folder_and_falls_back_with_one_line(lo
     assert [a[0] for a in one] == [a[0] for a in burst] == [a[0] for a in folder_answers]
     np.testing.assert_allclose([a[1] for a in burst], [a[1] for a in one], atol=1e-6)
     np.testing.assert_allclose([a[1] for a in one], [a[1] for a in folder_answers], atol=1e-4)
+
+    other = SlipStudy().fit(log_folder, tmp_path / "o", model="gbm", input="filtered", show_progress=False)
+    saved = (folder / export.COMPILED).read_bytes()
+    for damage, says in (
+        (lambda p: shutil.copy(other / export.COMPILED, p), "its saved ONNX graph is stale"),
+        (lambda p: p.write_bytes(saved[:-40] + b"x" * 40), "its saved ONNX graph is refused"),
+        (lambda p: p.unlink(), "no saved ONNX graph"),
+    ):
+        damage(folder / export.COMPILED)
+        with pytest.warns(DeepterraWarning, match=says):
+            rebuilt = OnlineSlipEstimator(folder, compile=True)
+        assert rebuilt.runtime == "ONNX Runtime (the folder's graph, built in memory)"
+        assert [rebuilt.update(t, s)[0] for t, s in samples] == [a[0] for a in folder_answers]
     monkeypatch.setattr(export, "PARITY", -1.0)  # no graph is that close
     with pytest.warns(DeepterraWarning, match="answers from the folder, at its own speed: its ONNX graph answers"):
         fallback = OnlineSlipEstimator(folder, compile=True)

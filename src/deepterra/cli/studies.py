@@ -211,7 +211,7 @@ def _score(cls: type[Study]) -> Callable:
     fixed = [
         _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit'"),
         _option("data", str, ..., "--data", cls.data_help),
-        _option("as_json", bool, False, "--json", "print {accuracy, confusion, classes, n} as JSON"),
+        _option("as_json", bool, False, "--json", f"print {cls.score_json} as JSON"),
     ]
 
     def body(study, v, options):
@@ -235,12 +235,16 @@ def _predict(cls: type[Study]) -> Callable:
         _option("model", Path, ..., "--model", f"a folder written by 'deepterra {cls.name} fit' (or its ONNX export)"),
         _option("data", str, ..., "--data", cls.data_help + " (labels optional)"),
         _option("out", Path, ..., "--out", cls.predict_columns),
-        _option("min_confidence", float | None, None, "--min-confidence", MIN_CONFIDENCE_HELP),
+        *(
+            [_option("min_confidence", float | None, None, "--min-confidence", MIN_CONFIDENCE_HELP)]
+            if cls.answers_classes
+            else []
+        ),
     ]
 
     def body(study, v, options):
         model = open_model(v["model"]).expect(cls, "predict")
-        typer.echo(f"wrote {model.predict(v['data'], v['out'], v['min_confidence'], configured=study)}")
+        typer.echo(f"wrote {model.predict(v['data'], v['out'], v.get('min_confidence'), configured=study)}")
 
     return _generated(cls, "predict", fixed, body, "The answer and class probabilities for every sample of new data.")
 

@@ -14,6 +14,9 @@ from .onnx import PARITY
 from .registry import register
 
 TREES_FILE = "trees.skops"
+#: The three axes' trees as one ONNX graph, saved beside them once it answers a probe batch as they do: the robot's
+#: node starts on it without loading the trees or building the graph (the folder's hashes cover it like any file).
+GRAPH_FILE = "trees.onnx"
 
 #: A training window's terrain is hidden at this rate, so the trees learn to answer without it.
 TERRAIN_DROPOUT = 0.2
@@ -119,20 +122,51 @@ class GBMMotion(PowertrainModel):
 
     def compile(self) -> str | None:
         """Answer on the three axes' trees as one ONNX graph (ONNX Runtime, one thread: a window's answer in tens
-        of microseconds where scikit-learn takes milliseconds), checked against them on a probe batch; None, or why
-        it answers from the trees."""
+        of microseconds where scikit-learn takes milliseconds): the folder's saved one where it holds it, else built
+        and checked against the trees on a probe batch; None, or why it answers from the trees."""
+        from .onnx import runtime_session
+
+        if getattr(self, "graph_", None) is not None:
+            self.session_ = runtime_session(self.graph_, 1, Path(f"<the motion trees' saved graph, {GRAPH_FILE}>"))
+            return None
+        data, why = self._checked_graph()
+        if data is None:
+            return why
+        self.session_ = runtime_session(data, 1, Path("<the motion trees' graph>"))
+        return None
+
+    def _checked_graph(self) -> tuple[bytes | None, str | None]:
+        """The trees' graph (serialised), once it answers a probe batch as they do; else (None, why)."""
+        from .onnx import runtime_session
+
         n_features = self.trees_[0].n_features_in_
         try:
-            session = _trees_session(self.trees_, n_features)
+            data = _trees_graph(self.trees_, n_features)
+            session = runtime_session(data, 1, Path("<the motion trees' graph>"))
         except Exception as exc:  # an exporter's failure is a reason to answer from the trees, not to stop
-            return f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+            return None, f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
         probe = (5 * np.random.default_rng(0).standard_normal((256, n_features))).astype(np.float32)
         mine = np.stack([t.predict(probe) for t in self.trees_], axis=-1)
         gap = float(np.abs(session.run(None, {"features": probe})[0] - mine).max())
         if not gap <= PARITY:
-            return f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
-        self.session_ = session
-        return None
+            return None, f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
+        return data, None
+
+    @property
+    def trees_(self):
+        """The three axes' trees, read from the folder when first needed (a node answering on the saved graph never
+        needs them)."""
+        if self._trees is None and getattr(self, "_trees_file", None) is not None:
+            from .classical import load_trusted
+
+            self._trees = load_trusted(self._trees_file)
+        return self._trees
+
+    @trees_.setter
+    def trees_(self, trees) -> None:
+        self._trees = trees
+
+    _trees = None
 
     def _state(self) -> dict:
         return {"terrains": self.terrains_, "blr": self.blr_}
@@ -142,20 +176,23 @@ class GBMMotion(PowertrainModel):
 
         super().save_files(folder)
         sio.dump(self.trees_, Path(folder) / TREES_FILE)
+        data, _ = self._checked_graph()  # none where it cannot be built: the node then answers from the trees
+        if data is not None:
+            (Path(folder) / GRAPH_FILE).write_bytes(data)
 
     def _load_state(self, doc: dict, folder: Path) -> None:
-        from .classical import load_trusted
-
         self.terrains_ = doc["terrains"]
         self.blr_ = doc.get("blr")  # saved before the trees corrected DRIVE's slip: None
-        self.trees_ = load_trusted(folder / TREES_FILE)
+        self._trees, self._trees_file = None, folder / TREES_FILE
+        graph = folder / GRAPH_FILE  # saved before the graph was: built at start
+        self.graph_ = graph.read_bytes() if graph.is_file() else None
 
 
-def _trees_session(trees, n_features: int):
-    """One ONNX Runtime session (one thread) answering the three axes' trees side by side, ``slip`` (n, 3)."""
+def _trees_graph(trees, n_features: int) -> bytes:
+    """One ONNX graph (serialised) answering the three axes' trees side by side, ``slip`` (n, 3)."""
     from onnx import TensorProto, helper
 
-    from .onnx import ML_OPSET, OPSET, runtime_session
+    from .onnx import ML_OPSET, OPSET
     from .onnx_graphs import trees_graph
 
     nodes, outs = [], []
@@ -178,4 +215,4 @@ def _trees_session(trees, n_features: int):
     model = helper.make_model(
         graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
     )
-    return runtime_session(model.SerializeToString(), 1, Path("<the motion trees' graph>"))
+    return model.SerializeToString()

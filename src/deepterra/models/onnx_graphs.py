@@ -31,47 +31,73 @@ def reshape_graph(input_shape: tuple[int, ...]):
 def window_statistics_graph(width: int, channels: int, spectral_bands: int):
     """``input`` (n, W, C) -> ``features``: :func:`deepterra.models.classical.window_statistics` as a graph, in
     float64 as that function computes, rounded to float32 at the end. Percentiles interpolate between sorted samples
-    by NumPy's formula; the band energies come from the real DFT as fixed matrix products."""
-    import torch
-    from torch import nn
+    by NumPy's formula; the band energies come from the real DFT as fixed matrix products. Written node by node (no
+    tracing exporter: a fit saves this graph, in milliseconds)."""
+    from onnx import TensorProto, helper, numpy_helper
 
-    class WindowStatistics(nn.Module):
-        def __init__(self):
-            super().__init__()
-            pos = np.array([10, 50, 90]) / 100 * (width - 1)
-            self.lo, self.hi = np.floor(pos).astype(int).tolist(), np.ceil(pos).astype(int).tolist()
-            self.upper = (pos - np.floor(pos) >= 0.5).tolist()  # NumPy's lerp works from the nearer end
-            # float64 tensors, not Python floats: the exporter would write those as float32 constants
-            self.register_buffer("frac", torch.from_numpy(pos - np.floor(pos)))
-            n_bins = width // 2 + 1
-            angle = 2 * np.pi * np.outer(np.arange(width), np.arange(n_bins)) / width
-            taper = np.hanning(width)[:, None]
-            self.register_buffer("cos", torch.from_numpy(taper * np.cos(angle)))
-            self.register_buffer("sin", torch.from_numpy(taper * np.sin(angle)))
-            edges = np.linspace(1, n_bins, spectral_bands + 1).astype(int)  # skip the DC bin, as window_statistics
-            bands = np.zeros((n_bins, spectral_bands))
-            for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-                bands[lo : max(hi, lo + 1), b] = 1
-            self.register_buffer("bands", torch.from_numpy(bands))
+    nodes, consts = [], []
 
-        def forward(self, x):
-            x = x.double()
-            s = torch.sort(x, dim=1).values
-            mean = x.mean(1)
-            q = []
-            for k, (lo, hi, upper) in enumerate(zip(self.lo, self.hi, self.upper)):
-                a, b, t = s[:, lo], s[:, hi], self.frac[k]
-                q.append(b - (b - a) * (1 - t) if upper else a + (b - a) * t)
-            feats = [mean, x.std(1, correction=0), s[:, 0], s[:, -1], *q, x[:, -1], x[:, -1] - x[:, 0]]
-            if spectral_bands:
-                centred = (x - mean[:, None]).transpose(1, 2)  # (n, C, W)
-                power = (centred @ self.cos) ** 2 + (centred @ self.sin) ** 2  # (n, C, bins)
-                feats += list(torch.log1p(power @ self.bands).unbind(2))  # (n, C) per band
-            return torch.cat(feats, dim=1).float()
+    def const(name: str, value) -> str:
+        consts.append(numpy_helper.from_array(np.asarray(value), name))
+        return name
 
-    from .onnx_nets import torch_graph
+    def node(op: str, inputs: list[str], output: str, **attrs) -> str:
+        nodes.append(helper.make_node(op, inputs, [output], **attrs))
+        return output
 
-    return torch_graph(WindowStatistics(), (width, channels), ["features"])
+    def at(tensor: str, index: int, name: str) -> str:  # (n, W, C) -> (n, C): the index-th sample
+        return node("Gather", [tensor, const(f"{name}_at", np.array(index, np.int64))], name, axis=1)
+
+    axis1 = const("axis1", np.array([1], np.int64))
+    x = node("Cast", [INPUT], "x", to=TensorProto.DOUBLE)
+    s = node("TopK", [x, const("width", np.array([width], np.int64))], "sorted", axis=1, largest=0, sorted=1)
+    nodes[-1].output.append("sorted_index")
+    mean = node("ReduceMean", [x, axis1], "mean", keepdims=0)
+    centred = node("Sub", [x, node("Unsqueeze", [mean, axis1], "mean_w")], "centred")
+    var = node("ReduceMean", [node("Mul", [centred, centred], "square"), axis1], "var", keepdims=0)
+    feats = [mean, node("Sqrt", [var], "std"), at(s, 0, "min"), at(s, width - 1, "max")]
+    pos = np.array([10, 50, 90]) / 100 * (width - 1)
+    for k, p in enumerate(pos):
+        lo, hi, t = int(np.floor(p)), int(np.ceil(p)), float(p - np.floor(p))
+        a, b = at(s, lo, f"q{k}_lo"), at(s, hi, f"q{k}_hi")
+        gap = node("Sub", [b, a], f"q{k}_gap")
+        if t >= 0.5:  # NumPy's lerp works from the nearer end
+            feats.append(
+                node("Sub", [b, node("Mul", [gap, const(f"q{k}_1mt", np.float64(1 - t))], f"q{k}_d")], f"q{k}")
+            )
+        else:
+            feats.append(node("Add", [a, node("Mul", [gap, const(f"q{k}_t", np.float64(t))], f"q{k}_d")], f"q{k}"))
+    last, first = at(x, width - 1, "last"), at(x, 0, "first")
+    feats += [last, node("Sub", [last, first], "trend")]
+    if spectral_bands:
+        n_bins = width // 2 + 1
+        angle = 2 * np.pi * np.outer(np.arange(width), np.arange(n_bins)) / width
+        taper = np.hanning(width)[:, None]
+        edges = np.linspace(1, n_bins, spectral_bands + 1).astype(int)  # skip the DC bin, as window_statistics
+        bands = np.zeros((n_bins, spectral_bands))
+        for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+            bands[lo : max(hi, lo + 1), b] = 1
+        over_time = node("Transpose", [centred], "centred_cw", perm=[0, 2, 1])  # (n, C, W)
+        parts = []
+        for name, basis in (("cos", np.cos(angle)), ("sin", np.sin(angle))):
+            product = node("MatMul", [over_time, const(name, taper * basis)], f"{name}_part")
+            parts.append(node("Mul", [product, product], f"{name}_power"))
+        power = node("Add", parts, "power")  # (n, C, bins)
+        energy = node("MatMul", [power, const("bands", bands)], "energy")  # (n, C, B)
+        log = node("Log", [node("Add", [energy, const("one", np.float64(1.0))], "energy1")], "log_energy")
+        per_band = node("Transpose", [log], "log_bc", perm=[0, 2, 1])  # (n, B, C): band after band, as the function
+        shape = const("band_shape", np.array([0, spectral_bands * channels], np.int64))
+        feats.append(node("Reshape", [per_band, shape], "bands_flat"))
+    out = node("Cast", [node("Concat", feats, "features64", axis=1)], "features", to=TensorProto.FLOAT)
+    n_features = (9 + spectral_bands) * channels
+    graph = helper.make_graph(
+        nodes,
+        "window_statistics",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["n", width, channels])],
+        [helper.make_tensor_value_info(out, TensorProto.FLOAT, ["n", n_features])],
+        consts,
+    )
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
 
 
 def sklearn_graph(pipeline, n_features: int, classify: bool, softmax_of_scores: bool = False):

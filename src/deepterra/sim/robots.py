@@ -33,10 +33,10 @@ class Surface:
 
 #: Surfaces whose vibrations overlap (carpet and tiles, gravel and grass), so the motors have to tell them apart.
 SURFACES = {
-    "carpet": Surface(rolling=0.060, sliding=0.30, shake_hz_per_mps=12.0, shake=0.35),
-    "tiles": Surface(rolling=0.020, sliding=0.12, shake_hz_per_mps=13.0, shake=0.40),
-    "grass": Surface(rolling=0.110, sliding=0.45, shake_hz_per_mps=6.0, shake=0.9),
-    "gravel": Surface(rolling=0.080, sliding=0.25, shake_hz_per_mps=6.5, shake=1.1),
+    "carpet": Surface(rolling=0.050, sliding=0.30, shake_hz_per_mps=12.0, shake=0.40),
+    "tiles": Surface(rolling=0.030, sliding=0.15, shake_hz_per_mps=12.5, shake=0.40),
+    "grass": Surface(rolling=0.090, sliding=0.40, shake_hz_per_mps=6.0, shake=1.0),
+    "gravel": Surface(rolling=0.075, sliding=0.25, shake_hz_per_mps=6.3, shake=1.0),
 }
 
 
@@ -101,7 +101,7 @@ def drive(robot: Robot, surface: Surface, seconds: float, speed: float, heading:
         force = surface.rolling * load * np.tanh(roll / 0.02) + 2.0 * roll
         force += surface.sliding * load * abs(slide) / max(speed, 0.05) * 0.2 * np.sign(roll + 1e-9)
         amps = robot.idle_amps * np.sign(roll) + force * robot.wheel_radius / robot.torque_per_amp
-        currents.append(amps + 0.05 * rng.standard_normal(n))
+        currents.append(amps * rng.normal(1, 0.08) + 0.15 * rng.standard_normal(n))  # a motor's own gain, and noise
         speeds.append(roll / robot.wheel_radius * (1 + 0.02 * rng.standard_normal(n)))
     ax = 0.3 * shake * np.cos(heading) + 0.05 * rng.standard_normal(n)
     ay = 0.3 * shake * np.sin(heading) + 0.05 * rng.standard_normal(n)

@@ -16,6 +16,7 @@ them. A new study is one file: a subclass with ``@register_study``::
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -23,7 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..documents import StudyResults
-from ..errors import DeepterraError
+from ..errors import DeepterraError, DeepterraWarning
 from ..evaluation.protocol import Protocol, model_choice
 from ..evaluation.runner import Runner
 from ..models.novelty import attach_novelty
@@ -43,6 +44,7 @@ from .common import (
     warn_svm_cost,
     write_study,
 )
+from .export import save_compiled, saved_graph
 from .options import EVALUATE, FIT, PREDICT, SCORE, RunOptions, run_options
 from .profiles import Profile
 
@@ -112,6 +114,10 @@ class Study:
     commands: ClassVar[tuple[str, ...]] = (EVALUATE, FIT, SCORE, PREDICT)
     #: Help of a generated command where the study says more than the template's.
     command_help: ClassVar[dict[str, str]] = {}
+    #: What ``score --json`` prints, for its help; whether the study answers classes (``predict --min-confidence``
+    #: abstains below a class probability; a study answering paths or values has no such option).
+    score_json: ClassVar[str] = "{accuracy, confusion, classes, n}"
+    answers_classes: ClassVar[bool] = True
     #: The columns ``predict`` writes, for its ``--out`` help.
     predict_columns: ClassVar[str] = ""
     #: The command that answers with its saved models, where not ``<name> predict``.
@@ -382,6 +388,9 @@ class Study:
             if self.task != "classify":
                 raise DeepterraError("model auto compares classifiers; name a model for a regressor", parameter="model")
             candidates = [c for c in self.auto_candidates(ds) if input is None or c.input == input]
+            if not candidates:
+                reads = ", ".join(sorted({c.input for c in self.auto_candidates(ds)}))
+                raise DeepterraError(f"auto: no candidate reads input {input}; they read {reads}", parameter="input")
             inner = replace(opts, calibration="none", show_progress=False)  # ranked by accuracy: no calibration fits
 
             def make(name, kind):
@@ -414,6 +423,7 @@ class Study:
             },
         }
         save_model(est, Path(out), meta)
+        save_graph(self, Path(out), est)
         return Path(out)
 
     @classmethod
@@ -422,8 +432,16 @@ class Study:
         shape); unchanged by default."""
         return meta
 
-    def load_model(self, model_dir, threads: int | None = None) -> tuple[object, dict]:
-        """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it."""
+    def load_model(self, model_dir, threads: int | None = None, compiled: bool = False) -> tuple[object, dict]:
+        """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it;
+        ``compiled``: a folder's saved ONNX graph where it holds its own (:func:`.export.saved_graph`), else the
+        folder, said in one line."""
+        if compiled and Path(model_dir).suffix.lower() != ".onnx":
+            graph, why = saved_graph(Path(model_dir))
+            if graph is not None:
+                model_dir = graph
+            else:
+                warnings.warn(DeepterraWarning(f"{model_dir}: {why}: its graph is built at start"))
         est, meta = load_study_model(model_dir, self.name, self.kind, threads)
         return est, self.upgrade_meta(meta)
 
@@ -479,6 +497,15 @@ class Study:
             f"{self.title}: confusion matrix of {best['model'].upper()} ({best['input']}) — {doc.dataset['name']}",
             paths[f"confusion_{best['model']}_{best['input']}.png"],
         )
+
+
+def save_graph(study: Study, out: Path, est) -> None:
+    """The folder's ONNX graph saved beside it for the robot's node (:func:`.export.save_compiled`); where it cannot be,
+    one warning line (the node then builds it at start)."""
+    if hasattr(est, "to_onnx"):
+        why = save_compiled(study, out, est)
+        if why:
+            warnings.warn(DeepterraWarning(f"{out}: no ONNX graph saved for the robot ({why}); it is built at start"))
 
 
 def load_study_model(model_dir, study: str, kind: str, threads: int | None = None) -> tuple[object, dict]:

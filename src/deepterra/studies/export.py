@@ -1,6 +1,12 @@
 """A saved model as the ONNX graph ``deepterra export`` writes, built with its own study's knowledge (its meta as this
 version reads it, the input builder it names): the graph and its document, and the same graph in memory, checked
-against the folder, for a folder that must answer at its export's speed (the robot's node)."""
+against the folder, for a folder that must answer at its export's speed (the robot's node).
+
+``fit`` saves that graph in the folder (:data:`COMPILED`, written once it answers a probe batch as the folder does),
+so that the robot's node starts on it at once instead of loading the folder and building the graph at every start:
+:func:`saved_graph` takes it where it is the folder's own — made from this very model.json (not stale) and not edited
+since (its digest) — and says in one line why not where it is missing, stale or edited (the caller then builds it in
+memory, as for a folder saved before)."""
 
 from __future__ import annotations
 
@@ -12,9 +18,51 @@ import numpy as np
 from ..errors import DeepterraError
 from ..models.onnx import PARITY
 from ..models.persist import MODEL_JSON, load_model
+from ..paths import atomic_open
+
+#: The graph ``fit`` saves beside model.json for the robot's node.
+COMPILED = "compiled.onnx"
 
 
-def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_rows: int = 64):
+def save_compiled(study, model_dir: Path, est) -> str | None:
+    """Save the folder's model (``est``, fitted) as :data:`COMPILED`, once its graph answers a probe batch as ``est``
+    does; None, or why it was not saved (a model with no graph, an exporter's failure, a parity miss)."""
+    if not hasattr(est, "to_onnx"):
+        return f"a {study.name} model of {type(est).__name__} has no ONNX graph"
+    compiled, why = compile_model(study, model_dir, est, keep_bytes=True)
+    if compiled is None:
+        return why
+    with atomic_open(Path(model_dir) / COMPILED, mode="wb") as fh:
+        fh.write(compiled.bytes_)
+    return None
+
+
+def saved_graph(model_dir: Path) -> tuple[Path | None, str | None]:
+    """(the folder's saved graph, None) where it is the folder's own, else (None, why: missing, stale, edited)."""
+    from ..models.onnx import read_onnx
+
+    model_dir = Path(model_dir)
+    path = model_dir / COMPILED
+    if not path.is_file():
+        return None, f"no saved ONNX graph ({COMPILED}; a folder fitted before it was saved)"
+    try:
+        _, doc = read_onnx(path)
+        saved = json.loads((model_dir / MODEL_JSON).read_text())
+    except (DeepterraError, OSError, json.JSONDecodeError) as exc:
+        return None, f"its saved ONNX graph is refused ({str(exc).split(': ', 1)[-1]})"
+    if doc.get("exported_from", {}).get("sha256") != saved.get("sha256"):
+        return None, "its saved ONNX graph is stale (made from another model.json than the folder's)"
+    return path, None
+
+
+def runtime_of(model) -> str:
+    """What answers: a folder's saved graph, an ONNX file, or the model folder itself."""
+    if not getattr(model, "threads_set", False):
+        return "the model folder"
+    return "ONNX Runtime (the folder's saved graph)" if Path(model.path).name == COMPILED else "ONNX Runtime"
+
+
+def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_rows: int = 64, keep_bytes=False):
     """The folder's model (made by ``study``) as the graph its export would be, in memory on ONNX Runtime, checked against
     ``folder_model`` (the folder, loaded) on a probe batch: ``(model, None)``, or ``(None, why)`` where the graph
     cannot be built or answers otherwise (largest difference over 1e-4, as the export's own tests allow)."""
@@ -23,7 +71,10 @@ def compile_model(study, model_dir: Path, folder_model, threads: int = 1, probe_
     model_dir = Path(model_dir)
     try:
         graph, doc = onnx_graph(study, model_dir, folder_model)
-        compiled = OnnxModel(onnx_bytes(graph, doc), threads, path=model_dir)
+        data = onnx_bytes(graph, doc)
+        compiled = OnnxModel(data, threads, path=model_dir)
+        if keep_bytes:
+            compiled.bytes_ = data
     except Exception as exc:  # an exporter's failure is a reason to answer from the folder, not to stop
         return None, f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
     probe = np.random.default_rng(0).normal(size=(probe_rows, *compiled.input_shape_)).astype(np.float32)

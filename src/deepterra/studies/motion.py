@@ -317,6 +317,19 @@ class MotionStudy(Study):
         "(a folder per terrain; cmd_speed_left/right, wheel_speed_left/right, pose_x/y/yaw mapped, see docs/motion.md)"
     )
     sample_unit = "windows"
+    answers_classes = False
+    score_json = (
+        "{n, translation_error_median, rotation_error_median, naive_translation_error_median, "
+        "naive_rotation_error_median, translation_reduction, rotation_reduction, coverage_90, per_terrain}"
+    )
+    command_help = {
+        "evaluate": "Compare motion models under a protocol: median path errors against the naive model, pooled and per "
+        "terrain, the 90 % interval's coverage; writes OUT/results.json and figures.",
+        "fit": "Fit one motion model (auto: chosen on grouped inner folds of your windows) on every window and save it.",
+        "score": "Median translation and rotation errors of a saved motion model on windows with a true path, the naive "
+        "model's beside, and the 90 % interval's coverage.",
+        "predict": "Per window: the predicted end pose, its 90 % half-widths, the naive and the true end pose.",
+    }
     predict_columns = (
         "CSV file: session, window, terrain, the predicted end pose (x, y, yaw) and its 90 % half-widths (forward, "
         "lateral, yaw), the naive end pose, the true end pose where the data hold it"
@@ -636,6 +649,17 @@ class MotionAnswer:
     slip: np.ndarray
 
 
+@dataclass
+class MotionRollout:
+    """K candidates' answers at once (:meth:`OnlineMotionEstimator.rollout`): their paths (K, T, 3), ends (K, 3), the
+    90 % half-widths about each end (K, 3; NaN for the naive model) and each one's mean slip per body axis (K, 3)."""
+
+    paths: np.ndarray
+    ends: np.ndarray
+    half_widths: np.ndarray
+    slip: np.ndarray
+
+
 class OnlineMotionEstimator:
     """A saved motion model answering one command window at a time, as ``motion predict`` answers a whole folder:
     ``answer(cmd_left, cmd_right, wheel_left, wheel_right, gyro_z, accel_x, terrain, start)``; the commands are the
@@ -644,16 +668,21 @@ class OnlineMotionEstimator:
     study = MotionStudy
 
     def __init__(self, model_dir: Path, compile: bool = False):
-        """``compile``: a model of trees answers on their ONNX graph, built in memory and checked against them
-        (``runtime`` says which answers, ``compile_note`` why not the graph where it was asked)."""
+        """``compile``: a model of trees answers on their ONNX graph, the folder's saved one (checked against them
+        when written), else built in memory and checked now (``runtime`` says which answers, ``compile_note`` why
+        not the saved graph where it was asked)."""
         self.model, self.meta = MotionStudy().load_model(Path(model_dir), threads=1)
-        self.compile_note = self.model.compile() if compile and hasattr(self.model, "compile") else None
+        self.compile_note = None
+        if compile and hasattr(self.model, "compile"):
+            saved = getattr(self.model, "graph_", None) is not None
+            why = self.model.compile()
+            self.compile_note = why or (None if saved else "no saved graph (a folder fitted before): built at start")
         self.runtime = "onnxruntime" if getattr(self.model, "session_", None) is not None else "folder"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
         self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
         self.terrains = list(self.meta["terrains"])
         # scikit-learn's trees wake OpenMP pools a window is too little work for; numpy and ONNX Runtime do not
-        pools = hasattr(self.model, "trees_") and self.runtime == "folder"
+        pools = self.runtime == "folder" and hasattr(self.model, "trees_")
         self._limit = one_thread(self.model) if pools else nullcontext
 
     def twist_to_wheels(self, vx: float, omega: float) -> tuple[float, float]:
@@ -674,24 +703,74 @@ class OnlineMotionEstimator:
         """The path a window of commands (a number each, or one per step of the horizon) drives from ``start``."""
         steps = self.steps
         cmd = [np.broadcast_to(np.asarray(c, dtype=float), (steps,)).reshape(1, steps) for c in (cmd_left, cmd_right)]
-        X = MotionInputs(
-            cmd_left=cmd[0],
-            cmd_right=cmd[1],
-            wheel_left=np.array([wheel_left], float),
-            wheel_right=np.array([wheel_right], float),
-            gyro_z=np.array([gyro_z], float),
-            accel_x=np.array([accel_x], float),
-            terrain=None if terrain is None else np.array([terrain], dtype=object),
-            dt=self.dt,
-            wheel_radius=self.radius,
-            track=self.track,
-        )
+        X = self._inputs(cmd, (wheel_left, wheel_right, gyro_z, accel_x), 1, terrain)
         with self._limit():
             velocity = self.model.predict(X)
         path = integrate(velocity, self.dt, np.asarray(start, float)[None])
         half = self.model.end_interval(path, X.terrain)[0] if self.model.intervals else np.full(3, np.nan)
         slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity)[0].mean(axis=0)
         return MotionAnswer(path=path[0], end=path[0, -1], half_widths=half, slip=slip)
+
+    def _inputs(self, cmd, state, k: int, terrain) -> MotionInputs:
+        """The motion inputs of ``k`` windows from one state: (wheel left, right, gyro z, accel x)."""
+        wl, wr, gz, ax = (np.full(k, float(v)) for v in state)
+        return MotionInputs(
+            cmd_left=cmd[0],
+            cmd_right=cmd[1],
+            wheel_left=wl,
+            wheel_right=wr,
+            gyro_z=gz,
+            accel_x=ax,
+            terrain=None if terrain is None else np.full(k, terrain, dtype=object),
+            dt=self.dt,
+            wheel_radius=self.radius,
+            track=self.track,
+        )
+
+    def rollout(
+        self,
+        cmd_left=None,
+        cmd_right=None,
+        wheel_left: float = 0.0,
+        wheel_right: float = 0.0,
+        gyro_z: float = 0.0,
+        accel_x: float = 0.0,
+        terrain: str | dict[str, float] | None = None,
+        start=(0.0, 0.0, 0.0),
+        twist: tuple | None = None,
+    ) -> MotionRollout:
+        """K candidate command sequences from one state, in one call (a sampling planner's candidates): the wheel
+        commands (K, T) per side [rad/s], or ``twist=(vx, omega)`` (K, T) each converted by the robot's geometry;
+        ``terrain`` a name, or terrain probabilities (``{"sand": 0.7, "grass": 0.3}``: the answers on each terrain
+        mixed by them, body velocities and half-widths alike). Each path equals :meth:`answer`'s for that sequence."""
+        if twist is not None:
+            vx, omega = (np.atleast_2d(np.asarray(v, dtype=float)) for v in twist)
+            cmd_left, cmd_right = (
+                (vx - omega * self.track / 2) / self.radius,
+                (vx + omega * self.track / 2) / self.radius,
+            )
+        cmd = [np.atleast_2d(np.asarray(c, dtype=float)) for c in (cmd_left, cmd_right)]
+        k = max(len(cmd[0]), len(cmd[1]))
+        cmd = [np.broadcast_to(c, (k, self.steps)).copy() for c in cmd]
+        mix = terrain if isinstance(terrain, dict) else {terrain: 1.0}
+        total = sum(mix.values())
+        if not total > 0 or any(p < 0 for p in mix.values()):
+            raise DeepterraError(f"terrain probabilities {mix}: expected weights >= 0 with a positive sum")
+        velocity, half = 0.0, 0.0
+        for name, p in mix.items():
+            if p == 0:
+                continue
+            X = self._inputs(cmd, (wheel_left, wheel_right, gyro_z, accel_x), k, name)
+            with self._limit():
+                v = self.model.predict(X)
+            velocity = velocity + p / total * v
+            if self.model.intervals:
+                own = integrate(v, self.dt, np.broadcast_to(np.asarray(start, float), (k, 3)))
+                half = half + p / total * self.model.end_interval(own, X.terrain)
+        paths = integrate(velocity, self.dt, np.broadcast_to(np.asarray(start, float), (k, 3)).copy())
+        half = half if self.model.intervals else np.full((k, 3), np.nan)
+        slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity).mean(axis=1)
+        return MotionRollout(paths=paths, ends=paths[:, -1], half_widths=half, slip=slip)
 
     def answer_window(self, w: MotionWindows, i: int, start=None) -> MotionAnswer:
         """The answer for window ``i`` of ``w``: its commands, its start state and terrain (from ``start``, the

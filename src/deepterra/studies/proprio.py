@@ -446,7 +446,7 @@ class OnlineTerrainEstimator(OnlineSignalEstimator):
         min_confidence: float | None = None,
         compile: bool = False,
     ):
-        model, meta = ProprioStudy().load_model(Path(model_dir), threads=1)
+        model, meta = ProprioStudy().load_model(Path(model_dir), threads=1, compiled=compile)
         self.classes, self.min_confidence = list(meta["classes"]), min_confidence
         span = smoothing_span(smooth)
         self.smooth = None if span is None else span.value

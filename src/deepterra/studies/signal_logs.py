@@ -20,6 +20,7 @@ from ..features.signals import SignalInputs
 from ..features.streaming import StreamingInputs
 from .base import Study
 from .common import answers, one_thread
+from .export import runtime_of
 from .options import ANSWERING, TRAINING, Opt
 
 #: The column mapping of a user's own logs, which every command of a signal-log study takes (on the command line,
@@ -90,8 +91,8 @@ class OnlineSignalEstimator:
     study: type
 
     def __init__(self, model, meta: dict, path: Path, compile: bool = False):
-        self.runtime = "ONNX Runtime" if getattr(model, "threads_set", False) else "the model folder"
-        if compile and path.suffix.lower() != ".onnx":
+        self.runtime = runtime_of(model)
+        if compile and path.suffix.lower() != ".onnx" and not getattr(model, "threads_set", False):
             from .export import compile_model
 
             compiled, why = compile_model(self.study, path, model)

@@ -443,10 +443,11 @@ def slip_label(ds: SignalDataset, reference: str) -> str:
     return "the log's slip" if "slip" in ds.label_sources else "1 - ground_speed / (wheel_speed x wheel_radius)"
 
 
-def load_slip_model(model_dir, threads: int | None = None):
-    """A saved slip model (or its ONNX export), its meta and its classes (what the online estimator needs)."""
+def load_slip_model(model_dir, threads: int | None = None, compiled: bool = False):
+    """A saved slip model (or its ONNX export; ``compiled``: a folder's saved graph), its meta and its classes (what
+    the online estimator needs)."""
     study = SlipStudy()
-    est, meta = study.load_model(model_dir, threads)
+    est, meta = study.load_model(model_dir, threads, compiled)
     return est, meta, study.for_model(meta).slip_classes
 
 
@@ -458,7 +459,7 @@ class OnlineSlipEstimator(OnlineSignalEstimator):
     study = SlipStudy
 
     def __init__(self, model_dir: Path, min_confidence: float | None = None, compile: bool = False):
-        model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1)
+        model, meta, self.slip_classes = load_slip_model(Path(model_dir), threads=1, compiled=compile)
         self.classes = list(self.slip_classes.names)
         self.regressor = meta.get("target", "class") == "slip"
         if min_confidence is not None and self.regressor:

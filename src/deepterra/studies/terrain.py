@@ -23,6 +23,7 @@ from ..paths import sha256_file, staged_dir
 from . import terrain_map
 from .base import Section, Study, check_names, paper_sections, register_study
 from .common import answers, one_thread, score_classes
+from .export import runtime_of
 from .options import EVALUATE, FIT, SCORE, Opt, RunOptions
 from .profiles import Profile
 
@@ -421,8 +422,8 @@ class TerrainStudy(Study):
 
 class OnlineImageEstimator:
     """A saved terrain classifier (folder or ``.onnx``), a frame at a time, as ``terrain predict`` answers it:
-    ``frame`` float in [0, 1], (H, W) grey or (H, W, 3) RGB, any size (centre-cropped and resized). ``compile`` is
-    taken for the one door's sake: an image model answers on its own runtime (a frame every 0.1 s is time enough)."""
+    ``frame`` float in [0, 1], (H, W) grey or (H, W, 3) RGB, any size (centre-cropped and resized). ``compile``: on
+    the folder's saved ONNX graph where it holds one (no PyTorch to load at start)."""
 
     study = TerrainStudy
     is_map = False
@@ -434,11 +435,11 @@ class OnlineImageEstimator:
         unknown_above: float | str | None = None,
         compile: bool = False,
     ):
-        self.model, self.meta = TerrainStudy().load_model(Path(model_dir), threads=1)
+        self.model, self.meta = TerrainStudy().load_model(Path(model_dir), threads=1, compiled=compile)
         self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
         self.min_confidence = min_confidence
         self.unknown_above = unknown_threshold(unknown_above, self.model, model_dir)
-        self.runtime = "ONNX Runtime" if getattr(self.model, "threads_set", False) else "the model folder"
+        self.runtime = runtime_of(self.model)
         self._one_thread = one_thread(self.model)
 
     def update(self, frame: np.ndarray) -> tuple[str, np.ndarray, float]:

@@ -17,8 +17,9 @@ from ..models import create
 from ..models.persist import save_model
 from ..paths import staged_dir, write_json_atomic
 from ..progress import progress_bar
-from .base import Study, load_study_model, register_study
+from .base import Study, load_study_model, register_study, save_graph
 from .common import check_fit_options, fit_with_progress, one_thread
+from .export import runtime_of
 from .options import RunOptions, run_options
 
 STUDY = "terrain-map"
@@ -116,6 +117,7 @@ class TerrainMapStudy(Study):
             "temperature": est.temperature_,
         }
         save_model(est, Path(out), meta)
+        save_graph(self, Path(out), est)
         return Path(out)
 
 
@@ -246,18 +248,18 @@ def worst_frames_figure(rows, classes: list[str], path: Path) -> Path:
 
 class OnlineMapEstimator:
     """A saved map model (folder or ``.onnx``), a frame at a time, as ``terrain map`` answers it: the class of every
-    pixel. ``min_confidence`` and ``compile`` are taken for the one door's sake (a map answers every pixel; a frame
-    every 0.1 s is time enough on its own runtime)."""
+    pixel. ``compile``: on the folder's saved ONNX graph where it holds one (no PyTorch to load); ``min_confidence`` is
+    taken for the one door's sake (a map answers every pixel)."""
 
     study = TerrainMapStudy
     is_map = True
     unknown_above = None
 
     def __init__(self, model_dir: Path, min_confidence: float | None = None, compile: bool = False):
-        self.model, self.meta = TerrainMapStudy().load_model(Path(model_dir), threads=1)
+        self.model, self.meta = TerrainMapStudy().load_model(Path(model_dir), threads=1, compiled=compile)
         self.classes, self.color = list(self.meta["classes"]), self.meta.get("color", "gray")
         self.min_confidence = min_confidence
-        self.runtime = "ONNX Runtime" if getattr(self.model, "threads_set", False) else "the model folder"
+        self.runtime = runtime_of(self.model)
         self._one_thread = one_thread(self.model)
 
     def label_map(self, frame: np.ndarray) -> np.ndarray:
