@@ -15,14 +15,17 @@
 .venv/bin/python benchmarks/bench.py calibration [--runs N] [--studies slip,proprio,terrain] [--folds 3,5] [--json]
                                                      # none / temperature / isotonic on each study's leak-free
                                                      # split: the default calibration (calibration.py)
-.venv/bin/python benchmarks/bench.py ros [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2 node on
-                                                     # one core: samples lost, latency, answers/s (ros.py)
+.venv/bin/python benchmarks/bench.py ros [start] [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2
+                                                     # node on one core: samples lost, latency, answers/s; start:
+                                                     # start to subscribed from a model folder (ros.py)
 .venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|husky] [--json]  # slip ahead on DRIVE's
                                                      # windows: protocols, the terrain's worth, learning curve,
                                                      # fit and answer times (motion.py)
 .venv/bin/python benchmarks/bench.py robot [wheels|levers|auto|label] [--runs N] [--json]  # a robot nobody
                                                      # tuned for: every wheel, levers on unseen drives, auto's
                                                      # cost, DRIVE's slip label (robot.py)
+.venv/bin/python benchmarks/bench.py planning [--samples 1000] [--json]  # closed loop, simulated: MPPI with
+                                                     # the naive, DRIVE's and deepterra's dynamics (planning.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
                                                      # from ../shared/data: wall time, and the sets it writes
                                                      # against the team's copies (fetch.py)
@@ -43,8 +46,9 @@ FETCH = sys.argv[1:2] == ["fetch"]
 ROS = sys.argv[1:2] == ["ros"]
 MOTION = sys.argv[1:2] == ["motion"]
 ROBOT = sys.argv[1:2] == ["robot"]
+PLANNING = sys.argv[1:2] == ["planning"]
 STUDY = (
-    TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS or MOTION or ROBOT
+    TRAIN or ONNX or PRETRAINED or PROPRIO or CALIBRATION or FETCH or ROS or MOTION or ROBOT or PLANNING
 )  # every core, in a module of its own
 if not STUDY:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the simulator's budget is stated
@@ -197,11 +201,16 @@ if __name__ == "__main__":
         elif ROS:
             seconds = float(sys.argv[sys.argv.index("--seconds") + 1]) if "--seconds" in sys.argv else 60.0
             chosen = sys.argv[sys.argv.index("--models") + 1].split(",") if "--models" in sys.argv else None
-            import_module("ros").run(
-                as_json="--json" in sys.argv, seconds=seconds, **({"models": tuple(chosen)} if chosen else {})
-            )
+            ros = import_module("ros")
+            if "start" in sys.argv[2:]:
+                ros.start(as_json="--json" in sys.argv, **({"models": tuple(chosen)} if chosen else {}))
+            else:
+                ros.run(as_json="--json" in sys.argv, seconds=seconds, **({"models": tuple(chosen)} if chosen else {}))
         elif PROPRIO:
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
+        elif PLANNING:
+            samples = int(sys.argv[sys.argv.index("--samples") + 1]) if "--samples" in sys.argv else 1000
+            import_module("planning").run(as_json="--json" in sys.argv, samples=samples)
         elif ROBOT:
             robot = import_module("robot")
             stages = tuple(a for a in sys.argv[2:] if a in robot.STAGES) or robot.STAGES

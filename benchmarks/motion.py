@@ -14,9 +14,9 @@ a learning curve and the time a fit and an answer take.
   seconds of training drive (DRIVE reports convergence within 46 s);
 * **corrects**: what deepterra's trees correct, DRIVE's slip regression (per terrain; pooled where the terrain is
   withheld) or the powertrain alone, with and without the terrain, under DRIVE's protocol and by session;
-* **intervals**: the 90 % interval under each protocol, its out-of-fold errors from 3 or 5 grouped folds, sized
-  for every terrain at once (pooled) or per terrain (Mondrian): coverage pooled, its spread over the terrains, and
-  the mean half-widths;
+* **intervals**: the 90 % box under each protocol (per terrain, shrunk toward the pooled factor): coverage pooled
+  and per terrain, and per axis (forward, lateral, yaw in the predicted end pose's frame) its coverage, median
+  half-width and interval score (Winkler's), beside the constant-width box fitted on the same out-of-fold errors;
 * **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
   and compiled), median and p99 of 200; 1,000 candidate command windows rolled out in one call (a planner's cycle)
   against 1,000 single answers, and their largest difference.
@@ -42,7 +42,6 @@ STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed", "hu
 HUSKY_RADIUS, HUSKY_TRACK = 0.165, 0.555
 HUSKY_FIT_WINDOWS = 300  # ten minutes of 2 s windows
 ROLLOUT_CANDIDATES = 1000  # a sampling planner's (MPPI's) candidates a cycle
-INTERVAL_FOLDS = (3, 5)
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
 
 
@@ -154,50 +153,45 @@ def corrects(rows: list):
         print(f"corrects: {protocol} done", file=sys.stderr)
 
 
+def winkler(errors: np.ndarray, half: np.ndarray, alpha: float = 0.1) -> np.ndarray:
+    """The interval score of symmetric intervals (Winkler 1972; Gneiting & Raftery 2007): the width, plus 2 / alpha
+    times how far the truth falls outside; lower is better, per window and axis."""
+    e = np.abs(errors)
+    return 2 * half + (2 / alpha) * np.maximum(e - half, 0)
+
+
 def intervals(rows: list):
-    """Each protocol's folds for ``gbm`` and ``drive``, their intervals set on 3 and 5 folds of the training side,
-    read pooled (the terrain withheld from the interval) and per terrain."""
-    from deepterra.models import motion as motion_models
+    """Each protocol's folds for ``gbm`` and ``drive``: the 90 % box per terrain (the default), per axis (forward,
+    lateral, yaw in the predicted end pose's frame) its coverage, median half-width and interval score, beside the
+    constant-width box fitted on the same out-of-fold errors; the joint coverage pooled and per terrain."""
     from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
 
     w = _drive()
-    default = motion_models.INTERVAL_FOLDS
-    try:
-        for protocol in ("drive", "session", "terrain"):
-            for folds in INTERVAL_FOLDS:
-                motion_models.INTERVAL_FOLDS = folds
-                for model in ("drive", "gbm"):
-                    got = {"pooled": [], "per terrain": []}
-                    halves = {"pooled": [], "per terrain": []}
-                    terrain = []
-                    for _, train, test, groups in protocol_folds(w, protocol):
-                        sub = w.take(test)
-                        est = fit_model(make_model(model, protocol), w, train, groups)
-                        pred = est.paths(motion_inputs(sub), sub.path[:, 0])
-                        for how, given in (("pooled", None), ("per terrain", sub.terrain)):
-                            got[how].append(est.end_inside(pred, sub.path, given))
-                            halves[how].append(est.end_interval(pred, given))
-                        terrain.append(sub.terrain)
-                    terrain = np.concatenate(terrain)
-                    for how in got:
-                        inside, half = np.concatenate(got[how]), np.concatenate(halves[how])
-                        per_terrain = {t: float(inside[terrain == t].mean()) for t in sorted(set(terrain))}
-                        rows.append(
-                            {
-                                "stage": "intervals",
-                                "protocol": protocol,
-                                "folds": folds,
-                                "model": model,
-                                "sized": how,
-                                "coverage_90": float(inside.mean()),
-                                "coverage_per_terrain": per_terrain,
-                                "half_forward_mean": float(half[:, 0].mean()),
-                                "half_yaw_mean": float(half[:, 2].mean()),
-                            }
-                        )
-                print(f"intervals: {protocol}, {folds} folds done", file=sys.stderr)
-    finally:
-        motion_models.INTERVAL_FOLDS = default
+    for protocol in ("drive", "session", "terrain"):
+        for model in ("drive", "gbm"):
+            errors, halves, constant, terrain, inside = [], [], [], [], []
+            for _, train, test, groups in protocol_folds(w, protocol):
+                sub = w.take(test)
+                est = fit_model(make_model(model, protocol), w, train, groups)
+                pred = est.paths(motion_inputs(sub), sub.path[:, 0])
+                errors.append(est.end_errors(pred, sub.path))
+                halves.append(est.end_interval(pred, sub.terrain))
+                constant.append(np.broadcast_to(est.interval_constant_, (len(sub), 3)))
+                inside.append(est.end_inside(pred, sub.path, sub.terrain))
+                terrain.append(sub.terrain)
+            e, h, c = (np.concatenate(v) for v in (errors, halves, constant))
+            terrain, inside = np.concatenate(terrain), np.concatenate(inside)
+            row = {"stage": "intervals", "protocol": protocol, "model": model, "coverage_90": float(inside.mean())}
+            row["coverage_per_terrain"] = {t: float(inside[terrain == t].mean()) for t in sorted(set(terrain))}
+            row["constant_coverage_90"] = float((np.abs(e) <= c).all(axis=1).mean())
+            for a, axis in enumerate(("forward", "lateral", "yaw")):
+                for name, width in (("box", h), ("constant", c)):
+                    row[f"{name}_{axis}_coverage"] = float((np.abs(e[:, a]) <= width[:, a]).mean())
+                    row[f"{name}_{axis}_half_median"] = float(np.median(width[:, a]))
+                    row[f"{name}_{axis}_winkler"] = float(winkler(e[:, a], width[:, a]).mean())
+            row["yaw_half_at_pi_share"] = float((h[:, 2] >= np.pi - 1e-12).mean())
+            rows.append(row)
+            print(f"intervals: {protocol} {model} done", file=sys.stderr)
 
 
 def speed(rows: list):
@@ -425,19 +419,26 @@ def markdown(rows: list) -> str:
     intervals = [r for r in rows if r["stage"] == "intervals"]
     if intervals:
         out += [
-            "**The 90 % interval** (coverage pooled, its lowest and highest terrain; mean half-widths forward [m] / "
-            "yaw [rad])",
+            "**The 90 % box** (per terrain; pooled coverage, its lowest and highest terrain; per axis forward / lateral "
+            "/ yaw: coverage, median half-width [m, m, rad], mean interval score; the constant-width box beside)",
             "",
-            "| protocol | model | folds | sized | coverage | lowest terrain | highest terrain | half-widths |",
-            "|---|---|---|---|---|---|---|---|",
+            "| protocol | model | box | coverage | lowest terrain | highest terrain | coverage per axis | median half-width "
+            "| interval score |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
+        axes = ("forward", "lateral", "yaw")
         for r in intervals:
             lo, hi = (f(r["coverage_per_terrain"].items(), key=lambda kv: kv[1]) for f in (min, max))
-            out.append(
-                f"| {r['protocol']} | {r['model']} | {r['folds']} | {r['sized']} | {100 * r['coverage_90']:.1f} % | "
-                f"{lo[0]} {100 * lo[1]:.1f} % | {hi[0]} {100 * hi[1]:.1f} % | "
-                f"{r['half_forward_mean']:.3f} / {r['half_yaw_mean']:.3f} |"
-            )
+            for name in ("box", "constant"):
+                cov = " / ".join(f"{100 * r[f'{name}_{a}_coverage']:.1f}" for a in axes)
+                half = " / ".join(f"{r[f'{name}_{a}_half_median']:.3f}" for a in axes)
+                score = " / ".join(f"{r[f'{name}_{a}_winkler']:.3f}" for a in axes)
+                joint = r["coverage_90"] if name == "box" else r["constant_coverage_90"]
+                where = f"{lo[0]} {100 * lo[1]:.1f} % | {hi[0]} {100 * hi[1]:.1f} %" if name == "box" else "— | —"
+                out.append(
+                    f"| {r['protocol']} | {r['model']} | {name} | {100 * joint:.1f} % | {where} | {cov} | {half} | "
+                    f"{score} |"
+                )
         out.append("")
     husky_rows = [r for r in rows if r["stage"] == "husky"]
     if husky_rows:

@@ -138,6 +138,10 @@ def _cpu_seconds(pid: int) -> float:
 def _runtime(log: str) -> str:
     """What the node's start line says it answers on."""
     for line in log.splitlines():
+        if "saved graph" in line:
+            return "ONNX (the folder's saved graph)"
+        if "answering on onnxruntime" in line:
+            return "ONNX (the trees' graph, built at start)" if "built at start" in line else "ONNX"
         if " on ONNX Runtime" in line:
             return "ONNX (compiled in memory)" if "built in memory" in line else "ONNX"
         if " on the model folder" in line:
@@ -275,3 +279,105 @@ def _table(rows: list[dict]) -> None:
             f"| {r['model']} | {r['input']} | {r['file']} | {r.get('runtime', '—')} | {r['played']} | "
             f"{r['answered']:,} of {r['clock_messages']:,} | {r['lost']} | {latency} | {rate} | {cpu} | {own} |"
         )
+
+
+#: The topic each kind of node subscribes to that says it is ready.
+START_TOPICS = {"signals": "/imu/data", "images": "/image", "commands": "/cmd_vel"}
+
+
+def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[dict]:
+    """``ros run`` with a model folder as fit wrote it: the seconds from the process's start to its subscription
+    showing on the ROS graph, the imports' own seconds beside (a Python that imports rclpy and deepterra's node and
+    exits), the runtime it answers on; then a bag played at once (the player waiting for the subscriber, as
+    ``ros play --subscribers 1`` does): how many of its clock messages were answered. Slip models on bags, an image
+    model (lite0, one epoch) and a motion model (gbm on a generated drive)."""
+    from test_motion import write_drive
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        env = ros_env(tmp / "log", BENCH_DOMAIN)
+        train = tmp / "train"
+        train.mkdir()
+        for seed in (0, 1):
+            write_bag(train / f"drive{seed}", drive(seconds=30.0, seed=seed))
+        (train / "deepterra.toml").write_text(TOML)
+        bag = write_bag(tmp / "drive", drive(seconds=10.0, seed=7))
+        folders = {}
+        for name in models:
+            inputs = {"gbm": "proprio", "mlp": "filtered", "cnn1d": "window", "tcn": "proprio"}[name]
+            epochs = ["--epochs", EPOCHS] if name in ("mlp", "cnn1d", "tcn") else []
+            args = ["slip", "fit", "--data", train, "--model", name, "--input", inputs, "--window", "32", *epochs]
+            _cli(*args, "--out", tmp / name, "--quiet", env=env)
+            folders[f"slip {name} · {inputs}"] = (tmp / name, "signals")
+        from deepterra.studies.terrain import textures_folder
+
+        images = textures_folder(tmp / "textures")
+        args = ["terrain", "fit", "--data", images, "--model", "lite0", "--input", "raw", "--epochs", "1"]
+        _cli(*args, "--out", tmp / "lite0", "--quiet", env=env)
+        folders["terrain lite0 · raw"] = (tmp / "lite0", "images")
+        drive_dir = write_drive(tmp / "motion_drive")
+        _cli("motion", "fit", "--data", drive_dir, "--model", "gbm", "--out", tmp / "motion", "--quiet", env=env)
+        folders["motion gbm"] = (tmp / "motion", "commands")
+        imports = _import_seconds(env)
+        for label, (folder, reads) in folders.items():
+            collector = Answers(answers=False)
+            t0 = time.monotonic()
+            node = NodeProcess(["--model", folder], env, tmp / f"start-{folder.name}.log")
+            try:
+                topic = START_TOPICS[reads]
+                if not collector.wait(lambda: collector.subscribers(topic) > 0, 120):
+                    raise SystemExit(f"{label}: no subscription: {node.output()}")
+                subscribed = time.monotonic() - t0
+                row = {"model": label, "start_to_subscribed_s": subscribed, "imports_s": imports}
+                row["after_imports_s"] = subscribed - imports
+                row["runtime"] = _runtime(node.output())
+                if reads == "signals":
+                    played = subprocess.run(
+                        deepterra("ros", "play", bag, "--subscribers", "1", "--wait", "20")
+                        + ["--topics", "/imu/data,/wheel/state"],
+                        env=env,
+                        capture_output=True,
+                        text=True,
+                        timeout=120,
+                    )
+                    if played.returncode:
+                        raise SystemExit(played.stderr)
+                    n_clock = int(round(10.0 * 200))
+
+                    def answered() -> int:
+                        values = _values(collector.status(": answers"))
+                        return int(values.get("answered", 0)) + sum(_skipped(values).values())
+
+                    collector.wait(lambda: answered() >= n_clock, 30)
+                    row["bag_answered"], row["bag_clock_messages"] = answered(), n_clock
+                rows.append(row)
+                print(json.dumps(row), file=sys.stderr, flush=True)
+            finally:
+                node.stop()
+                collector.close()
+    if as_json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(
+            "| model folder | answers on | start to subscribed, s | imports alone, s | after imports, s | bag at once |"
+        )
+        print("|---|---|---|---|---|---|")
+        for r in rows:
+            bag_cell = f"{r['bag_answered']:,} of {r['bag_clock_messages']:,}" if "bag_answered" in r else "—"
+            print(
+                f"| {r['model']} | {r['runtime']} | {r['start_to_subscribed_s']:.2f} | {r['imports_s']:.2f} | "
+                f"{r['after_imports_s']:.2f} | {bag_cell} |"
+            )
+    return rows
+
+
+def _import_seconds(env: dict, repeat: int = 3) -> float:
+    """The fastest of ``repeat`` fresh Pythons importing what ``ros run`` imports before it loads a model."""
+    code = "import rclpy, deepterra.cli, deepterra.ros.node, deepterra.ros.motion, deepterra.ros.images"
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.monotonic()
+        subprocess.run([sys.executable, "-c", code], env=env, check=True)
+        best = min(best, time.monotonic() - t0)
+    return best

@@ -171,7 +171,9 @@ def test_bad_bags_get_one_line_naming_what_was_expected(case, message, tmp_path,
         _truncate(folder, ".mcap" if "mcap" in case else ".db3")
     out = tmp_path / "o"
     code, _, err = run_cli(
-        ["slip", "evaluate", "--data", folder, "--models", "svm", "--out", out, "--quiet"], capsys, monkeypatch
+        ["slip", "evaluate", "--data", folder, "--models", "svm", "--out", out, "--no-learning-curve", "--quiet"],
+        capsys,
+        monkeypatch,
     )
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()

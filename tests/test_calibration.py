@@ -232,6 +232,7 @@ def test_an_unknown_calibration_is_refused_in_one_line(tmp_path, capsys, monkeyp
             "1",
             "--calibration",
             "platt",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,

@@ -12,7 +12,20 @@ from deepterra.errors import DataError
 
 def test_a_written_results_document_reads_back_as_the_run_returned_it(log_folder, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ev"
-    args = ["slip", "evaluate", "--data", log_folder, "--out", out, "--runs", "2", "--models", "svm", "--quiet"]
+    args = [
+        "slip",
+        "evaluate",
+        "--data",
+        log_folder,
+        "--out",
+        out,
+        "--runs",
+        "2",
+        "--models",
+        "svm",
+        "--no-learning-curve",
+        "--quiet",
+    ]
     code, _, err = run_cli([*args, "--inputs", "raw", "--target", "slip"], capsys, monkeypatch)
     assert code == 0, err
     raw = json.loads((out / "results.json").read_text())

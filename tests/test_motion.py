@@ -153,7 +153,8 @@ def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
         assert a.half_widths.shape == (3,) and (a.half_widths > 0).all()
     # compiled (as the node runs it): the trees on their ONNX graph, the same answers
     fast = open_model(model).online(compile=True)
-    assert fast.runtime == "onnxruntime" and fast.compile_note is None and est.runtime == "folder"
+    assert fast.runtime == "onnxruntime (the folder's saved graph)" and fast.compile_note is None
+    assert est.runtime == "folder"
     for i in (5, 90):
         np.testing.assert_allclose(fast.answer_window(w, i).path, est.answer_window(w, i).path, atol=1e-5)
     # a body-velocity command (Twist) becomes the wheel speeds whose ideal drive it is
@@ -169,7 +170,7 @@ def test_a_batch_of_candidates_rolls_out_as_many_single_answers(model):
 
     assert (model / GRAPH_FILE).is_file()  # fit saved the trees' graph: the node starts on it
     est = open_model(model).online(compile=True)
-    assert est.runtime == "onnxruntime" and est.compile_note is None
+    assert est.runtime == "onnxruntime (the folder's saved graph)" and est.compile_note is None
     rng = np.random.default_rng(4)
     k, steps = 25, est.steps
     left, right = rng.uniform(-8, 8, (k, steps)), rng.uniform(-8, 8, (k, steps))
@@ -360,6 +361,9 @@ def test_a_model_that_reads_the_terrain_sizes_its_interval_per_terrain(tmp_path)
         widths[name] = (half[sand].mean(), half[asphalt].mean())
         inside = est.end_inside(pred, w.path, w.terrain)
         assert inside[sand].mean() >= 0.8 and inside[asphalt].mean() >= 0.8
+        box = est.end_interval(pred, w.terrain)  # per axis: inside the box is inside on every axis
+        e = np.abs(est.end_errors(pred, w.path))
+        assert np.array_equal(inside, (e <= box).all(axis=1)) and (box[:, 2] <= np.pi).all()
     assert widths["drive"][0] > 1 > widths["drive"][1]  # the noisy terrain's wider, the other's narrower
     assert widths["gbm_no_terrain"] == (1, 1)  # a model blind to the terrain: one interval for all
 
@@ -465,3 +469,22 @@ def test_a_terrain_node_tells_a_motion_node_the_ground_on_real_dds(model, tmp_pa
     yaw = 2 * np.arctan2(p.pose.orientation.z, p.pose.orientation.w)
     np.testing.assert_allclose([p.pose.position.x, p.pose.position.y, yaw], expected.end, atol=1e-6)
     assert "terrain from /terrain/probabilities" in motion_node.output()
+
+
+def test_the_planner_drives_toward_a_goal_on_the_models_paths(model):
+    """pytorch-mppi's MPPI with the motion model as its dynamics, on a tiny problem: the robot (the same model, held
+    one step at a time) ends nearer a goal 2 m ahead; every candidate of a cycle is one of the model's paths."""
+    pytest.importorskip("pytorch_mppi", reason="the planning extra is not installed: pip install 'deepterra[planning]'")
+    from deepterra.planning import MotionPlanner, goal_cost
+
+    est = OnlineMotionEstimator(model, compile=True)
+    planner = MotionPlanner(est, goal_cost((2.0, 0.5)), samples=64, seed=1)
+    pose, wheels = np.zeros(3), (0.0, 0.0)
+    for _ in range(20):
+        planner.observe(*wheels, terrain="asphalt")
+        vx, omega = planner.command(pose)
+        left, right = est.twist_to_wheels(vx, omega)
+        step = est.answer(left, right, *wheels, terrain="asphalt", start=tuple(pose))
+        pose, wheels = step.path[1], (left, right)
+    assert planner.last_paths.shape == (64, est.steps, 3)
+    assert np.hypot(pose[0] - 2.0, pose[1] - 0.5) < np.hypot(2.0, 0.5) - 0.5

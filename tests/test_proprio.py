@@ -180,6 +180,7 @@ def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
             "gbm",
             "--inputs",
             "proprio",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -202,6 +203,7 @@ def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
             "proprio",
             "--window",
             "64",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -211,7 +213,9 @@ def test_proprio_bad_input_names_what_is_missing(tmp_path, capsys, monkeypatch):
     constant = tmp_path / "constant.csv"
     df.assign(accel_x=0.0).to_csv(constant, index=False)
     code, _, err = run_cli(
-        ["slip", "evaluate", "--data", constant, "--out", tmp_path / "o", "--quiet"], capsys, monkeypatch
+        ["slip", "evaluate", "--data", constant, "--out", tmp_path / "o", "--no-learning-curve", "--quiet"],
+        capsys,
+        monkeypatch,
     )
     assert code == 2 and "constant.csv" in err and "'accel_x'" in err and "constant" in err
     assert not (tmp_path / "o").exists()
@@ -277,6 +281,7 @@ def test_regression_target_reports_errors_and_derived_classes(skid_folder, tmp_p
             "2",
             "--epochs",
             "2",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -312,6 +317,7 @@ def test_leave_one_out_holds_out_each_group(skid_folder, tmp_path, capsys, monke
             "session",
             "--calibration",
             "none",  # the splits are what is tested: a calibrated fit is 4 fits
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -336,6 +342,7 @@ def test_leave_one_out_holds_out_each_group(skid_folder, tmp_path, capsys, monke
             "proprio",
             "--group",
             "terrain",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,

@@ -17,6 +17,7 @@ TINY = dict(
     terrain_raw_size=16,
     terrain_batch=16,
     reductions={"test": "tiny"},
+    slip_beyond_inputs=("filtered",),  # the paper's raw input runs in the paper's grid above
 )
 
 
@@ -95,9 +96,9 @@ def test_reproduce_writes_report_resumes_and_refuses(reference, tiny, capsys, mo
 
     # an interrupted run resumes: finished runs are reused, not recomputed
     stored = sorted((out / "runs").rglob("*.json"))
-    # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits, and beyond the paper 6 models x 3 inputs x 2 runs
-    # (slip) and 16 terrain pairs x 2 runs (the paper's 8 again, calibrated)
-    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 3 * 2 + 16 * 2
+    # (slip 8 pairs + terrain 8 pairs) x 2 runs x 2 splits, and beyond the paper 6 models x 2 inputs (TINY's) x 2
+    # runs (slip) and 16 terrain pairs x 2 runs (the paper's 8 again, calibrated)
+    assert len(stored) == 2 * (8 * 2) + 2 * (8 * 2) + 6 * 2 * 2 + 16 * 2
     victim = stored[0]
     record = json.loads(victim.read_text())
     record["metrics"]["accuracy"] = 0.123456

@@ -458,7 +458,7 @@ def in_process(env):
 
 
 def test_a_folder_answers_on_its_compiled_graph_one_at_a_time_and_in_bursts_alike(trained, in_process):
-    """A mapping without a clock takes the model's own; the folder answers on its ONNX graph built in memory; a burst
+    """A mapping without a clock takes the model's own; the folder answers on the ONNX graph fit saved in it; a burst
     answered in one call gives the answers and stamps of one message at a time, and predict's."""
     from deepterra.data.mapping import LogMapping
 
@@ -466,7 +466,7 @@ def test_a_folder_answers_on_its_compiled_graph_one_at_a_time_and_in_bursts_alik
     assert mapping.clock is None
     one, burst = in_process.node(trained["slip"], mapping), in_process.node(trained["slip"], mapping)
     assert one.topics.clock == "/imu/data" and one.topics.clock_source == "the model's own clock"
-    assert one.answerer.runtime.startswith("ONNX Runtime (the folder's graph")
+    assert one.answerer.runtime == "ONNX Runtime (the folder's saved graph)"
     assert one.cost_one > 0 and one.cost_burst > 0
     messages = [m for m in _bag_messages(trained["bag"]) if m[0] in one.topics.fields]
     for topic, msg, info in messages:

@@ -9,7 +9,19 @@ from cli_helpers import run_cli
 from deepterra.evaluation.runner import DASK_PROBABILITY_BOUND, Runner
 from test_determinism import _without_timings
 
-ARGS = ["--models", "svm,dnn", "--inputs", "window", "--runs", "2", "--epochs", "2", "--seed", "3"]
+ARGS = [
+    "--models",
+    "svm,dnn",
+    "--inputs",
+    "window",
+    "--runs",
+    "2",
+    "--epochs",
+    "2",
+    "--seed",
+    "3",
+    "--no-learning-curve",
+]
 ARGS += ["--calibration", "none", "--quiet"]  # the SVM's probe fits: not what is compared here
 
 

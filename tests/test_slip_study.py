@@ -31,6 +31,7 @@ def test_evaluate_writes_results_and_figures(log_folder, tmp_path, capsys, monke
             "svm,mlp,dnn,cnn1d",
             "--inputs",
             "filtered,raw,window",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -79,6 +80,7 @@ def test_random_split_is_the_papers(log_folder, tmp_path, capsys, monkeypatch):
             "svm",
             "--split",
             "random",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -179,6 +181,7 @@ def test_version_and_what_made_a_result_are_recorded(log_folder, tmp_path, capsy
             "svm",
             "--inputs",
             "raw",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -239,6 +242,7 @@ def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
             "2",
             "--label",
             "step",
+            "--no-learning-curve",
             "--quiet",
         ],
         capsys,
@@ -248,7 +252,18 @@ def test_label_step_and_window_by_hand(tmp_path, capsys, monkeypatch):
     doc = json.loads((tmp_path / "o" / "results.json").read_text())
     assert doc["label"] == "step" and doc["inputs"]["filtered"]["label"] == "step"
     code, _, err = run_cli(
-        ["slip", "evaluate", "--data", folder, "--out", tmp_path / "p", "--label", "run", "--quiet"],
+        [
+            "slip",
+            "evaluate",
+            "--data",
+            folder,
+            "--out",
+            tmp_path / "p",
+            "--label",
+            "run",
+            "--no-learning-curve",
+            "--quiet",
+        ],
         capsys,
         monkeypatch,
     )

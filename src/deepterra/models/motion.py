@@ -11,10 +11,14 @@ before it acts. Three side by side, each a registry entry:
   every axis and step, over the powertrain's speeds, the commands, the measured start state and the terrain.
 
 Every model but ``idd`` sets its interval the same way (split-conformal, cross-fitted): the end-pose errors of
-out-of-fold predictions on grouped folds of its training side, scaled by the predicted travel, give an ellipsoid
-holding 90 % of them; a model that reads the terrain sizes it per terrain where the terrain's out-of-fold windows are
-enough (Mondrian conformal prediction: the coverage holds on each terrain, not only on their mix), pooled elsewhere
-and on a terrain it never saw. Its coverage on unseen sessions and terrains is measured, not assumed.
+out-of-fold predictions on grouped folds of its training side, in the predicted end pose's frame (forward, lateral,
+yaw), give a box about the predicted end pose: each axis's half-width its error spread for the window (a least-squares
+fit of the errors' size on the predicted travel and turn) times one factor, the conformal quantile of the largest of
+the three scaled errors, so that the box holds 90 % of the end poses; the yaw's half-width is never wider than pi. A
+model that reads the terrain sizes the factor per terrain, shrunk toward the pooled one by the terrain's out-of-fold
+windows (Mondrian conformal prediction: the coverage holds on each terrain, not only on their mix), and pooled on a
+terrain it never saw. The constant-width box (each axis's 90 % quantile of the same errors) is kept beside it for
+comparison (:attr:`interval_constant_`). Its coverage on unseen sessions and terrains is measured, not assumed.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DeepterraError
 from .kinematics import MotionInputs, Powertrain, idd, integrate
 from .registry import register
 from .splits import grouped_folds
@@ -35,10 +40,11 @@ MOTION_FILE = "motion.json"
 COVERAGE = 0.90
 #: Folds of the training side whose out-of-fold errors set the interval.
 INTERVAL_FOLDS = 3
-#: Scales of the end-pose error [m, rad]: position errors grow with the distance driven, yaw errors with the turn.
-POSITION_FLOOR, YAW_FLOOR = 0.10, 0.05
-#: A terrain's own interval needs this many out-of-fold windows of it; fewer, and the pooled one answers there.
-TERRAIN_INTERVAL_MIN = 50
+#: The smallest error spread of each end-pose axis [m, m, rad]: no interval narrower than this times its factor.
+SPREAD_FLOOR = np.array([0.02, 0.02, 0.01])
+#: A terrain's factor is shrunk toward the pooled one as if the pooled one were this many windows of it; a terrain with
+#: fewer out-of-fold windows than :data:`TERRAIN_INTERVAL_MIN` keeps the pooled factor.
+TERRAIN_SHRINK, TERRAIN_INTERVAL_MIN = 50, 20
 
 
 class MotionModel:
@@ -77,23 +83,23 @@ class MotionModel:
     # -- the interval ---------------------------------------------------------------------------------------------
 
     @staticmethod
-    def _scales(path: np.ndarray) -> np.ndarray:
-        """Per window, the error scale of each end-pose axis: the distance travelled and the turn, with a floor."""
+    def _spread_features(path: np.ndarray) -> np.ndarray:
+        """Per window, what its error spread grows with: 1, the predicted distance travelled and absolute turn."""
         travel = np.hypot(*np.diff(path[..., :2], axis=1).transpose(2, 0, 1)).sum(axis=1)
         turn = np.abs(np.diff(path[..., 2], axis=1)).sum(axis=1)
-        return np.stack([POSITION_FLOOR + travel, POSITION_FLOOR + travel, YAW_FLOOR + turn], axis=1)
+        return np.stack([np.ones(len(path)), travel, turn], axis=1)
 
-    @classmethod
-    def _end_error(cls, pred: np.ndarray, true: np.ndarray) -> np.ndarray:
-        """The true end pose in the predicted one's frame (n, 3), over the predicted path's error scales."""
+    def _spread(self, path: np.ndarray) -> np.ndarray:
+        """Per window, each axis's error spread (n, 3) [m, m, rad]: the fitted size of its error, with a floor."""
+        return np.maximum(self._spread_features(path) @ self.interval_spread_, SPREAD_FLOOR)
+
+    @staticmethod
+    def end_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+        """The true end pose in the predicted one's frame (n, 3): forward, lateral [m], yaw [rad] in [-pi, pi]."""
         d = true[:, -1, :2] - pred[:, -1, :2]
         c, s = np.cos(pred[:, -1, 2]), np.sin(pred[:, -1, 2])
         yaw = np.angle(np.exp(1j * (true[:, -1, 2] - pred[:, -1, 2])))
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1) / cls._scales(pred)
-
-    def _distance2(self, z: np.ndarray) -> np.ndarray:
-        """The squared Mahalanobis distance of scaled end errors under the interval's covariance."""
-        return np.einsum("ij,jk,ik->i", z, np.linalg.inv(self.interval_cov_), z)
+        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1)
 
     def reads_terrain(self) -> bool:
         """Whether its answer depends on the windows' terrain (then so does its interval)."""
@@ -103,26 +109,33 @@ class MotionModel:
         groups = np.arange(len(X)) if groups is None else np.asarray(groups)
         labels = np.zeros(len(X), dtype=int)
         true = integrate(y, X.dt)
-        z, where = [], []
+        errors, paths, where = [], [], []
         for tr, va in grouped_folds(labels, groups, INTERVAL_FOLDS, 0):
             probe = self.__class__(**self.get_params())
             probe.intervals = False
             probe._fit(X.take(tr), y[tr], _subset(wheels, tr), _subset(steady, tr))
-            z.append(self._end_error(probe.paths(X.take(va)), true[va]))
+            pred = probe.paths(X.take(va))
+            errors.append(self.end_errors(pred, true[va]))
+            paths.append(self._spread_features(pred))
             where.append(va)
-        z = np.concatenate(z)
-        self.interval_cov_ = np.cov(z, rowvar=False) + 1e-9 * np.eye(3)
-        d2 = self._distance2(z)
-        self.interval_q_ = _conformal_quantile(d2)
+        e, F = np.abs(np.concatenate(errors)), np.concatenate(paths)
+        self.interval_spread_ = np.stack([_nonnegative_fit(F, e[:, a]) for a in range(3)], axis=1)  # (3 features, 3)
+        score = (e / np.maximum(F @ self.interval_spread_, SPREAD_FLOOR)).max(axis=1)
+        self.interval_q_ = _conformal_quantile(score)
+        self.interval_constant_ = np.array([_conformal_quantile(e[:, a]) for a in range(3)])
         self.interval_q_terrain_ = {}
         if self.reads_terrain() and X.terrain is not None:
             terrain = np.asarray(X.terrain, dtype=object)[np.concatenate(where)]
             for t in sorted(set(terrain)):
-                if (terrain == t).sum() >= TERRAIN_INTERVAL_MIN:
-                    self.interval_q_terrain_[str(t)] = _conformal_quantile(d2[terrain == t])
+                n = int((terrain == t).sum())
+                if n >= TERRAIN_INTERVAL_MIN:
+                    own = _conformal_quantile(score[terrain == t])
+                    self.interval_q_terrain_[str(t)] = (n * own + TERRAIN_SHRINK * self.interval_q_) / (
+                        n + TERRAIN_SHRINK
+                    )
 
     def _quantiles(self, n: int, terrain) -> np.ndarray:
-        """The interval's quantile for each of ``n`` windows: their terrain's where it has one, else the pooled."""
+        """The interval's factor for each of ``n`` windows: their terrain's where it has one, else the pooled."""
         q = np.full(n, self.interval_q_)
         if terrain is not None:
             terrain = np.asarray(terrain, dtype=object)
@@ -131,20 +144,43 @@ class MotionModel:
         return q
 
     def end_inside(self, pred_path: np.ndarray, true_path: np.ndarray, terrain=None) -> np.ndarray:
-        """Per window, whether the true end pose lies inside the 90 % interval about the predicted path's end (the
-        path from the true start, as :meth:`paths` gives it); ``terrain`` the windows' (None: not known)."""
-        d2 = self._distance2(self._end_error(pred_path, true_path))
-        return d2 <= self._quantiles(len(d2), terrain)
+        """Per window, whether the true end pose lies inside the 90 % box about the predicted path's end (the path
+        from the true start, as :meth:`paths` gives it); ``terrain`` the windows' (None: not known)."""
+        return (np.abs(self.end_errors(pred_path, true_path)) <= self.end_interval(pred_path, terrain)).all(axis=1)
 
     def end_interval(self, pred_path: np.ndarray, terrain=None) -> np.ndarray:
-        """Half-widths (n, 3) of the 90 % interval about each predicted end pose: forward, lateral [m], yaw [rad]."""
-        q = self._quantiles(len(pred_path), terrain)
-        return np.sqrt(q[:, None] * np.diag(self.interval_cov_)) * self._scales(pred_path)
+        """Half-widths (n, 3) of the 90 % box about each predicted end pose: forward, lateral [m], yaw [rad] (at most
+        pi: every heading)."""
+        half = self._quantiles(len(pred_path), terrain)[:, None] * self._spread(pred_path)
+        half[:, 2] = np.minimum(half[:, 2], np.pi)
+        return half
 
     def interval_dict(self) -> dict:
         if not self.intervals:
             return {}
-        return {"cov": self.interval_cov_.tolist(), "q": self.interval_q_, "q_terrain": self.interval_q_terrain_}
+        return {
+            "spread": self.interval_spread_.tolist(),
+            "q": self.interval_q_,
+            "q_terrain": self.interval_q_terrain_,
+            "constant": self.interval_constant_.tolist(),
+        }
+
+    def load_interval(self, doc: dict, where) -> None:
+        """The interval :meth:`interval_dict` saved; one saved before the per-axis box (an ellipsoid) is refused."""
+        if "spread" not in doc:
+            raise DeepterraError(
+                f"{where}: its 90 % interval predates the per-axis box (deepterra 0.1 of 2026-12-21); refit it"
+            )
+        self.interval_spread_, self.interval_q_ = np.asarray(doc["spread"], float), float(doc["q"])
+        self.interval_q_terrain_, self.interval_constant_ = doc.get("q_terrain", {}), np.asarray(doc["constant"], float)
+
+
+def _nonnegative_fit(F: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Least squares of ``target`` on the columns of ``F`` with coefficients >= 0 (a spread does not shrink as the
+    robot travels or turns more)."""
+    from scipy.optimize import nnls
+
+    return nnls(F, target)[0]
 
 
 def _conformal_quantile(d2: np.ndarray) -> float:
@@ -194,8 +230,7 @@ class PowertrainModel(MotionModel):
         doc = json.loads((Path(folder) / MOTION_FILE).read_text())
         self.powertrain_ = Powertrain(**doc["powertrain"])
         if doc["interval"]:
-            self.interval_cov_, self.interval_q_ = np.asarray(doc["interval"]["cov"]), float(doc["interval"]["q"])
-            self.interval_q_terrain_ = doc["interval"].get("q_terrain", {})  # saved before: pooled only
+            self.load_interval(doc["interval"], Path(folder))
         self._load_state(doc, Path(folder))
 
 

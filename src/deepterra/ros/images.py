@@ -92,8 +92,8 @@ class ImageNode(AnsweringNode):
             )
         what = "label maps on ~/labels" if answerer.is_map else "answers on ~/label and ~/probabilities"
         self.get_logger().info(
-            f"{study} model {self.model.name} ({sha[:12]}): frames on {self.resolve_topic_name(RAW)} and "
-            f"{self.resolve_topic_name(COMPRESSED)}, {what}"
+            f"ready: {study} model {self.model.name} ({sha[:12]}): frames on {self.resolve_topic_name(RAW)} and "
+            f"{self.resolve_topic_name(COMPRESSED)}, {what}; answering on {answerer.runtime}"
         )
 
     def answers_classes(self) -> bool:

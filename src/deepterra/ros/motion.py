@@ -66,7 +66,7 @@ class MotionNode(AnsweringNode):
             self.terrain_sub = None
             self.terrain_timer = self.create_timer(0.1, self._discover_terrain)
         self.get_logger().info(
-            f"{study} model {self.model.name} ({sha[:12]}): commands on {self.resolve_topic_name(CMD)}, held "
+            f"ready: {study} model {self.model.name} ({sha[:12]}): commands on {self.resolve_topic_name(CMD)}, held "
             f"{answerer.steps * answerer.dt:g} s from the state on {self.resolve_topic_name(WHEELS)} and "
             f"{self.resolve_topic_name(IMU)}; end poses on ~/end_pose, slip on ~/slip; terrain "
             + (f"from {self.resolve_topic_name(terrain_topic)}" if terrain_topic else f"{self.terrain or 'not told'}")

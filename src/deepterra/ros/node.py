@@ -145,7 +145,7 @@ class SignalNode(AnsweringNode):
         clock = topics.clock or f"the busiest of {', '.join(sorted(topics.fields))}"
         what = "slip" if self.names == ["slip"] else f"{len(self.names)} classes ({', '.join(self.names)})"
         self.get_logger().info(
-            f"{study} model {self.model.name} ({sha[:12]}) on {answerer.runtime}: answers {what} for each sample on "
+            f"ready: {study} model {self.model.name} ({sha[:12]}) on {answerer.runtime}: answers {what} for each sample on "
             f"{clock} ({topics.clock_source}); {1e3 * self.cost_one:.2f} ms a sample alone, "
             f"{1e3 * self.cost_burst:.3f} ms in a burst; on {self.resolve_topic_name('~/label')} and "
             f"{self.resolve_topic_name('~/probabilities')}"

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import DeepterraError
 from ..models.onnx import PARITY
-from ..models.persist import MODEL_JSON, load_model
+from ..models.persist import MODEL_JSON, load_model, verify
 from ..paths import atomic_open
 
 #: The graph ``fit`` saves beside model.json for the robot's node.
@@ -38,7 +38,8 @@ def save_compiled(study, model_dir: Path, est) -> str | None:
 
 
 def saved_graph(model_dir: Path) -> tuple[Path | None, str | None]:
-    """(the folder's saved graph, None) where it is the folder's own, else (None, why: missing, stale, edited)."""
+    """(the folder's saved graph, None) where it is the folder's own, else (None, why: missing, stale, edited); a folder
+    edited since it was saved is refused as :func:`.load_model` refuses it, whichever answers."""
     from ..models.onnx import read_onnx
 
     model_dir = Path(model_dir)
@@ -50,6 +51,9 @@ def saved_graph(model_dir: Path) -> tuple[Path | None, str | None]:
         saved = json.loads((model_dir / MODEL_JSON).read_text())
     except (DeepterraError, OSError, json.JSONDecodeError) as exc:
         return None, f"its saved ONNX graph is refused ({str(exc).split(': ', 1)[-1]})"
+    if not isinstance(saved, dict):
+        return None, f"{MODEL_JSON} is not the object deepterra writes"  # the folder's own load says so in full
+    verify(model_dir, saved)
     if doc.get("exported_from", {}).get("sha256") != saved.get("sha256"):
         return None, "its saved ONNX graph is stale (made from another model.json than the folder's)"
     return path, None

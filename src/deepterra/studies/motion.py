@@ -672,12 +672,14 @@ class OnlineMotionEstimator:
         when written), else built in memory and checked now (``runtime`` says which answers, ``compile_note`` why
         not the saved graph where it was asked)."""
         self.model, self.meta = MotionStudy().load_model(Path(model_dir), threads=1)
-        self.compile_note = None
+        self.compile_note, saved = None, False
         if compile and hasattr(self.model, "compile"):
             saved = getattr(self.model, "graph_", None) is not None
             why = self.model.compile()
             self.compile_note = why or (None if saved else "no saved graph (a folder fitted before): built at start")
-        self.runtime = "onnxruntime" if getattr(self.model, "session_", None) is not None else "folder"
+        self.runtime = "folder"
+        if getattr(self.model, "session_", None) is not None:
+            self.runtime = "onnxruntime (the folder's saved graph)" if saved else "onnxruntime (built at start)"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
         self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
         self.terrains = list(self.meta["terrains"])
