@@ -16,7 +16,8 @@ a learning curve and the time a fit and an answer take.
   withheld) or the powertrain alone, with and without the terrain, under DRIVE's protocol and by session;
 * **intervals**: the 90 % box under each protocol (per terrain, shrunk toward the pooled factor): coverage pooled
   and per terrain, and per axis (forward, lateral, yaw in the predicted end pose's frame) its coverage, median
-  half-width and interval score (Winkler's), beside the constant-width box fitted on the same out-of-fold errors;
+  half-width and interval score (Winkler's), beside the constant-width box of the same coverage fitted on the same
+  out-of-fold errors, and each axis's own constant 90 % interval (which together hold fewer than 90 % of the poses);
 * **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
   and compiled), median and p99 of 200; 1,000 candidate command windows rolled out in one call (a planner's cycle)
   against 1,000 single answers, and their largest difference.
@@ -169,7 +170,7 @@ def intervals(rows: list):
     w = _drive()
     for protocol in ("drive", "session", "terrain"):
         for model in ("drive", "gbm"):
-            errors, halves, constant, terrain, inside = [], [], [], [], []
+            errors, halves, constant, axis, terrain, inside = [], [], [], [], [], []
             for _, train, test, groups in protocol_folds(w, protocol):
                 sub = w.take(test)
                 est = fit_model(make_model(model, protocol), w, train, groups)
@@ -177,18 +178,20 @@ def intervals(rows: list):
                 errors.append(est.end_errors(pred, sub.path))
                 halves.append(est.end_interval(pred, sub.terrain))
                 constant.append(np.broadcast_to(est.interval_constant_, (len(sub), 3)))
+                axis.append(np.broadcast_to(est.interval_axis_q_, (len(sub), 3)))
                 inside.append(est.end_inside(pred, sub.path, sub.terrain))
                 terrain.append(sub.terrain)
-            e, h, c = (np.concatenate(v) for v in (errors, halves, constant))
+            e, h, c, q = (np.concatenate(v) for v in (errors, halves, constant, axis))
             terrain, inside = np.concatenate(terrain), np.concatenate(inside)
             row = {"stage": "intervals", "protocol": protocol, "model": model, "coverage_90": float(inside.mean())}
             row["coverage_per_terrain"] = {t: float(inside[terrain == t].mean()) for t in sorted(set(terrain))}
             row["constant_coverage_90"] = float((np.abs(e) <= c).all(axis=1).mean())
-            for a, axis in enumerate(("forward", "lateral", "yaw")):
-                for name, width in (("box", h), ("constant", c)):
-                    row[f"{name}_{axis}_coverage"] = float((np.abs(e[:, a]) <= width[:, a]).mean())
-                    row[f"{name}_{axis}_half_median"] = float(np.median(width[:, a]))
-                    row[f"{name}_{axis}_winkler"] = float(winkler(e[:, a], width[:, a]).mean())
+            row["axis_coverage_90"] = float((np.abs(e) <= q).all(axis=1).mean())
+            for a, name_a in enumerate(("forward", "lateral", "yaw")):
+                for name, width in (("box", h), ("constant", c), ("axis", q)):
+                    row[f"{name}_{name_a}_coverage"] = float((np.abs(e[:, a]) <= width[:, a]).mean())
+                    row[f"{name}_{name_a}_half_median"] = float(np.median(width[:, a]))
+                    row[f"{name}_{name_a}_winkler"] = float(winkler(e[:, a], width[:, a]).mean())
             row["yaw_half_at_pi_share"] = float((h[:, 2] >= np.pi - 1e-12).mean())
             rows.append(row)
             print(f"intervals: {protocol} {model} done", file=sys.stderr)
@@ -420,7 +423,8 @@ def markdown(rows: list) -> str:
     if intervals:
         out += [
             "**The 90 % box** (per terrain; pooled coverage, its lowest and highest terrain; per axis forward / lateral "
-            "/ yaw: coverage, median half-width [m, m, rad], mean interval score; the constant-width box beside)",
+            "/ yaw: coverage, median half-width [m, m, rad], mean interval score; beside it the constant-width box "
+            "of the same coverage, and each axis's own constant 90 % interval)",
             "",
             "| protocol | model | box | coverage | lowest terrain | highest terrain | coverage per axis | median half-width "
             "| interval score |",
@@ -429,14 +433,15 @@ def markdown(rows: list) -> str:
         axes = ("forward", "lateral", "yaw")
         for r in intervals:
             lo, hi = (f(r["coverage_per_terrain"].items(), key=lambda kv: kv[1]) for f in (min, max))
-            for name in ("box", "constant"):
+            for name in ("box", "constant", "axis"):
                 cov = " / ".join(f"{100 * r[f'{name}_{a}_coverage']:.1f}" for a in axes)
                 half = " / ".join(f"{r[f'{name}_{a}_half_median']:.3f}" for a in axes)
                 score = " / ".join(f"{r[f'{name}_{a}_winkler']:.3f}" for a in axes)
-                joint = r["coverage_90"] if name == "box" else r["constant_coverage_90"]
+                joint = r[{"box": "coverage_90", "constant": "constant_coverage_90", "axis": "axis_coverage_90"}[name]]
                 where = f"{lo[0]} {100 * lo[1]:.1f} % | {hi[0]} {100 * hi[1]:.1f} %" if name == "box" else "— | —"
+                label = {"box": "box", "constant": "constant box", "axis": "each axis's 90 %"}[name]
                 out.append(
-                    f"| {r['protocol']} | {r['model']} | {name} | {100 * joint:.1f} % | {where} | {cov} | {half} | "
+                    f"| {r['protocol']} | {r['model']} | {label} | {100 * joint:.1f} % | {where} | {cov} | {half} | "
                     f"{score} |"
                 )
         out.append("")

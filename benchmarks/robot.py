@@ -385,7 +385,7 @@ def markdown(rows: list, runs: int) -> str:
             f"**auto on {r['data']}**: fit --model gbm {r['gbm_fit_seconds']:.0f} s, --model auto "
             f"{r['auto_fit_seconds']:.0f} s ({r['ratio']:.1f}x); chose {r['choice']}, expecting "
             f"{100 * r['expected']['accuracy']:.1f} % (majority {100 * r['expected']['majority_accuracy']:.1f} %); "
-            f"inner fits on every {r['thinned_every']}th window",
+            f"inner fits on one window in {r['thinned_every']}",
             "",
         ]
         out += ["| candidate | inner accuracy % | balanced % |", "|---|---|---|"]

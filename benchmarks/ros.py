@@ -331,6 +331,7 @@ def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[
                 subscribed = time.monotonic() - t0
                 row = {"model": label, "start_to_subscribed_s": subscribed, "imports_s": imports}
                 row["after_imports_s"] = subscribed - imports
+                collector.wait(lambda: "ready:" in node.output(), 30)  # the start line follows the subscription
                 row["runtime"] = _runtime(node.output())
                 if reads == "signals":
                     played = subprocess.run(

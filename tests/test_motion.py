@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cli_helpers import run_cli
+from cli_helpers import heavy_imports_opening, run_cli
 from deepterra.data.drive import MOTION_BLOCKS, SAMPLES_PER_WINDOW, load_drive_windows
 from deepterra.errors import DataError
 from deepterra.models.kinematics import idd, integrate
@@ -157,6 +157,7 @@ def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
     assert est.runtime == "folder"
     for i in (5, 90):
         np.testing.assert_allclose(fast.answer_window(w, i).path, est.answer_window(w, i).path, atol=1e-5)
+    assert heavy_imports_opening(model) == []  # the node starts without onnx, scikit-learn or PyTorch
     # a body-velocity command (Twist) becomes the wheel speeds whose ideal drive it is
     left, right = est.twist_to_wheels(1.2, -0.4)
     np.testing.assert_allclose(idd(np.array(left), np.array(right), R, B)[[0, 2]], [1.2, -0.4])

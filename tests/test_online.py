@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cli_helpers import run_cli
+from cli_helpers import heavy_imports_opening, run_cli
 from conftest import make_log
 from deepterra.data.signals import Run, SignalDataset
 from deepterra.features.signals import build_inputs, choose_signals
@@ -85,6 +85,8 @@ def test_a_folder_compiled_answers_as_the_folder_and_falls_back_with_one_line(lo
     assert [a[0] for a in one] == [a[0] for a in burst] == [a[0] for a in folder_answers]
     np.testing.assert_allclose([a[1] for a in burst], [a[1] for a in one], atol=1e-6)
     np.testing.assert_allclose([a[1] for a in one], [a[1] for a in folder_answers], atol=1e-4)
+
+    assert heavy_imports_opening(folder) == []  # the robot's node starts without them
 
     other = SlipStudy().fit(log_folder, tmp_path / "o", model="gbm", input="filtered", show_progress=False)
     saved = (folder / export.COMPILED).read_bytes()

@@ -17,8 +17,9 @@ fit of the errors' size on the predicted travel and turn) times one factor, the 
 the three scaled errors, so that the box holds 90 % of the end poses; the yaw's half-width is never wider than pi. A
 model that reads the terrain sizes the factor per terrain, shrunk toward the pooled one by the terrain's out-of-fold
 windows (Mondrian conformal prediction: the coverage holds on each terrain, not only on their mix), and pooled on a
-terrain it never saw. The constant-width box (each axis's 90 % quantile of the same errors) is kept beside it for
-comparison (:attr:`interval_constant_`). Its coverage on unseen sessions and terrains is measured, not assumed.
+terrain it never saw. Beside it, for comparison, the constant-width box of the same coverage (each axis's 90 %
+quantile of the same errors, :attr:`interval_axis_q_`, times the one factor that makes the box hold 90 %:
+:attr:`interval_constant_`). Its coverage on unseen sessions and terrains is measured, not assumed.
 """
 
 from __future__ import annotations
@@ -122,7 +123,8 @@ class MotionModel:
         self.interval_spread_ = np.stack([_nonnegative_fit(F, e[:, a]) for a in range(3)], axis=1)  # (3 features, 3)
         score = (e / np.maximum(F @ self.interval_spread_, SPREAD_FLOOR)).max(axis=1)
         self.interval_q_ = _conformal_quantile(score)
-        self.interval_constant_ = np.array([_conformal_quantile(e[:, a]) for a in range(3)])
+        self.interval_axis_q_ = np.array([_conformal_quantile(e[:, a]) for a in range(3)])
+        self.interval_constant_ = self.interval_axis_q_ * _conformal_quantile((e / self.interval_axis_q_).max(axis=1))
         self.interval_q_terrain_ = {}
         if self.reads_terrain() and X.terrain is not None:
             terrain = np.asarray(X.terrain, dtype=object)[np.concatenate(where)]
@@ -163,6 +165,7 @@ class MotionModel:
             "q": self.interval_q_,
             "q_terrain": self.interval_q_terrain_,
             "constant": self.interval_constant_.tolist(),
+            "axis_quantiles": self.interval_axis_q_.tolist(),
         }
 
     def load_interval(self, doc: dict, where) -> None:
@@ -173,6 +176,7 @@ class MotionModel:
             )
         self.interval_spread_, self.interval_q_ = np.asarray(doc["spread"], float), float(doc["q"])
         self.interval_q_terrain_, self.interval_constant_ = doc.get("q_terrain", {}), np.asarray(doc["constant"], float)
+        self.interval_axis_q_ = np.asarray(doc["axis_quantiles"], float)
 
 
 def _nonnegative_fit(F: np.ndarray, target: np.ndarray) -> np.ndarray:

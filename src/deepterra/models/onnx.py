@@ -81,9 +81,94 @@ def read_onnx(path: Path) -> tuple[bytes, dict]:
     return data, parse_onnx(data, path)
 
 
+#: ModelProto's fields read without the onnx package: the graph, the metadata's key/value entries.
+GRAPH_FIELD, METADATA_FIELD, KEY_FIELD, VALUE_FIELD = 7, 14, 1, 2
+
+
+def _wire_fields(data: bytes) -> dict[int, list[bytes]] | None:
+    """A protobuf message's length-delimited fields by number (their bytes as written), None where the bytes are not
+    a message of varint, fixed and length-delimited fields."""
+    fields: dict[int, list[bytes]] = {}
+    at, end = 0, len(data)
+
+    def varint() -> int:
+        nonlocal at
+        value = shift = 0
+        while at < end and shift < 64:
+            byte = data[at]
+            at += 1
+            value |= (byte & 0x7F) << shift
+            if byte < 0x80:
+                return value
+            shift += 7
+        raise ValueError("truncated varint")
+
+    try:
+        while at < end:
+            key = varint()
+            number, kind = key >> 3, key & 7
+            if kind == 0:
+                varint()
+            elif kind in (1, 5):
+                at += 8 if kind == 1 else 4
+            elif kind == 2:
+                size = varint()
+                fields.setdefault(number, []).append(data[at : at + size])
+                at += size
+            else:
+                return None
+        return fields if at == end else None
+    except ValueError:
+        return None
+
+
+def _quick_digest(data: bytes) -> tuple[dict, bool] | None:
+    """The file's metadata and whether its hash holds, read off the bytes without the onnx package (whose import
+    takes about a second at a node's start): the file as :func:`onnx_bytes` writes it holds one graph, serialised as
+    its digest reads it (ONNX's messages have no maps, so any serialisation is the deterministic one). None: read it
+    with onnx."""
+    fields = _wire_fields(data)
+    if fields is None or len(fields.get(GRAPH_FIELD, ())) != 1:
+        return None
+    props = {}
+    for entry in fields.get(METADATA_FIELD, ()):
+        parts = _wire_fields(entry)
+        if parts is None:
+            return None
+        try:
+            key, value = (b"".join(parts.get(n, ())).decode() for n in (KEY_FIELD, VALUE_FIELD))
+        except UnicodeDecodeError:
+            return None
+        props[key] = value
+    if META_KEY not in props or HASH_KEY not in props:
+        return None
+    digest = hashlib.sha256(props[META_KEY].encode() + fields[GRAPH_FIELD][0]).hexdigest()
+    return props, digest == props[HASH_KEY]
+
+
 def parse_onnx(data: bytes, path) -> dict:
     """The deepterra document of an ONNX file's bytes (``path`` names them in errors), refused unless deepterra wrote
     graph and document as they are."""
+    quick = _quick_digest(data)
+    if quick is not None and quick[1]:
+        props = quick[0]
+    else:  # read by onnx itself, which also says what is wrong
+        props = _checked_props(data, path)
+    try:
+        doc = json.loads(props[META_KEY])
+    except json.JSONDecodeError:
+        raise DeepterraError(f"{path}: deepterra metadata is not JSON; export the model again") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("meta"), dict):
+        raise DeepterraError(
+            f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
+            f"this deepterra reads {FORMAT}; export the model again"
+        )
+    return doc
+
+
+def _checked_props(data: bytes, path) -> dict:
+    """The metadata of an ONNX file's bytes parsed by onnx, refused unless deepterra wrote graph and metadata as
+    they are."""
     import onnx
     from google.protobuf.message import DecodeError
 
@@ -100,16 +185,7 @@ def parse_onnx(data: bytes, path) -> dict:
         )
     if _digest(model, props[META_KEY]) != props[HASH_KEY]:
         raise DeepterraError(f"{path}: graph or metadata edited after export (hash differs); export the model again")
-    try:
-        doc = json.loads(props[META_KEY])
-    except json.JSONDecodeError:
-        raise DeepterraError(f"{path}: deepterra metadata is not JSON; export the model again") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("meta"), dict):
-        raise DeepterraError(
-            f"{path}: deepterra ONNX format {doc.get('format') if isinstance(doc, dict) else None!r}, "
-            f"this deepterra reads {FORMAT}; export the model again"
-        )
-    return doc
+    return props
 
 
 def runtime_session(data: bytes, threads: int | None, where: Path):

@@ -12,9 +12,10 @@ REGISTRY: dict[str, type] = {}
 #: RegressorMixin: ``score`` is R², ``is_regressor`` holds); a model that only classifies has none.
 REGRESSORS: dict[str, type] = {}
 TASKS = ("classify", "regress", "motion")  # motion: a window's body velocities (models.motion)
-#: The modules whose classes register themselves, imported on first need: a command line that only lists what the
-#: studies run does not load PyTorch or scikit-learn.
-MODULES = ("classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto", "motion", "motion_trees")
+#: The modules whose classes register themselves, imported on first need, in this order until the model asked for is
+#: found: a command line that only lists what the studies run does not load PyTorch or scikit-learn, and a motion
+#: model's folder (the robot's node) loads neither.
+MODULES = ("motion", "motion_trees", "classical", "signal_nets", "image_nets", "pretrained", "segmentation", "auto")
 
 
 def register(name: str):
@@ -59,8 +60,11 @@ def registered() -> dict[str, type]:
 def create(name: str, task: str = "classify", **params):
     """A new unfitted estimator, the classifier or (``task="regress"``) the regressor; ``params`` override the
     paper's defaults."""
-    registered()
     name = ALIASES.get(name, name)
+    for module in MODULES:
+        if name in REGISTRY:
+            break
+        importlib.import_module(f"{__package__}.{module}")
     if name not in REGISTRY:
         raise DeepterraError(f"unknown model {name!r}; expected one of {', '.join([*REGISTRY, *ALIASES])}")
     if task not in TASKS:
