@@ -149,17 +149,23 @@ def _runtime(log: str) -> str:
     return "?"
 
 
+def _bags(tmp: Path, seconds: float) -> tuple[dict, Path, Path]:
+    """The benchmark's DDS environment, two 30 s bags of generated drives to fit on (mapped) and a bag of ``seconds``
+    to play."""
+    env = ros_env(tmp / "log", BENCH_DOMAIN)
+    train = tmp / "train"
+    train.mkdir()
+    for seed in (0, 1):
+        write_bag(train / f"drive{seed}", drive(seconds=30.0, seed=seed))
+    (train / "deepterra.toml").write_text(TOML)
+    return env, train, write_bag(tmp / "drive", drive(seconds=seconds, seed=7))
+
+
 def run(as_json: bool = False, seconds: float = 60.0, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        env = ros_env(tmp / "log", BENCH_DOMAIN)
-        train = tmp / "train"
-        train.mkdir()
-        for seed in (0, 1):
-            write_bag(train / f"drive{seed}", drive(seconds=30.0, seed=seed))
-        (train / "deepterra.toml").write_text(TOML)
-        bag = write_bag(tmp / "drive", drive(seconds=seconds, seed=7))
+        env, train, bag = _bags(tmp, seconds)
         n_clock = int(round(seconds * 200))
         for name in models:
             inputs = {"gbm": "proprio", "mlp": "filtered", "cnn1d": "window", "tcn": "proprio"}[name]
@@ -286,8 +292,9 @@ START_TOPICS = {"signals": "/imu/data", "images": "/image", "commands": "/cmd_ve
 
 
 def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[dict]:
-    """``ros run`` with a model folder as fit wrote it: the seconds from the process's start to its subscription
-    showing on the ROS graph, the imports' own seconds beside (a Python that imports rclpy and deepterra's node and
+    """``ros run`` with a model folder as fit wrote it: the seconds from the process's start to its ``ready:`` line
+    (the stamp ROS's logger gave it; the node subscribes just before) and to its subscription showing on the ROS graph
+    (which adds DDS discovery), the imports' own seconds beside (a Python that imports rclpy and deepterra's node and
     exits), the runtime it answers on; then a bag played at once (the player waiting for the subscriber, as
     ``ros play --subscribers 1`` does): how many of its clock messages were answered. Slip models on bags, an image
     model (lite0, one epoch) and a motion model (gbm on a generated drive)."""
@@ -296,13 +303,7 @@ def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[
     rows = []
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        env = ros_env(tmp / "log", BENCH_DOMAIN)
-        train = tmp / "train"
-        train.mkdir()
-        for seed in (0, 1):
-            write_bag(train / f"drive{seed}", drive(seconds=30.0, seed=seed))
-        (train / "deepterra.toml").write_text(TOML)
-        bag = write_bag(tmp / "drive", drive(seconds=10.0, seed=7))
+        env, train, bag = _bags(tmp, 10.0)
         folders = {}
         for name in models:
             inputs = {"gbm": "proprio", "mlp": "filtered", "cnn1d": "window", "tcn": "proprio"}[name]
@@ -322,7 +323,7 @@ def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[
         imports = _import_seconds(env)
         for label, (folder, reads) in folders.items():
             collector = Answers(answers=False)
-            t0 = time.monotonic()
+            t0, t0_wall = time.monotonic(), time.time()
             node = NodeProcess(["--model", folder], env, tmp / f"start-{folder.name}.log")
             try:
                 topic = START_TOPICS[reads]
@@ -333,6 +334,7 @@ def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[
                 row["after_imports_s"] = subscribed - imports
                 collector.wait(lambda: "ready:" in node.output(), 30)  # the start line follows the subscription
                 row["runtime"] = _runtime(node.output())
+                row["start_to_ready_s"] = _ready_stamp(node.output()) - t0_wall
                 if reads == "signals":
                     played = subprocess.run(
                         deepterra("ros", "play", bag, "--subscribers", "1", "--wait", "20")
@@ -361,16 +363,28 @@ def start(as_json: bool = False, models=("gbm", "mlp", "cnn1d", "tcn")) -> list[
         print(json.dumps(rows, indent=2))
     else:
         print(
-            "| model folder | answers on | start to subscribed, s | imports alone, s | after imports, s | bag at once |"
+            "| model folder | answers on | start to its ready line, s | start to subscribed on the graph, s | "
+            "imports alone, s | ready after imports, s | bag at once |"
         )
-        print("|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|")
         for r in rows:
             bag_cell = f"{r['bag_answered']:,} of {r['bag_clock_messages']:,}" if "bag_answered" in r else "—"
             print(
-                f"| {r['model']} | {r['runtime']} | {r['start_to_subscribed_s']:.2f} | {r['imports_s']:.2f} | "
-                f"{r['after_imports_s']:.2f} | {bag_cell} |"
+                f"| {r['model']} | {r['runtime']} | {r['start_to_ready_s']:.2f} | {r['start_to_subscribed_s']:.2f} | "
+                f"{r['imports_s']:.2f} | {r['start_to_ready_s'] - r['imports_s']:.2f} | {bag_cell} |"
             )
     return rows
+
+
+def _ready_stamp(log: str) -> float:
+    """The wall-clock stamp ROS's logger gave the node's ``ready:`` line (NaN where there is none)."""
+    import re
+
+    for line in log.splitlines():
+        found = re.search(r"\[(\d+\.\d+)\].*ready:", line)
+        if found:
+            return float(found.group(1))
+    return float("nan")
 
 
 def _import_seconds(env: dict, repeat: int = 3) -> float:
