@@ -129,14 +129,14 @@ class GBMMotion(PowertrainModel):
         if getattr(self, "graph_", None) is not None:
             self.session_ = runtime_session(self.graph_, 1, Path(f"<the motion trees' saved graph, {GRAPH_FILE}>"))
             return None
-        data, why = self._checked_graph()
-        if data is None:
-            return why
-        self.session_ = runtime_session(data, 1, Path("<the motion trees' graph>"))
-        return None
+        data, session, why = self._checked_graph()
+        if data is not None:
+            self.session_ = session
+        return why
 
-    def _checked_graph(self) -> tuple[bytes | None, str | None]:
-        """The trees' graph (serialised), once it answers a probe batch as they do; else (None, why)."""
+    def _checked_graph(self):
+        """The trees' graph (serialised) and its session, once it answers a probe batch as they do:
+        ``(bytes, session, None)``, else ``(None, None, why)``."""
         from .onnx import runtime_session
 
         n_features = self.trees_[0].n_features_in_
@@ -144,13 +144,15 @@ class GBMMotion(PowertrainModel):
             data = _trees_graph(self.trees_, n_features)
             session = runtime_session(data, 1, Path("<the motion trees' graph>"))
         except Exception as exc:  # an exporter's failure is a reason to answer from the trees, not to stop
-            return None, f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+            why = f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
+            return None, None, why
         probe = (5 * np.random.default_rng(0).standard_normal((256, n_features))).astype(np.float32)
         mine = np.stack([t.predict(probe) for t in self.trees_], axis=-1)
         gap = float(np.abs(session.run(None, {"features": probe})[0] - mine).max())
         if not gap <= PARITY:
-            return None, f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
-        return data, None
+            why = f"its ONNX graph answers a probe batch {gap:.2g} away from the trees (allowed {PARITY:g})"
+            return None, None, why
+        return data, session, None
 
     @property
     def trees_(self):
@@ -176,7 +178,7 @@ class GBMMotion(PowertrainModel):
 
         super().save_files(folder)
         sio.dump(self.trees_, Path(folder) / TREES_FILE)
-        data, _ = self._checked_graph()  # none where it cannot be built: the node then answers from the trees
+        data, _, _ = self._checked_graph()  # none where it cannot be built: the node then answers from the trees
         if data is not None:
             (Path(folder) / GRAPH_FILE).write_bytes(data)
 

@@ -122,11 +122,11 @@ def _wire_fields(data: bytes) -> dict[int, list[bytes]] | None:
         return None
 
 
-def _quick_digest(data: bytes) -> tuple[dict, bool] | None:
-    """The file's metadata and whether its hash holds, read off the bytes without the onnx package (whose import
-    takes about a second at a node's start): the file as :func:`onnx_bytes` writes it holds one graph, serialised as
-    its digest reads it (ONNX's messages have no maps, so any serialisation is the deterministic one). None: read it
-    with onnx."""
+def _quick_props(data: bytes) -> dict | None:
+    """The file's metadata where its hash holds, read off the bytes without the onnx package (whose import takes
+    about a second at a node's start): the file as :func:`onnx_bytes` writes it holds one graph, serialised as its
+    digest reads it (ONNX's messages have no maps, so any serialisation is the deterministic one). None: read it with
+    onnx, which says what is wrong."""
     fields = _wire_fields(data)
     if fields is None or len(fields.get(GRAPH_FIELD, ())) != 1:
         return None
@@ -143,17 +143,13 @@ def _quick_digest(data: bytes) -> tuple[dict, bool] | None:
     if META_KEY not in props or HASH_KEY not in props:
         return None
     digest = hashlib.sha256(props[META_KEY].encode() + fields[GRAPH_FIELD][0]).hexdigest()
-    return props, digest == props[HASH_KEY]
+    return props if digest == props[HASH_KEY] else None
 
 
 def parse_onnx(data: bytes, path) -> dict:
     """The deepterra document of an ONNX file's bytes (``path`` names them in errors), refused unless deepterra wrote
     graph and document as they are."""
-    quick = _quick_digest(data)
-    if quick is not None and quick[1]:
-        props = quick[0]
-    else:  # read by onnx itself, which also says what is wrong
-        props = _checked_props(data, path)
+    props = _quick_props(data) or _checked_props(data, path)
     try:
         doc = json.loads(props[META_KEY])
     except json.JSONDecodeError:

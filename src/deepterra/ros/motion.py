@@ -29,7 +29,6 @@ from geometry_msgs.msg import PoseWithCovarianceStamped, Twist, Vector3Stamped
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 
-from ..studies.motion import MotionAnswer
 from .answering import AnsweringNode
 
 CMD, WHEELS, IMU = "cmd_vel", "joint_states", "imu"
@@ -133,14 +132,8 @@ class MotionNode(AnsweringNode):
             return
         est = self.answerer
         left, right = est.twist_to_wheels(float(msg.linear.x), float(msg.angular.z))
-        terrain = self.told if self.terrain_topic else self.terrain or None
-        if isinstance(terrain, dict):  # terrain probabilities: the answers on each terrain, mixed
-            r = est.rollout(
-                [[left] * est.steps], [[right] * est.steps], *self.wheels, self.gyro_z, self.accel_x, terrain
-            )
-            a = MotionAnswer(path=r.paths[0], end=r.ends[0], half_widths=r.half_widths[0], slip=r.slip[0])
-        else:
-            a = est.answer(left, right, *self.wheels, self.gyro_z, self.accel_x, terrain=terrain)
+        terrain = self.told if self.terrain_topic else self.terrain or None  # a name, probabilities, or not told
+        a = est.answer(left, right, *self.wheels, self.gyro_z, self.accel_x, terrain=terrain)
         stamp = self.get_clock().now().to_msg()
         pose = PoseWithCovarianceStamped()
         pose.header.stamp, pose.header.frame_id = stamp, self.frame_id

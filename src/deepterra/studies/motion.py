@@ -699,19 +699,14 @@ class OnlineMotionEstimator:
         wheel_right: float,
         gyro_z: float = 0.0,
         accel_x: float = 0.0,
-        terrain: str | None = None,
+        terrain: str | dict[str, float] | None = None,
         start=(0.0, 0.0, 0.0),
     ) -> MotionAnswer:
-        """The path a window of commands (a number each, or one per step of the horizon) drives from ``start``."""
-        steps = self.steps
-        cmd = [np.broadcast_to(np.asarray(c, dtype=float), (steps,)).reshape(1, steps) for c in (cmd_left, cmd_right)]
-        X = self._inputs(cmd, (wheel_left, wheel_right, gyro_z, accel_x), 1, terrain)
-        with self._limit():
-            velocity = self.model.predict(X)
-        path = integrate(velocity, self.dt, np.asarray(start, float)[None])
-        half = self.model.end_interval(path, X.terrain)[0] if self.model.intervals else np.full(3, np.nan)
-        slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity)[0].mean(axis=0)
-        return MotionAnswer(path=path[0], end=path[0, -1], half_widths=half, slip=slip)
+        """The path a window of commands (a number each, or one per step of the horizon) drives from ``start``: the
+        :meth:`rollout` of that one sequence (``terrain`` a name, or terrain probabilities)."""
+        cmd = [np.broadcast_to(np.asarray(c, dtype=float), (self.steps,)) for c in (cmd_left, cmd_right)]
+        r = self.rollout(cmd[0], cmd[1], wheel_left, wheel_right, gyro_z, accel_x, terrain, start)
+        return MotionAnswer(path=r.paths[0], end=r.ends[0], half_widths=r.half_widths[0], slip=r.slip[0])
 
     def _inputs(self, cmd, state, k: int, terrain) -> MotionInputs:
         """The motion inputs of ``k`` windows from one state: (wheel left, right, gyro z, accel x)."""
