@@ -165,6 +165,7 @@ def intervals(rows: list):
     """Each protocol's folds for ``gbm`` and ``drive``: the 90 % box per terrain (the default), per axis (forward,
     lateral, yaw in the predicted end pose's frame) its coverage, median half-width and interval score, beside the
     constant-width box fitted on the same out-of-fold errors; the joint coverage pooled and per terrain."""
+    from deepterra.models.kinematics import end_errors
     from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
 
     w = _drive()
@@ -175,7 +176,7 @@ def intervals(rows: list):
                 sub = w.take(test)
                 est = fit_model(make_model(model, protocol), w, train, groups)
                 pred = est.paths(motion_inputs(sub), sub.path[:, 0])
-                errors.append(est.end_errors(pred, sub.path))
+                errors.append(end_errors(pred, sub.path))
                 halves.append(est.end_interval(pred, sub.terrain))
                 constant.append(np.broadcast_to(est.interval_constant_, (len(sub), 3)))
                 axis.append(np.broadcast_to(est.interval_axis_q_, (len(sub), 3)))

@@ -10,7 +10,7 @@ import pytest
 from cli_helpers import heavy_imports_opening, run_cli
 from deepterra.data.drive import MOTION_BLOCKS, SAMPLES_PER_WINDOW, load_drive_windows
 from deepterra.errors import DataError
-from deepterra.models.kinematics import idd, integrate
+from deepterra.models.kinematics import end_errors, idd, integrate
 from deepterra.studies import motion
 from deepterra.studies.motion import PROTOCOLS, MotionStudy, OnlineMotionEstimator, protocol_folds
 
@@ -131,9 +131,6 @@ def test_fit_score_and_predict_from_the_command_line(drive, model, tmp_path, cap
         ["slip", "predict", "--model", model, "--data", drive, "--out", tmp_path / "q.csv"], capsys, monkeypatch
     )
     assert code == 2 and "a motion model, not a slip model; expected 'deepterra motion predict'" in err
-    code, _, err = run_cli(["export", model, "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
-    assert code == 2 and "a motion model has no ONNX graph; it answers from its folder" in err
-    assert not (tmp_path / "m.onnx").exists()
 
 
 def test_the_online_answer_is_the_batch_one(drive, model, tmp_path):
@@ -195,6 +192,56 @@ def test_a_batch_of_candidates_rolls_out_as_many_single_answers(model):
     travel = lambda r: np.hypot(*r.ends[:, :2].T)  # noqa: E731 - sand slips more: the mixture goes between
     assert np.all(travel(mixed) >= np.minimum(travel(sure), travel(asphalt)) - 1e-6)
     assert np.all(travel(mixed) <= np.maximum(travel(sure), travel(asphalt)) + 1e-6)
+
+
+@pytest.mark.parametrize("kind", ["gbm", "gbm_drive", "drive", "idd"])
+def test_a_motion_model_exports_as_one_graph_answering_as_its_folder(drive, model, kind, tmp_path, capsys, monkeypatch):
+    """``deepterra export`` of a motion model: one ONNX graph that ONNX Runtime alone runs with the documented inputs,
+    answering K candidates as the folder's rollout does on a terrain, one not told and a mixture; ``motion predict``
+    and the online estimator take the file in place of the folder."""
+    import onnxruntime as ort
+
+    folder = model if kind == "gbm" else tmp_path / kind
+    if kind != "gbm":
+        MotionStudy().fit(drive, folder, kind, show_progress=False)
+    code, out, err = run_cli(["export", folder, "--out", tmp_path / "m.onnx"], capsys, monkeypatch)
+    assert code == 0, err
+    est, exported = OnlineMotionEstimator(folder), OnlineMotionEstimator(tmp_path / "m.onnx")
+    assert exported.runtime == "onnxruntime (the exported file)"
+    rng = np.random.default_rng(1)
+    left, right = rng.uniform(-9, 9, (30, est.steps)), rng.uniform(-9, 9, (30, est.steps))
+    state = dict(wheel_left=2.0, wheel_right=-3.0, gyro_z=-0.2, accel_x=0.4, start=(0.5, -1.0, 2.0))
+    for terrain in ("sand", None, "gravel", {"sand": 0.25, "asphalt": 0.75}):
+        mine, theirs = (
+            est.rollout(left, right, **state, terrain=terrain),
+            exported.rollout(left, right, **state, terrain=terrain),
+        )
+        for a, b in ((mine.paths, theirs.paths), (mine.half_widths, theirs.half_widths), (mine.slip, theirs.slip)):
+            np.testing.assert_allclose(b, a, atol=1e-6)
+    # a robot with only ONNX Runtime: the documented inputs, the asphalt slot for every candidate
+    session = ort.InferenceSession(str(tmp_path / "m.onnx"), providers=["CPUExecutionProvider"])
+    terrains = est.terrains
+    feed = {
+        "cmd_left": left,
+        "cmd_right": right,
+        "state": np.tile([2.0, -3.0, -0.2, 0.4], (30, 1)),
+        "start": np.tile([0.5, -1.0, 2.0], (30, 1)),
+        "terrain": np.array([[float(t == "asphalt") for t in terrains]]),
+        "weights": np.ones((30, 1)),
+    }
+    path, half = session.run(["path", "half_widths"], feed)
+    asphalt = est.rollout(left, right, **state, terrain="asphalt")
+    np.testing.assert_allclose(path, asphalt.paths, atol=1e-6)
+    np.testing.assert_allclose(half, asphalt.half_widths, atol=1e-6, equal_nan=True)
+    for source, name in ((folder, "folder.csv"), (tmp_path / "m.onnx", "file.csv")):
+        code, _, err = run_cli(
+            ["motion", "predict", "--model", source, "--data", drive, "--out", tmp_path / name], capsys, monkeypatch
+        )
+        assert code == 0, err
+    a, b = pd.read_csv(tmp_path / "folder.csv"), pd.read_csv(tmp_path / "file.csv")
+    assert a.columns.equals(b.columns) and (a.terrain == b.terrain).all()
+    numbers = a.select_dtypes("number").columns
+    np.testing.assert_allclose(b[numbers].to_numpy(), a[numbers].to_numpy(), atol=1e-3)  # CSV's 4 decimals
 
 
 def test_evaluate_writes_every_model_per_terrain_and_the_figures(drive, tmp_path, capsys, monkeypatch):
@@ -363,7 +410,7 @@ def test_a_model_that_reads_the_terrain_sizes_its_interval_per_terrain(tmp_path)
         inside = est.end_inside(pred, w.path, w.terrain)
         assert inside[sand].mean() >= 0.8 and inside[asphalt].mean() >= 0.8
         box = est.end_interval(pred, w.terrain)  # per axis: inside the box is inside on every axis
-        e = np.abs(est.end_errors(pred, w.path))
+        e = np.abs(end_errors(pred, w.path))
         assert np.array_equal(inside, (e <= box).all(axis=1)) and (box[:, 2] <= np.pi).all()
     assert widths["drive"][0] > 1 > widths["drive"][1]  # the noisy terrain's wider, the other's narrower
     assert widths["gbm_no_terrain"] == (1, 1)  # a model blind to the terrain: one interval for all

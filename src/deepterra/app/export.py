@@ -3,7 +3,8 @@
 The file answers for the model's own input (see :mod:`deepterra.models.onnx`); its metadata holds the model's meta
 (classes, slip thresholds, channel order, window lengths) and names what builds that input from a log or an image,
 so ``slip|proprio|terrain predict --model FILE.onnx`` — or a robot with only ``onnxruntime`` and
-``deepterra.features`` — gives what the model folder gives. The graph is built by the model's study
+``deepterra.features`` — gives what the model folder gives. A motion model's graph takes K command windows and
+answers their paths (:mod:`deepterra.models.onnx_motion`). The graph is built by the model's study
 (:mod:`deepterra.studies.export`), opened through :func:`deepterra.app.models.open_model`.
 """
 

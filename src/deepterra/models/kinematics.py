@@ -77,6 +77,14 @@ def body_velocity(path: np.ndarray, dt: float) -> np.ndarray:
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], axis=-1)
 
 
+def end_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """The true end pose in the predicted one's frame (n, 3): forward, lateral [m], yaw [rad] in [-pi, pi]."""
+    d = true[:, -1, :2] - pred[:, -1, :2]
+    c, s = np.cos(pred[:, -1, 2]), np.sin(pred[:, -1, 2])
+    yaw = np.angle(np.exp(1j * (true[:, -1, 2] - pred[:, -1, 2])))
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1)
+
+
 def path_errors(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per window, DRIVE's metric: the mean position error [m] and mean |yaw error| [rad] over the horizon."""
     pos = np.hypot(*(pred[:, 1:, :2] - true[:, 1:, :2]).transpose(2, 0, 1)).mean(axis=1)

@@ -26,12 +26,13 @@ from __future__ import annotations
 
 import inspect
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DeepterraError
-from .kinematics import MotionInputs, Powertrain, idd, integrate
+from .kinematics import MotionInputs, Powertrain, end_errors, idd, integrate
 from .registry import register
 from .splits import grouped_folds
 
@@ -81,6 +82,39 @@ class MotionModel:
     def paths(self, X: MotionInputs, start: np.ndarray | None = None) -> np.ndarray:
         return integrate(self.predict(X), X.dt, start)
 
+    def answer(self, X: MotionInputs, mix: dict, start=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What a planner reads of ``X``'s windows (their own terrain ignored) on the terrains of ``mix`` ({a terrain,
+        or None for one not told: its share of each window, a number or one per window}): the answers on each terrain
+        mixed by the shares (each window's normalised by their sum), body velocities (n, T - 1, 3) and 90 %
+        half-widths (n, 3; NaN without an interval) alike, and the path (n, T, 3) of the mixed velocity from
+        ``start`` (n, 3; the origin unless given). The ONNX export answers the same (:mod:`.onnx_motion`)."""
+        n = len(X)
+        shares = {name: np.broadcast_to(np.asarray(share, float), (n,)) for name, share in mix.items()}
+        total = sum(shares.values())
+        velocity, half = None, np.zeros((n, 3))
+        for name, share in shares.items():
+            rows = np.flatnonzero(share > 0)
+            if not len(rows):
+                continue
+            part = X if len(rows) == n else X.take(rows)
+            part = replace(part, terrain=None if name is None else np.full(len(rows), name, dtype=object))
+            v = self.predict(part)
+            if velocity is None:
+                velocity = np.zeros((n, *v.shape[1:]))
+            w = share[rows] / total[rows]
+            velocity[rows] += w[:, None, None] * v
+            if self.intervals:
+                half[rows] += w[:, None] * self.end_interval(integrate(v, X.dt), part.terrain)
+        if velocity is None:
+            raise DeepterraError(f"terrain shares {mix}: expected shares >= 0 with a positive sum for every window")
+        half = half if self.intervals else np.full((n, 3), np.nan)
+        return velocity, integrate(velocity, X.dt, None if start is None else np.broadcast_to(start, (n, 3))), half
+
+    def onnx_velocity(self, g) -> str:
+        """Its body velocity (S or 1, K, T - 1, 3) on each terrain slot of the export's graph ``g``
+        (:class:`.onnx_motion.MotionGraph`)."""
+        raise NotImplementedError
+
     # -- the interval ---------------------------------------------------------------------------------------------
 
     @staticmethod
@@ -93,14 +127,6 @@ class MotionModel:
     def _spread(self, path: np.ndarray) -> np.ndarray:
         """Per window, each axis's error spread (n, 3) [m, m, rad]: the fitted size of its error, with a floor."""
         return np.maximum(self._spread_features(path) @ self.interval_spread_, SPREAD_FLOOR)
-
-    @staticmethod
-    def end_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
-        """The true end pose in the predicted one's frame (n, 3): forward, lateral [m], yaw [rad] in [-pi, pi]."""
-        d = true[:, -1, :2] - pred[:, -1, :2]
-        c, s = np.cos(pred[:, -1, 2]), np.sin(pred[:, -1, 2])
-        yaw = np.angle(np.exp(1j * (true[:, -1, 2] - pred[:, -1, 2])))
-        return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], yaw], axis=1)
 
     def reads_terrain(self) -> bool:
         """Whether its answer depends on the windows' terrain (then so does its interval)."""
@@ -116,7 +142,7 @@ class MotionModel:
             probe.intervals = False
             probe._fit(X.take(tr), y[tr], _subset(wheels, tr), _subset(steady, tr))
             pred = probe.paths(X.take(va))
-            errors.append(self.end_errors(pred, true[va]))
+            errors.append(end_errors(pred, true[va]))
             paths.append(self._spread_features(pred))
             where.append(va)
         e, F = np.abs(np.concatenate(errors)), np.concatenate(paths)
@@ -148,7 +174,7 @@ class MotionModel:
     def end_inside(self, pred_path: np.ndarray, true_path: np.ndarray, terrain=None) -> np.ndarray:
         """Per window, whether the true end pose lies inside the 90 % box about the predicted path's end (the path
         from the true start, as :meth:`paths` gives it); ``terrain`` the windows' (None: not known)."""
-        return (np.abs(self.end_errors(pred_path, true_path)) <= self.end_interval(pred_path, terrain)).all(axis=1)
+        return (np.abs(end_errors(pred_path, true_path)) <= self.end_interval(pred_path, terrain)).all(axis=1)
 
     def end_interval(self, pred_path: np.ndarray, terrain=None) -> np.ndarray:
         """Half-widths (n, 3) of the 90 % box about each predicted end pose: forward, lateral [m], yaw [rad] (at most
@@ -213,6 +239,9 @@ class IDDMotion(MotionModel):
 
     def predict(self, X: MotionInputs) -> np.ndarray:
         return idd(X.cmd_left, X.cmd_right, X.wheel_radius, X.track)[:, :-1]
+
+    def onnx_velocity(self, g) -> str:
+        return g.op("Unsqueeze", g.ideal_drive(g.cmd), g.ints(0))
 
 
 class PowertrainModel(MotionModel):
@@ -306,6 +335,11 @@ class DriveMotion(PowertrainModel):
     def predict(self, X: MotionInputs) -> np.ndarray:
         v, _ = self._powertrain(X, None)
         return v - blr_slip(v, self._keys(X), self.weights_)
+
+    def onnx_velocity(self, g) -> str:
+        v = g.ideal_drive(g.powertrain(self.powertrain_))
+        slip = g.slip_regression(v, self.weights_, keyed=self.per == "terrain")  # per group: pooled on the robot
+        return g.op("Sub", g.op("Unsqueeze", v, g.ints(0)), slip)
 
     def _state(self) -> dict:
         return {"weights": self.weights_}

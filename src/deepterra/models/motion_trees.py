@@ -120,6 +120,36 @@ class GBMMotion(PowertrainModel):
             slip = np.stack([t.predict(flat) for t in self.trees_], axis=-1)
         return self._base(v, terrain) - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
 
+    def onnx_velocity(self, g) -> str:
+        from onnx import TensorProto
+
+        speeds = g.powertrain(self.powertrain_)
+        v = g.ideal_drive(speeds)
+        base = g.op("Unsqueeze", v, g.ints(0))
+        if self.blr_ is not None:
+            base = g.op("Sub", base, g.slip_regression(v, self.blr_, keyed=True))
+        steps = g.steps - 1
+        at, weights = knots(steps)
+        per_step = [*(g.first(g.take(speeds, side, 2), steps, 1) for side in (0, 1)), g.take(v, 0, 2), g.take(v, 2, 2)]
+        per_step += [g.first(c, steps, 1) for c in ("cmd_left", "cmd_right")]
+        per_step.append(g.op("Add", g.zeros_like(per_step[0]), g.const(np.arange(steps) * g.dt)))
+        knotted = g.op("Gather", g.stack(per_step), g.const(at, np.int64), axis=1)  # (K, A, 7)
+        start = g.op("Add", g.zeros_like(g.first(knotted, 4, 2)), g.op("Unsqueeze", "state", g.ints(1)))
+        rows = g.op("Unsqueeze", g.op("Concat", knotted, start, axis=2), g.ints(0))  # (1, K, A, 11)
+        if self.terrains_:  # each slot's one-hot columns in the trees' order
+            columns = g.op(
+                "Gather", "terrain", g.const([g.terrains.index(t) for t in self.terrains_], np.int64), axis=1
+            )
+            slots = g.op("Unsqueeze", columns, g.ints(1, 2))  # (S, 1, 1, n)
+            rows = g.op("Concat", g.op("Add", rows, g.zeros_like(g.first(slots, 1, 3))),
+                        g.op("Add", slots, g.zeros_like(g.first(rows, 1, 3))), axis=3)  # fmt: skip
+        width = self.trees_[0].n_features_in_
+        features = g.op("Reshape", g.op("Cast", rows, to=TensorProto.FLOAT), g.ints(-1, width))  # as _rows casts
+        slip = g.op("Cast", g.embed(trees_model(self.trees_, width), "trees", features), to=TensorProto.DOUBLE)
+        shape = g.op("Concat", g.op("Shape", rows, end=3), g.ints(3), axis=0)
+        slip = g.op("MatMul", g.const(weights), g.op("Reshape", slip, shape))  # (S or 1, K, T - 1, 3)
+        return g.op("Sub", base, slip)
+
     def compile(self) -> str | None:
         """Answer on the three axes' trees as one ONNX graph (ONNX Runtime, one thread: a window's answer in tens
         of microseconds where scikit-learn takes milliseconds): the folder's saved one where it holds it, else built
@@ -191,7 +221,13 @@ class GBMMotion(PowertrainModel):
 
 
 def _trees_graph(trees, n_features: int) -> bytes:
-    """One ONNX graph (serialised) answering the three axes' trees side by side, ``slip`` (n, 3)."""
+    """:func:`trees_model`, serialised."""
+    return trees_model(trees, n_features).SerializeToString()
+
+
+def trees_model(trees, n_features: int):
+    """One ONNX graph answering the three axes' trees side by side: ``features`` (n, F) float32 in, ``slip`` (n, 3)
+    out."""
     from onnx import TensorProto, helper
 
     from .onnx import ML_OPSET, OPSET
@@ -214,7 +250,6 @@ def _trees_graph(trees, n_features: int) -> bytes:
         [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["n", n_features])],
         [helper.make_tensor_value_info("slip", TensorProto.FLOAT, ["n", 3])],
     )
-    model = helper.make_model(
+    return helper.make_model(
         graph, opset_imports=[helper.make_opsetid("", OPSET), helper.make_opsetid("ai.onnx.ml", ML_OPSET)]
     )
-    return model.SerializeToString()

@@ -137,9 +137,9 @@ def load_model(folder: Path, threads: int | None = None):
     file written by ``deepterra export`` loads as an ONNX Runtime model with the same contract, on at most
     ``threads`` threads."""
     if Path(folder).suffix.lower() == ".onnx":
-        from .onnx import OnnxModel
+        from .onnx import open_onnx
 
-        model = OnnxModel(Path(folder), threads)
+        model = open_onnx(Path(folder), threads)
         return model, model.meta
     path = Path(folder) / MODEL_JSON
     try:

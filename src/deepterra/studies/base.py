@@ -44,7 +44,7 @@ from .common import (
     warn_svm_cost,
     write_study,
 )
-from .export import save_compiled, saved_graph
+from .export import estimator_document, save_compiled, saved_graph
 from .options import EVALUATE, FIT, PREDICT, SCORE, RunOptions, run_options
 from .profiles import Profile
 
@@ -431,6 +431,13 @@ class Study:
         """A saved model's meta as this version reads it (a model saved by an earlier version may hold another
         shape); unchanged by default."""
         return meta
+
+    @classmethod
+    def onnx_document(cls, est, meta: dict, model_dir: Path) -> tuple[object, dict]:
+        """Its fitted model ``est`` as the ONNX graph ``deepterra export`` writes, and what the file's document says
+        it reads and answers (beside the model's name, parameters and meta): by default the estimator's own graph of
+        the contract in :mod:`deepterra.models.onnx`."""
+        return estimator_document(cls, est, meta, model_dir)
 
     def load_model(self, model_dir, threads: int | None = None, compiled: bool = False) -> tuple[object, dict]:
         """A saved model (a folder, or its ONNX export) and its meta, refused unless this study made it;

@@ -96,30 +96,37 @@ def onnx_graph(study, model_dir: Path, est=None):
     if model_dir.suffix.lower() == ".onnx":
         raise DeepterraError(f"{model_dir}: already an ONNX file; expected a model folder written by a 'fit' command")
     est = load_model(model_dir)[0] if est is None else est  # load_model verifies the folder against its hashes
-    if not hasattr(est, "to_onnx"):
-        raise DeepterraError(f"{model_dir}: a {study.name} model has no ONNX graph; it answers from its folder")
     saved = json.loads((model_dir / MODEL_JSON).read_text())
-    if not hasattr(est, "input_shape_"):
-        raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")
     meta = study.upgrade_meta(saved["meta"])
-    regress, novelty = est.task == "regress", getattr(est, "novelty_", None)
+    graph, answers = study.onnx_document(est, meta, model_dir)
     doc = {
         "model": est.registry_name,
         "params": est.get_params(),
         "task": est.task,
         "meta": meta,
+        **answers,
+        "exported_from": {"folder": str(model_dir), "sha256": saved["sha256"]},
+    }
+    return graph, json.loads(json.dumps(doc))
+
+
+def estimator_document(study, est, meta: dict, model_dir: Path):
+    """An estimator's graph (its ``to_onnx``) and what the document says it reads and answers: the input's shape and
+    builder, the outputs, the classes, the calibration and the unknown score."""
+    if not hasattr(est, "to_onnx"):
+        raise DeepterraError(f"{model_dir}: a {study.name} model has no ONNX graph; it answers from its folder")
+    if not hasattr(est, "input_shape_"):
+        raise DeepterraError(f"{model_dir}: saved without its input shape (before export existed); refit it to export")
+    regress, novelty = est.task == "regress", getattr(est, "novelty_", None)
+    doc = {
         "classes": meta.get("classes"),
         "input_shape": list(est.input_shape_),
         "any_size": bool(getattr(est, "onnx_any_size", ())),
         "input_builder": study.input_builder,
         "outputs": ["value"] if regress else ["probabilities", "label", *(["unknown_score"] if novelty else [])],
-        "exported_from": {
-            "folder": str(model_dir),
-            "sha256": saved["sha256"],
-        },
     }
     if est.calibrator_ is not None:
         doc["calibration"] = est.calibrator_.to_dict()
     if novelty is not None:
         doc["novelty"] = novelty.to_dict()
-    return est.to_onnx(), json.loads(json.dumps(doc))
+    return est.to_onnx(), doc

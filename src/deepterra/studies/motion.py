@@ -33,7 +33,7 @@ from ..data.motion import MotionWindows
 from ..documents import MotionResults
 from ..errors import DataError, DeepterraError
 from ..models import create
-from ..models.kinematics import MotionInputs, body_velocity, idd, integrate, path_errors
+from ..models.kinematics import MotionInputs, body_velocity, end_errors, idd, path_errors
 from ..models.persist import save_model
 from ..paths import atomic_open, claim, sha256_file, staged_dir, write_json_atomic
 from ..progress import progress_bar
@@ -579,19 +579,42 @@ class MotionStudy(Study):
         save_model(est, Path(out), meta)
         return Path(out)
 
+    @classmethod
+    def onnx_document(cls, est, meta: dict, model_dir: Path) -> tuple[object, dict]:
+        """The motion model as the graph of :mod:`deepterra.models.onnx_motion` (K candidate windows on terrain
+        slots in; paths, half-widths and slip out), checked against the folder on a probe batch."""
+        from ..models.onnx_motion import INPUTS, OUTPUTS, checked_motion_graph
+
+        if not hasattr(est, "onnx_velocity"):
+            raise DeepterraError(f"{model_dir}: a {cls.name} model of {type(est).__name__} has no ONNX graph")
+        try:
+            graph = checked_motion_graph(est, meta)
+        except DeepterraError as exc:
+            raise DeepterraError(f"{model_dir}: {exc}") from None
+        doc = {
+            "inputs": list(INPUTS),
+            "outputs": list(OUTPUTS),
+            "intervals": est.intervals,
+            "input_builder": "deepterra.models.onnx_motion (the graph's inputs: the commands, start state and pose, "
+            "the terrain slots and each candidate's shares of them)",
+        }
+        return graph, doc
+
     def _answers(self, model_dir, data):
         est, meta = self.load_model(model_dir)
         w = self.load(data)
         if w.path.shape[1] != meta["horizon"]:
             raise DeepterraError(f"{data}: windows of {w.path.shape[1]} steps; the model answers {meta['horizon']}")
         X = motion_inputs(w)
-        return est, w, est.paths(X, w.path[:, 0]), make_model(NAIVE).paths(X, w.path[:, 0])
+        mix = {t: w.terrain == t for t in set(w.terrain)}  # each window on its own terrain
+        _, pred, half = est.answer(X, mix, w.path[:, 0])
+        return est, w, pred, half, make_model(NAIVE).paths(X, w.path[:, 0])
 
     def score(self, model_dir, data) -> dict:
         """DRIVE's median errors of the model and of the naive model on every window, the 90 % interval's coverage,
         pooled and per terrain (the manifest's)."""
-        est, w, pred, naive = self._answers(model_dir, data)
-        inside = {"model": est.end_inside(pred, w.path, w.terrain)} if est.intervals else {}
+        est, w, pred, half, naive = self._answers(model_dir, data)
+        inside = {"model": (np.abs(end_errors(pred, w.path)) <= half).all(axis=1)} if est.intervals else {}
         rows = error_table(
             {"model": path_errors(pred, w.path), NAIVE: path_errors(naive, w.path)}, NAIVE, w.terrain, inside
         )
@@ -620,8 +643,7 @@ class MotionStudy(Study):
             raise DeepterraError(
                 "min_confidence: a motion model answers poses, not classes", parameter="min_confidence"
             )
-        est, w, pred, naive = self._answers(model_dir, data)
-        half = est.end_interval(pred, w.terrain) if est.intervals else np.full((len(w), 3), np.nan)
+        est, w, pred, half, naive = self._answers(model_dir, data)
         end = w.path[:, -1]
         out = Path(out)
         with atomic_open(out, newline="") as fh:
@@ -677,7 +699,7 @@ class OnlineMotionEstimator:
             saved = getattr(self.model, "graph_", None) is not None
             why = self.model.compile()
             self.compile_note = why or (None if saved else "no saved graph (a folder fitted before): built at start")
-        self.runtime = "folder"
+        self.runtime = "onnxruntime (the exported file)" if getattr(self.model, "threads_set", False) else "folder"
         if getattr(self.model, "session_", None) is not None:
             self.runtime = "onnxruntime (the folder's saved graph)" if saved else "onnxruntime (built at start)"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
@@ -708,8 +730,9 @@ class OnlineMotionEstimator:
         r = self.rollout(cmd[0], cmd[1], wheel_left, wheel_right, gyro_z, accel_x, terrain, start)
         return MotionAnswer(path=r.paths[0], end=r.ends[0], half_widths=r.half_widths[0], slip=r.slip[0])
 
-    def _inputs(self, cmd, state, k: int, terrain) -> MotionInputs:
-        """The motion inputs of ``k`` windows from one state: (wheel left, right, gyro z, accel x)."""
+    def _inputs(self, cmd, state, k: int) -> MotionInputs:
+        """The motion inputs of ``k`` windows from one state: (wheel left, right, gyro z, accel x); the terrain is
+        the answer's (:meth:`.MotionModel.answer`)."""
         wl, wr, gz, ax = (np.full(k, float(v)) for v in state)
         return MotionInputs(
             cmd_left=cmd[0],
@@ -718,7 +741,7 @@ class OnlineMotionEstimator:
             wheel_right=wr,
             gyro_z=gz,
             accel_x=ax,
-            terrain=None if terrain is None else np.full(k, terrain, dtype=object),
+            terrain=None,
             dt=self.dt,
             wheel_radius=self.radius,
             track=self.track,
@@ -750,22 +773,11 @@ class OnlineMotionEstimator:
         k = max(len(cmd[0]), len(cmd[1]))
         cmd = [np.broadcast_to(c, (k, self.steps)).copy() for c in cmd]
         mix = terrain if isinstance(terrain, dict) else {terrain: 1.0}
-        total = sum(mix.values())
-        if not total > 0 or any(p < 0 for p in mix.values()):
+        if not sum(mix.values()) > 0 or any(p < 0 for p in mix.values()):
             raise DeepterraError(f"terrain probabilities {mix}: expected weights >= 0 with a positive sum")
-        velocity, half = 0.0, 0.0
-        for name, p in mix.items():
-            if p == 0:
-                continue
-            X = self._inputs(cmd, (wheel_left, wheel_right, gyro_z, accel_x), k, name)
-            with self._limit():
-                v = self.model.predict(X)
-            velocity = velocity + p / total * v
-            if self.model.intervals:
-                own = integrate(v, self.dt, np.broadcast_to(np.asarray(start, float), (k, 3)))
-                half = half + p / total * self.model.end_interval(own, X.terrain)
-        paths = integrate(velocity, self.dt, np.broadcast_to(np.asarray(start, float), (k, 3)).copy())
-        half = half if self.model.intervals else np.full((k, 3), np.nan)
+        X = self._inputs(cmd, (wheel_left, wheel_right, gyro_z, accel_x), k)
+        with self._limit():
+            velocity, paths, half = self.model.answer(X, mix, np.asarray(start, float))
         slip = (idd(cmd[0], cmd[1], self.radius, self.track)[:, :-1] - velocity).mean(axis=1)
         return MotionRollout(paths=paths, ends=paths[:, -1], half_widths=half, slip=slip)
 
