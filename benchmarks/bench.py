@@ -18,7 +18,7 @@
 .venv/bin/python benchmarks/bench.py ros [start] [--seconds 60] [--models gbm,mlp,cnn1d,tcn] [--json]  # the ROS 2
                                                      # node on one core: samples lost, latency, answers/s; start:
                                                      # start to subscribed from a model folder (ros.py)
-.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|husky] [--json]  # slip ahead on DRIVE's
+.venv/bin/python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|budget|husky] [--json]  # slip ahead on DRIVE's
                                                      # windows: protocols, the terrain's worth, learning curve,
                                                      # fit and answer times (motion.py)
 .venv/bin/python benchmarks/bench.py robot [wheels|levers|auto|label] [--runs N] [--json]  # a robot nobody

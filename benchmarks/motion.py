@@ -1,7 +1,7 @@
 """Slip ahead on DRIVE's windows (the shared Warthog sessions): the motion study's protocols, the terrain's worth,
 a learning curve and the time a fit and an answer take.
 
-    python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|husky] [--json]
+    python benchmarks/bench.py motion [protocols|terrain|curve|corrects|intervals|speed|budget|husky] [--json]
 
 * **protocols**: every model under DRIVE's protocol (each session's first half trains, its second half validates),
   by session (each session of a terrain with another held out) and leaving each terrain out: the median errors,
@@ -18,9 +18,14 @@ a learning curve and the time a fit and an answer take.
   and per terrain, and per axis (forward, lateral, yaw in the predicted end pose's frame) its coverage, median
   half-width and interval score (Winkler's), beside the constant-width box of the same coverage fitted on the same
   out-of-fold errors, and each axis's own constant 90 % interval (which together hold fewer than 90 % of the poses);
-* **speed**: a fit on every window, and one window's answer on one thread (the online estimator, from the folder
-  and compiled), median and p99 of 200; 1,000 candidate command windows rolled out in one call (a planner's cycle)
+* **speed**: a fit on every window, its export, and one window's answer on one thread (the online estimator, from
+  the folder, compiled, and from the exported file), median and p99 of 200; 1,000 candidate command windows rolled out in one call (a planner's cycle)
   against 1,000 single answers, and their largest difference.
+* **budget**: deepterra's ``gbm`` with fewer trees (a larger learning rate) or fewer rows a window (the trees
+  answering every ``row_stride``-th step): the median errors under DRIVE's protocol and by session (pooled over the
+  held-out sessions; fitted without the interval) and on another robot (the husky stage's split), and 1,000
+  candidates of 40 steps answered in one call on the compiled trees, one thread (median of 10 after 2), beside
+  DRIVE's model: what a planner's cycle buys.
 * **husky**: another robot's own 20 Hz drive (DRIVE's ``test_husky`` windows, a Clearpath Husky: r 0.165 m, b 0.555
   m; its wheels saturate well below the commands), its first ten minutes to fit, the next ten to score: the naive
   model, deepterra's ``gbm``, DRIVE's model, ``auto`` choosing on the first ten minutes only (blocks of them), and a
@@ -38,12 +43,14 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed", "husky")
+STAGES = ("protocols", "terrain", "curve", "corrects", "intervals", "speed", "budget", "husky")
 #: A Clearpath Husky's wheel radius and track [m] (the robot of DRIVE's test_husky windows).
 HUSKY_RADIUS, HUSKY_TRACK = 0.165, 0.555
 HUSKY_FIT_WINDOWS = 300  # ten minutes of 2 s windows
 ROLLOUT_CANDIDATES = 1000  # a sampling planner's (MPPI's) candidates a cycle
 CURVE_SECONDS = (10, 20, 46, 100, 200, 400)
+#: deepterra's gbm at smaller budgets: (iterations, learning rate, row stride); the first is the default.
+BUDGETS = ((200, 0.1, 3), (100, 0.2, 3), (200, 0.1, 6), (100, 0.2, 6), (50, 0.3, 6), (100, 0.2, 13))
 
 
 def _medians(est, sub) -> tuple[float, float]:
@@ -200,7 +207,8 @@ def intervals(rows: list):
 
 def speed(rows: list):
     """A fit on every window, then one window's answer on one thread from the folder and compiled (the node's way),
-    the median and p99 of 200 after 20 to warm up."""
+    the median and p99 of 200 after 20 to warm up, and from its ONNX export (``deepterra export``)."""
+    from deepterra.app.models import open_model
     from deepterra.studies.motion import MotionStudy, OnlineMotionEstimator
 
     w = _drive()
@@ -209,8 +217,11 @@ def speed(rows: list):
             t0 = time.perf_counter()
             MotionStudy().fit("drive", Path(tmp) / model, model, show_progress=False)
             fit_s = time.perf_counter() - t0
-            for compile in (False, True):
-                est = OnlineMotionEstimator(Path(tmp) / model, compile=compile)
+            t0 = time.perf_counter()
+            open_model(Path(tmp) / model).export(Path(tmp) / f"{model}.onnx")
+            export_s = time.perf_counter() - t0
+            for source, compile in ((model, False), (model, True), (f"{model}.onnx", False)):
+                est = OnlineMotionEstimator(Path(tmp) / source, compile=compile)
                 times = []
                 for k in range(220):
                     t = time.perf_counter()
@@ -222,11 +233,69 @@ def speed(rows: list):
                     "runtime": est.runtime,
                     "windows": len(w),
                     "fit_seconds": fit_s,
+                    "export_seconds": export_s,
                     "answer_ms_median": 1e3 * float(np.median(times[20:])),
                     "answer_ms_p99": 1e3 * float(np.quantile(times[20:], 0.99)),
                 }
                 row.update(_rollout_times(est))
                 rows.append(row)
+
+
+def budget(rows: list):
+    """deepterra's gbm at each of :data:`BUDGETS`, DRIVE's model beside: median errors under two protocols, and a
+    planner's cycle of 1,000 candidates from one state in one call on the compiled trees."""
+    from deepterra.models import create
+    from deepterra.models.kinematics import path_errors
+    from deepterra.studies.common import one_thread
+    from deepterra.studies.motion import fit_model, make_model, motion_inputs, protocol_folds
+
+    w, husky = _drive(), husky_windows()
+    husky_train, husky_test = (
+        husky.take(np.arange(HUSKY_FIT_WINDOWS)),
+        husky.take(np.arange(HUSKY_FIT_WINDOWS, len(husky))),
+    )
+    husky_naive = _medians(make_model("idd"), husky_test)
+    variants = [("drive", None)] + [
+        (f"gbm {i}/{r}/{s}", dict(max_iter=i, learning_rate=r, row_stride=s)) for i, r, s in BUDGETS
+    ]
+    for name, params in variants:
+        row = {"stage": "budget", "model": name, **(params or {})}
+        for protocol in ("drive", "session"):
+            errors, naive = [], []
+            for _, train, test, groups in protocol_folds(w, protocol):
+                est = make_model("drive", protocol) if params is None else create("motion-gbm", task="motion", **params)
+                est.intervals = False
+                fit_model(est, w, train, groups)
+                sub = w.take(test)
+                X = motion_inputs(sub)
+                errors.append(path_errors(est.paths(X, sub.path[:, 0]), sub.path))
+                naive.append(path_errors(make_model("idd").paths(X, sub.path[:, 0]), sub.path))
+            pos, yaw = (float(np.median(np.concatenate([e[a] for e in errors]))) for a in (0, 1))
+            naive_pos, naive_yaw = (float(np.median(np.concatenate([e[a] for e in naive]))) for a in (0, 1))
+            row.update({f"{protocol}_{k}": v for k, v in _errors(pos, yaw, (naive_pos, naive_yaw)).items()})
+        fit_husky = make_model("drive") if params is None else create("motion-gbm", task="motion", **params)
+        fit_husky.intervals = False
+        fit_model(fit_husky, husky_train, np.arange(len(husky_train)))
+        row.update({f"husky_{k}": v for k, v in _errors(*_medians(fit_husky, husky_test), husky_naive).items()})
+        est = make_model("drive") if params is None else create("motion-gbm", task="motion", **params)
+        est.intervals = False
+        t = time.perf_counter()
+        fit_model(est, w, np.arange(len(w)))
+        row["fit_seconds"] = time.perf_counter() - t
+        if hasattr(est, "compile"):
+            assert est.compile() is None
+        rng = np.random.default_rng(0)
+        X = motion_inputs(w.take(np.zeros(ROLLOUT_CANDIDATES, int)))  # one state, 1,000 random command sequences
+        X.cmd_left[:], X.cmd_right[:] = (rng.uniform(-10, 10, X.cmd_left.shape) for _ in range(2))
+        times = []
+        with one_thread(est)():
+            for _ in range(12):
+                t = time.perf_counter()
+                est.answer(X, {"sand": 1.0})
+                times.append(time.perf_counter() - t)
+        row["rollout_ms_median"] = 1e3 * float(np.median(times[2:]))
+        rows.append(row)
+        print(f"budget: {name} done", file=sys.stderr)
 
 
 def _rollout_times(est, k: int = ROLLOUT_CANDIDATES) -> dict:
@@ -466,15 +535,32 @@ def markdown(rows: list) -> str:
     speed = [r for r in rows if r["stage"] == "speed"]
     if speed:
         out += [
-            "| model | runtime | fit on every window, s | answer median / p99, ms | 1,000 candidates in one call, ms "
+            "| model | runtime | fit on every window / export, s | answer median / p99, ms | 1,000 candidates in one call, ms "
             "| as 1,000 single answers, ms | largest difference, m or rad |",
             "|---|---|---|---|---|---|---|",
         ]
         for r in speed:
             out.append(
-                f"| {r['model']} | {r['runtime']} | {r['fit_seconds']:.1f} | "
+                f"| {r['model']} | {r['runtime']} | {r['fit_seconds']:.1f} / {r['export_seconds']:.1f} | "
                 f"{r['answer_ms_median']:.3f} / {r['answer_ms_p99']:.3f} | {r['rollout_ms_median']:.1f} | "
                 f"{r['singles_ms']:.0f} | {r['rollout_max_difference']:.1e} |"
+            )
+        out.append("")
+    budget = [r for r in rows if r["stage"] == "budget"]
+    if budget:
+        out += [
+            "| model (iterations / learning rate / row stride) | DRIVE's protocol: translation / rotation (reduction) "
+            "| by session | husky, its next ten minutes | fit on every window, s | 1,000 candidates in one call, ms |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in budget:
+            cells = [
+                f"{r[f'{p}_translation_error_median']:.3f} m / {r[f'{p}_rotation_error_median']:.3f} rad "
+                f"({_pct(r[f'{p}_translation_reduction'])} / {_pct(r[f'{p}_rotation_reduction'])})"
+                for p in ("drive", "session", "husky")
+            ]
+            out.append(
+                f"| {r['model']} | {' | '.join(cells)} | {r['fit_seconds']:.1f} | {r['rollout_ms_median']:.1f} |"
             )
         out.append("")
     return "\n".join(out)

@@ -104,7 +104,7 @@ class MotionModel:
             w = share[rows] / total[rows]
             velocity[rows] += w[:, None, None] * v
             if self.intervals:
-                half[rows] += w[:, None] * self.end_interval(integrate(v, X.dt), part.terrain)
+                half[rows] += w[:, None] * self._box(self._velocity_features(v, X.dt), part.terrain)
         if velocity is None:
             raise DeepterraError(f"terrain shares {mix}: expected shares >= 0 with a positive sum for every window")
         half = half if self.intervals else np.full((n, 3), np.nan)
@@ -124,9 +124,11 @@ class MotionModel:
         turn = np.abs(np.diff(path[..., 2], axis=1)).sum(axis=1)
         return np.stack([np.ones(len(path)), travel, turn], axis=1)
 
-    def _spread(self, path: np.ndarray) -> np.ndarray:
-        """Per window, each axis's error spread (n, 3) [m, m, rad]: the fitted size of its error, with a floor."""
-        return np.maximum(self._spread_features(path) @ self.interval_spread_, SPREAD_FLOOR)
+    @staticmethod
+    def _velocity_features(velocity: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`_spread_features` of the path ``velocity`` (n, T - 1, 3) integrates to, without integrating it."""
+        travel = dt * np.hypot(velocity[..., 0], velocity[..., 1]).sum(axis=1)
+        return np.stack([np.ones(len(velocity)), travel, dt * np.abs(velocity[..., 2]).sum(axis=1)], axis=1)
 
     def reads_terrain(self) -> bool:
         """Whether its answer depends on the windows' terrain (then so does its interval)."""
@@ -179,7 +181,13 @@ class MotionModel:
     def end_interval(self, pred_path: np.ndarray, terrain=None) -> np.ndarray:
         """Half-widths (n, 3) of the 90 % box about each predicted end pose: forward, lateral [m], yaw [rad] (at most
         pi: every heading)."""
-        half = self._quantiles(len(pred_path), terrain)[:, None] * self._spread(pred_path)
+        return self._box(self._spread_features(pred_path), terrain)
+
+    def _box(self, features: np.ndarray, terrain) -> np.ndarray:
+        """The 90 % box's half-widths (n, 3) of windows whose :meth:`_spread_features` are ``features``: each axis's
+        fitted error spread (with a floor) times the terrain's factor, the yaw's at most pi."""
+        spread = np.maximum(features @ self.interval_spread_, SPREAD_FLOOR)
+        half = self._quantiles(len(features), terrain)[:, None] * spread
         half[:, 2] = np.minimum(half[:, 2], np.pi)
         return half
 

@@ -20,14 +20,10 @@ GRAPH_FILE = "trees.onnx"
 
 #: A training window's terrain is hidden at this rate, so the trees learn to answer without it.
 TERRAIN_DROPOUT = 0.2
-#: The trees answer every this many steps of a window (and its last), the steps between linearly interpolated:
-#: neighbouring steps say nearly the same, and a third of the rows is a third of an answer's time.
-ROW_STRIDE = 3
-
-
-def knots(steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """The steps the trees answer of ``steps``, and the (steps, knots) weights that interpolate the others."""
-    at = np.unique(np.r_[np.arange(0, steps, ROW_STRIDE), steps - 1])
+def knots(steps: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The steps the trees answer of ``steps`` (every ``stride``-th and the last), and the (steps, knots) weights that
+    interpolate the others."""
+    at = np.unique(np.r_[np.arange(0, steps, stride), steps - 1])
     return at, np.stack([np.interp(np.arange(steps), at, np.eye(len(at))[j]) for j in range(len(at))], axis=1)
 
 
@@ -36,7 +32,9 @@ class GBMMotion(PowertrainModel):
     """deepterra's motion model: the powertrain, then the slip of each axis and step it leaves by histogram gradient
     boosting over the powertrain's wheel and body speeds, the commands, the time into the window, the measured start
     state (wheel speeds, yaw rate, forward acceleration) and the terrain (one-hot; all zero where not told or never
-    seen, as for a share of the training windows). One model for every terrain. ``corrects="drive"``: the trees
+    seen, as for a share of the training windows). One model for every terrain. The trees answer every ``row_stride``-th
+    step of a window and its last, the steps between linearly interpolated (neighbouring steps say nearly the same,
+    and a third of the rows is a third of an answer's time). ``corrects="drive"``: the trees
     correct DRIVE's slip regression instead (one per terrain, the pooled one where the terrain is not told); on
     DRIVE's Warthog no better (``python benchmarks/bench.py motion corrects``)."""
 
@@ -47,11 +45,12 @@ class GBMMotion(PowertrainModel):
         max_leaf_nodes: int = 31,
         terrain: bool = True,
         corrects: str = "powertrain",
+        row_stride: int = 3,
     ):
         if corrects not in ("drive", "powertrain"):
             raise ValueError(f"corrects {corrects!r}: expected drive or powertrain")
         self.max_iter, self.learning_rate, self.max_leaf_nodes = max_iter, learning_rate, max_leaf_nodes
-        self.terrain, self.corrects = terrain, corrects
+        self.terrain, self.corrects, self.row_stride = terrain, corrects, row_stride
 
     def reads_terrain(self) -> bool:
         return self.terrain
@@ -93,7 +92,7 @@ class GBMMotion(PowertrainModel):
         if self.corrects == "drive":
             keys = np.asarray(X.terrain, dtype=object) if self.terrains_ else np.full(len(X), "", dtype=object)
             self.blr_ = fit_blr(v, v - y, keys, steady)
-        at, _ = knots(v.shape[1])
+        at, _ = knots(v.shape[1], self.row_stride)
         rows = self._rows(X, v, speeds, terrain)[:, at]
         slip = (self._base(v, terrain) - y)[:, at]
         features = rows.reshape(-1, rows.shape[-1])
@@ -110,7 +109,7 @@ class GBMMotion(PowertrainModel):
 
     def predict(self, X: MotionInputs) -> np.ndarray:
         v, speeds = self._powertrain(X, None)
-        at, weights = knots(v.shape[1])
+        at, weights = knots(v.shape[1], self.row_stride)
         terrain = self._one_hot(X)
         rows = self._rows(X, v, speeds, terrain)[:, at]
         flat = rows.reshape(-1, rows.shape[-1])
@@ -118,7 +117,7 @@ class GBMMotion(PowertrainModel):
             slip = self.session_.run(None, {"features": flat})[0].astype(float)
         else:
             slip = np.stack([t.predict(flat) for t in self.trees_], axis=-1)
-        return self._base(v, terrain) - np.einsum("tk,nka->nta", weights, slip.reshape(len(v), len(at), 3))
+        return self._base(v, terrain) - weights @ slip.reshape(len(v), len(at), 3)
 
     def onnx_velocity(self, g) -> str:
         from onnx import TensorProto
@@ -129,7 +128,7 @@ class GBMMotion(PowertrainModel):
         if self.blr_ is not None:
             base = g.op("Sub", base, g.slip_regression(v, self.blr_, keyed=True))
         steps = g.steps - 1
-        at, weights = knots(steps)
+        at, weights = knots(steps, self.row_stride)
         per_step = [*(g.first(g.take(speeds, side, 2), steps, 1) for side in (0, 1)), g.take(v, 0, 2), g.take(v, 2, 2)]
         per_step += [g.first(c, steps, 1) for c in ("cmd_left", "cmd_right")]
         per_step.append(g.op("Add", g.zeros_like(per_step[0]), g.const(np.arange(steps) * g.dt)))
