@@ -24,7 +24,7 @@
 .venv/bin/python benchmarks/bench.py robot [wheels|levers|auto|label] [--runs N] [--json]  # a robot nobody
                                                      # tuned for: every wheel, levers on unseen drives, auto's
                                                      # cost, DRIVE's slip label (robot.py)
-.venv/bin/python benchmarks/bench.py planning [--samples 1000] [--json]  # closed loop, simulated: MPPI with
+.venv/bin/python benchmarks/bench.py planning [--samples 1000] [--seeds 1] [--json]  # closed loop, simulated: MPPI with
                                                      # the naive, DRIVE's and deepterra's dynamics (planning.py)
 .venv/bin/python benchmarks/bench.py fetch [--json]  # data fetch --subset team from a loopback mirror built
                                                      # from ../shared/data: wall time, and the sets it writes
@@ -210,7 +210,8 @@ if __name__ == "__main__":
             import_module("proprio").run(as_json="--json" in sys.argv, runs=runs)
         elif PLANNING:
             samples = int(sys.argv[sys.argv.index("--samples") + 1]) if "--samples" in sys.argv else 1000
-            import_module("planning").run(as_json="--json" in sys.argv, samples=samples)
+            seeds = int(sys.argv[sys.argv.index("--seeds") + 1]) if "--seeds" in sys.argv else 1
+            import_module("planning").run(as_json="--json" in sys.argv, samples=samples, seeds=seeds)
         elif ROBOT:
             robot = import_module("robot")
             stages = tuple(a for a in sys.argv[2:] if a in robot.STAGES) or robot.STAGES

@@ -536,3 +536,28 @@ def test_the_planner_drives_toward_a_goal_on_the_models_paths(model):
         pose, wheels = step.path[1], (left, right)
     assert planner.last_paths.shape == (64, est.steps, 3)
     assert np.hypot(pose[0] - 2.0, pose[1] - 0.5) < np.hypot(2.0, 0.5) - 0.5
+
+
+def test_the_planner_sends_the_twist_its_models_wheels_answer_first(drive, tmp_path):
+    """Where the wheels answer a command only after a delay, the candidates' first twists move no path of DRIVE's
+    model; the planner sends the nominal twist at the model's dead time (the first the wheels follow), or the one
+    asked for."""
+    pytest.importorskip("pytorch_mppi", reason="the planning extra is not installed: pip install 'deepterra[planning]'")
+    from deepterra.planning import MotionPlanner, goal_cost
+
+    MotionStudy().fit(drive, tmp_path / "drive", "drive", show_progress=False)
+    est = OnlineMotionEstimator(tmp_path / "drive")
+    est.model.powertrain_.delay = [4, 4]  # as a robot with a dead time of 0.2 s
+    est.dead_steps = est.model.dead_steps
+    assert est.dead_steps == 4
+    rng = np.random.default_rng(2)
+    early = rng.uniform(-8, 8, (2, 4))  # two sequences differing only before the delay: the same path
+    tail = rng.uniform(-8, 8, est.steps - 4)
+    left = np.stack([np.r_[early[0], tail], np.r_[early[1], tail]])
+    same = est.rollout(left, np.full_like(left, 3.0), 1.0, 1.0, terrain="asphalt")
+    np.testing.assert_allclose(same.paths[0], same.paths[1], atol=1e-9)
+    for send_step, expected in ((None, 4), (0, 0)):
+        planner = MotionPlanner(est, goal_cost((2.0, 0.5)), samples=32, seed=1, send_step=send_step)
+        vx, omega = planner.command(np.zeros(3))
+        assert planner.send_step == expected
+        np.testing.assert_allclose([vx, omega], planner.mppi.get_action_sequence()[expected].numpy())

@@ -20,6 +20,12 @@ bookkeeping only: :meth:`MotionPlanner.dynamics`, over K samples), and the cost 
 motion model's paths of the whole sequence (:meth:`deepterra.studies.motion.OnlineMotionEstimator.rollout`, K
 candidates in one call) through MPPI's terminal cost: the choice rests on the model's paths alone.
 
+What is sent is the nominal sequence's twist at the model's dead time (:attr:`~deepterra.studies.motion.
+OnlineMotionEstimator.dead_steps`, the powertrain's delay; 0 for the ideal drive), not its first: in a model's
+window the wheels answer no command before the delay (they hold their speed: the commands already on their way), so
+MPPI's first twists move no candidate's path and are noise, while the one at the delay is the first the wheels will
+follow, once the delay has passed — the command to send now.
+
 The candidates are pytorch-mppi's ``KMPPI`` (its MPPI with the twists drawn at a few support points and interpolated
 between them): a robot's command over 2 s is smooth, and steps drawn independently would average out over the
 horizon, leaving candidates whose paths barely differ and a first twist that is mostly noise.
@@ -71,7 +77,9 @@ class MotionPlanner:
     cost of candidate paths (K, steps, 3) as an array (K,); ``noise``: the standard deviation of the candidates'
     twists about the nominal one (vx [m/s], omega [rad/s]); ``limits``: the largest twist (vx, omega) sent;
     ``support``: the twists drawn per candidate over the horizon (interpolated between); ``temperature``: MPPI's
-    lambda, in the cost's units (metres for :func:`goal_cost`)."""
+    lambda, in the cost's units (metres for :func:`goal_cost`); ``send_step``: the step of the nominal sequence
+    :meth:`command` sends (None: the model's dead time; 0: the first, as MPPI itself would); ``kernel_width``: the
+    width [steps] of the kernel interpolating the twists between support points (None: their spacing)."""
 
     def __init__(
         self,
@@ -83,6 +91,8 @@ class MotionPlanner:
         support: int = 5,
         temperature: float = 0.01,
         seed: int = 0,
+        send_step: int | None = None,
+        kernel_width: float | None = None,
     ):
         torch, KMPPI, RBFKernel = _mppi()
         if isinstance(model, (str, Path)):
@@ -92,6 +102,7 @@ class MotionPlanner:
         if not hasattr(model, "rollout"):
             raise DeepterraError(f"{model}: not a motion model (its estimator has no rollout)")
         self.est, self.cost, self.samples = model, cost, samples
+        self.send_step = min(model.dead_steps if send_step is None else int(send_step), model.steps - 1)
         self.state = dict(wheel_left=0.0, wheel_right=0.0, gyro_z=0.0, accel_x=0.0, terrain=None)
         self.pose = np.zeros(3)
         torch.manual_seed(seed)
@@ -108,9 +119,14 @@ class MotionPlanner:
             u_max=limit,
             terminal_state_cost=self._terminal_cost,
             num_support_pts=support,
-            kernel=RBFKernel(sigma=2),
+            kernel=RBFKernel(sigma=self._kernel_width(support) if kernel_width is None else kernel_width),
         )
         self.last_paths: np.ndarray | None = None
+
+    def _kernel_width(self, support: int) -> float:
+        """The interpolating kernel's width [steps]: the support points' spacing, so that the twists between two of
+        them pass smoothly from one to the other (much narrower, they fall toward zero between the points)."""
+        return (self.est.steps - 1) / max(support - 1, 1)
 
     def dynamics(self, state, action):
         """MPPI's step over K samples (``state`` (K, 3), ``action`` (K, 2)): the ideal differential drive of the
@@ -137,8 +153,10 @@ class MotionPlanner:
         )
 
     def command(self, pose) -> tuple[float, float]:
-        """The twist (vx, omega) to send now from ``pose`` (x, y, yaw), MPPI's nominal sequence shifted one step."""
+        """The twist (vx, omega) to send now from ``pose`` (x, y, yaw): MPPI's nominal sequence (shifted one step a
+        call) at the model's dead time, the step whose command the wheels answer (see the module's text)."""
         torch = _mppi()[0]
         self.pose = np.asarray(pose, dtype=float)
-        action = self.mppi.command(torch.as_tensor(self.pose, dtype=torch.float64))
+        self.mppi.command(torch.as_tensor(self.pose, dtype=torch.float64))
+        action = self.mppi.get_action_sequence()[self.send_step]
         return float(action[0]), float(action[1])

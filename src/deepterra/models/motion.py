@@ -61,6 +61,8 @@ class MotionModel:
     input_shape_ = ()
     intervals = True
     interval_q_terrain_: dict = {}
+    #: The steps a command waits before the wheels answer it; none for the ideal drive.
+    dead_steps = 0
 
     def get_params(self, deep: bool = True) -> dict:
         """Its constructor's parameters, as scikit-learn's estimators give them (what model.json records); the
@@ -254,6 +256,11 @@ class IDDMotion(MotionModel):
 
 class PowertrainModel(MotionModel):
     """A model on the powertrain's wheel speeds: fitted first, saved in model.json."""
+
+    @property
+    def dead_steps(self) -> int:
+        """The steps a command waits before the wheels answer it (the powertrain's delay, both sides' mean)."""
+        return int(round(float(np.mean(self.powertrain_.delay))))
 
     def _powertrain(self, X, wheels) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """The powertrain (fitted on ``wheels`` when given): the IDD body velocity (n, T - 1, 3) of its wheel speeds,

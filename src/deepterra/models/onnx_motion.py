@@ -228,6 +228,7 @@ class MotionGraphModel:
 
         self.path, self.doc, self.meta = Path(path), doc, doc["meta"]
         self.registry_name, self.intervals = doc["model"], bool(doc["intervals"])
+        self.dead_steps = int(doc.get("dead_steps", 0))
         self.terrains = list(self.meta["terrains"])
         self.session = runtime_session(data, threads, self.path)
 

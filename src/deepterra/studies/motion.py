@@ -595,6 +595,7 @@ class MotionStudy(Study):
             "inputs": list(INPUTS),
             "outputs": list(OUTPUTS),
             "intervals": est.intervals,
+            "dead_steps": est.dead_steps,
             "input_builder": "deepterra.models.onnx_motion (the graph's inputs: the commands, start state and pose, "
             "the terrain slots and each candidate's shares of them)",
         }
@@ -703,6 +704,9 @@ class OnlineMotionEstimator:
         if getattr(self.model, "session_", None) is not None:
             self.runtime = "onnxruntime (the folder's saved graph)" if saved else "onnxruntime (built at start)"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
+        #: The steps a command waits before the wheels answer it (the powertrain's delay): in a window, the commands
+        #: before it are those already sent, which the model holds as the wheels' speed at the start.
+        self.dead_steps = int(self.model.dead_steps)
         self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
         self.terrains = list(self.meta["terrains"])
         # scikit-learn's trees wake OpenMP pools a window is too little work for; numpy and ONNX Runtime do not
