@@ -24,7 +24,9 @@ What is sent is the nominal sequence's twist at the model's dead time (:attr:`~d
 OnlineMotionEstimator.dead_steps`, the powertrain's delay; 0 for the ideal drive), not its first: in a model's
 window the wheels answer no command before the delay (they hold their speed: the commands already on their way), so
 MPPI's first twists move no candidate's path and are noise, while the one at the delay is the first the wheels will
-follow, once the delay has passed — the command to send now.
+follow, once the delay has passed — the command to send now. Every candidate's twists before the dead time are
+the ones already sent (:attr:`MotionPlanner.in_flight`), so that no candidate is scored on noise the robot will
+never drive (a model whose slip reads the commands, as deepterra's trees, would otherwise answer them).
 
 The candidates are pytorch-mppi's ``KMPPI`` (its MPPI with the twists drawn at a few support points and interpolated
 between them): a robot's command over 2 s is smooth, and steps drawn independently would average out over the
@@ -122,6 +124,8 @@ class MotionPlanner:
             kernel=RBFKernel(sigma=self._kernel_width(support) if kernel_width is None else kernel_width),
         )
         self.last_paths: np.ndarray | None = None
+        #: The twists sent and not yet answered by the wheels (the last ``send_step``, oldest first; none at rest).
+        self.in_flight = np.zeros((self.send_step, len(ACTION)))
 
     def _kernel_width(self, support: int) -> float:
         """The interpolating kernel's width [steps]: the support points' spacing, so that the twists between two of
@@ -141,6 +145,7 @@ class MotionPlanner:
         """The cost of each candidate, on the motion model's paths of its whole twist sequence (actions (1, K, T, 2))."""
         torch = _mppi()[0]
         twist = actions[0].detach().cpu().numpy().astype(float)
+        twist[:, : self.send_step] = self.in_flight  # the steps before the dead time: what was sent, for every one
         roll = self.est.rollout(twist=(twist[..., 0], twist[..., 1]), start=tuple(self.pose), **self.state)
         self.last_paths = roll.paths
         return torch.as_tensor(self.cost(roll.paths), dtype=torch.float64)
@@ -158,5 +163,7 @@ class MotionPlanner:
         torch = _mppi()[0]
         self.pose = np.asarray(pose, dtype=float)
         self.mppi.command(torch.as_tensor(self.pose, dtype=torch.float64))
-        action = self.mppi.get_action_sequence()[self.send_step]
+        action = self.mppi.get_action_sequence()[self.send_step].detach().cpu().numpy().astype(float)
+        if self.send_step:
+            self.in_flight = np.vstack([self.in_flight[1:], action])
         return float(action[0]), float(action[1])

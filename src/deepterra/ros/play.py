@@ -17,6 +17,10 @@ from ..errors import DataError, DeepterraError
 from .messages import message_class
 
 QUEUE = 1000
+#: Once the player's writers see their subscribers, how long before the first message: the subscriber learns of the
+#: writer a moment after the writer learns of it (DDS discovery runs each way), and a best-effort subscriber drops
+#: what comes from a writer it does not know yet.
+SETTLE_SECONDS = 0.3
 #: At the end, how long to wait for reliable subscribers to have every message (a slow one: a second a thousand).
 ACK_SECONDS, ACK_SECONDS_PER_MESSAGE = 10.0, 1e-3
 
@@ -85,6 +89,8 @@ def play(
             log(
                 f"deepterra: fewer than {subscribers} subscriber(s) on {', '.join(few())} after {wait:g} s; playing anyway"
             )
+        elif wait:
+            time.sleep(SETTLE_SECONDS)
         log(
             f"playing {bags[0].name}: {len(messages):,} messages on {len(pubs)} topics, "
             + ("as fast as the subscribers take them" if fast else f"at {rate:g}x")
