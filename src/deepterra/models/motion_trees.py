@@ -20,6 +20,8 @@ GRAPH_FILE = "trees.onnx"
 
 #: A training window's terrain is hidden at this rate, so the trees learn to answer without it.
 TERRAIN_DROPOUT = 0.2
+
+
 def knots(steps: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """The steps the trees answer of ``steps`` (every ``stride``-th and the last), and the (steps, knots) weights that
     interpolate the others."""
