@@ -267,15 +267,18 @@ def test_evaluate_writes_every_model_per_terrain_and_the_figures(drive, tmp_path
     assert "learning curve of gbm" in err
 
 
-def test_the_node_answers_each_command_with_the_end_pose_and_slip_the_estimator_gives(model, tmp_path):
+@pytest.mark.parametrize("source", ["folder", "export"])
+def test_the_node_answers_each_command_with_the_end_pose_and_slip_the_estimator_gives(model, source, tmp_path):
     """A Twist on cmd_vel, after a wheel state on joint_states and the IMU: ~/end_pose and ~/slip as the online
-    estimator answers the same command; a command before any wheel speed is skipped and counted."""
+    estimator answers the same command; a command before any wheel speed is skipped and counted. The node on the
+    model's ONNX export answers the same."""
     pytest.importorskip("rclpy", reason="the ros extra is not installed: pip install 'deepterra[ros]'")
     import signal
 
     from geometry_msgs.msg import PoseWithCovarianceStamped, Twist, Vector3Stamped
     from sensor_msgs.msg import Imu, JointState
 
+    from deepterra.app.models import open_model
     from ros_helpers import Answers, NodeProcess, ros_env
 
     env = ros_env(tmp_path / "ros_log")
@@ -290,7 +293,8 @@ def test_the_node_answers_each_command_with_the_end_pose_and_slip_the_estimator_
     cmd, wheels, imu = (
         answers.publisher(c, t) for c, t in ((Twist, "/cmd_vel"), (JointState, "/joint_states"), (Imu, "/imu"))
     )
-    node = NodeProcess(["--model", model, "--ros-args", "-p", "terrain:=sand"], env, tmp_path / "node.log")
+    answering = model if source == "folder" else open_model(model).export(tmp_path / "motion.onnx")
+    node = NodeProcess(["--model", answering, "--ros-args", "-p", "terrain:=sand"], env, tmp_path / "node.log")
     try:
         assert answers.wait(lambda: answers.subscribers("/cmd_vel") and answers.subscribers("/imu"), 60), node.output()
         answers.wait(lambda: False, 0.5)
