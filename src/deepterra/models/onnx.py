@@ -199,17 +199,6 @@ def runtime_session(data: bytes, threads: int | None, where: Path):
         raise DeepterraError(f"{where}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:160]})") from None
 
 
-def open_onnx(path: Path, threads: int | None = None):
-    """An exported model run by ONNX Runtime: a motion model's graph (:mod:`.onnx_motion`), else the contract's
-    (:class:`OnnxModel`)."""
-    data, doc = read_onnx(path)
-    if doc.get("task") == "motion":
-        from .onnx_motion import MotionGraphModel
-
-        return MotionGraphModel(data, doc, threads, Path(path))
-    return OnnxModel(data, threads, path=Path(path))
-
-
 class OnnxModel:
     """An exported model run by ONNX Runtime, behind the estimator contract's ``predict`` and ``predict_proba``.
     ``threads`` caps ONNX Runtime's intra-op threads (1 on the robot: one sample is too little to share).

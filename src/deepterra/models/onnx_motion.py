@@ -55,13 +55,14 @@ class MotionGraph:
     def ints(self, *values: int) -> str:
         return self.const(list(values), np.int64)
 
-    def op(self, op_type: str, *inputs: str, outputs: int = 1, **attrs):
+    def op(self, op_type: str, *inputs: str, **attrs) -> str:
+        """A node of one output, its name."""
         from onnx import helper
 
         self._count += 1
-        names = [f"{op_type.lower()}{self._count}_{i}" for i in range(outputs)]
-        self.nodes.append(helper.make_node(op_type, list(inputs), names, **attrs))
-        return names[0] if outputs == 1 else names
+        name = f"{op_type.lower()}{self._count}"
+        self.nodes.append(helper.make_node(op_type, list(inputs), [name], **attrs))
+        return name
 
     def take(self, tensor: str, index: int, axis: int) -> str:
         """``tensor`` at ``index`` of ``axis``, that axis dropped."""

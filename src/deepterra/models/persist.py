@@ -137,9 +137,15 @@ def load_model(folder: Path, threads: int | None = None):
     file written by ``deepterra export`` loads as an ONNX Runtime model with the same contract, on at most
     ``threads`` threads."""
     if Path(folder).suffix.lower() == ".onnx":
-        from .onnx import open_onnx
+        from .onnx import OnnxModel, read_onnx
 
-        model = open_onnx(Path(folder), threads)
+        data, doc = read_onnx(Path(folder))
+        if doc.get("task") == "motion":  # a motion model's graph (its own contract: deepterra.models.onnx_motion)
+            from .onnx_motion import MotionGraphModel
+
+            model = MotionGraphModel(data, doc, threads, Path(folder))
+        else:
+            model = OnnxModel(data, threads, path=Path(folder))
         return model, model.meta
     path = Path(folder) / MODEL_JSON
     try:
