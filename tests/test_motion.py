@@ -552,7 +552,6 @@ def test_the_planner_sends_the_twist_its_models_wheels_answer_first(drive, tmp_p
     MotionStudy().fit(drive, tmp_path / "drive", "drive", show_progress=False)
     est = OnlineMotionEstimator(tmp_path / "drive")
     est.model.powertrain_.delay = [4, 4]  # as a robot with a dead time of 0.2 s
-    est.dead_steps = est.model.dead_steps
     assert est.dead_steps == 4
     rng = np.random.default_rng(2)
     early = rng.uniform(-8, 8, (2, 4))  # two sequences differing only before the delay: the same path

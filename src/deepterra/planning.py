@@ -21,9 +21,10 @@ motion model's paths of the whole sequence (:meth:`deepterra.studies.motion.Onli
 candidates in one call) through MPPI's terminal cost: the choice rests on the model's paths alone.
 
 What is sent is the nominal sequence's twist at the model's dead time (the estimator's ``dead_steps``, the
-powertrain's delay; 0 for the ideal drive), not its first: in a model's window the wheels answer no command before the delay (they hold their speed: the commands already on their way), so
-MPPI's first twists move no candidate's path and are noise, while the one at the delay is the first the wheels will
-follow, once the delay has passed — the command to send now. Every candidate's twists before the dead time are
+powertrain's delay; 0 for the ideal drive), not its first: in a model's window the wheels answer no command before
+the delay (they hold their speed: the commands already on their way), so MPPI's first twists move no candidate's
+path and are noise, while the one at the delay is the first the wheels will follow, once the delay has passed — the
+command to send now. Every candidate's twists before the dead time are
 the ones already sent (:attr:`MotionPlanner.in_flight`), so that no candidate is scored on noise the robot will
 never drive (a model whose slip reads the commands, as deepterra's trees, would otherwise answer them).
 

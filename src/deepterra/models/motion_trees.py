@@ -172,7 +172,7 @@ class GBMMotion(PowertrainModel):
 
         n_features = self.trees_[0].n_features_in_
         try:
-            data = _trees_graph(self.trees_, n_features)
+            data = trees_model(self.trees_, n_features).SerializeToString()
             session = runtime_session(data, 1, Path("<the motion trees' graph>"))
         except Exception as exc:  # an exporter's failure is a reason to answer from the trees, not to stop
             why = f"no ONNX graph ({type(exc).__name__}: {str(exc).splitlines()[0][:100] if str(exc) else ''})"
@@ -219,11 +219,6 @@ class GBMMotion(PowertrainModel):
         self._trees, self._trees_file = None, folder / TREES_FILE
         graph = folder / GRAPH_FILE  # saved before the graph was: built at start
         self.graph_ = graph.read_bytes() if graph.is_file() else None
-
-
-def _trees_graph(trees, n_features: int) -> bytes:
-    """:func:`trees_model`, serialised."""
-    return trees_model(trees, n_features).SerializeToString()
 
 
 def trees_model(trees, n_features: int):

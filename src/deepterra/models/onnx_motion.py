@@ -132,13 +132,18 @@ class MotionGraph:
     def slip_regression(self, v: str, weights: dict, keyed: bool) -> str:
         """DRIVE's slip (S, K, T - 1, 3) of body velocities ``v`` (K, T - 1, 3) by :func:`.motion.blr_slip`'s weights:
         each slot's terrain's (``keyed``), else the pooled."""
+        from .motion import BLR_FEATURES
+
         vx, w = self.take(v, 0, 2), self.take(v, 2, 2)
-        features = self.stack([vx, self.op("Mul", vx, w), w])  # vx, vx·ω, ω
+        named = {"vx": vx, "vx_w": self.op("Mul", vx, w), "w": w}
+        order = list(named)
+        features = self.stack(list(named.values()))
 
         def matrix(axes) -> np.ndarray:  # the weights per axis as the (feature, axis) matrix of the features above
-            m = np.zeros((3, 3))
-            m[0, 0], m[1, 1] = axes[0][0], axes[1][0]
-            m[1, 2], m[0, 2], m[2, 2] = axes[2]  # BLR_FEATURES[2]: vx·ω, vx, ω
+            m = np.zeros((len(order), 3))
+            for axis, names in BLR_FEATURES.items():
+                for name, weight in zip(names, axes[axis]):
+                    m[order.index(name), axis] = weight
             return m
 
         table = {t: matrix(w) for t, w in weights.items() if keyed and t}

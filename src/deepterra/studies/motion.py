@@ -585,8 +585,6 @@ class MotionStudy(Study):
         slots in; paths, half-widths and slip out), checked against the folder on a probe batch."""
         from ..models.onnx_motion import INPUTS, OUTPUTS, checked_motion_graph
 
-        if not hasattr(est, "onnx_velocity"):
-            raise DeepterraError(f"{model_dir}: a {cls.name} model of {type(est).__name__} has no ONNX graph")
         try:
             graph = checked_motion_graph(est, meta)
         except DeepterraError as exc:
@@ -704,14 +702,17 @@ class OnlineMotionEstimator:
         if getattr(self.model, "session_", None) is not None:
             self.runtime = "onnxruntime (the folder's saved graph)" if saved else "onnxruntime (built at start)"
         self.steps, self.dt = int(self.meta["horizon"]), float(self.meta["dt"])
-        #: The steps a command waits before the wheels answer it (the powertrain's delay): in a window, the commands
-        #: before it are those already sent, which the model holds as the wheels' speed at the start.
-        self.dead_steps = int(self.model.dead_steps)
         self.radius, self.track = float(self.meta["wheel_radius"]), float(self.meta["track"])
         self.terrains = list(self.meta["terrains"])
         # scikit-learn's trees wake OpenMP pools a window is too little work for; numpy and ONNX Runtime do not
         pools = self.runtime == "folder" and hasattr(self.model, "trees_")
         self._limit = one_thread(self.model) if pools else nullcontext
+
+    @property
+    def dead_steps(self) -> int:
+        """The steps a command waits before the wheels answer it (the powertrain's delay): in a window, the commands
+        before it are those already sent, which the model holds as the wheels' speed at the start."""
+        return int(self.model.dead_steps)
 
     def twist_to_wheels(self, vx: float, omega: float) -> tuple[float, float]:
         """The wheel speeds [rad/s] of a body-velocity command (geometry_msgs/Twist: linear.x, angular.z)."""
